@@ -1,0 +1,1 @@
+"""Simulators, estimator back ends for them, Monte-Carlo runner and experiment configs."""

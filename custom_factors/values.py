@@ -1,0 +1,153 @@
+"""Typed access to ``gtsam.Values`` without knowing a value's type, and the FEJ mixed point.
+
+``gtsam.Values`` from Python has one getter per type (``atPose3``, ``atVector``, ...);
+:func:`value_at` tries them in turn (the same idea as ``fejgraph.first_estimates.value_at``,
+copied here because ``custom_factors`` depends on gtsam and numpy only). Trying a wrong
+getter raises and costs a few microseconds, so callers that read the same key again and
+again pass a ``cache`` dict that remembers which getter worked for each key.
+
+The *mixed point* of a factor (DESIGN.md, "FEJ semantics") holds, for each of its keys,
+the key's first estimate where one exists and its current value otherwise.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import gtsam
+import numpy as np
+
+#: Getter names tried in order. ``atVector`` before ``atDouble``: a Point3/Vector3 is a Vector.
+GETTERS = ("atPose3", "atVector", "atConstantBias", "atNavState", "atPose2", "atRot3", "atDouble")
+
+
+def getter_for(values: gtsam.Values, key: int, cache: dict | None = None) -> str:
+    """Name of the ``gtsam.Values`` getter that reads ``key`` (remembered in ``cache``)."""
+    if cache is not None:
+        name = cache.get(key)
+        if name is not None:
+            return name
+    if not values.exists(key):
+        raise KeyError(f"key {_key_name(key)} has no value in the Values")
+    for name in GETTERS:
+        try:
+            getattr(values, name)(key)
+        except RuntimeError:
+            continue
+        if cache is not None:
+            cache[key] = name
+        return name
+    raise TypeError(f"key {_key_name(key)} holds a value type custom_factors does not handle "
+                    f"(tried {', '.join(GETTERS)})")
+
+
+def value_at(values: gtsam.Values, key: int, cache: dict | None = None):
+    """The value stored under ``key`` whatever its type (Pose3, vector/Point3, bias, NavState, ...)."""
+    return getattr(values, getter_for(values, key, cache))(key)
+
+
+# pybind11 resolves ``Values.insert(key, value)`` by trying its ~46 overloads in order; the
+# late ones (ConstantBias, NavState, double) cost about 25 us that way, 8 us when named by
+# keyword, and inserting a one-entry ``Values`` (overload 1) costs 0.4 us.
+_INSERT_KW = {"atPose3": "pose3", "atVector": "vector", "atConstantBias": "constant_bias",
+              "atNavState": "nav_state", "atPose2": "pose2", "atRot3": "rot3", "atDouble": "c"}
+
+
+def insert_value(values: gtsam.Values, key: int, value, getter: str | None = None) -> None:
+    """Insert ``value`` under ``key``; ``getter`` names the key's type (a (4, 4) array becomes a Pose3)."""
+    if isinstance(value, np.ndarray):
+        value = np.asarray(value, dtype=float)
+        if getter == "atPose3" or (getter is None and value.shape == (4, 4)):
+            value = gtsam.Pose3(value)
+            getter = "atPose3"
+    kw = _INSERT_KW.get(getter)
+    if kw is not None:
+        try:
+            values.insert(key, **{kw: value})
+            return
+        except TypeError:
+            pass
+    values.insert(key, value)
+
+
+class MixedPoint:
+    """Builds the mixed linearization point of a fixed key list, caching what does not change.
+
+    The keys without a first estimate are copied from the current values in C++
+    (``Values.extract``, under 1 us); each first estimate is inserted from a one-entry
+    ``gtsam.Values`` built once and reused while ``first_estimates.get(key)`` returns the
+    same object (a store whose entries never change, like ``fejgraph.FirstEstimates``;
+    do not mutate a recorded first estimate in place).
+    """
+
+    def __init__(self, keys: Iterable[int], first_estimates) -> None:
+        self.keys = [int(k) for k in keys]
+        self._get = None if first_estimates is None else first_estimates.get
+        self._getters: dict[int, str] = {}
+        self._fe_cache: dict[int, tuple[object, gtsam.Values]] = {}
+
+    def first_estimates(self) -> list:
+        """``first_estimates.get(key)`` for each key (``None`` where a key has none)."""
+        if self._get is None:
+            return [None] * len(self.keys)
+        return [self._get(k) for k in self.keys]
+
+    def build(self, current: gtsam.Values, fes: list | None = None) -> gtsam.Values:
+        """The mixed point: first estimate where ``fes`` has one, else the value in ``current``."""
+        if fes is None:
+            fes = self.first_estimates()
+        missing = [k for k in self.keys if not current.exists(k)]
+        if missing:
+            raise KeyError(f"keys {[_key_name(k) for k in missing]} have no value in the Values")
+        out = current.extract([k for k, fe in zip(self.keys, fes) if fe is None])
+        for k, fe in zip(self.keys, fes):
+            if fe is None:
+                continue
+            cached = self._fe_cache.get(k)
+            if cached is None or cached[0] is not fe:
+                one = gtsam.Values()
+                insert_value(one, k, fe, getter_for(current, k, self._getters))
+                cached = self._fe_cache[k] = (fe, one)
+            out.insert(cached[1])
+        return out
+
+
+def mixed_values(current: gtsam.Values, keys: Iterable[int], first_estimates) -> gtsam.Values:
+    """The mixed linearization point of ``keys``: first estimate where one exists, else current.
+
+    ``first_estimates`` is any object with ``.get(key) -> value or None`` (or ``None``).
+    """
+    return MixedPoint(keys, first_estimates).build(current)
+
+
+def key_dims(values: gtsam.Values, keys: Iterable[int]) -> list[int]:
+    """Tangent dimension of each key's value, in the order of ``keys``."""
+    keys = [int(k) for k in keys]
+    dims = values.extract(keys).dims()
+    return [int(dims[k]) for k in keys]
+
+
+def pose_matrix(value) -> np.ndarray:
+    """A Pose3 (or a (4, 4) array) as a (4, 4) float array."""
+    m = value.matrix() if hasattr(value, "matrix") else np.asarray(value, dtype=float)
+    if m.shape != (4, 4):
+        raise ValueError(f"expected a Pose3 or a (4, 4) matrix, got shape {m.shape}")
+    return m
+
+
+def point_array(value) -> np.ndarray:
+    """A Point3 (or any length-3 array) as a (3,) float array."""
+    p = np.asarray(value, dtype=float).reshape(-1)
+    if p.shape != (3,):
+        raise ValueError(f"expected a Point3 of 3 coordinates, got {p.size}")
+    return p
+
+
+def _key_name(key: int) -> str:
+    try:
+        sym = gtsam.Symbol(key)
+        ch = chr(sym.chr())
+        if ch.isalpha():
+            return f"{ch}{sym.index()}"
+    except Exception:  # pragma: no cover
+        pass
+    return str(key)

@@ -1,0 +1,138 @@
+"""Helpers for GTSAM's own smoothers run as they are (the LOCK and BATCH references).
+
+No I/O. Three concerns:
+
+- parameters: :func:`make_lm_params` (``BatchFixedLagSmoother``),
+  :func:`make_isam2_params` (``IncrementalFixedLagSmoother``, full-history iSAM2);
+- covariance of ``BatchFixedLagSmoother``, which from Python has no
+  ``marginalCovariance``: :func:`batch_fixed_lag_covariance`;
+- errors: :func:`translate_gtsam_error` / :func:`gtsam_errors` turn GTSAM's
+  ``RuntimeError`` strings into fejgraph's typed errors, naming the key.
+"""
+from __future__ import annotations
+
+import re
+from contextlib import contextmanager
+
+import gtsam
+import numpy as np
+
+from fejgraph.errors import UnderconstrainedError, UnknownKeyError, key_name
+
+
+def make_lm_params(max_iterations: int = 100, relative_error_tol: float = 1e-5,
+                   absolute_error_tol: float = 1e-5, lambda_initial: float = 1e-5) -> gtsam.LevenbergMarquardtParams:
+    """Levenberg-Marquardt parameters; the defaults are GTSAM's own (``LevenbergMarquardtParams()``)."""
+    p = gtsam.LevenbergMarquardtParams()
+    p.setMaxIterations(max_iterations)
+    p.setRelativeErrorTol(relative_error_tol)
+    p.setAbsoluteErrorTol(absolute_error_tol)
+    p.setlambdaInitial(lambda_initial)
+    return p
+
+
+def make_isam2_params(relinearize_threshold: float = 0.01, relinearize_skip: int = 1,
+                      dogleg: bool = True) -> gtsam.ISAM2Params:
+    """iSAM2 parameters.
+
+    - ``relinearize_threshold``: a variable is relinearized when ``max |delta| >=`` this
+      (rad / m); 0 relinearizes every variable at every update (full batch Gauss-Newton).
+    - ``relinearize_skip``: check for relinearization every this many updates (1: every update).
+    - ``dogleg``: Powell's dogleg trust region instead of plain Gauss-Newton steps; it
+      damps the low-disparity / far-landmark steps that otherwise blow up (DESIGN.md).
+    """
+    p = gtsam.ISAM2Params()
+    p.setRelinearizeThreshold(float(relinearize_threshold))
+    p.relinearizeSkip = int(relinearize_skip)
+    if dogleg:
+        p.setOptimizationParams(gtsam.ISAM2DoglegParams())
+    else:
+        p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams())
+    return p
+
+
+def smoother_graph(smoother) -> gtsam.NonlinearFactorGraph:
+    """The smoother's active factors as a graph; ``getFactors()`` holds empty slots (``None``), skipped."""
+    graph = gtsam.NonlinearFactorGraph()
+    factors = smoother.getFactors()
+    for i in range(factors.size()):
+        f = factors.at(i)
+        if f is not None:
+            graph.add(f)
+    return graph
+
+
+def batch_fixed_lag_covariance(smoother: gtsam.BatchFixedLagSmoother, key: int) -> np.ndarray:
+    """Marginal covariance of ``key`` in a ``BatchFixedLagSmoother``, in the chart at its linearization point.
+
+    ``gtsam.Marginals`` on the smoother's factors (marginal priors included) at
+    ``getLinearizationPoint()``, not at ``calculateEstimate()``. The two differ
+    only for keys touched by a marginal factor: with ``enforceConsistency`` (the
+    default, not settable from Python) such a key's linearization point stays at
+    its value when the marginal was formed (the lock point) and its estimate is
+    the lock point retracted by ``getDelta()``. The marginal factors are
+    ``LinearContainerFactor``s linearized at that lock point, so linearizing the
+    other factors at the same point gives the information matrix the smoother
+    actually solves with; linearizing them at the estimate would mix two points.
+    For keys in no marginal factor (e.g. the newest pose) both points coincide
+    (up to the delta of the last LM step, which is zero after convergence).
+    Cost: one elimination of the whole window per call (Cholesky: the Python
+    ``Marginals`` offers no factorization choice).
+    """
+    graph = smoother_graph(smoother)
+    values = smoother.getLinearizationPoint()
+    with gtsam_errors():
+        marginals = gtsam.Marginals(graph, values)
+        cov = np.asarray(marginals.marginalCovariance(key))
+    return 0.5 * (cov + cov.T)
+
+
+_VARIABLE_RE = re.compile(r"variable\s+(\d+)")
+_MISSING_KEY_RE = re.compile(r'key\s+"([^"]+)"')
+_SYMBOL_RE = re.compile(r"^([A-Za-z])(\d+)$")
+
+
+def _parse_key(text: str) -> int | None:
+    """Key from a GTSAM key string: ``l7`` (a Symbol) or an integer."""
+    m = _SYMBOL_RE.match(text)
+    if m:
+        return int(gtsam.Symbol(m.group(1), int(m.group(2))).key())
+    if text.isdigit():
+        return int(text)
+    return None
+
+
+def translate_gtsam_error(exc: BaseException) -> Exception | None:
+    """A typed fejgraph error for a GTSAM exception, or None if it is not one we know.
+
+    - "Indeterminate (Indeterminant) linear system ... near variable <key>" ->
+      :class:`UnderconstrainedError` with ``keys=(key,)``;
+    - 'Attempting to at the key "l7", which does not exist in the Values' ->
+      :class:`UnknownKeyError` (a key that was never added, or already marginalized).
+    """
+    msg = str(exc)
+    if "ndetermina" in msg:  # 4.3 spells it "Indeterminate", older releases "Indeterminant"
+        m = _VARIABLE_RE.search(msg)
+        keys = (int(m.group(1)),) if m else ()
+        near = key_name(keys[0]) if keys else "an unnamed variable"
+        return UnderconstrainedError(f"GTSAM: indeterminate linear system near variable {near}: the variable is "
+                                     "under-constrained or the system too poorly conditioned", keys)
+    if "does not exist" in msg:
+        m = _MISSING_KEY_RE.search(msg)
+        key = _parse_key(m.group(1)) if m else None
+        name = key_name(key) if key is not None else (m.group(1) if m else "?")
+        return UnknownKeyError(f"GTSAM: key {name} does not exist in the smoother's values "
+                               "(never added, or already marginalized)")
+    return None
+
+
+@contextmanager
+def gtsam_errors():
+    """Re-raise GTSAM's ``RuntimeError``s as typed fejgraph errors (chained); unknown ones pass unchanged."""
+    try:
+        yield
+    except RuntimeError as exc:
+        typed = translate_gtsam_error(exc)
+        if typed is None:
+            raise
+        raise typed from exc

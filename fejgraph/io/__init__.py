@@ -1,0 +1,56 @@
+"""File I/O of fejgraph: trajectories (TUM, EuRoC CSV, KITTI) and the data sets shipped in the gtsam wheel.
+
+Every reader raises :class:`fejgraph.errors.DataFormatError` naming file, line
+and field for a malformed file.
+"""
+from fejgraph.io.eqvio_csv import (
+    EqvioDataset,
+    FeatureFrame,
+    ImuSamples,
+    PinholeIntrinsics,
+    eqvio_example_path,
+    read_eqvio_csv,
+)
+from fejgraph.io.kitti_vo import (
+    KittiVoData,
+    StereoCalibration,
+    StereoObservations,
+    kitti_vo_example_paths,
+    read_kitti_vo,
+    read_kitti_vo_calibration,
+    read_kitti_vo_factors,
+    read_kitti_vo_poses,
+)
+from fejgraph.io.trajectory import (
+    Trajectory,
+    read_euroc_csv,
+    read_kitti_poses,
+    read_tum,
+    write_euroc_csv,
+    write_kitti_poses,
+    write_tum,
+)
+
+__all__ = [
+    "EqvioDataset",
+    "FeatureFrame",
+    "ImuSamples",
+    "KittiVoData",
+    "PinholeIntrinsics",
+    "StereoCalibration",
+    "StereoObservations",
+    "Trajectory",
+    "eqvio_example_path",
+    "kitti_vo_example_paths",
+    "read_eqvio_csv",
+    "read_euroc_csv",
+    "read_kitti_poses",
+    "read_kitti_vo",
+    "read_kitti_vo_calibration",
+    "read_kitti_vo_factors",
+    "read_kitti_vo_poses",
+    "read_tum",
+    "write_euroc_csv",
+    "write_kitti_poses",
+    "write_tum",
+]

@@ -1,0 +1,175 @@
+"""Mixed-point linearization with one kernel call per factor type, and assembly of the normal equations.
+
+For every factor group (all factors of one kernel) the kernel is evaluated once
+per iteration on all its factors: residual at the current estimate, Jacobian at
+the mixed point (first estimate where a key has one, FEJ; the current estimate
+otherwise). Whitened by the square-root information ``W``:
+``e_w = W e``, ``H_w = W H``. The Gauss-Newton system over the free keys is
+``(sum H_w^T H_w) dx = -(sum H_w^T e_w)`` (Dong-Si & Mourikis eq. 5-7, 17-18).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from fejgraph.errors import CheiralityError, InvalidMeasurementError, key_name
+from fejgraph.prior import LinearPrior
+from fejgraph.state import KIND_DIM, State, local
+
+
+@dataclass
+class FactorGroup:
+    """All factors of one kernel: keys (N, k), measurements (dict of (N, ...)), sqrt information (N, m, m)."""
+
+    kernel: object
+    keys: np.ndarray
+    meas: dict
+    sqrt_info: np.ndarray
+    _slots: np.ndarray | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def append(self, keys: np.ndarray, meas: dict, sqrt_info: np.ndarray) -> None:
+        self.keys = np.concatenate([self.keys, keys])
+        self.meas = {k: np.concatenate([self.meas[k], meas[k]]) for k in self.meas}
+        self.sqrt_info = np.concatenate([self.sqrt_info, sqrt_info])
+        self._slots = None
+
+    def select(self, mask: np.ndarray) -> "FactorGroup":
+        return FactorGroup(self.kernel, self.keys[mask], {k: v[mask] for k, v in self.meas.items()}, self.sqrt_info[mask])
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.keys = self.keys[mask]
+        self.meas = {k: v[mask] for k, v in self.meas.items()}
+        self.sqrt_info = self.sqrt_info[mask]
+        self._slots = None
+
+    def slots(self, state: State) -> np.ndarray:
+        if self._slots is None:
+            self._slots = np.stack([state.slots(col) for col in self.keys.T], axis=1) if len(self.keys) else np.zeros((0, self.keys.shape[1]), np.int64)
+        return self._slots
+
+    def values(self, state: State, mixed: bool = False) -> tuple:
+        sl = self.slots(state)
+        return tuple(state.gather(kind, sl[:, j], mixed) for j, kind in enumerate(self.kernel.key_types))
+
+    def evaluate(self, state: State, fej: bool, jacobians: bool = True, cur: tuple | None = None):
+        """Whitened ``(e_w (N, m), [H_w (N, m, d_k)])``; ``cur`` overrides the current values."""
+        cur = self.values(state) if cur is None else cur
+        lin = self.values(state, mixed=True) if (fej and jacobians) else None
+        e, H = self.kernel.evaluate(self.meas, cur, lin, jacobians)
+        W = self.sqrt_info
+        e_w = (W @ e[:, :, None])[:, :, 0]
+        return e_w, (None if H is None else [W @ h for h in H])
+
+    def check_geometry(self, state: State, cur: tuple | None = None) -> np.ndarray:
+        """Mask of factors whose point lies in front of the camera (depth > 1e-6); all True for non-camera kernels."""
+        if not hasattr(self.kernel, "camera_points") or not len(self):
+            return np.ones(len(self), bool)
+        p_c = self.kernel.camera_points(self.values(state) if cur is None else cur)
+        return p_c[:, 2] > 1e-6
+
+
+def validate_new_factors(kernel, keys: np.ndarray, meas: dict, state: State) -> None:
+    """Reject non-finite measurements and camera factors whose point is behind the camera (names the keys)."""
+    for name, arr in meas.items():
+        bad = ~np.all(np.isfinite(np.asarray(arr).reshape(len(keys), -1)), axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InvalidMeasurementError(f"measurement {name!r} of factor {type(kernel).__name__} on keys "
+                                          f"{[key_name(int(k)) for k in keys[i]]} is not finite: {np.asarray(arr)[i]}")
+    if hasattr(kernel, "camera_points"):
+        grp = FactorGroup(kernel, keys, meas, np.zeros((len(keys), 1, 1)))
+        p_c = kernel.camera_points(grp.values(state))
+        bad = ~(p_c[:, 2] > 1e-6)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise CheiralityError(f"{type(kernel).__name__} on keys {[key_name(int(k)) for k in keys[i]]}: "
+                                  f"point at depth {p_c[i, 2]:.3g} m is behind the camera (or at zero depth)")
+
+
+class Assembler:
+    """Scatters whitened block Jacobians into sparse ``H = J^T J`` and dense ``g = J^T e``."""
+
+    def __init__(self, offsets: dict[int, int], dim: int):
+        self.offsets, self.dim = offsets, dim
+        self._rows, self._cols, self._vals, self._g_idx, self._g_val = [], [], [], [], []
+        self.cost = 0.0
+
+    def _key_offsets(self, keys: np.ndarray) -> np.ndarray:
+        get = self.offsets.get
+        return np.fromiter((get(int(k), -1) for k in keys), np.int64, len(keys))
+
+    def add_blocks(self, keys: np.ndarray, e: np.ndarray, H: list[np.ndarray]) -> None:
+        """Add factors with keys (N, k), whitened errors (N, m), Jacobians [ (N, m, d_a) ]."""
+        self.cost += float(np.sum(e * e))
+        offs = [self._key_offsets(keys[:, a]) for a in range(keys.shape[1])]
+        for a, Ha in enumerate(H):
+            da = Ha.shape[2]
+            ok_a = offs[a] >= 0
+            if not ok_a.any():
+                continue
+            ra = offs[a][:, None] + np.arange(da)[None, :]
+            self._g_idx.append(ra[ok_a].ravel())
+            HaT = np.swapaxes(Ha, 1, 2)
+            self._g_val.append((HaT[ok_a] @ e[ok_a][:, :, None]).ravel())
+            for b, Hb in enumerate(H):
+                db = Hb.shape[2]
+                ok = ok_a & (offs[b] >= 0)
+                if not ok.any():
+                    continue
+                blk = HaT[ok] @ Hb[ok]
+                rb = offs[b][ok][:, None] + np.arange(db)[None, :]
+                self._rows.append(np.broadcast_to(ra[ok][:, :, None], blk.shape).ravel())
+                self._cols.append(np.broadcast_to(rb[:, None, :], blk.shape).ravel())
+                self._vals.append(blk.ravel())
+
+    def add_prior(self, prior: LinearPrior, state: State) -> None:
+        """Add ``e = b + A (x (-) x_hat)`` with constant Jacobian ``A``."""
+        e = prior.b.copy()
+        cols = []
+        for key, sl, d in zip(prior.keys, prior.column_slices(), prior.dims):
+            kind = state.kind(key)
+            dx = local(kind, prior.lin_point[key][None], state.value(key)[None])[0]
+            e += prior.A[:, sl] @ dx
+            off = self.offsets.get(key, -1)
+            cols.append(np.arange(off, off + d) if off >= 0 else -np.ones(d, np.int64))
+        idx = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        free = idx >= 0
+        self.cost += float(e @ e)
+        if not free.any():
+            return
+        A = prior.A[:, free]
+        ii = idx[free]
+        self._g_idx.append(ii)
+        self._g_val.append(A.T @ e)
+        blk = A.T @ A
+        self._rows.append(np.repeat(ii, len(ii)))
+        self._cols.append(np.tile(ii, len(ii)))
+        self._vals.append(blk.ravel())
+
+    def system(self) -> tuple[sp.csc_matrix, np.ndarray]:
+        if self._vals:
+            H = sp.csc_matrix((np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
+                              shape=(self.dim, self.dim))
+            g = np.bincount(np.concatenate(self._g_idx), weights=np.concatenate(self._g_val), minlength=self.dim)
+        else:
+            H, g = sp.csc_matrix((self.dim, self.dim)), np.zeros(self.dim)
+        return H, g
+
+
+def prior_error(prior: LinearPrior, state: State, overrides: dict | None = None) -> np.ndarray:
+    """Whitened prior error ``b + A (x (-) x_hat)`` at the current (or overridden) values."""
+    e = prior.b.copy()
+    for key, sl in zip(prior.keys, prior.column_slices()):
+        kind = state.kind(key)
+        x = overrides[key] if overrides and key in overrides else state.value(key)
+        e += prior.A[:, sl] @ local(kind, prior.lin_point[key][None], x[None])[0]
+    return e
+
+
+def key_dim(state: State, key: int) -> int:
+    return KIND_DIM[state.kind(key)]

@@ -1,0 +1,73 @@
+"""The marginal prior and its computation by elimination (Dong-Si & Mourikis eq. 11-12; Chen et al. eq. 39-41).
+
+A marginal prior over the Markov blanket ``x_R`` is stored in square-root form
+``(A_p, b_p)`` with its linearization point ``x_hat_R(k)``: its whitened error at a
+later estimate is ``e_p(x_R) = b_p + A_p (x_R (-) x_hat_R(k))`` and its Jacobian
+is the constant ``A_p``. Its information is ``A_p^T A_p`` (eq. 12/40) and its
+gradient ``A_p^T b_p`` (eq. 11/39).
+
+Marginalization eliminates the ``x_M`` columns of the stacked whitened
+linearization ``[J_M  J_R | e]`` by Householder QR, exactly as GTSAM eliminates a
+``JacobianFactor`` (``GaussianFactorGraph.eliminatePartialSequential``): with
+``Q^T [J_M J_R e] = [[R_MM R_MR d_M], [0 A_p b_p]]`` the bottom block is the
+marginal factor, and ``A_p^T A_p = A_RR - A_RM A_MM^-1 A_MR`` (the Schur complement).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fejgraph.errors import UnderconstrainedError, key_name
+
+
+@dataclass
+class LinearPrior:
+    """Marginal prior ``e = b + A (x (-) x_hat)`` over ``keys`` (whitened, dims in key order)."""
+
+    keys: tuple[int, ...]
+    dims: tuple[int, ...]
+    A: np.ndarray          # (r, sum(dims))
+    b: np.ndarray          # (r,)
+    lin_point: dict        # key -> value array x_hat_R(k)
+
+    @property
+    def information(self) -> np.ndarray:
+        return self.A.T @ self.A
+
+    def column_slices(self) -> list[slice]:
+        offs = np.concatenate([[0], np.cumsum(self.dims)])
+        return [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(self.dims))]
+
+
+def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_tol: float = 1e-9):
+    """Eliminate ``x_M`` from ``|| J_M dM + J_R dR + e ||^2``; return ``(A_p, b_p)``.
+
+    Raises :class:`UnderconstrainedError` naming ``keys_M`` when ``J_M`` is rank deficient
+    (``A_MM`` singular: a marginalized state is not determined by its factors).
+    """
+    dm, dr = J_M.shape[1], J_R.shape[1]
+    Ab = np.hstack([J_M, J_R, e.reshape(-1, 1)])
+    if Ab.shape[0] < dm + dr + 1:  # pad so QR yields a full square triangle
+        Ab = np.vstack([Ab, np.zeros((dm + dr + 1 - Ab.shape[0], Ab.shape[1]))])
+    R = np.linalg.qr(Ab, mode="r")
+    diag = np.abs(np.diag(R[:dm, :dm]))
+    scale = max(1.0, float(np.abs(R).max()))
+    if dm and diag.min() < rank_tol * scale:
+        names = ", ".join(key_name(k) for k in keys_M)
+        raise UnderconstrainedError(f"marginalized states are under-constrained (A_MM singular) among: {names}", tuple(keys_M))
+    A_p = R[dm:dm + dr, dm:dm + dr]
+    b_p = R[dm:dm + dr, dm + dr]
+    keep = np.abs(A_p).max(axis=1) > 0 if dr else np.zeros(0, bool)
+    return A_p[keep], b_p[keep]
+
+
+def schur_complement(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray):
+    """Dense reference (eq. 39-40): ``A_p = A_RR - A_RM A_MM^-1 A_MR``, ``b_p = b_R - A_RM A_MM^-1 b_M``.
+
+    Here ``A = J^T J`` and ``b = J^T e`` (information and gradient form).
+    """
+    A_MM, A_MR, A_RR = J_M.T @ J_M, J_M.T @ J_R, J_R.T @ J_R
+    b_M, b_R = J_M.T @ e, J_R.T @ e
+    K = np.linalg.solve(A_MM, np.hstack([A_MR, b_M.reshape(-1, 1)]))
+    return A_RR - A_MR.T @ K[:, :-1], b_R - A_MR.T @ K[:, -1]

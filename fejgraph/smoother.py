@@ -1,0 +1,489 @@
+"""The fixed-lag smoother: Levenberg-Marquardt over a window with batched mixed-point linearization.
+
+Per iteration every factor type's kernel runs once on all its factors
+(:mod:`fejgraph.linearize`); the damped normal equations
+``(H + lambda diag(H)) dx = -g`` are solved with a sparse LU, and the step is
+accepted when the true cost (residuals at the current estimate) decreases.
+Marginalization eliminates ``x_M`` from the linearization of every factor that
+touches it into a :class:`~fejgraph.prior.LinearPrior` over the Markov blanket
+``x_R`` (Dong-Si & Mourikis eq. 11-18; Chen et al. eq. 34-43). The variant
+decides what happens to ``x_R``:
+
+* FEJ: keys of ``x_R`` that lie in the unobservable subspace (poses, points,
+  velocities; not biases) get a first estimate; from then on every Jacobian
+  involving them is evaluated there, the residual at the current estimate.
+* STANDARD: nothing; Jacobians stay at the current estimate.
+* FIXED: ``x_R`` is frozen at its value; the prior on it is then constant and dropped.
+* BATCH: the caller never marginalizes.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from fejgraph.solve import NotPositiveDefinite, factorize
+
+from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
+from fejgraph.linearize import Assembler, FactorGroup, prior_error, validate_new_factors
+from fejgraph.prior import LinearPrior, eliminate
+from fejgraph.state import KIND_DIM, POINT, State, retract, to_gtsam
+from fejgraph.variants import Variant
+
+FEJ_KINDS = ("Pose3", "Point3")  # biases are never frozen (Chen et al., Alg. 1)
+
+
+@dataclass(frozen=True)
+class SmootherParams:
+    """Levenberg-Marquardt settings."""
+
+    max_iterations: int = 10          #: LM iterations per ``optimize``
+    lambda_initial: float = 1e-5      #: initial damping (relative to diag(H))
+    lambda_factor: float = 10.0       #: damping increase/decrease factor
+    lambda_max: float = 1e10          #: give up on a step beyond this damping
+    relative_tol: float = 1e-5        #: stop when the cost decreases by less than this fraction (GTSAM's default)
+    absolute_tol: float = 1e-10       #: stop when the cost decreases by less than this
+
+
+@dataclass
+class OptimizeResult:
+    iterations: int
+    error_before: float
+    error_after: float
+    wall_ms: float
+
+
+@dataclass
+class MarginalizationResult:
+    keys_M: tuple
+    keys_R: tuple
+    new_first_estimates: tuple
+    prior_rows: int
+    wall_ms: float
+
+
+class SlidingWindowSmoother:
+    """Sliding-window smoother with FEJ/STANDARD/FIXED marginalization (BATCH when never marginalized).
+
+    Factors are added in batches per kernel (:meth:`add_factors`) or as native GTSAM
+    factors (:meth:`add_native_factor`, linearized by GTSAM at the mixed point).
+    """
+
+    def __init__(self, variant: Variant = Variant.FEJ, params: SmootherParams = SmootherParams()):
+        if variant.is_gtsam:
+            raise ValueError(f"{variant.value} runs GTSAM's own smoothers; see fejgraph.gtsam_smoothers")
+        self.variant, self.params = variant, params
+        self.state = State()
+        self.groups: dict[int, FactorGroup] = {}
+        self.native: list[tuple[object, tuple]] = []
+        self.priors: list[LinearPrior] = []
+        self.marginalized: set[int] = set()
+        self._offsets: tuple[dict, int] | None = None
+        self._cov_cache: tuple | None = None
+
+    # ------------------------------------------------------------------ building
+    @property
+    def fej(self) -> bool:
+        return self.variant.uses_fej
+
+    def insert(self, key: int, value) -> None:
+        """Add a variable (gtsam.Pose3, 3-vector, or imuBias.ConstantBias)."""
+        if key in self.marginalized:
+            raise MarginalizedKeyError(f"key {key_name(key)} was marginalized and cannot be inserted again")
+        self.state.insert(key, value)
+        self._changed()
+
+    def _check_keys(self, keys) -> None:
+        for k in np.unique(np.asarray(keys).ravel()):
+            k = int(k)
+            if k in self.marginalized:
+                raise MarginalizedKeyError(f"factor on key {key_name(k)}, which was already marginalized")
+            if k not in self.state:
+                raise UnknownKeyError(f"factor on key {key_name(k)}, which has no value in the smoother")
+
+    def add_factors(self, kernel, keys, meas: dict, sigma) -> None:
+        """Add N factors of one kernel: ``keys`` (N, k), ``meas`` dict of (N, ...), ``sigma`` scalar, (m,) or (N, m, m) sqrt info."""
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1, len(kernel.key_types))
+        meas = {k: np.asarray(v, dtype=float).reshape((len(keys),) + np.shape(v)[1:]) if np.ndim(v) else np.full(len(keys), float(v))
+                for k, v in meas.items()}
+        if not len(keys):
+            return
+        self._check_keys(keys)
+        validate_new_factors(kernel, keys, meas, self.state)
+        m = kernel.residual_dim
+        if np.ndim(sigma) == 3:
+            W = np.asarray(sigma, dtype=float)
+        else:
+            s = np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
+            W = np.broadcast_to(np.diag(1.0 / s), (len(keys), m, m)).copy()
+        grp = self.groups.get(id(kernel))
+        if grp is None:
+            self.groups[id(kernel)] = FactorGroup(kernel, keys, meas, W)
+        else:
+            grp.append(keys, meas, W)
+        self._changed()
+
+    def add_native_factor(self, factor) -> None:
+        """Add any GTSAM NoiseModelFactor; it gets FEJ semantics (whitened error at current values, Jacobian at the mixed point)."""
+        keys = tuple(int(k) for k in factor.keys())
+        self._check_keys(keys)
+        self.native.append((factor, keys))
+        self._changed()
+
+    def add_prior(self, prior: LinearPrior) -> None:
+        self._check_keys(prior.keys)
+        self.priors.append(prior)
+        self._changed()
+
+    def _changed(self) -> None:
+        self._offsets = None
+        self._cov_cache = None
+
+    # ------------------------------------------------------------------ queries
+    def keys(self) -> list[int]:
+        return self.state.keys()
+
+    def exists(self, key: int) -> bool:
+        return key in self.state
+
+    def estimate(self, key: int):
+        """Current estimate as a GTSAM type (Pose3, numpy 3-vector, ConstantBias)."""
+        return self.state.gtsam_value(key)
+
+    def first_estimate(self, key: int):
+        fe = self.state.first_estimate(key)
+        return None if fe is None else to_gtsam(fe, self.state.kind(key))
+
+    def num_factors(self) -> int:
+        return sum(len(g) for g in self.groups.values()) + len(self.native) + len(self.priors)
+
+    # ------------------------------------------------------------------ linearization
+    def _free_offsets(self) -> tuple[dict, int]:
+        """Column offset of every free key; eliminable landmarks last (see :mod:`fejgraph.solve`)."""
+        if self._offsets is None:
+            elim = self._eliminable()
+            offs, d = {}, 0
+            for k, (kind, _) in self.state.slot.items():
+                if k in self.state.frozen or k in elim:
+                    continue
+                offs[k] = d
+                d += KIND_DIM[kind]
+            blocks = []
+            for k in self.state.slot:
+                if k in elim:
+                    offs[k] = d
+                    blocks.append(d + np.arange(3))
+                    d += 3
+            self._offsets = (offs, d)
+            self._elim_blocks = np.asarray(blocks, np.int64).reshape(-1, 3)
+        return self._offsets
+
+    def _eliminable(self) -> set[int]:
+        """Free Point3 keys whose information block is decoupled from every other point."""
+        st = self.state
+        cand = {k for k, (kind, _) in st.slot.items() if kind == POINT and k not in st.frozen}
+        for _, keys in self.native:
+            cand.difference_update(keys)
+        for p in self.priors:
+            cand.difference_update(p.keys)
+        for g in self.groups.values():
+            cols = [j for j, kd in enumerate(g.kernel.key_types) if kd == POINT]
+            if len(cols) > 1 and len(g):
+                cand.difference_update(int(k) for k in np.unique(g.keys[:, cols]))
+        return cand
+
+    def _linearize(self) -> tuple[sp.csc_matrix, np.ndarray, float]:
+        offs, dim = self._free_offsets()
+        asm = Assembler(offs, dim)
+        for grp in self.groups.values():
+            if len(grp):
+                e, H = grp.evaluate(self.state, self.fej)
+                asm.add_blocks(grp.keys, e, H)
+        for factor, keys in self.native:
+            e, H = self._linearize_native(factor, keys)
+            asm.add_blocks(np.asarray([keys]), e[None], [h[None] for h in H])
+        for prior in self.priors:
+            asm.add_prior(prior, self.state)
+        H, g = asm.system()
+        return H, g, asm.cost
+
+    def _linearize_native(self, factor, keys):
+        cur = self.state.gtsam_values(keys)
+        e = np.asarray(factor.whitenedError(cur), dtype=float).ravel()
+        lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
+        A, _ = factor.linearize(lin_vals).jacobian()
+        dims = [KIND_DIM[self.state.kind(k)] for k in keys]
+        cuts = np.cumsum([0] + dims)
+        return e, [A[:, cuts[i]:cuts[i + 1]] for i in range(len(keys))]
+
+    def _cost(self, cand: dict | None = None) -> float:
+        """Total cost sum ||e_w||^2 at the current values, or at a candidate; inf if geometry is invalid."""
+        total = 0.0
+        for grp in self.groups.values():
+            if not len(grp):
+                continue
+            cur = None if cand is None else self._gather_candidate(grp, cand)
+            if not grp.check_geometry(self.state, cur).all():
+                return np.inf
+            e, _ = grp.evaluate(self.state, False, jacobians=False, cur=cur)
+            total += float(np.sum(e * e))
+        for factor, keys in self.native:
+            vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
+            total += float(np.sum(np.asarray(factor.whitenedError(vals)) ** 2))
+        for prior in self.priors:
+            over = None if cand is None else {k: self._candidate_value(k, cand) for k in prior.keys}
+            e = prior_error(prior, self.state, over)
+            total += float(e @ e)
+        return total
+
+    # candidate values: per kind, a full copy of the value array with the step applied
+    def _candidate(self, dx: np.ndarray) -> dict:
+        offs, _ = self._free_offsets()
+        cand = {}
+        by_kind: dict[str, tuple[list, list]] = {}
+        for k, off in offs.items():
+            kind, s = self.state.slot[k]
+            by_kind.setdefault(kind, ([], []))
+            by_kind[kind][0].append(s)
+            by_kind[kind][1].append(off)
+        for kind, (slots, o) in by_kind.items():
+            arr = self.state._arr[kind].value.copy()
+            slots, o = np.asarray(slots), np.asarray(o)
+            d = KIND_DIM[kind]
+            step = dx[o[:, None] + np.arange(d)[None, :]]
+            arr[slots] = retract(kind, arr[slots], step)
+            cand[kind] = arr
+        return cand
+
+    def _gather_candidate(self, grp: FactorGroup, cand: dict) -> tuple:
+        sl = grp.slots(self.state)
+        out = []
+        for j, kind in enumerate(grp.kernel.key_types):
+            src = cand.get(kind, self.state._arr[kind].value)
+            out.append(src[sl[:, j]])
+        return tuple(out)
+
+    def _candidate_value(self, key: int, cand: dict) -> np.ndarray:
+        kind, s = self.state.slot[key]
+        return cand.get(kind, self.state._arr[kind].value)[s]
+
+    def _candidate_values(self, keys, cand) -> gtsam.Values:
+        v = gtsam.Values()
+        for k in keys:
+            v.insert(k, to_gtsam(self._candidate_value(k, cand), self.state.kind(k)))
+        return v
+
+    # ------------------------------------------------------------------ optimization
+    def optimize(self) -> OptimizeResult:
+        """Levenberg-Marquardt to convergence. Raises :class:`UnderconstrainedError` (state unchanged) if singular."""
+        t0 = time.perf_counter()
+        p = self.params
+        snap = self.state.snapshot()
+        try:
+            cost0 = cost = self._cost()
+            lam, it = p.lambda_initial, 0
+            for it in range(1, p.max_iterations + 1):
+                H, g, cost_lin = self._linearize()
+                if H.shape[0] == 0:
+                    break
+                accepted = False
+                while lam <= p.lambda_max:
+                    try:
+                        dx = factorize(H, self._elim_blocks, lam).solve(g)
+                    except NotPositiveDefinite:
+                        lam *= p.lambda_factor
+                        continue
+                    if not np.all(np.isfinite(dx)):
+                        lam *= p.lambda_factor
+                        continue
+                    cand = self._candidate(dx)
+                    new_cost = self._cost(cand)
+                    if new_cost <= cost:
+                        for kind, arr in cand.items():
+                            self.state._arr[kind].value[:] = arr
+                        accepted = True
+                        lam = max(lam / p.lambda_factor, 1e-12)
+                        break
+                    lam *= p.lambda_factor
+                if not accepted:
+                    break
+                decrease = cost - new_cost
+                cost = new_cost
+                if decrease <= p.relative_tol * max(cost, 1e-300) or decrease <= p.absolute_tol:
+                    break
+            self._cov_cache = None
+            return OptimizeResult(it, cost0, cost, (time.perf_counter() - t0) * 1e3)
+        except Exception:
+            self.state.restore(snap)
+            raise
+
+    # ------------------------------------------------------------------ covariance
+    def _information(self):
+        """Factorization of the undamped information matrix at the current estimate (cached)."""
+        if self._cov_cache is None:
+            H, _, _ = self._linearize()
+            try:
+                red = factorize(H, self._elim_blocks, 0.0)
+            except NotPositiveDefinite as exc:
+                raise UnderconstrainedError(f"information matrix is singular ({exc}); the gauge is not fixed "
+                                            "or some variable is unobserved", tuple(self._free_offsets()[0])) from exc
+            self._cov_cache = (H, red)
+        return self._cov_cache
+
+    def covariance(self, key: int) -> np.ndarray:
+        """Marginal covariance of ``key`` in its chart at the estimate (Pose3: [rot, trans])."""
+        offs, dim = self._free_offsets()
+        if key not in offs:
+            raise UnknownKeyError(f"key {key_name(key)} is not a free variable of the smoother")
+        d = KIND_DIM[self.state.kind(key)]
+        H, red = self._information()
+        cols = offs[key] + np.arange(d)
+        pos = np.searchsorted(red.R_idx, cols)
+        if np.all(pos < len(red.R_idx)) and np.array_equal(red.R_idx[np.minimum(pos, len(red.R_idx) - 1)], cols):
+            C = red.reduced_inverse_columns(pos)[pos]
+        else:  # an eliminated landmark: solve the full system
+            E = np.zeros((dim, d))
+            E[cols, np.arange(d)] = 1.0
+            C = splu(H.tocsc(), permc_spec="COLAMD").solve(E)[cols]
+        return 0.5 * (C + C.T)
+
+    # ------------------------------------------------------------------ marginalization
+    def factors_touching(self, keys) -> dict:
+        """Masks/indices of the factors that touch any of ``keys``."""
+        ks = np.fromiter(keys, np.int64) if not isinstance(keys, np.ndarray) else keys
+        out = {"groups": {gid: np.isin(g.keys, ks).any(axis=1) for gid, g in self.groups.items()}}
+        kset = set(int(k) for k in ks)
+        out["native"] = [i for i, (_, fk) in enumerate(self.native) if kset.intersection(fk)]
+        out["priors"] = [i for i, p in enumerate(self.priors) if kset.intersection(p.keys)]
+        return out
+
+    def marginalize(self, keys_M) -> MarginalizationResult:
+        """Marginalize ``keys_M`` into a prior on their Markov blanket (see the module docstring)."""
+        t0 = time.perf_counter()
+        keys_M = [int(k) for k in keys_M]
+        for k in keys_M:
+            if k not in self.state:
+                raise UnknownKeyError(f"cannot marginalize key {key_name(k)}: it has no value in the smoother")
+        touch = self.factors_touching(keys_M)
+        mset = set(keys_M)
+        keys_R: list[int] = []
+        seen = set(mset)
+
+        def _collect(ks):
+            for k in ks:
+                k = int(k)
+                if k not in seen:
+                    seen.add(k)
+                    keys_R.append(k)
+
+        for gid, mask in touch["groups"].items():
+            if mask.any():
+                _collect(np.unique(self.groups[gid].keys[mask]))
+        for i in touch["native"]:
+            _collect(self.native[i][1])
+        for i in touch["priors"]:
+            _collect(self.priors[i].keys)
+
+        new_fe = []
+        if self.fej:
+            for k in keys_R:
+                if self.state.kind(k) in FEJ_KINDS and self.state.record_first_estimate(k):
+                    new_fe.append(k)
+
+        frozen = self.state.frozen
+        cols_M = [k for k in keys_M if k not in frozen]
+        cols_R = [k for k in keys_R if k not in frozen]
+        order = cols_M + cols_R
+        offs, d = {}, 0
+        for k in order:
+            offs[k] = d
+            d += KIND_DIM[self.state.kind(k)]
+        dM = sum(KIND_DIM[self.state.kind(k)] for k in cols_M)
+        rows_J, rows_e = [], []
+
+        def _place(keys_arr, e, H):
+            J = np.zeros((e.shape[0], e.shape[1], d))
+            for a, Ha in enumerate(H):
+                for n, k in enumerate(keys_arr[:, a]):
+                    o = offs.get(int(k))
+                    if o is not None:
+                        J[n, :, o:o + Ha.shape[2]] = Ha[n]
+            rows_J.append(J.reshape(-1, d))
+            rows_e.append(e.reshape(-1))
+
+        for gid, mask in touch["groups"].items():
+            if mask.any():
+                sub = self.groups[gid].select(mask)
+                e, H = sub.evaluate(self.state, self.fej)
+                _place(sub.keys, e, H)
+        for i in touch["native"]:
+            factor, fk = self.native[i]
+            e, H = self._linearize_native(factor, fk)
+            _place(np.asarray([fk]), e[None], [h[None] for h in H])
+        for i in touch["priors"]:
+            pr = self.priors[i]
+            e = prior_error(pr, self.state)
+            J = np.zeros((len(e), d))
+            for k, sl in zip(pr.keys, pr.column_slices()):
+                if k in offs:
+                    J[:, offs[k]:offs[k] + (sl.stop - sl.start)] = pr.A[:, sl]
+            rows_J.append(J)
+            rows_e.append(e)
+
+        J = np.vstack(rows_J) if rows_J else np.zeros((0, d))
+        e = np.concatenate(rows_e) if rows_e else np.zeros(0)
+        prior = None
+        if self.variant is Variant.FIXED:
+            frozen.update(keys_R)
+        elif cols_R:
+            A_p, b_p = eliminate(J[:, :dM], J[:, dM:], e, cols_M)
+            if len(b_p):
+                prior = LinearPrior(tuple(cols_R), tuple(KIND_DIM[self.state.kind(k)] for k in cols_R), A_p, b_p,
+                                    {k: self.state.value(k) for k in cols_R})
+        elif dM:
+            eliminate(J[:, :dM], J[:, dM:], e, cols_M)  # still reject under-constrained x_M
+
+        # drop marginalized factors and states
+        for gid, mask in touch["groups"].items():
+            if mask.any():
+                self.groups[gid].keep(~mask)
+        drop_n = set(touch["native"])
+        self.native = [f for i, f in enumerate(self.native) if i not in drop_n]
+        drop_p = set(touch["priors"])
+        self.priors = [p for i, p in enumerate(self.priors) if i not in drop_p]
+        self.state.remove(keys_M)
+        self.marginalized.update(keys_M)
+        for g in self.groups.values():
+            g._slots = None
+        if prior is not None:
+            self.priors.append(prior)
+        self._changed()
+        return MarginalizationResult(tuple(keys_M), tuple(keys_R), tuple(new_fe),
+                                     0 if prior is None else len(prior.b), (time.perf_counter() - t0) * 1e3)
+
+    def remove_factors(self, predicate_keys) -> int:
+        """Drop (without marginalizing) every kernel factor for which ``predicate_keys(keys (N, k)) -> mask`` is True."""
+        n = 0
+        for g in self.groups.values():
+            m = predicate_keys(g.keys)
+            n += int(m.sum())
+            g.keep(~m)
+        self._changed()
+        return n
+
+    def neighbors(self, keys) -> set[int]:
+        """Keys sharing a factor with any of ``keys`` (themselves excluded)."""
+        touch = self.factors_touching(list(keys))
+        out: set[int] = set()
+        for gid, mask in touch["groups"].items():
+            if mask.any():
+                out.update(int(k) for k in np.unique(self.groups[gid].keys[mask]))
+        for i in touch["native"]:
+            out.update(self.native[i][1])
+        for i in touch["priors"]:
+            out.update(self.priors[i].keys)
+        return out - set(int(k) for k in keys)

@@ -1,0 +1,480 @@
+"""Monte-Carlo runner: any ``concurrent.futures.Executor``, results on disk as they finish.
+
+A *task* is a picklable top-level function::
+
+    task(run_index: int, map_seed: int, noise_seed: int, **params) -> dict[str, RunRecord | RunFailure]
+
+returning one entry per estimator variant. A variant that fails inside a run is returned
+as a :class:`RunFailure` (see :func:`call_variant`); an exception escaping the task is
+recorded as a failure of every variant of that run, and the sweep goes on.
+
+Seeds. Run ``k`` of a sweep with base seed ``s`` gets
+``map_seed, noise_seed = np.random.SeedSequence(s, spawn_key=(k,)).generate_state(2)``
+(two uint32 words), see :func:`run_seeds`: independent streams for every run and role,
+no collision between runs, and a run's seeds do not depend on the number of runs (a sweep
+can be extended). ``fixed_map=True`` gives every run the map seed of run 0.
+
+Folder layout (self-describing, the ``report`` command rebuilds everything from it)::
+
+    OUT/sweep.json                       config + seeds, written when the sweep starts
+    OUT/runs/<variant>/run_<k>.npz       t, T_true, T_est, P, step_ms, run_index, map_seed,
+                                         noise_seed, extra_<name>...
+    OUT/runs/<variant>/run_<k>.failed.json   error, traceback, seeds, scope ("variant"/"task")
+    OUT/summary.json                     {"config", "variants": {NAME: {anees, ...}}, "details"}
+
+Every file is written atomically (temporary file, then ``os.replace``), by the calling
+process as each run's future completes (workers need no shared file system). Exactly one of
+``run_<k>.npz`` / ``run_<k>.failed.json`` exists per variant and finished run.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import os
+import shutil
+import sys
+import tempfile
+import traceback as tb
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from fejgraph.errors import DataFormatError
+from fejgraph.metrics import RunRecord, summarize_runs
+
+__all__ = [
+    "RunFailure",
+    "SweepResult",
+    "call_variant",
+    "run_seeds",
+    "run_sweep",
+    "load_runs",
+    "load_failures",
+    "summarize_dir",
+    "write_summary",
+]
+
+SUMMARY_KEYS = ("anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
+                "step_ms_median", "step_ms_p95")
+_NPZ_REQUIRED = ("t", "T_true", "T_est", "P", "step_ms")
+
+
+@dataclass(frozen=True)
+class RunFailure:
+    """A variant (or a whole task) that raised in a run: ``error`` = ``"Type: message"``."""
+
+    error: str
+    traceback: str
+
+    @classmethod
+    def from_exception(cls, exc: BaseException) -> "RunFailure":
+        return cls(f"{type(exc).__name__}: {exc}", "".join(tb.format_exception(exc)))
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did: runs executed now, skipped (resume), failures, summary."""
+
+    out_dir: Path
+    executed: list[int]
+    skipped: list[int]
+    failures: dict[str, list[int]]
+    summary: dict
+
+
+def call_variant(fn: Callable[..., RunRecord], *args, **kwargs) -> RunRecord | RunFailure:
+    """``fn(*args, **kwargs)``, or a :class:`RunFailure` with its traceback if it raises.
+
+    For use inside a task so that one failing variant does not take the others down.
+    """
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - recorded with traceback, by design
+        return RunFailure.from_exception(exc)
+
+
+def run_seeds(seed: int, k: int, fixed_map: bool = False) -> tuple[int, int]:
+    """``(map_seed, noise_seed)`` of run ``k``: ``SeedSequence(seed, spawn_key=(k,))``'s first two words."""
+    map_seed, noise_seed = (int(x) for x in np.random.SeedSequence(seed, spawn_key=(k,)).generate_state(2))
+    if fixed_map:
+        map_seed = int(np.random.SeedSequence(seed, spawn_key=(0,)).generate_state(2)[0])
+    return map_seed, noise_seed
+
+
+# ---------------------------------------------------------------------------- files
+
+def _jsonable(x: Any) -> Any:
+    """JSON-ready copy: dataclasses, Enums, numpy, Paths; non-finite floats become None."""
+    import dataclasses
+    import enum
+
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return _jsonable(dataclasses.asdict(x))
+    if isinstance(x, enum.Enum):
+        return x.name
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, set)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    if isinstance(x, float):
+        return x if np.isfinite(x) else None
+    if isinstance(x, Path):
+        return str(x)
+    if x is None or isinstance(x, (bool, int, str)):
+        return x
+    return repr(x)
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], binary: bool) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    _atomic_write(path, lambda f: json.dump(_jsonable(obj), f, indent=2, allow_nan=False), binary=False)
+
+
+def _run_paths(out_dir: Path, variant: str, k: int) -> tuple[Path, Path]:
+    d = out_dir / "runs" / variant
+    return d / f"run_{k}.npz", d / f"run_{k}.failed.json"
+
+
+def _save_record(out_dir: Path, variant: str, rec: RunRecord) -> None:
+    ok, failed = _run_paths(out_dir, variant, rec.run_index)
+    arrays = {"t": rec.t, "T_true": rec.T_true, "T_est": rec.T_est, "P": rec.P, "step_ms": rec.step_ms,
+              "run_index": np.int64(rec.run_index), "map_seed": np.int64(rec.map_seed),
+              "noise_seed": np.int64(rec.noise_seed)}
+    arrays.update({f"extra_{k}": np.asarray(v) for k, v in rec.extras.items()})
+    _atomic_write(ok, lambda f: np.savez(f, **arrays), binary=True)
+    failed.unlink(missing_ok=True)
+
+
+def _save_failure(out_dir: Path, variant: str, k: int, seeds: tuple[int, int], fail: RunFailure,
+                  scope: str) -> None:
+    ok, failed = _run_paths(out_dir, variant, k)
+    _write_json(failed, {"variant": variant, "run_index": k, "map_seed": seeds[0], "noise_seed": seeds[1],
+                         "scope": scope, "error": fail.error, "traceback": fail.traceback})
+    ok.unlink(missing_ok=True)
+
+
+def _run_index(path: Path) -> int | None:
+    stem = path.name.split(".")[0]
+    if not stem.startswith("run_"):
+        return None
+    try:
+        return int(stem[4:])
+    except ValueError:
+        return None
+
+
+def _scan(out_dir: Path, suffix: str, variants: Iterable[str] | None,
+          runs: Iterable[int] | None) -> dict[str, list[tuple[int, Path]]]:
+    root = Path(out_dir) / "runs"
+    wanted_runs = None if runs is None else set(runs)
+    names = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    if variants is not None:
+        names = list(variants)
+    out: dict[str, list[tuple[int, Path]]] = {}
+    for v in names:
+        found = []
+        d = root / v
+        for p in (d.glob(f"run_*{suffix}") if d.is_dir() else ()):
+            k = _run_index(p)
+            if p.name == f"run_{k}{suffix}" and (wanted_runs is None or k in wanted_runs):
+                found.append((k, p))
+        out[v] = sorted(found)
+    return out
+
+
+def _load_npz(path: Path) -> RunRecord:
+    try:
+        with np.load(path) as z:
+            missing = [k for k in _NPZ_REQUIRED if k not in z.files]
+            if missing:
+                raise DataFormatError(path, None, missing[0], f"missing array(s) {missing}")
+            extras = {k[len("extra_"):]: z[k] for k in z.files if k.startswith("extra_")}
+            meta = {k: (int(z[k]) if k in z.files else None) for k in ("run_index", "map_seed", "noise_seed")}
+            return RunRecord(z["t"], z["T_true"], z["T_est"], z["P"], z["step_ms"], extras=extras, **meta)
+    except DataFormatError:
+        raise
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataFormatError(path, None, None, f"unreadable run file: {exc}") from exc
+
+
+def load_runs(out_dir: str | Path, variants: Iterable[str] | None = None,
+              runs: Iterable[int] | None = None) -> dict[str, list[RunRecord]]:
+    """Every successful run on disk, ``{variant: [RunRecord, ...]}`` in run order.
+
+    ``variants`` / ``runs`` restrict to those names / run indices (default: all found).
+    Raises :class:`fejgraph.errors.DataFormatError` naming a malformed file.
+    """
+    return {v: [_load_npz(p) for _, p in found]
+            for v, found in _scan(Path(out_dir), ".npz", variants, runs).items()}
+
+
+def load_failures(out_dir: str | Path, variants: Iterable[str] | None = None,
+                  runs: Iterable[int] | None = None) -> dict[str, list[dict]]:
+    """Every recorded failure, ``{variant: [{"run_index", "error", "traceback", ...}, ...]}``."""
+    out = {}
+    for v, found in _scan(Path(out_dir), ".failed.json", variants, runs).items():
+        out[v] = [json.loads(p.read_text()) for _, p in found]
+    return out
+
+
+def summarize_dir(out_dir: str | Path, variants: Iterable[str] | None = None,
+                  runs: Iterable[int] | None = None) -> dict[str, dict | None]:
+    """:func:`fejgraph.metrics.summarize_runs` for every variant on disk (None if no run succeeded)."""
+    recs = load_runs(out_dir, variants, runs)
+    return {v: (summarize_runs(r) if r else None) for v, r in recs.items()}
+
+
+def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: Iterable[str] | None = None,
+                  runs: Iterable[int] | None = None) -> dict:
+    """Summarize the runs on disk and write ``OUT/summary.json``; returns what was written.
+
+    ``config`` defaults to the one in ``OUT/sweep.json`` (or an existing ``summary.json``),
+    so a report can regenerate the summary from disk alone. Layout::
+
+        {"config": {...},
+         "variants": {NAME: {"anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
+                             "step_ms_median", "step_ms_p95", "runs_ok", "runs_failed"}},
+         "details": {NAME: {"n_steps", "truncated", "note", "nees_band_95", "failures": [...]}}}
+
+    Metrics of a variant without a successful run, and non-finite values, are ``null``.
+    """
+    out_dir = Path(out_dir)
+    if config is None:
+        for name in ("sweep.json", "summary.json"):
+            if (out_dir / name).exists():
+                config = json.loads((out_dir / name).read_text()).get("config", {})
+                break
+        else:
+            config = {}
+    sums = summarize_dir(out_dir, variants, runs)
+    fails = load_failures(out_dir, variants, runs)
+    result: dict = {"config": config, "variants": {}, "details": {}}
+    for v in sorted(set(sums) | set(fails)):
+        s, f = sums.get(v), fails.get(v, [])
+        entry = {k: (s[k] if s else None) for k in SUMMARY_KEYS}
+        entry["runs_ok"] = s["n_runs"] if s else 0
+        entry["runs_failed"] = len(f)
+        result["variants"][v] = entry
+        result["details"][v] = {
+            "n_steps": s["n_steps"] if s else 0,
+            "truncated": s["truncated"] if s else False,
+            "note": s["note"] if s else "no successful run",
+            "nees_band_95": list(s["band"]["nees"]) if s else None,
+            "failures": [{"run_index": x.get("run_index"), "scope": x.get("scope"), "error": x.get("error")}
+                         for x in f],
+        }
+    result = _jsonable(result)
+    _write_json(out_dir / "summary.json", result)
+    return result
+
+
+# ---------------------------------------------------------------------------- execution
+
+def _execute(task: Callable, k: int, map_seed: int, noise_seed: int, params: dict) -> dict | RunFailure:
+    """Worker side: run the task; an exception escaping it becomes one RunFailure."""
+    try:
+        return task(k, map_seed, noise_seed, **params)
+    except Exception as exc:  # noqa: BLE001 - recorded with traceback, by design
+        return RunFailure.from_exception(exc)
+
+
+def _record(out_dir: Path, k: int, seeds: tuple[int, int], outcome: Any, variants: Sequence[str]) -> list[str]:
+    """Write one finished run; returns the variants that failed."""
+    if isinstance(outcome, RunFailure):
+        for v in variants:
+            _save_failure(out_dir, v, k, seeds, outcome, scope="task")
+        return list(variants)
+    if not isinstance(outcome, Mapping):
+        fail = RunFailure(f"TypeError: task returned {type(outcome).__name__}, expected dict[str, RunRecord]", "")
+        return _record(out_dir, k, seeds, fail, variants)
+    failed = []
+    for v in list(variants) + [v for v in outcome if v not in variants]:
+        item = outcome.get(v)
+        if isinstance(item, RunRecord):
+            item.run_index, item.map_seed, item.noise_seed = k, seeds[0], seeds[1]
+            _save_record(out_dir, v, item)
+            continue
+        if not isinstance(item, RunFailure):
+            what = "no result" if item is None else f"a {type(item).__name__}"
+            item = RunFailure(f"TypeError: task returned {what} for variant {v!r}", "")
+        _save_failure(out_dir, v, k, seeds, item, scope="variant")
+        failed.append(v)
+    return failed
+
+
+def _is_done(out_dir: Path, k: int, variants: Sequence[str], retry_failed: bool) -> bool:
+    for v in variants:
+        ok, failed = _run_paths(out_dir, v, k)
+        if not (ok.exists() or (failed.exists() and not retry_failed)):
+            return False
+    return True
+
+
+def _progress(total: int, enabled: bool | None):
+    from tqdm.auto import tqdm
+
+    disable = (not sys.stderr.isatty()) if enabled is None else (not enabled)
+    return tqdm(total=total, desc="Monte-Carlo runs", unit="run", disable=disable, file=sys.stderr,
+                dynamic_ncols=True)
+
+
+def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir: str | Path, *,
+              variants: Sequence[str], n_runs: int, seed: int, params: Mapping | None = None,
+              config: Mapping | None = None, workers: int | None = None,
+              executor: cf.Executor | None = None, scheduler_address: str | None = None,
+              resume: bool = False, retry_failed: bool = False, overwrite: bool = False,
+              fixed_map: bool = False, progress: bool | None = None) -> SweepResult:
+    """Run ``n_runs`` Monte-Carlo runs of ``task`` and write runs and summary under ``out_dir``.
+
+    Args:
+        task: picklable top-level ``task(k, map_seed, noise_seed, **params)`` returning
+            ``{variant: RunRecord | RunFailure}``.
+        variants: the variant names the task produces (what a finished run must contain).
+        n_runs, seed: number of runs and base seed (see :func:`run_seeds`).
+        params: keyword arguments passed to every task call.
+        config: the experiment's configuration, saved in ``sweep.json`` and ``summary.json``
+            (the sweep adds a ``"montecarlo"`` entry with seed, runs and per-run seeds).
+        workers: local process count (default ``os.cpu_count()``); ``1`` runs inline.
+        executor: any ``concurrent.futures.Executor``; it is not shut down here.
+        scheduler_address: ``tcp://HOST:PORT`` of a Dask scheduler (extra ``dist``); the
+            sweep runs on ``distributed.Client(address).get_executor()``.
+        resume: skip runs whose files exist for every variant (failures count as finished
+            unless ``retry_failed``). Without it an ``out_dir`` that holds runs is an error
+            unless ``overwrite`` (which deletes ``out_dir/runs`` first).
+        fixed_map: same map seed for every run.
+        progress: tqdm bar (runs done, failures, ETA); default on only if stderr is a TTY.
+
+    Returns a :class:`SweepResult`; ``summary`` is what was written to ``summary.json``
+    (all runs ``0..n_runs-1`` of ``variants`` on disk, so a resumed sweep summarizes all).
+
+    On KeyboardInterrupt the pending runs are cancelled, every finished run is kept on disk,
+    and the KeyboardInterrupt is re-raised. A broken process pool (a worker died, e.g. a
+    segfault) stops the sweep with ``RuntimeError`` after writing what finished; resume it.
+    """
+    out_dir = Path(out_dir)
+    variants = list(variants)
+    if not variants:
+        raise ValueError("run_sweep needs at least one variant name")
+    runs_dir = out_dir / "runs"
+    if not resume and runs_dir.exists() and any(runs_dir.rglob("run_*")):
+        if not overwrite:
+            raise FileExistsError(f"{runs_dir} already holds runs; pass resume=True to continue that "
+                                  "sweep or overwrite=True to replace it")
+        shutil.rmtree(runs_dir)
+    sweep_file = out_dir / "sweep.json"
+    params = dict(params or {})
+    if resume and sweep_file.exists():
+        old = json.loads(sweep_file.read_text()).get("config", {}).get("montecarlo", {})
+        if old and (old.get("seed") != seed or old.get("fixed_map") != fixed_map):
+            raise ValueError(f"{sweep_file}: resume with seed={seed}, fixed_map={fixed_map}, but the sweep "
+                             f"there used seed={old.get('seed')}, fixed_map={old.get('fixed_map')}")
+        if old and old.get("params") != _jsonable(params):
+            warnings.warn(f"{sweep_file}: resuming with params {_jsonable(params)} different from the "
+                          f"sweep's {old.get('params')}; the summary mixes both", stacklevel=2)
+    seeds = {k: run_seeds(seed, k, fixed_map) for k in range(n_runs)}
+    full_config = dict(config or {})
+    full_config["montecarlo"] = {
+        "seed": seed, "n_runs": n_runs, "fixed_map": fixed_map, "variants": variants, "params": params,
+        "seeding": "map_seed, noise_seed = SeedSequence(seed, spawn_key=(k,)).generate_state(2)",
+        "run_seeds": [{"run_index": k, "map_seed": m, "noise_seed": s} for k, (m, s) in seeds.items()],
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(sweep_file, {"config": full_config})
+
+    todo = [k for k in range(n_runs) if not (resume and _is_done(out_dir, k, variants, retry_failed))]
+    todo_set = set(todo)
+    skipped = [k for k in range(n_runs) if k not in todo_set]
+    executed: list[int] = []
+    failures: dict[str, list[int]] = {v: [] for v in variants}
+
+    def finish(k: int, outcome: Any) -> None:
+        for v in _record(out_dir, k, seeds[k], outcome, variants):
+            failures.setdefault(v, []).append(k)
+        executed.append(k)
+
+    own_executor, client, completed = None, None, False
+    bar = _progress(len(todo), progress)
+    try:
+        if executor is None and scheduler_address is not None:
+            from distributed import Client  # extra "dist"
+
+            client = Client(scheduler_address)
+            own_executor = executor = client.get_executor()
+        elif executor is None and (workers or os.cpu_count() or 1) > 1 and len(todo) > 1:
+            n_proc = min(workers or os.cpu_count() or 1, len(todo))
+            own_executor = executor = cf.ProcessPoolExecutor(max_workers=n_proc)
+        if executor is None:
+            for k in todo:
+                finish(k, _execute(task, k, *seeds[k], params))
+                _tick(bar, failures)
+        else:
+            _run_pool(executor, task, todo, seeds, params, finish, lambda: _tick(bar, failures))
+        completed = True
+    finally:
+        bar.close()
+        if isinstance(own_executor, cf.ProcessPoolExecutor):
+            own_executor.shutdown(wait=completed, cancel_futures=True)
+        elif own_executor is not None:
+            own_executor.shutdown(wait=completed)
+        if client is not None:
+            client.close()
+    summary = write_summary(out_dir, full_config, variants, range(n_runs))
+    return SweepResult(out_dir, sorted(executed), skipped, {v: sorted(x) for v, x in failures.items()}, summary)
+
+
+def _tick(bar, failures: dict[str, list[int]]) -> None:
+    bar.update(1)
+    bar.set_postfix(failed=len({k for ks in failures.values() for k in ks}), refresh=False)
+
+
+def _run_pool(executor: cf.Executor, task: Callable, todo: list[int], seeds: dict, params: dict,
+              finish: Callable[[int, Any], None], tick: Callable[[], None]) -> None:
+    futures = {executor.submit(_execute, task, k, *seeds[k], params): k for k in todo}
+    handled: set[cf.Future] = set()
+    try:
+        for fut in cf.as_completed(futures):
+            handled.add(fut)
+            k = futures[fut]
+            try:
+                outcome = fut.result()
+            except cf.process.BrokenProcessPool as exc:
+                raise RuntimeError(f"the process pool broke while running run {k} (a worker died); finished "
+                                   "runs are on disk, resume the sweep with resume=True") from exc
+            except Exception as exc:  # noqa: BLE001 - e.g. a pickling error or a lost Dask worker
+                outcome = RunFailure.from_exception(exc)
+            finish(k, outcome)
+            tick()
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        # keep what already finished but was not written yet
+        for fut, k in futures.items():
+            if fut in handled or not fut.done() or fut.cancelled():
+                continue
+            try:
+                outcome = fut.result(timeout=0)
+            except BaseException:  # noqa: BLE001 - interrupted or broken: not a finished run
+                continue
+            finish(k, outcome)
+        raise

@@ -1,0 +1,240 @@
+"""VO back ends on GTSAM's own smoothers with native factors: LOCK and the BATCH reference.
+
+Each class implements :class:`sims.measurements.VoBackend`. Measurements become
+native GTSAM factors with the models of ``sims.measurements``:
+
+- ``StereoObs`` -> ``GenericStereoFactor3D(StereoPoint2(uL, uR, v), Isotropic(3, sigma_px), X, L, Cal3_S2Stereo)``;
+- ``MonoObs`` -> ``GenericProjectionFactorCal3_S2(Point2(z), Isotropic(2, sigma_px / fx), X, L, Cal3_S2(1, 1, 0, 0, 0))``
+  (normalized coordinates: unit intrinsics);
+- ``PosePrior`` -> ``PriorFactorPose3(key, pose, Diagonal.Sigmas([rot, trans]))``;
+- ``DistanceObs`` -> ``RangeFactorPose3(key1, key2, d, Isotropic(1, sigma))``.
+
+GTSAM's defaults are kept: cheirality checks off (a point behind the camera gives
+a zero Jacobian silently, DESIGN.md). Time stamps are the integer step ``k``;
+the lag is ``window - 0.5`` so that exactly ``window`` poses stay active. Every
+landmark is re-stamped with ``k`` whenever it is observed, or the smoother would
+marginalize it while newer poses still see it.
+
+``step`` returns the wall time of the smoother's update calls only (optimization
+plus marginalization; no covariance recovery). GTSAM failures are re-raised as
+typed fejgraph errors, chained from the original (:func:`fejgraph.gtsam_smoothers.gtsam_errors`);
+after an error the back end's state is undefined: start a new one.
+"""
+from __future__ import annotations
+
+import time
+
+import gtsam
+import numpy as np
+
+from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name
+from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, gtsam_errors, make_isam2_params,
+                                      make_lm_params)
+from sims.measurements import CameraModel, DistanceObs, Measurement, MonoObs, PosePrior, StereoObs
+
+
+class GtsamFactorBuilder:
+    """Measurement records -> native GTSAM factors (noise models built once)."""
+
+    def __init__(self, camera_model: CameraModel):
+        cm = camera_model
+        self.camera_model = cm
+        self.K_stereo = cm.stereo_calibration()
+        self.K_unit = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+        self.noise_stereo = gtsam.noiseModel.Isotropic.Sigma(3, cm.sigma_px)
+        self.noise_mono = gtsam.noiseModel.Isotropic.Sigma(2, cm.sigma_px / cm.fx)
+
+    def factor(self, m: Measurement):
+        if isinstance(m, StereoObs):
+            uL, uR, v = (float(c) for c in m.z)
+            return gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(uL, uR, v), self.noise_stereo,
+                                               m.pose_key, m.landmark_key, self.K_stereo)
+        if isinstance(m, MonoObs):
+            return gtsam.GenericProjectionFactorCal3_S2(gtsam.Point2(*np.asarray(m.z, float)), self.noise_mono,
+                                                        m.pose_key, m.landmark_key, self.K_unit)
+        if isinstance(m, PosePrior):
+            return gtsam.PriorFactorPose3(m.key, m.pose,
+                                          gtsam.noiseModel.Diagonal.Sigmas(np.asarray(m.sigmas, float)))
+        if isinstance(m, DistanceObs):
+            return gtsam.RangeFactorPose3(m.key1, m.key2, float(m.distance),
+                                          gtsam.noiseModel.Isotropic.Sigma(1, float(m.sigma)))
+        raise TypeError(f"unknown measurement type {type(m).__name__}")
+
+    def graph(self, measurements) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        for m in measurements:
+            g.add(self.factor(m))
+        return g
+
+
+def measurement_keys(m: Measurement) -> tuple[int, ...]:
+    if isinstance(m, (StereoObs, MonoObs)):
+        return (m.pose_key, m.landmark_key)
+    if isinstance(m, PosePrior):
+        return (m.key,)
+    return (m.key1, m.key2)
+
+
+def observed_landmarks(measurements) -> set[int]:
+    return {m.landmark_key for m in measurements if isinstance(m, (StereoObs, MonoObs))}
+
+
+def _new_values(pose_key, pose_guess, new_landmarks) -> gtsam.Values:
+    v = gtsam.Values()
+    v.insert(pose_key, pose_guess)
+    for lk, p in new_landmarks.items():
+        v.insert(lk, gtsam.Point3(*np.asarray(p, float)))
+    return v
+
+
+class _GtsamBackend:
+    """Shared bookkeeping: key checks, factor building, timing."""
+
+    def __init__(self, camera_model: CameraModel):
+        self.factors = GtsamFactorBuilder(camera_model)
+        self._ever: set[int] = set()  # every key ever inserted
+
+    def _active_keys(self) -> set[int]:
+        raise NotImplementedError
+
+    def _check(self, pose_key, new_landmarks, measurements) -> None:
+        """Keys of the new factors must be active or new; each new landmark must be measured now."""
+        new = {pose_key, *new_landmarks}
+        dup = new & self._ever
+        if dup:
+            raise ValueError(f"key {key_name(min(dup))} was already inserted")
+        known = self._active_keys() | new
+        for m in measurements:
+            for k in measurement_keys(m):
+                if k not in known:
+                    err = MarginalizedKeyError if k in self._ever else UnknownKeyError
+                    raise err(f"{type(m).__name__} touches key {key_name(k)}, which is "
+                              + ("already marginalized" if k in self._ever else "not in the estimator"))
+        unmeasured = set(new_landmarks) - observed_landmarks(measurements)
+        if unmeasured:
+            k = min(unmeasured)
+            raise UnderconstrainedError(f"new landmark {key_name(k)} has no measurement in this step", (k,))
+
+
+class _FixedLagBackend(_GtsamBackend):
+    """A GTSAM fixed-lag smoother with integer stamps and lag ``window - 0.5``."""
+
+    def __init__(self, camera_model: CameraModel, window: int, smoother, extra_updates: int = 0):
+        super().__init__(camera_model)
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self.window = int(window)
+        self.extra_updates = int(extra_updates)
+        self.smoother = smoother
+
+    def _active_keys(self) -> set[int]:
+        return set(self.smoother.timestamps().keys())
+
+    def step(self, k: int, pose_key: int, pose_guess: gtsam.Pose3,
+             new_landmarks: dict[int, np.ndarray], measurements: list[Measurement]) -> float:
+        self._check(pose_key, new_landmarks, measurements)
+        graph = self.factors.graph(measurements)
+        values = _new_values(pose_key, pose_guess, new_landmarks)
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        t = float(k)
+        stamps[pose_key] = t
+        for lk in set(new_landmarks) | observed_landmarks(measurements):
+            stamps[lk] = t  # re-stamp: a landmark in use must not expire
+        with gtsam_errors():
+            t0 = time.perf_counter()
+            self.smoother.update(graph, values, stamps)
+            for _ in range(self.extra_updates):
+                self.smoother.update()
+            ms = (time.perf_counter() - t0) * 1e3
+        self._ever |= {pose_key, *new_landmarks}
+        return ms
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        with gtsam_errors():
+            return self.smoother.calculateEstimatePose3(key)
+
+
+class LockBatchBackend(_FixedLagBackend):
+    """LOCK: ``gtsam.BatchFixedLagSmoother`` (LM, GTSAM's default parameters) as it is.
+
+    ``pose``: ``calculateEstimatePose3`` (linearization point retracted by delta).
+    ``covariance``: :func:`fejgraph.gtsam_smoothers.batch_fixed_lag_covariance`, i.e.
+    ``gtsam.Marginals`` on the window's factors at ``getLinearizationPoint()``, in
+    the chart at that point (equal to the estimate for keys in no marginal factor).
+    """
+
+    def __init__(self, camera_model: CameraModel, window: int = 40, lm_params: gtsam.LevenbergMarquardtParams | None = None):
+        params = lm_params if lm_params is not None else make_lm_params()
+        super().__init__(camera_model, window, gtsam.BatchFixedLagSmoother(window - 0.5, params))
+
+    def covariance(self, key: int) -> np.ndarray:
+        return batch_fixed_lag_covariance(self.smoother, key)
+
+
+class LockIncrementalBackend(_FixedLagBackend):
+    """LOCK: ``gtsam.IncrementalFixedLagSmoother`` (iSAM2 with leaf marginalization) as it is.
+
+    iSAM2 parameters: :func:`make_isam2_params` (Dogleg, relinearize every update when
+    ``max |delta| >= relinearize_threshold``). GTSAM does one iSAM2 step per update;
+    ``extra_updates`` empty ``update()`` calls iterate further (they add nothing and
+    marginalize nothing: no stamp is newer). ``covariance``: the smoother's
+    ``marginalCovariance`` (iSAM2's Bayes tree, at its linearization point). The
+    ``FixedLagSmootherResult`` it returns is not filled in, so it is not read.
+    """
+
+    def __init__(self, camera_model: CameraModel, window: int = 40, relinearize_threshold: float = 0.01,
+                 extra_updates: int = 1, isam2_params: gtsam.ISAM2Params | None = None):
+        params = isam2_params if isam2_params is not None else make_isam2_params(relinearize_threshold, 1, dogleg=True)
+        super().__init__(camera_model, window, gtsam.IncrementalFixedLagSmoother(window - 0.5, params),
+                         extra_updates=extra_updates)
+
+    def covariance(self, key: int) -> np.ndarray:
+        with gtsam_errors():
+            cov = np.asarray(self.smoother.marginalCovariance(key))
+        return 0.5 * (cov + cov.T)
+
+
+class Isam2BatchBackend(_GtsamBackend):
+    """BATCH reference: iSAM2 over the whole history, every variable relinearized at every update.
+
+    ``relinearize_threshold=0`` with ``relinearizeSkip=1`` relinearizes all variables at
+    each update, so each update is one (Dogleg-damped) Gauss-Newton iteration of the full
+    batch problem at the latest estimate; ``extra_updates`` empty updates per step
+    iterate further. This is bundle adjustment over all states without a separate LM
+    solve per step; its cost grows with the history. ``covariance``: iSAM2's
+    ``marginalCovariance`` at its linearization point, which after the extra updates
+    differs from the estimate only by the last (small) delta.
+    """
+
+    def __init__(self, camera_model: CameraModel, relinearize_threshold: float = 0.0, extra_updates: int = 2,
+                 isam2_params: gtsam.ISAM2Params | None = None):
+        super().__init__(camera_model)
+        params = isam2_params if isam2_params is not None else make_isam2_params(relinearize_threshold, 1, dogleg=True)
+        self.isam = gtsam.ISAM2(params)
+        self.extra_updates = int(extra_updates)
+
+    def _active_keys(self) -> set[int]:
+        return self._ever
+
+    def step(self, k: int, pose_key: int, pose_guess: gtsam.Pose3,
+             new_landmarks: dict[int, np.ndarray], measurements: list[Measurement]) -> float:
+        self._check(pose_key, new_landmarks, measurements)
+        graph = self.factors.graph(measurements)
+        values = _new_values(pose_key, pose_guess, new_landmarks)
+        with gtsam_errors():
+            t0 = time.perf_counter()
+            self.isam.update(graph, values)
+            for _ in range(self.extra_updates):
+                self.isam.update()
+            ms = (time.perf_counter() - t0) * 1e3
+        self._ever |= {pose_key, *new_landmarks}
+        return ms
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        with gtsam_errors():
+            return self.isam.calculateEstimatePose3(key)
+
+    def covariance(self, key: int) -> np.ndarray:
+        with gtsam_errors():
+            cov = np.asarray(self.isam.marginalCovariance(key))
+        return 0.5 * (cov + cov.T)

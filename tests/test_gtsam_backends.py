@@ -1,0 +1,196 @@
+"""GTSAM-native back ends (LOCK and BATCH) on short VO-room runs.
+
+The inline driver starts from ground truth perturbed by small seeded noise (poses)
+and from back-projected stereo measurements (landmarks): fine for testing the
+back ends, never for the experiments (DESIGN.md, initialization).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import L, X
+
+from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError
+from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph, translate_gtsam_error
+from sims.measurements import DistanceObs, MonoObs, PosePrior, StereoObs
+from sims.vo_backends_gtsam import (GtsamFactorBuilder, Isam2BatchBackend, LockBatchBackend,
+                                    LockIncrementalBackend)
+from sims.vo_room import VoRoomConfig, backproject_stereo, build_vo_room
+
+PRIOR_SIGMAS = np.full(6, 1e-3)
+
+
+@lru_cache(maxsize=None)
+def dataset(camera: str, duration_s: float):
+    return build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s), 0, 0)
+
+
+def frame_inputs(ds, seed: int = 0):
+    """Per frame (k, pose_key, guess, new_landmarks, measurements), seeded; mono landmarks start at their 2nd view."""
+    rng = np.random.default_rng([2, seed])
+    cm = ds.camera_model
+    stereo = ds.config.camera == "stereo"
+    pending: dict[int, MonoObs] = {}
+    started: set[int] = set()
+    for k in range(ds.n_frames):
+        T_true = ds.pose3(k)
+        guess = T_true if k == 0 else T_true.retract(np.r_[rng.normal(0, 0.005, 3), rng.normal(0, 0.02, 3)])
+        meas, new = [], {}
+        if k == 0:
+            meas.append(PosePrior(X(0), T_true, PRIOR_SIGMAS))
+        if k == 1 and not stereo:
+            d = np.linalg.norm(ds.T_world_cam[1, :3, 3] - ds.T_world_cam[0, :3, 3])
+            meas.append(DistanceObs(X(0), X(1), float(d), 1e-3))
+        fr = ds.frames[k]
+        for tid, fid, z in zip(fr.track_ids, fr.feature_ids, fr.z):
+            lk = L(int(tid))
+            if stereo:
+                if lk not in started:
+                    started.add(lk)
+                    new[lk] = guess.transformFrom(backproject_stereo(z, cm))
+                meas.append(StereoObs(X(k), lk, z))
+                continue
+            obs = MonoObs(X(k), lk, z)
+            if lk in started:
+                meas.append(obs)
+            elif lk in pending:
+                started.add(lk)
+                new[lk] = ds.points_world[fid] + rng.normal(0, 0.05, 3)
+                meas += [pending.pop(lk), obs]
+            else:
+                pending[lk] = obs
+        yield k, X(k), guess, new, meas
+
+
+def run(ds, backend, n_frames=None, covariance_every=1):
+    """Drive ``backend``; return (step ms list, final k, list of (k, cov) of the newest pose)."""
+    times, covs = [], []
+    for k, xk, guess, new, meas in frame_inputs(ds):
+        if n_frames is not None and k >= n_frames:
+            break
+        times.append(backend.step(k, xk, guess, new, meas))
+        if k % covariance_every == 0:
+            covs.append((k, backend.covariance(xk)))
+    return times, k, covs
+
+
+def assert_spd(P):
+    assert P.shape == (6, 6)
+    np.testing.assert_allclose(P, P.T, atol=1e-12)
+    assert np.linalg.eigvalsh(P).min() > 0
+
+
+def pose_error(ds, backend, k):
+    """(position error [m], NEES) of pose k: xi = T_est.localCoordinates(T_true), DESIGN.md."""
+    xi = backend.pose(X(k)).localCoordinates(ds.pose3(k))
+    return np.linalg.norm(xi[3:]), float(xi @ np.linalg.solve(backend.covariance(X(k)), xi))
+
+
+BACKENDS = {
+    "lock-batch": lambda cm, w: LockBatchBackend(cm, window=w),
+    "lock-incremental": lambda cm, w: LockIncrementalBackend(cm, window=w),
+    "batch-isam2": lambda cm, w: Isam2BatchBackend(cm),
+}
+
+
+@pytest.mark.parametrize("name", list(BACKENDS))
+@pytest.mark.parametrize("window", [40, 5])
+def test_stereo_runs_to_end(name, window):
+    ds = dataset("stereo", 8.0)
+    be = BACKENDS[name](ds.camera_model, window)
+    times, k_last, covs = run(ds, be, covariance_every=5)
+    assert k_last == ds.n_frames - 1 and len(times) == ds.n_frames
+    assert all(t >= 0 for t in times)
+    # Stereo VO at 8-12 m depth with a 0.12 m baseline drifts: sigma_pos is ~0.2 m after 1 s and
+    # ~0.7 m after 8 s, so the final error is judged against the reported covariance.
+    err, nees = pose_error(ds, be, k_last)
+    assert err < 1.0 and nees < 30.0, (err, nees)
+    for _, P in covs:
+        assert_spd(P)
+    if window == 5 and name != "batch-isam2":
+        active = set(be.smoother.timestamps().keys())
+        assert X(k_last - 5) not in active and X(k_last - 4) in active
+
+
+def test_lock_batch_covariance_equals_fresh_marginals():
+    """Before any marginalization, the helper equals Marginals of the same factors at the same estimate."""
+    ds = dataset("stereo", 8.0)
+    be = LockBatchBackend(ds.camera_model, window=40)
+    builder = GtsamFactorBuilder(ds.camera_model)
+    graph = gtsam.NonlinearFactorGraph()
+    for k, xk, guess, new, meas in frame_inputs(ds):
+        be.step(k, xk, guess, new, meas)
+        graph.push_back(builder.graph(meas))
+        if k == 12:
+            break
+    assert smoother_graph(be.smoother).size() == graph.size()
+    est = be.smoother.calculateEstimate()
+    ref = gtsam.Marginals(graph, est)
+    for key in (X(12), X(6)):
+        np.testing.assert_allclose(be.covariance(key), ref.marginalCovariance(key), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(batch_fixed_lag_covariance(be.smoother, X(0)), ref.marginalCovariance(X(0)),
+                               rtol=1e-6, atol=1e-14)
+
+
+def test_batch_isam2_matches_lm_on_full_graph():
+    """The BATCH reference converges to the LM solution of the whole history."""
+    ds = dataset("stereo", 8.0)
+    be = Isam2BatchBackend(ds.camera_model)
+    builder = GtsamFactorBuilder(ds.camera_model)
+    graph, init = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k, xk, guess, new, meas in frame_inputs(ds):
+        be.step(k, xk, guess, new, meas)
+        graph.push_back(builder.graph(meas))
+        init.insert(xk, guess)
+        for lk, p in new.items():
+            init.insert(lk, gtsam.Point3(*p))
+    lm = gtsam.LevenbergMarquardtOptimizer(graph, init).optimize()
+    k = ds.n_frames - 1
+    d = lm.atPose3(X(k)).localCoordinates(be.pose(X(k)))
+    assert np.abs(d).max() < 5e-3  # a few GN steps per frame: close to, not at, LM's tolerance
+    assert graph.error(be.isam.calculateEstimate()) < graph.error(lm) + 0.1
+    np.testing.assert_allclose(be.covariance(X(k)), gtsam.Marginals(graph, lm).marginalCovariance(X(k)), rtol=5e-2)
+
+
+@pytest.mark.parametrize("name", list(BACKENDS))
+def test_mono_smoke(name):
+    ds = dataset("mono", 10.0)
+    be = BACKENDS[name](ds.camera_model, 40)
+    times, k_last, covs = run(ds, be, covariance_every=10)
+    assert k_last == ds.n_frames - 1
+    err, nees = pose_error(ds, be, k_last)
+    assert err < 1.0 and nees < 30.0, (err, nees)
+    for _, P in covs:
+        assert_spd(P)
+
+
+def test_errors_are_typed_and_name_the_key():
+    ds = dataset("mono", 10.0)
+    cm = ds.camera_model
+    prior = PosePrior(X(0), gtsam.Pose3(), PRIOR_SIGMAS)
+    one_view = MonoObs(X(0), L(7), np.array([0.1, 0.0]))  # a single view leaves the depth free
+    be = Isam2BatchBackend(cm)
+    with pytest.raises(UnderconstrainedError) as ei:
+        be.step(0, X(0), gtsam.Pose3(), {L(7): np.array([1.0, 0.0, 10.0])}, [prior, one_view])
+    assert ei.value.keys == (L(7),) and "l7" in str(ei.value)
+    assert isinstance(ei.value.__cause__, RuntimeError)
+
+    be = LockBatchBackend(cm, window=40)
+    be.step(0, X(0), gtsam.Pose3(), {}, [prior])
+    with pytest.raises(UnderconstrainedError):  # a landmark without measurement
+        be.step(1, X(1), gtsam.Pose3(), {L(3): np.ones(3)}, [])
+    with pytest.raises(UnknownKeyError, match="l9"):
+        be.pose(L(9))
+    err = translate_gtsam_error(RuntimeError('Attempting to at the key "x4", which does not exist in the Values.'))
+    assert isinstance(err, UnknownKeyError) and "x4" in str(err)
+
+
+def test_marginalized_key_is_rejected():
+    ds = dataset("stereo", 8.0)
+    be = LockBatchBackend(ds.camera_model, window=3)
+    run(ds, be, n_frames=6, covariance_every=100)
+    with pytest.raises(MarginalizedKeyError, match="x0"):
+        be.step(6, X(6), ds.pose3(6), {}, [DistanceObs(X(0), X(6), 1.0, 0.1)])

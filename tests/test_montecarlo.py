@@ -1,0 +1,201 @@
+"""Monte-Carlo runner: files per run, resume after interrupt, failures, determinism, executors."""
+import json
+import sys
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+
+from fejgraph.errors import DataFormatError
+from fejgraph.metrics import RunRecord, chi2_band
+from sims.montecarlo import (RunFailure, call_variant, load_failures, load_runs, run_seeds, run_sweep,
+                             write_summary)
+
+VARIANTS = ["consistent", "overconfident", "flaky"]
+K_OVER = 4.0
+
+
+def _flaky(run_index: int, rec: RunRecord) -> RunRecord:
+    if run_index == 1:
+        raise ValueError(f"flaky variant diverged in run {run_index}")
+    return rec
+
+
+def toy_task(run_index: int, map_seed: int, noise_seed: int, n_steps: int = 25, task_fail_run: int = -1,
+             interrupt_run: int = -1, interrupt_flag: str = "") -> dict:
+    """A toy estimator: T_est = T_true Exp(-xi), xi ~ N(0, P), so NEES ~ chi2(6).
+
+    Variants: "consistent" reports P; "overconfident" reports P / 4 (NEES 4x larger);
+    "flaky" is "consistent" but raises in run 1. The whole task raises in ``task_fail_run``
+    and raises KeyboardInterrupt in ``interrupt_run`` while the file ``interrupt_flag`` exists.
+    """
+    if run_index == interrupt_run and interrupt_flag and Path(interrupt_flag).exists():
+        raise KeyboardInterrupt
+    if run_index == task_fail_run:
+        raise RuntimeError(f"simulator blew up in run {run_index}")
+    rng_map, rng = np.random.default_rng(map_seed), np.random.default_rng(noise_seed)
+    radius, height = rng_map.uniform(2, 5), rng_map.uniform(0, 2)
+    t = 0.1 * np.arange(n_steps)
+    sig = np.r_[np.full(3, 0.01), np.full(3, 0.05)]
+    T_true, T_est, P = np.zeros((n_steps, 4, 4)), np.zeros((n_steps, 4, 4)), np.zeros((n_steps, 6, 6))
+    for k in range(n_steps):
+        Tt = gtsam.Pose3(gtsam.Rot3.Rz(t[k]), gtsam.Point3(radius * np.cos(t[k]), radius * np.sin(t[k]), height))
+        A = np.eye(6) + 0.2 * rng.normal(size=(6, 6))
+        Pk = (A @ A.T) * np.outer(sig, sig)
+        xi = rng.multivariate_normal(np.zeros(6), Pk)
+        T_true[k], T_est[k], P[k] = Tt.matrix(), Tt.compose(gtsam.Pose3.Expmap(-xi)).matrix(), Pk
+    step_ms = rng.uniform(1.0, 3.0, n_steps)       # deterministic "timings" so summaries compare exactly
+    rec = RunRecord(t, T_true, T_est, P, step_ms, extras={"rejected": np.array(run_index)})
+    return {"consistent": rec,
+            "overconfident": RunRecord(t, T_true, T_est, P / K_OVER, step_ms),
+            "flaky": call_variant(_flaky, run_index, rec)}
+
+
+def _files(out: Path, variant: str) -> list[str]:
+    return sorted(p.name for p in (out / "runs" / variant).iterdir() if not p.name.startswith("."))
+
+
+def _sweep(out, **kw):
+    kw.setdefault("workers", 1)
+    return run_sweep(toy_task, out, variants=VARIANTS, n_runs=kw.pop("n_runs", 6), seed=kw.pop("seed", 7),
+                     config={"case": "toy"}, progress=False, **kw)
+
+
+def test_seeds_are_deterministic_distinct_and_independent_of_run_count():
+    s = [run_seeds(7, k) for k in range(50)]
+    assert s == [run_seeds(7, k) for k in range(50)]
+    flat = [x for pair in s for x in pair]
+    assert len(set(flat)) == len(flat)
+    assert run_seeds(8, 0) != s[0]
+    assert all(run_seeds(7, k, fixed_map=True)[0] == s[0][0] for k in range(5))
+
+
+def test_sweep_writes_runs_failures_and_summary(tmp_path):
+    res = _sweep(tmp_path, params={"task_fail_run": 3})
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ == res.summary
+    assert summ["config"]["case"] == "toy" and summ["config"]["montecarlo"]["seed"] == 7
+    assert len(summ["config"]["montecarlo"]["run_seeds"]) == 6
+    v = summ["variants"]
+    keys = {"anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m", "step_ms_median", "step_ms_p95",
+            "runs_ok", "runs_failed"}
+    assert set(v) == set(VARIANTS) and all(set(e) == keys for e in v.values())
+    assert (v["consistent"]["runs_ok"], v["consistent"]["runs_failed"]) == (5, 1)     # task failure in run 3
+    assert (v["flaky"]["runs_ok"], v["flaky"]["runs_failed"]) == (4, 2)               # + its own in run 1
+    assert res.failures["flaky"] == [1, 3] and res.failures["consistent"] == [3]
+    lo, hi = chi2_band(6, 5 * 25, 0.999)
+    assert lo < v["consistent"]["anees"] < hi
+    assert v["overconfident"]["anees"] == pytest.approx(K_OVER * v["consistent"]["anees"], rel=1e-9)
+    # files: one per (variant, run), npz arrays and seeds
+    assert _files(tmp_path, "flaky") == sorted(["run_0.npz", "run_1.failed.json", "run_2.npz",
+                                                "run_3.failed.json", "run_4.npz", "run_5.npz"])
+    with np.load(tmp_path / "runs" / "consistent" / "run_2.npz") as z:
+        assert {"t", "T_true", "T_est", "P", "step_ms", "map_seed", "noise_seed"} <= set(z.files)
+        assert z["T_est"].shape == (25, 4, 4) and z["P"].shape == (25, 6, 6)
+        assert (int(z["map_seed"]), int(z["noise_seed"])) == run_seeds(7, 2)
+    f1 = json.loads((tmp_path / "runs" / "flaky" / "run_1.failed.json").read_text())
+    assert f1["scope"] == "variant" and f1["error"].startswith("ValueError: flaky variant diverged")
+    assert "_flaky" in f1["traceback"] and "Traceback" in f1["traceback"]
+    f3 = json.loads((tmp_path / "runs" / "consistent" / "run_3.failed.json").read_text())
+    assert f3["scope"] == "task" and "RuntimeError: simulator blew up" in f3["traceback"]
+    assert [f["run_index"] for f in load_failures(tmp_path)["flaky"]] == [1, 3]
+    # loading from disk reproduces the summary; records carry seeds and extras
+    runs = load_runs(tmp_path)
+    assert [r.run_index for r in runs["consistent"]] == [0, 1, 2, 4, 5]
+    assert int(runs["consistent"][1].extras["rejected"]) == 1
+    assert write_summary(tmp_path)["variants"] == v
+
+
+def test_existing_runs_need_resume_or_overwrite(tmp_path):
+    _sweep(tmp_path, n_runs=2)
+    with pytest.raises(FileExistsError):
+        _sweep(tmp_path, n_runs=2)
+    res = _sweep(tmp_path, n_runs=2, overwrite=True)
+    assert res.executed == [0, 1]
+    with pytest.raises(ValueError, match="seed"):
+        _sweep(tmp_path, n_runs=2, seed=8, resume=True)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_interrupt_then_resume_finds_every_run_exactly_once(tmp_path, workers):
+    flag = tmp_path / "interrupt.flag"
+    flag.touch()
+    out = tmp_path / "out"
+    params = {"interrupt_run": 4, "interrupt_flag": str(flag)}
+    with pytest.raises(KeyboardInterrupt):
+        _sweep(out, n_runs=8, params=params, workers=workers)
+    done = {int(n.split("_")[1].split(".")[0]) for n in _files(out, "consistent")}
+    assert 4 not in done and ({0, 1, 2, 3} <= done if workers == 1 else len(done) >= 1)
+    assert not (out / "summary.json").exists()
+    flag.unlink()
+    res = _sweep(out, n_runs=8, params=params, workers=workers, resume=True)
+    assert sorted(res.skipped) == sorted(done) and sorted(res.executed) == sorted(set(range(8)) - done)
+    for v in VARIANTS:
+        names = _files(out, v)
+        idx = [int(n.split("_")[1].split(".")[0]) for n in names]
+        assert sorted(idx) == list(range(8)), (v, names)       # each run exactly once
+    ref = _sweep(tmp_path / "ref", n_runs=8, params=params)
+    assert res.summary["variants"] == ref.summary["variants"]
+
+
+def test_same_seeds_identical_summary_other_seed_differs(tmp_path):
+    a = _sweep(tmp_path / "a", n_runs=3).summary["variants"]
+    b = _sweep(tmp_path / "b", n_runs=3).summary["variants"]
+    c = _sweep(tmp_path / "c", n_runs=3, seed=99).summary["variants"]
+    assert a == b and a != c
+
+
+def test_process_pool_equals_inline(tmp_path):
+    a = _sweep(tmp_path / "inline", n_runs=4, workers=1)
+    b = _sweep(tmp_path / "pool", n_runs=4, workers=2)
+    assert a.summary["variants"] == b.summary["variants"]
+    assert a.summary["config"]["montecarlo"] == b.summary["config"]["montecarlo"]
+
+
+def test_any_executor_and_bad_task_output(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as ex:
+        a = _sweep(tmp_path / "threads", n_runs=3, executor=ex)
+    assert a.summary["variants"] == _sweep(tmp_path / "inline", n_runs=3).summary["variants"]
+    res = run_sweep(_bad_task, tmp_path / "bad", variants=["x"], n_runs=2, seed=0, workers=1, progress=False)
+    assert res.summary["variants"]["x"]["runs_failed"] == 2 and res.summary["variants"]["x"]["anees"] is None
+
+
+def _bad_task(run_index, map_seed, noise_seed):
+    return {"x": "not a record"}
+
+
+def test_load_runs_names_malformed_file(tmp_path):
+    d = tmp_path / "runs" / "v"
+    d.mkdir(parents=True)
+    np.savez(d / "run_0.npz", t=np.zeros(2))
+    with pytest.raises(DataFormatError, match="run_0.npz"):
+        load_runs(tmp_path)
+
+
+def test_run_failure_from_exception():
+    try:
+        raise ZeroDivisionError("boom")
+    except ZeroDivisionError as exc:
+        f = RunFailure.from_exception(exc)
+    assert f.error == "ZeroDivisionError: boom" and "test_run_failure_from_exception" in f.traceback
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_equals_local_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    import cloudpickle
+
+    # Dask workers cannot import this test module: ship the task by value.
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                      dashboard_address=None) as cluster:
+            d = _sweep(tmp_path / "dask", n_runs=4, scheduler_address=cluster.scheduler_address)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    local = _sweep(tmp_path / "local", n_runs=4, workers=2)
+    assert d.executed == [0, 1, 2, 3]
+    assert d.summary["variants"] == local.summary["variants"]

@@ -1,0 +1,87 @@
+"""Plots write non-empty PNGs, on axes and as whole figures, with no pyplot state."""
+import subprocess
+import sys
+
+import matplotlib
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from fejgraph.metrics import RunRecord, summarize_runs
+from fejgraph.viz import (figure_consistency, figure_grouped_bars, figure_nees_components, figure_trajectories,
+                          plot_nees_on_axes)
+
+matplotlib.use("Agg")
+
+
+def _pose(yaw, p):
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = p
+    return T
+
+
+def _records(rng, n_runs=4, n=40, err_scale=1.0, P_scale=1.0):
+    """Poses on a circle; estimates off by a small yaw and position error, P diagonal."""
+    t = 0.1 * np.arange(n)
+    out = []
+    for _ in range(n_runs):
+        T_true = np.stack([_pose(tk, [4 * np.cos(tk), 4 * np.sin(tk), 1.0]) for tk in t])
+        T_est = np.stack([_pose(tk + err_scale * 0.01 * rng.normal(),
+                                T_true[k, :3, 3] + err_scale * 0.05 * rng.normal(size=3)) for k, tk in enumerate(t)])
+        P = np.tile(np.diag([1e-4] * 3 + [2.5e-3] * 3), (n, 1, 1)) / P_scale
+        out.append(RunRecord(t, T_true, T_est, P, rng.uniform(1, 2, n)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def summaries():
+    rng = np.random.default_rng(0)
+    return {"batch": summarize_runs(_records(rng)), "fej": summarize_runs(_records(rng)),
+            "standard": summarize_runs(_records(rng, err_scale=3.0, P_scale=50.0))}
+
+
+def _nonempty_png(path):
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_figure_consistency_and_components(tmp_path, summaries):
+    fig = figure_consistency(tmp_path / "nees.png", summaries, title="toy")
+    _nonempty_png(tmp_path / "nees.png")
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"                       # STANDARD is ~100x the others
+    assert "NEES" in ax.get_ylabel() and "[deg]" in fig.axes[1].get_ylabel() and "[m]" in fig.axes[2].get_ylabel()
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert {"BATCH", "FEJ", "STANDARD"} <= set(labels) and any("band" in s for s in labels)
+    figure_nees_components(tmp_path / "nees_split.png", summaries)
+    _nonempty_png(tmp_path / "nees_split.png")
+
+
+def test_plot_nees_on_given_axes_linear_when_close(summaries):
+    fig = Figure()
+    ax = fig.add_subplot()
+    two = {k: summaries[k] for k in ("batch", "fej")}
+    plot_nees_on_axes(ax, two["batch"]["t"], {k: s["nees_t"] for k, s in two.items()}, dof=6, n_runs=4)
+    assert ax.get_yscale() == "linear" and len(ax.get_lines()) == 3     # two variants + dof line
+
+
+def test_trajectories_and_grouped_bars(tmp_path, summaries):
+    recs = _records(np.random.default_rng(1), n_runs=1)
+    figure_trajectories(tmp_path / "traj.png", recs[0].T_true, {"fej": recs[0].T_est},
+                        landmarks=np.random.default_rng(2).uniform(-6, 6, (50, 3)))
+    _nonempty_png(tmp_path / "traj.png")
+    groups = ["KEEP", "DROP", "MARG", "CKLAM"]
+    figure_grouped_bars(tmp_path / "bars.png", groups,
+                        {"ANEES": {"FEJ": [6.1, 6.3, 5.9, 6.0], "no FEJ": [40.0, 25.0, 30.0, np.nan]},
+                         "RMSE position [m]": {"FEJ": [0.1, 0.12, 0.1, 0.11], "no FEJ": [0.3, 0.2, 0.25, 0.2]}},
+                        errors={"ANEES": {"FEJ": [0.5] * 4, "no FEJ": [5.0] * 4}},
+                        log={"ANEES": True}, ref_lines={"ANEES": 6.0})
+    _nonempty_png(tmp_path / "bars.png")
+
+
+def test_layering_core_without_matplotlib_viz_without_pyplot():
+    code = ("import sys, fejgraph.metrics; assert 'matplotlib' not in sys.modules, 'metrics imports matplotlib'; "
+            "import fejgraph.viz; assert 'matplotlib.pyplot' not in sys.modules, 'viz imports pyplot'")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -13,8 +13,11 @@ The factor's noise model whitens both, so ``factor.linearize(values)`` gives
 ``A = W H(mixed)``, ``b = -W e(cur)`` (FEJ semantics, DESIGN.md): residual at the current
 estimate, Jacobian at the first estimate of each key that has one.
 
-Cost: about 20 us per callback (Python), against about 0.5 us for a native factor; the
-smoother linearizes many factors of one type with one batched kernel call instead.
+Cost (MonoProjection, idle core): a linearization costs about 35 us, about 60 us once a key
+has a first estimate (the kernel then transforms the point twice); the numpy kernel at a batch
+of one is all but ~8 us of it (the callback, value reads, GTSAM's CustomFactor machinery),
+against about 0.6 us for a native projection factor. That is the price of GTSAM interop; the
+smoother linearizes all factors of one type with one batched kernel call instead.
 
 ``first_estimates`` is any object with ``.get(key) -> value or None`` (``fejgraph.FirstEstimates``
 or a dict); it is read at every linearization, so first estimates recorded after the factor

@@ -7,7 +7,9 @@ getter raises and costs a few microseconds, so callers that read the same key ag
 again pass a ``cache`` dict that remembers which getter worked for each key.
 
 The *mixed point* of a factor (DESIGN.md, "FEJ semantics") holds, for each of its keys,
-the key's first estimate where one exists and its current value otherwise.
+the key's first estimate where one exists and its current value otherwise:
+:func:`mixed_values` builds it once, :class:`MixedPoint` builds it for the same keys again
+and again in a few microseconds (what :func:`custom_factors.wrap.fej_wrap` does per linearization).
 """
 from __future__ import annotations
 

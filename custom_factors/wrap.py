@@ -14,10 +14,14 @@ and ``wrapper.error(values) == native.error(values)``. A robust native noise mod
 the wrapper wraps the native factor's Gaussian part (``cloneWithNewNoiseModel``) and uses
 ``Robust(mEstimator, Unit)``, so the robust weight is computed from the current residual.
 
-Cost: about 30 us per linearization (one Python callback, one native ``whitenedError``, one
-native ``linearize`` and a small ``gtsam.Values`` for the mixed point). This serves the few
-IMU factors (``CombinedImuFactor``, ``ImuFactor``) of a window; it is too slow for thousands of
-vision factors, which go through the batched kernels instead (DESIGN.md, "Performance principle").
+Cost: about 20-30 us per linearization (measured on an idle core for a ``CombinedImuFactor``:
+15 us with no first estimate, 21 us with the first estimates of one clone, against 5 us for
+the native ``linearize``): one Python callback, one native ``whitenedError``, one native
+``linearize`` at a mixed ``gtsam.Values`` (the current keys copied in C++ by
+``Values.extract``, the first estimates inserted from cached one-entry ``Values``). This
+serves the few IMU factors (``CombinedImuFactor``, ``ImuFactor``) of a window; it is too slow
+for thousands of vision factors, which go through the batched kernels instead (DESIGN.md,
+"Performance principle"). Error-only calls (``error``, ``unwhitenedError``) skip the mixed point.
 """
 from __future__ import annotations
 

@@ -88,7 +88,7 @@ def batch_fixed_lag_covariance(smoother: gtsam.BatchFixedLagSmoother, key: int) 
 
 
 _VARIABLE_RE = re.compile(r"variable\s+(\d+)")
-_MISSING_KEY_RE = re.compile(r'key\s+"([^"]+)"')
+_MISSING_KEY_RE = re.compile(r'''(?:key\s+"([^"]+)"|variable\s+'([^']+)')''')
 _SYMBOL_RE = re.compile(r"^([A-Za-z])(\d+)$")
 
 
@@ -117,10 +117,11 @@ def translate_gtsam_error(exc: BaseException) -> Exception | None:
         near = key_name(keys[0]) if keys else "an unnamed variable"
         return UnderconstrainedError(f"GTSAM: indeterminate linear system near variable {near}: the variable is "
                                      "under-constrained or the system too poorly conditioned", keys)
-    if "does not exist" in msg:
+    if "does not exist" in msg or "is not in this VectorValues" in msg:
         m = _MISSING_KEY_RE.search(msg)
-        key = _parse_key(m.group(1)) if m else None
-        name = key_name(key) if key is not None else (m.group(1) if m else "?")
+        text = (m.group(1) or m.group(2)) if m else None
+        key = _parse_key(text) if text else None
+        name = key_name(key) if key is not None else (text or "?")
         return UnknownKeyError(f"GTSAM: key {name} does not exist in the smoother's values "
                                "(never added, or already marginalized)")
     return None
@@ -128,10 +129,10 @@ def translate_gtsam_error(exc: BaseException) -> Exception | None:
 
 @contextmanager
 def gtsam_errors():
-    """Re-raise GTSAM's ``RuntimeError``s as typed fejgraph errors (chained); unknown ones pass unchanged."""
+    """Re-raise GTSAM's ``RuntimeError``/``IndexError`` as typed fejgraph errors (chained); unknown ones pass unchanged."""
     try:
         yield
-    except RuntimeError as exc:
+    except (RuntimeError, IndexError) as exc:
         typed = translate_gtsam_error(exc)
         if typed is None:
             raise

@@ -103,10 +103,16 @@ class Assembler:
         get = self.offsets.get
         return np.fromiter((get(int(k), -1) for k in keys), np.int64, len(keys))
 
-    def add_blocks(self, keys: np.ndarray, e: np.ndarray, H: list[np.ndarray]) -> None:
-        """Add factors with keys (N, k), whitened errors (N, m), Jacobians [ (N, m, d_a) ]."""
+    def add_blocks(self, keys: np.ndarray, e: np.ndarray, H: list[np.ndarray], key_offsets: np.ndarray | None = None) -> None:
+        """Add factors with keys (N, k), whitened errors (N, m), Jacobians [ (N, m, d_a) ].
+
+        ``key_offsets`` (N, k): precomputed column offsets (-1 for frozen keys).
+        """
         self.cost += float(np.sum(e * e))
-        offs = [self._key_offsets(keys[:, a]) for a in range(keys.shape[1])]
+        if key_offsets is None:
+            offs = [self._key_offsets(keys[:, a]) for a in range(keys.shape[1])]
+        else:
+            offs = [key_offsets[:, a] for a in range(keys.shape[1])]
         for a, Ha in enumerate(H):
             da = Ha.shape[2]
             ok_a = offs[a] >= 0
@@ -151,10 +157,10 @@ class Assembler:
         self._cols.append(np.tile(ii, len(ii)))
         self._vals.append(blk.ravel())
 
-    def system(self) -> tuple[sp.csc_matrix, np.ndarray]:
+    def system(self) -> tuple[sp.csr_matrix, np.ndarray]:
         if self._vals:
-            H = sp.csc_matrix((np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
-                              shape=(self.dim, self.dim))
+            H = sp.coo_matrix((np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
+                              shape=(self.dim, self.dim)).tocsr()
             g = np.bincount(np.concatenate(self._g_idx), weights=np.concatenate(self._g_val), minlength=self.dim)
         else:
             H, g = sp.csc_matrix((self.dim, self.dim)), np.zeros(self.dim)

@@ -1,16 +1,56 @@
-"""Marginalization policies (Chen et al. Sec. 3; DESIGN.md "Marginalization policies").
+"""Marginalization policies (Chen et al. 2023, Sec. 3; DESIGN.md "Marginalization policies").
 
-A policy turns "marginalize these clones" into smoother operations. Landmarks are
-recognized as the Point3 keys that share a measurement factor with a clone.
+A policy turns "marginalize these clones" into smoother operations. A clone is a tuple of
+keys, pose first (VINS: ``(X(i), V(i), B(i))``; VO: ``(X(i),)``). Landmarks are the Point3
+keys that share a *vision* factor (a kernel with one Pose3 and one Point3 column) with a
+clone's pose; velocities, also 3-vectors, only meet poses in IMU factors and never count.
+
+With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses observe:
+
+- **KEEP** (Fig. 3): marginalize ``x_M`` and the landmarks of ``F`` no remaining clone
+  observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
+- **DROP** (Fig. 4): drop every measurement between ``x_M`` and ``F``, then marginalize
+  ``x_M``; the prior reaches only the next clone (through the IMU factor).
+- **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
+  that observed ``F``. The marginalized landmark keys are returned: later observations of
+  those features must start a new landmark.
+- **CKLAM** (Fig. 6): each landmark seen by two or more clones of ``x_M`` is duplicated under
+  a new key with exactly those measurements, and the duplicate is marginalized with ``x_M``
+  (when no remaining clone sees the landmark, the landmark itself is marginalized: the same
+  thing without a copy); the other ``x_M``-landmark measurements are dropped. The prior stays
+  on the next clone. With one clone nothing is duplicated and CKLAM is DROP, operation for
+  operation.
+
+Degeneracies are handled, not raised: a landmark left without measurements after dropping
+is discarded (removed without marginalization); so is any landmark about to be marginalized,
+duplicated or kept whose position is under-constrained by its vision factors, i.e. whose
+3x3 information ``sum H_p^T W^T W H_p`` (at the current estimate) has a smallest eigenvalue
+below ``1 / max_landmark_sigma_m^2`` (one observation left, or no parallax, as when the
+platform rests). Landmarks tied to a marginal prior are never discarded (the prior
+constrains them). Should the elimination still find ``x_M`` under-constrained, the landmarks
+of ``x_M`` are discarded and the clones marginalized alone (``fallback=True``).
 """
 from __future__ import annotations
 
+import time
+import weakref
+from dataclasses import dataclass, fields
 from enum import Enum
 
+import gtsam
 import numpy as np
 
+from fejgraph.errors import UnderconstrainedError
 from fejgraph.smoother import MarginalizationResult, SlidingWindowSmoother
-from fejgraph.state import POINT
+from fejgraph.state import POINT, POSE
+
+__all__ = ["Policy", "PolicyMarginalization", "marginalize_clones", "keep_marginalize", "landmarks_of",
+           "landmark_observers", "landmark_information", "discard_landmarks", "DUPLICATE_SYMBOL"]
+
+#: Symbol character of CKLAM's duplicate landmarks (``d0, d1, ...`` per smoother).
+DUPLICATE_SYMBOL = "d"
+#: Default cap on a landmark's worst-direction standard deviation [m] (see the module docstring).
+MAX_LANDMARK_SIGMA_M = 5.0
 
 
 class Policy(Enum):
@@ -20,46 +60,238 @@ class Policy(Enum):
     CKLAM = "cklam"
 
     @classmethod
-    def parse(cls, name: str) -> "Policy":
+    def parse(cls, name: "str | Policy") -> "Policy":
+        if isinstance(name, cls):
+            return name
         try:
             return cls(name.strip().lower())
         except ValueError:
             raise ValueError(f"unknown policy {name!r}; choose from {', '.join(p.value for p in cls)}") from None
 
 
-def _observers(smoother: SlidingWindowSmoother, landmarks: set[int]) -> dict[int, set[int]]:
-    """For each landmark, the non-landmark keys that share a kernel factor with it."""
-    obs: dict[int, set[int]] = {lm: set() for lm in landmarks}
-    lm_arr = np.fromiter(landmarks, np.int64, len(landmarks))
+@dataclass
+class PolicyMarginalization(MarginalizationResult):
+    """The smoother's :class:`MarginalizationResult` plus what the policy did around it."""
+
+    policy: Policy = Policy.KEEP
+    landmarks_marginalized: tuple = ()   #: landmark keys that left the state by marginalization
+    landmarks_discarded: tuple = ()      #: landmark keys removed without marginalization (degenerate)
+    duplicates: tuple = ()               #: CKLAM: (landmark, duplicate) key pairs marginalized as copies
+    dropped_measurements: int = 0        #: vision factors removed without marginalization
+    fallback: bool = False               #: the elimination failed once; x_M's landmarks were discarded
+
+    @property
+    def landmarks_removed(self) -> tuple:
+        """Every landmark key that left the state: later observations must start a new landmark."""
+        return tuple(self.landmarks_marginalized) + tuple(self.landmarks_discarded)
+
+
+# ---------------------------------------------------------------------------- vision bookkeeping
+
+def _vision_groups(smoother: SlidingWindowSmoother):
+    """``(group, pose column, point column)`` of every kernel group with one Pose3 and one Point3 key."""
     for g in smoother.groups.values():
-        if not len(g) or g.keys.shape[1] < 2:
-            continue
-        for col, kind in enumerate(g.kernel.key_types):
-            if kind != POINT:
-                continue
-            hit = np.isin(g.keys[:, col], lm_arr)
-            if not hit.any():
-                continue
-            other = [c for c in range(g.keys.shape[1]) if c != col]
-            for row in np.nonzero(hit)[0]:
-                obs[int(g.keys[row, col])].update(int(g.keys[row, c]) for c in other)
-    return obs
+        kt = tuple(g.kernel.key_types)
+        if len(g) and kt.count(POSE) == 1 and kt.count(POINT) == 1:
+            yield g, kt.index(POSE), kt.index(POINT)
+
+
+def landmark_observers(smoother: SlidingWindowSmoother, poses) -> dict[int, set[int]]:
+    """For every landmark seen by one of ``poses``: the set of all poses that observe it."""
+    parr = np.fromiter((int(p) for p in poses), np.int64)
+    seen: set[int] = set()
+    for g, pc, lc in _vision_groups(smoother):
+        seen.update(np.unique(g.keys[np.isin(g.keys[:, pc], parr), lc]).tolist())
+    out: dict[int, set[int]] = {lm: set() for lm in seen}
+    if not seen:
+        return out
+    larr = np.fromiter(seen, np.int64)
+    for g, pc, lc in _vision_groups(smoother):
+        rows = np.isin(g.keys[:, lc], larr)
+        for lm, p in g.keys[rows][:, [lc, pc]].tolist():
+            out[lm].add(p)
+    return out
 
 
 def landmarks_of(smoother: SlidingWindowSmoother, clones) -> set[int]:
-    """Point3 keys that share a kernel factor with any of ``clones``."""
-    return {k for k in smoother.neighbors(clones) if smoother.state.kind(k) == POINT and k not in set(clones)}
+    """Landmarks (Point3 keys) that share a vision factor with any of the pose keys ``clones``."""
+    return set(landmark_observers(smoother, clones))
+
+
+def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None) -> dict[int, np.ndarray]:
+    """3x3 information ``sum H_p^T H_p`` of each landmark from its whitened vision factors at the
+    current estimate (only factors whose pose is in ``poses``, if given)."""
+    lms = sorted(int(k) for k in landmarks)
+    out = {lm: np.zeros((3, 3)) for lm in lms}
+    if not lms:
+        return out
+    larr = np.asarray(lms, np.int64)
+    parr = None if poses is None else np.fromiter((int(p) for p in poses), np.int64)
+    for g, pc, lc in _vision_groups(smoother):
+        mask = np.isin(g.keys[:, lc], larr)
+        if parr is not None:
+            mask &= np.isin(g.keys[:, pc], parr)
+        if not mask.any():
+            continue
+        sub = g.select(mask)
+        _, H = sub.evaluate(smoother.state, False)
+        Hp = H[lc]
+        info = np.swapaxes(Hp, 1, 2) @ Hp
+        idx = np.searchsorted(larr, sub.keys[:, lc])
+        acc = np.zeros((len(lms), 3, 3))
+        np.add.at(acc, idx, info)
+        for i, lm in enumerate(lms):
+            out[lm] += acc[i]
+    return out
+
+
+def _weak(smoother, landmarks, max_sigma: float, poses=None) -> set[int]:
+    """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``."""
+    info = landmark_information(smoother, landmarks, poses)
+    thr = 1.0 / max_sigma**2
+    return {lm for lm, I in info.items() if np.linalg.eigvalsh(I)[0] < thr}
+
+
+def _prior_keys(smoother: SlidingWindowSmoother) -> set[int]:
+    return {k for p in smoother.priors for k in p.keys} | {k for _, ks in smoother.native for k in ks}
+
+
+_dup_counters: "weakref.WeakKeyDictionary[SlidingWindowSmoother, int]" = weakref.WeakKeyDictionary()
+
+
+def _new_duplicate_key(smoother: SlidingWindowSmoother) -> int:
+    n = _dup_counters.get(smoother, 0)
+    while True:
+        key = int(gtsam.Symbol(DUPLICATE_SYMBOL, n).key())
+        n += 1
+        if not smoother.exists(key) and key not in smoother.marginalized:
+            _dup_counters[smoother] = n
+            return key
+
+
+def _remove_pairs(smoother, poses, landmarks) -> int:
+    """Drop the kernel factors that touch both one of ``poses`` and one of ``landmarks``; returns how many."""
+    if not len(poses) or not len(landmarks):
+        return 0
+    parr = np.fromiter((int(p) for p in poses), np.int64)
+    larr = np.fromiter((int(k) for k in landmarks), np.int64)
+    return smoother.remove_factors(lambda K: np.isin(K, parr).any(axis=1) & np.isin(K, larr).any(axis=1))
+
+
+def discard_landmarks(smoother: SlidingWindowSmoother, landmarks) -> int:
+    """Remove landmarks and their vision factors without marginalizing them; returns factors removed.
+
+    Uses ``smoother.discard(keys)`` when the smoother offers one; otherwise removes the keys
+    from its state directly (they are then treated as marginalized: they cannot come back).
+    """
+    keys = sorted({int(k) for k in landmarks})
+    if not keys:
+        return 0
+    tied = set(keys) & _prior_keys(smoother)
+    if tied:
+        raise ValueError(f"cannot discard landmarks tied to a prior or native factor: {sorted(tied)}")
+    arr = np.asarray(keys, np.int64)
+    n = smoother.remove_factors(lambda K: np.isin(K, arr).any(axis=1))
+    discard = getattr(smoother, "discard", None)
+    if callable(discard):
+        discard(keys)
+    else:
+        smoother.state.remove(keys)
+        smoother.marginalized.update(keys)
+        for g in smoother.groups.values():
+            g._slots = None
+        smoother._changed()
+    return n
+
+
+def _duplicate(smoother, poses, landmark: int, dup: int) -> None:
+    """Insert ``dup`` at ``landmark``'s estimate with copies of its vision factors from ``poses``."""
+    smoother.insert(dup, smoother.estimate(landmark))
+    parr = np.fromiter((int(p) for p in poses), np.int64)
+    for g, pc, lc in list(_vision_groups(smoother)):
+        mask = np.isin(g.keys[:, pc], parr) & (g.keys[:, lc] == landmark)
+        if mask.any():
+            sub = g.select(mask)
+            keys = sub.keys.copy()
+            keys[:, lc] = dup
+            smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info)
+
+
+# ---------------------------------------------------------------------------- policies
+
+def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
+                       max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M) -> PolicyMarginalization:
+    """Marginalize the clones ``clone_keys`` (tuples of keys, pose first) under ``policy``.
+
+    Returns a :class:`PolicyMarginalization`; ``landmarks_removed`` lists the landmark keys
+    that left the state (the front end starts a new landmark for their next observation).
+    """
+    t0 = time.perf_counter()
+    policy = Policy.parse(policy)
+    clones = [tuple(int(k) for k in c) for c in clone_keys]
+    flat = [k for c in clones for k in c]
+    poses = [c[0] for c in clones]
+    pset = set(poses)
+    obs = landmark_observers(smoother, poses)
+    lms = sorted(obs)
+    tied = _prior_keys(smoother)
+    marg: list[int] = []
+    discard: set[int] = set()
+    dups: list[tuple[int, int]] = []
+    dropped = 0
+
+    if policy in (Policy.KEEP, Policy.MARG):
+        leaving = lms if policy is Policy.MARG else [lm for lm in lms if obs[lm] <= pset]
+        discard = _weak(smoother, [lm for lm in leaving if lm not in tied], max_landmark_sigma_m)
+        marg = [lm for lm in leaving if lm not in discard]
+    else:  # DROP and CKLAM share one code path: with one clone CKLAM duplicates nothing
+        if policy is Policy.CKLAM:
+            multi = [lm for lm in lms if len(obs[lm] & pset) >= 2]
+            weak = _weak(smoother, multi, max_landmark_sigma_m, poses=pset)
+            for lm in multi:
+                if lm in weak:
+                    continue
+                if obs[lm] <= pset and lm not in tied:
+                    marg.append(lm)  # nothing remains: marginalize the landmark itself
+                else:
+                    d = _new_duplicate_key(smoother)
+                    _duplicate(smoother, pset, lm, d)
+                    dups.append((lm, d))
+        mset = set(marg)
+        rest = [lm for lm in lms if lm not in mset]
+        dropped = _remove_pairs(smoother, poses, rest)
+        orphans = [lm for lm in rest if obs[lm] <= pset]
+        marg += [lm for lm in orphans if lm in tied]
+        discard = {lm for lm in orphans if lm not in tied}
+        survivors = [lm for lm in rest if not obs[lm] <= pset and lm not in tied]
+        discard |= _weak(smoother, survivors, max_landmark_sigma_m)
+    dropped += discard_landmarks(smoother, discard)
+    dup_keys = [d for _, d in dups]
+    fallback = False
+    try:
+        res = smoother.marginalize(flat + dup_keys + marg)
+    except UnderconstrainedError:
+        fallback = True
+        extra = [k for k in dup_keys + marg if k not in tied]
+        dropped += discard_landmarks(smoother, extra)
+        discard |= {k for k in marg if k not in tied}
+        marg = [k for k in marg if k in tied]
+        dups = []
+        res = smoother.marginalize(flat + marg)
+    base = {f.name: getattr(res, f.name) for f in fields(MarginalizationResult)}
+    base["wall_ms"] = (time.perf_counter() - t0) * 1e3
+    return PolicyMarginalization(**base, policy=policy, landmarks_marginalized=tuple(marg),
+                                 landmarks_discarded=tuple(sorted(discard)), duplicates=tuple(dups),
+                                 dropped_measurements=int(dropped), fallback=fallback)
 
 
 def keep_marginalize(smoother: SlidingWindowSmoother, clones, clone_keys_active=None) -> MarginalizationResult:
-    """KEEP: marginalize ``clones`` and the landmarks no remaining clone observes; other landmarks stay.
-
-    The prior then connects to the landmarks the clones saw (Chen et al. Fig. 3;
-    the Dong-Si & Mourikis sliding window).
+    """KEEP for pose-only clones (VO): marginalize ``clones`` and the landmarks no remaining clone
+    observes; other landmarks stay, so the prior connects to them (Chen et al. Fig. 3; the
+    Dong-Si & Mourikis sliding window). Unlike :func:`marginalize_clones` it discards nothing.
     """
     clones = [int(c) for c in clones]
     cset = set(clones)
-    lms = landmarks_of(smoother, clones)
-    obs = _observers(smoother, lms)
-    gone = [lm for lm in sorted(lms) if not (obs[lm] - cset)]
+    obs = landmark_observers(smoother, clones)
+    gone = [lm for lm in sorted(obs) if obs[lm] <= cset]
     return smoother.marginalize(clones + gone)

@@ -23,13 +23,11 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
-from fejgraph.solve import NotPositiveDefinite, factorize
+from fejgraph.solve import BlockSystem, NotPositiveDefinite
 
 from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
-from fejgraph.linearize import Assembler, FactorGroup, prior_error, validate_new_factors
+from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
 from fejgraph.prior import LinearPrior, eliminate
 from fejgraph.state import KIND_DIM, POINT, State, retract, to_gtsam
 from fejgraph.variants import Variant
@@ -82,8 +80,7 @@ class SlidingWindowSmoother:
         self.native: list[tuple[object, tuple]] = []
         self.priors: list[LinearPrior] = []
         self.marginalized: set[int] = set()
-        self._offsets: tuple[dict, int] | None = None
-        self._cov_cache: tuple | None = None
+        self._changed()
 
     # ------------------------------------------------------------------ building
     @property
@@ -142,6 +139,8 @@ class SlidingWindowSmoother:
     def _changed(self) -> None:
         self._offsets = None
         self._cov_cache = None
+        self._group_offsets: dict[int, np.ndarray] = {}
+        self._kind_steps = None
 
     # ------------------------------------------------------------------ queries
     def keys(self) -> list[int]:
@@ -196,20 +195,52 @@ class SlidingWindowSmoother:
                 cand.difference_update(int(k) for k in np.unique(g.keys[:, cols]))
         return cand
 
-    def _linearize(self) -> tuple[sp.csc_matrix, np.ndarray, float]:
+    def _linearize(self) -> BlockSystem:
+        """Linearize every factor (one kernel call per factor type) into a finalized :class:`BlockSystem`."""
         offs, dim = self._free_offsets()
-        asm = Assembler(offs, dim)
-        for grp in self.groups.values():
+        n_e = len(self._elim_blocks)
+        sysm = BlockSystem(dim - 3 * n_e, n_e)
+        for gid, grp in self.groups.items():
             if len(grp):
                 e, H = grp.evaluate(self.state, self.fej)
-                asm.add_blocks(grp.keys, e, H)
+                sysm.add_blocks(self._offsets_of(gid, grp), e, H)
         for factor, keys in self.native:
             e, H = self._linearize_native(factor, keys)
-            asm.add_blocks(np.asarray([keys]), e[None], [h[None] for h in H])
+            o = np.asarray([[offs.get(k, -1) for k in keys]], np.int64)
+            sysm.add_blocks(o, e[None], [h[None] for h in H])
         for prior in self.priors:
-            asm.add_prior(prior, self.state)
-        H, g = asm.system()
-        return H, g, asm.cost
+            e = prior_error(prior, self.state)
+            cols, idx = [], []
+            for key, sl in zip(prior.keys, prior.column_slices()):
+                off = offs.get(key, -1)
+                if off >= 0:
+                    cols.append(np.arange(sl.start, sl.stop))
+                    idx.append(off + np.arange(sl.stop - sl.start))
+            if cols:
+                sysm.add_dense(np.concatenate(idx), prior.A[:, np.concatenate(cols)], e)
+            else:
+                sysm.cost += float(e @ e)
+        sysm.finalize()
+        return sysm
+
+    def _offsets_of(self, gid: int, grp: FactorGroup) -> np.ndarray:
+        """Column offsets (N, k) of a group's keys, -1 for frozen keys (cached per structure)."""
+        out = self._group_offsets.get(gid)
+        if out is None:
+            offs, _ = self._free_offsets()
+            lookup = {}
+            for kind in set(grp.kernel.key_types):
+                n = len(self.state._arr[kind].used)
+                lk = -np.ones(n, np.int64)
+                for k, (kd, s) in self.state.slot.items():
+                    if kd == kind and k in offs:
+                        lk[s] = offs[k]
+                lookup[kind] = lk
+            sl = grp.slots(self.state)
+            out = np.stack([lookup[kind][sl[:, j]] for j, kind in enumerate(grp.kernel.key_types)], axis=1) \
+                if len(grp) else np.zeros((0, len(grp.kernel.key_types)), np.int64)
+            self._group_offsets[gid] = out
+        return out
 
     def _linearize_native(self, factor, keys):
         cur = self.state.gtsam_values(keys)
@@ -242,19 +273,20 @@ class SlidingWindowSmoother:
 
     # candidate values: per kind, a full copy of the value array with the step applied
     def _candidate(self, dx: np.ndarray) -> dict:
-        offs, _ = self._free_offsets()
+        if self._kind_steps is None:
+            offs, _ = self._free_offsets()
+            by_kind: dict[str, tuple[list, list]] = {}
+            for k, off in offs.items():
+                kind, s = self.state.slot[k]
+                by_kind.setdefault(kind, ([], []))
+                by_kind[kind][0].append(s)
+                by_kind[kind][1].append(off)
+            self._kind_steps = {kind: (np.asarray(sl), np.asarray(o)[:, None] + np.arange(KIND_DIM[kind])[None, :])
+                                for kind, (sl, o) in by_kind.items()}
         cand = {}
-        by_kind: dict[str, tuple[list, list]] = {}
-        for k, off in offs.items():
-            kind, s = self.state.slot[k]
-            by_kind.setdefault(kind, ([], []))
-            by_kind[kind][0].append(s)
-            by_kind[kind][1].append(off)
-        for kind, (slots, o) in by_kind.items():
+        for kind, (slots, idx) in self._kind_steps.items():
             arr = self.state._arr[kind].value.copy()
-            slots, o = np.asarray(slots), np.asarray(o)
-            d = KIND_DIM[kind]
-            step = dx[o[:, None] + np.arange(d)[None, :]]
+            step = dx[idx]
             arr[slots] = retract(kind, arr[slots], step)
             cand[kind] = arr
         return cand
@@ -287,13 +319,13 @@ class SlidingWindowSmoother:
             cost0 = cost = self._cost()
             lam, it = p.lambda_initial, 0
             for it in range(1, p.max_iterations + 1):
-                H, g, cost_lin = self._linearize()
-                if H.shape[0] == 0:
+                sysm = self._linearize()
+                if sysm.n_r + sysm.n_e == 0:
                     break
                 accepted = False
                 while lam <= p.lambda_max:
                     try:
-                        dx = factorize(H, self._elim_blocks, lam).solve(g)
+                        dx = sysm.factorize(lam).solve()
                     except NotPositiveDefinite:
                         lam *= p.lambda_factor
                         continue
@@ -325,13 +357,13 @@ class SlidingWindowSmoother:
     def _information(self):
         """Factorization of the undamped information matrix at the current estimate (cached)."""
         if self._cov_cache is None:
-            H, _, _ = self._linearize()
+            sysm = self._linearize()
             try:
-                red = factorize(H, self._elim_blocks, 0.0)
+                red = sysm.factorize(0.0)
             except NotPositiveDefinite as exc:
                 raise UnderconstrainedError(f"information matrix is singular ({exc}); the gauge is not fixed "
                                             "or some variable is unobserved", tuple(self._free_offsets()[0])) from exc
-            self._cov_cache = (H, red)
+            self._cov_cache = red
         return self._cov_cache
 
     def covariance(self, key: int) -> np.ndarray:
@@ -340,15 +372,13 @@ class SlidingWindowSmoother:
         if key not in offs:
             raise UnknownKeyError(f"key {key_name(key)} is not a free variable of the smoother")
         d = KIND_DIM[self.state.kind(key)]
-        H, red = self._information()
-        cols = offs[key] + np.arange(d)
-        pos = np.searchsorted(red.R_idx, cols)
-        if np.all(pos < len(red.R_idx)) and np.array_equal(red.R_idx[np.minimum(pos, len(red.R_idx) - 1)], cols):
-            C = red.reduced_inverse_columns(pos)[pos]
-        else:  # an eliminated landmark: solve the full system
-            E = np.zeros((dim, d))
-            E[cols, np.arange(d)] = 1.0
-            C = splu(H.tocsc(), permc_spec="COLAMD").solve(E)[cols]
+        red = self._information()
+        off = offs[key]
+        if off < red.system.n_r:
+            cols = off + np.arange(d)
+            C = red.reduced_inverse_columns(cols)[cols]
+        else:
+            C = red.landmark_covariance((off - red.system.n_r) // 3)
         return 0.5 * (C + C.T)
 
     # ------------------------------------------------------------------ marginalization

@@ -194,24 +194,51 @@ class LockIncrementalBackend(_FixedLagBackend):
         return 0.5 * (cov + cov.T)
 
 
+class LmBatchBackend(_FixedLagBackend):
+    """BATCH reference: Levenberg-Marquardt over the whole history, warm-started, every step.
+
+    A ``gtsam.BatchFixedLagSmoother`` with an infinite lag: it never marginalizes, so
+    each update relinearizes every factor at the current estimate and iterates LM to
+    GTSAM's default tolerances (the same LM code as :class:`LockBatchBackend`, which
+    then differs only by marginalization). ``covariance``: ``gtsam.Marginals`` of the
+    whole graph at the estimate. Cost grows with the history.
+    """
+
+    def __init__(self, camera_model: CameraModel, lm_params: gtsam.LevenbergMarquardtParams | None = None):
+        params = lm_params if lm_params is not None else make_lm_params()
+        super().__init__(camera_model, 1, gtsam.BatchFixedLagSmoother(float("inf"), params))
+        self.window = None
+
+    def _active_keys(self) -> set[int]:
+        return self._ever
+
+    def covariance(self, key: int) -> np.ndarray:
+        return batch_fixed_lag_covariance(self.smoother, key)
+
+
 class Isam2BatchBackend(_GtsamBackend):
     """BATCH reference: iSAM2 over the whole history, every variable relinearized at every update.
 
     ``relinearize_threshold=0`` with ``relinearizeSkip=1`` relinearizes all variables at
     each update, so each update is one (Dogleg-damped) Gauss-Newton iteration of the full
-    batch problem at the latest estimate; ``extra_updates`` empty updates per step
-    iterate further. This is bundle adjustment over all states without a separate LM
-    solve per step; its cost grows with the history. ``covariance``: iSAM2's
-    ``marginalCovariance`` at its linearization point, which after the extra updates
-    differs from the estimate only by the last (small) delta.
+    batch problem at the latest estimate. After the update with the new frame, empty
+    updates follow until the step ``max |delta|`` falls below ``delta_tol`` or
+    ``max_updates`` updates ran in all. Gauss-Newton converges only linearly on these
+    weak-depth landmarks: on an 8 s stereo run the newest pose ends 0.10 sigma from the
+    full-graph optimum with 3 updates per frame, 0.01 with 5, 1e-4 with 10 (the tolerance
+    rarely stops it early). :class:`LmBatchBackend` converges to LM's tolerance at
+    similar cost and is the reference to prefer. ``covariance``: iSAM2's ``marginalCovariance`` at its
+    linearization point, which differs from the estimate by the last (small) delta.
     """
 
-    def __init__(self, camera_model: CameraModel, relinearize_threshold: float = 0.0, extra_updates: int = 2,
-                 isam2_params: gtsam.ISAM2Params | None = None):
+    def __init__(self, camera_model: CameraModel, relinearize_threshold: float = 0.0, max_updates: int = 5,
+                 delta_tol: float = 1e-4, isam2_params: gtsam.ISAM2Params | None = None):
         super().__init__(camera_model)
         params = isam2_params if isam2_params is not None else make_isam2_params(relinearize_threshold, 1, dogleg=True)
         self.isam = gtsam.ISAM2(params)
-        self.extra_updates = int(extra_updates)
+        self.max_updates = int(max_updates)
+        self.delta_tol = float(delta_tol)
+        self.last_updates = 0  # updates run in the last step
 
     def _active_keys(self) -> set[int]:
         return self._ever
@@ -224,9 +251,12 @@ class Isam2BatchBackend(_GtsamBackend):
         with gtsam_errors():
             t0 = time.perf_counter()
             self.isam.update(graph, values)
-            for _ in range(self.extra_updates):
+            n = 1
+            while n < self.max_updates and np.abs(self.isam.getDelta().vector()).max() > self.delta_tol:
                 self.isam.update()
+                n += 1
             ms = (time.perf_counter() - t0) * 1e3
+        self.last_updates = n
         self._ever |= {pose_key, *new_landmarks}
         return ms
 

@@ -39,8 +39,8 @@ class FrontEndParams:
     """Front-end settings (see the module docstring)."""
 
     min_disparity_px: float = 1.0        #: stereo measurements below are rejected
-    mono_min_obs: int = 3                #: observations before a mono landmark is triangulated
-    mono_min_parallax_deg: float = 1.0   #: minimum ray angle for mono triangulation
+    mono_min_obs: int = 2                #: observations before a mono landmark is triangulated
+    mono_min_parallax_deg: float = 0.5   #: minimum ray angle for mono triangulation
     max_depth_m: float = 60.0            #: triangulations farther than this are rejected
     init_rot_sigma: float = 0.01         #: noise of the frame-1 relative-motion guess [rad]
     init_trans_sigma: float = 0.05       #: [m]
@@ -127,6 +127,7 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
     T_est, P, step_ms = np.zeros((n, 4, 4)), np.zeros((n, 6, 6)), np.zeros(n)
     stats = FrontEndStats()
     created: set[int] = set()
+    abandoned: set[int] = set()
     pending: dict[int, list[tuple[int, np.ndarray]]] = {}
     est: list[np.ndarray] = []
     for k in range(n):
@@ -150,6 +151,8 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
         for tid, z in zip(frame.track_ids, frame.z):
             tid = int(tid)
             key = L(tid)
+            if tid in abandoned:
+                continue
             if tid in created:
                 meas.append(MonoObs(X(k), key, z) if mono else StereoObs(X(k), key, z))
                 continue
@@ -175,7 +178,7 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             if min(depths) < 0.2 or max(depths) > fe.max_depth_m or not np.all(np.isfinite(p)):
                 stats.rejected_triangulation += 1
                 pending.pop(tid)
-                created.add(tid)  # give the track up
+                abandoned.add(tid)  # give the track up
                 continue
             new_lms[key] = p
             created.add(tid)

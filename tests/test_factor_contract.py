@@ -79,6 +79,19 @@ def small_motion(rng: np.random.Generator, n: int, rot: float, trans: float) -> 
     return se3_exp(np.concatenate([rng.normal(scale=rot, size=(n, 3)), rng.normal(scale=trans, size=(n, 3))], 1))
 
 
+def error_motion(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A pose error whose rotation angle is tiny (1e-9..1e-5 rad, the series branches) or large (1e-2..1.5 rad).
+
+    The band in between, and angles near pi, are covered by ``test_pose_kernels_at_machine_precision``
+    (custom_factors.lie loses digits there; see its marker).
+    """
+    tiny = rng.random((n, 1)) < 0.3
+    log_angle = np.where(tiny, rng.uniform(-9, -5, (n, 1)), rng.uniform(-2, np.log10(1.5), (n, 1)))
+    w = rng.normal(size=(n, 3))
+    w *= 10.0 ** log_angle / np.linalg.norm(w, axis=1, keepdims=True)
+    return se3_exp(np.concatenate([w, rng.normal(scale=0.5, size=(n, 3))], 1))
+
+
 def perturb_state(rng, cur, key_types, rot=0.03, trans=0.05):
     """Move a state a little (poses on the right, points additively)."""
     out = []
@@ -98,7 +111,7 @@ class Case:
     sample: Callable            # rng, n -> (meas dict of (n, ...), cur tuple of (n, ...))
     build: Callable             # meas_i (unbatched dict), keys, first_estimates -> CustomFactor
     sigmas: np.ndarray          # per residual row
-    key_symbols: tuple          # symbol chars for the keys of factor i, e.g. (X, L)
+    key_symbols: tuple          # symbol_shorthand functions of the keys, e.g. (X, L)
 
     def keys(self, i: int) -> tuple:
         # factor i uses keys (sym0(2i), sym1(2i+1)): distinct keys even when both symbols are X
@@ -121,12 +134,12 @@ def _sample_stereo(rng, n):
 
 def _sample_prior(rng, n):
     T = random_poses(rng, n)
-    return {"T": T @ small_motion(rng, n, 0.4, 0.5)}, (T,)
+    return {"T": T @ error_motion(rng, n)}, (T,)
 
 
 def _sample_relative(rng, n):
     Ti, Tj = random_poses(rng, n), random_poses(rng, n)
-    return {"T": se3_inv(Ti) @ Tj @ small_motion(rng, n, 0.4, 0.5)}, (Ti, Tj)
+    return {"T": se3_inv(Ti) @ Tj @ error_motion(rng, n)}, (Ti, Tj)
 
 
 def _sample_distance(rng, n):
@@ -290,6 +303,8 @@ def test_fej_invariant(case, fe_idx, n, seed):
             store.record(key, gtsam.Pose3(first[j][i]) if kt[j] == "Pose3" else first[j][i])
     e_first = case.kernel.evaluate(meas, first, jacobians=False)[0]
 
+    all_fe = len(fe_idx) == len(kt)
+    A_prev = None
     for step in range(2):  # the current value keeps moving; the Jacobian stays at the first estimate
         cur = perturb_state(rng, cur, kt)
         values = _values(case, cur)
@@ -309,6 +324,12 @@ def test_fej_invariant(case, fe_idx, n, seed):
                 moved = max(moved, np.abs(Hc_k[i] - Hm_k[i]).max() / max(np.abs(Hm_k[i]).max(), 1e-3))
             assert moved > 1e-6, "the Jacobian at the current value should differ from the one at the first estimate"
             assert np.abs(e_cur[i] - e_first[i]).max() > 1e-9, "the error must follow the current value"
+        if all_fe:   # every key frozen: the linearized Jacobian does not move at all
+            A_now = [np.hstack(_blocks(f, values)[0]) for f in factors]
+            if A_prev is not None:
+                for a0, a1 in zip(A_prev, A_now):
+                    np.testing.assert_array_equal(a1, a0)
+            A_prev = A_now
 
 
 def test_first_estimates_as_matrices_and_dicts():
@@ -505,7 +526,6 @@ class NativePair:
     sample: Callable
     native: Callable            # meas, i -> native factor on keys (k0, k1) with a Unit model
     keys: tuple
-    jacobians_coincide: bool = True
 
 
 def _mono_identity(rng, n):
@@ -560,6 +580,44 @@ def test_kernels_match_native_factors(pair, seed):
         for k, (H_k, Hn_k, Hnum_k) in enumerate(zip(H, H_native, _native_numerical(native, values))):
             assert_jacobians_close(H_k[i][None], Hn_k[None], rtol=1e-9, what=f"{pair.name} analytic key {k}")
             assert_jacobians_close(H_k[i][None], Hnum_k[None], what=f"{pair.name} numerical key {k}")
+
+
+LIE_PRECISION = pytest.mark.xfail(
+    strict=True, reason="custom_factors.lie loses precision: (1 - cos t)/t^2 cancels for t just above 1e-4 "
+    "(se3_log off by ~1e-8), and so3_log near pi uses the non-symmetric (R + I)/2 (off by ~1e-3); "
+    "patch sent to the lead - remove this marker when lie.py is fixed")
+
+
+@pytest.mark.parametrize("angle", [1.5e-4, 5e-4, 9e-4, np.pi - 5e-4],
+                         ids=["1.5e-4", "5e-4", "9e-4", "pi-5e-4"])
+@pytest.mark.parametrize("kernel", ["relative", "prior"])
+@LIE_PRECISION
+def test_pose_kernels_at_machine_precision(kernel, angle):
+    """RelativePose/PosePrior errors equal the exact Log to 1e-11, Jacobians GTSAM's, at small and near-pi angles."""
+    rng = np.random.default_rng(11)
+    n = 20
+    w = rng.normal(size=(n, 3))
+    w *= angle / np.linalg.norm(w, axis=1, keepdims=True)
+    xi = np.concatenate([w, rng.normal(scale=2.0, size=(n, 3))], axis=1)
+    T = random_poses(rng, n)
+    E = np.stack([gtsam.Pose3.Expmap(x).matrix() for x in xi])          # exact error pose
+    if kernel == "prior":
+        meas, cur, k = {"T": T}, (T @ E,), PosePrior()
+        natives = [gtsam.PriorFactorPose3(X(0), gtsam.Pose3(Ti), gtsam.noiseModel.Unit.Create(6)) for Ti in T]
+    else:
+        Tj = random_poses(rng, n)
+        meas, cur, k = {"T": se3_inv(T) @ Tj @ se3_inv(E)}, (T, Tj), RelativePose()
+        natives = [gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(m), gtsam.noiseModel.Unit.Create(6))
+                   for m in meas["T"]]
+    e, H = k.evaluate(meas, cur)
+    np.testing.assert_allclose(e, xi, rtol=0, atol=1e-11)                # the error is the exact Log
+    jac_atol = 1e-6 if angle > 3 else 1e-10   # near pi GTSAM's own LogmapDerivative is good to ~1e-7 only
+    for i, native in enumerate(natives):
+        values = gtsam.Values()
+        for key, x in zip((X(0), X(1)), cur):
+            values.insert(key, gtsam.Pose3(x[i]))
+        A, _ = native.linearize(values).jacobian()
+        np.testing.assert_allclose(np.concatenate([Hk[i] for Hk in H], axis=1), A, rtol=0, atol=jac_atol)
 
 
 # ----------------------------------------------------------------------------- builders: inputs and options

@@ -16,7 +16,7 @@ from gtsam.symbol_shorthand import L, X
 from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph, translate_gtsam_error
 from sims.measurements import DistanceObs, MonoObs, PosePrior, StereoObs
-from sims.vo_backends_gtsam import (GtsamFactorBuilder, Isam2BatchBackend, LockBatchBackend,
+from sims.vo_backends_gtsam import (GtsamFactorBuilder, Isam2BatchBackend, LmBatchBackend, LockBatchBackend,
                                     LockIncrementalBackend)
 from sims.vo_room import VoRoomConfig, backproject_stereo, build_vo_room
 
@@ -28,16 +28,33 @@ def dataset(camera: str, duration_s: float):
     return build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s), 0, 0)
 
 
-def frame_inputs(ds, seed: int = 0):
-    """Per frame (k, pose_key, guess, new_landmarks, measurements), seeded; mono landmarks start at their 2nd view."""
+def frame_inputs(ds, estimate=None, seed: int = 0, mono_min_views: int = 2):
+    """Per frame (k, pose_key, guess, new_landmarks, measurements), seeded.
+
+    Guesses follow the estimate, not the truth: ``guess_k = est_{k-1} (T_true_{k-1}^-1 T_true_k)``
+    retracted by small noise, ``estimate(key)`` being the back end's pose (the true pose
+    if None). A stereo landmark is back-projected from the guess of its first frame. A
+    mono landmark enters once it has ``min(mono_min_views, max(k + 1, 2))`` views (all
+    added then), triangulated from the estimates of those views: two-view landmarks
+    (0.2 m baseline at 8-12 m depth, near-planar walls) are so weak that LM pushes some
+    tens of metres out and GTSAM's solvers and ``Marginals`` raise within 1 s.
+    """
     rng = np.random.default_rng([2, seed])
     cm = ds.camera_model
     stereo = ds.config.camera == "stereo"
-    pending: dict[int, MonoObs] = {}
+    K_unit = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+    pending: dict[int, list[MonoObs]] = {}
     started: set[int] = set()
+    guesses: dict[int, gtsam.Pose3] = {}
     for k in range(ds.n_frames):
         T_true = ds.pose3(k)
-        guess = T_true if k == 0 else T_true.retract(np.r_[rng.normal(0, 0.005, 3), rng.normal(0, 0.02, 3)])
+        if k == 0:
+            guess = T_true
+        else:
+            prev = estimate(X(k - 1)) if estimate is not None else ds.pose3(k - 1)
+            guess = prev.compose(ds.pose3(k - 1).between(T_true)).retract(
+                np.r_[rng.normal(0, 0.002, 3), rng.normal(0, 0.01, 3)])
+        guesses[X(k)] = guess
         meas, new = [], {}
         if k == 0:
             meas.append(PosePrior(X(0), T_true, PRIOR_SIGMAS))
@@ -45,7 +62,7 @@ def frame_inputs(ds, seed: int = 0):
             d = np.linalg.norm(ds.T_world_cam[1, :3, 3] - ds.T_world_cam[0, :3, 3])
             meas.append(DistanceObs(X(0), X(1), float(d), 1e-3))
         fr = ds.frames[k]
-        for tid, fid, z in zip(fr.track_ids, fr.feature_ids, fr.z):
+        for tid, z in zip(fr.track_ids, fr.z):
             lk = L(int(tid))
             if stereo:
                 if lk not in started:
@@ -56,19 +73,21 @@ def frame_inputs(ds, seed: int = 0):
             obs = MonoObs(X(k), lk, z)
             if lk in started:
                 meas.append(obs)
-            elif lk in pending:
+                continue
+            views = pending.setdefault(lk, [])
+            views.append(obs)
+            if len(views) >= min(mono_min_views, max(k + 1, 2)):
                 started.add(lk)
-                new[lk] = ds.points_world[fid] + rng.normal(0, 0.05, 3)
-                meas += [pending.pop(lk), obs]
-            else:
-                pending[lk] = obs
+                poses = [guess if o.pose_key == X(k) else (estimate or guesses.get)(o.pose_key) for o in views]
+                new[lk] = np.asarray(gtsam.triangulatePoint3(poses, K_unit, [o.z for o in views], 1e-9, True))
+                meas += pending.pop(lk)
         yield k, X(k), guess, new, meas
 
 
 def run(ds, backend, n_frames=None, covariance_every=1):
     """Drive ``backend``; return (step ms list, final k, list of (k, cov) of the newest pose)."""
     times, covs = [], []
-    for k, xk, guess, new, meas in frame_inputs(ds):
+    for k, xk, guess, new, meas in frame_inputs(ds, backend.pose):
         if n_frames is not None and k >= n_frames:
             break
         times.append(backend.step(k, xk, guess, new, meas))
@@ -93,6 +112,7 @@ BACKENDS = {
     "lock-batch": lambda cm, w: LockBatchBackend(cm, window=w),
     "lock-incremental": lambda cm, w: LockIncrementalBackend(cm, window=w),
     "batch-isam2": lambda cm, w: Isam2BatchBackend(cm),
+    "batch-lm": lambda cm, w: LmBatchBackend(cm),
 }
 
 
@@ -110,7 +130,7 @@ def test_stereo_runs_to_end(name, window):
     assert err < 1.0 and nees < 30.0, (err, nees)
     for _, P in covs:
         assert_spd(P)
-    if window == 5 and name != "batch-isam2":
+    if window == 5 and name.startswith("lock"):
         active = set(be.smoother.timestamps().keys())
         assert X(k_last - 5) not in active and X(k_last - 4) in active
 
@@ -121,7 +141,7 @@ def test_lock_batch_covariance_equals_fresh_marginals():
     be = LockBatchBackend(ds.camera_model, window=40)
     builder = GtsamFactorBuilder(ds.camera_model)
     graph = gtsam.NonlinearFactorGraph()
-    for k, xk, guess, new, meas in frame_inputs(ds):
+    for k, xk, guess, new, meas in frame_inputs(ds, be.pose):
         be.step(k, xk, guess, new, meas)
         graph.push_back(builder.graph(meas))
         if k == 12:
@@ -135,34 +155,43 @@ def test_lock_batch_covariance_equals_fresh_marginals():
                                rtol=1e-6, atol=1e-14)
 
 
-def test_batch_isam2_matches_lm_on_full_graph():
-    """The BATCH reference converges to the LM solution of the whole history."""
+@pytest.mark.parametrize("name", ["batch-isam2", "batch-lm"])
+def test_batch_is_at_the_full_graph_optimum(name):
+    """The BATCH references sit at a minimum of the whole history: LM started there barely moves.
+
+    (LM started from the raw guesses instead stops in a different, worse spot, 0.26 m away.)
+    """
     ds = dataset("stereo", 8.0)
-    be = Isam2BatchBackend(ds.camera_model)
+    be = BACKENDS[name](ds.camera_model, None)
     builder = GtsamFactorBuilder(ds.camera_model)
-    graph, init = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    for k, xk, guess, new, meas in frame_inputs(ds):
+    graph = gtsam.NonlinearFactorGraph()
+    for k, xk, guess, new, meas in frame_inputs(ds, be.pose):
         be.step(k, xk, guess, new, meas)
         graph.push_back(builder.graph(meas))
-        init.insert(xk, guess)
-        for lk, p in new.items():
-            init.insert(lk, gtsam.Point3(*p))
-    lm = gtsam.LevenbergMarquardtOptimizer(graph, init).optimize()
+    est = be.isam.calculateEstimate() if name == "batch-isam2" else be.smoother.calculateEstimate()
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-10)
+    params.setAbsoluteErrorTol(1e-10)
+    lm = gtsam.LevenbergMarquardtOptimizer(graph, est, params).optimize()
+    assert graph.error(est) < graph.error(lm) + 0.05
     k = ds.n_frames - 1
     d = lm.atPose3(X(k)).localCoordinates(be.pose(X(k)))
-    assert np.abs(d).max() < 5e-3  # a few GN steps per frame: close to, not at, LM's tolerance
-    assert graph.error(be.isam.calculateEstimate()) < graph.error(lm) + 0.1
-    np.testing.assert_allclose(be.covariance(X(k)), gtsam.Marginals(graph, lm).marginalCovariance(X(k)), rtol=5e-2)
+    P = gtsam.Marginals(graph, lm).marginalCovariance(X(k))
+    mahalanobis = np.sqrt(d @ np.linalg.solve(P, d))
+    print(name, "distance to the optimum in sigmas:", mahalanobis)
+    assert mahalanobis < (0.03 if name == "batch-isam2" else 0.02)  # iSAM2: <= 5 GN steps per frame
+    assert np.linalg.norm(be.covariance(X(k)) - P) < 2e-2 * np.linalg.norm(P)
 
 
 @pytest.mark.parametrize("name", list(BACKENDS))
 def test_mono_smoke(name):
+    """Mono, scale from one DistanceObs: the position sigma reaches ~2-5 m in 10 s (scale drift)."""
     ds = dataset("mono", 10.0)
     be = BACKENDS[name](ds.camera_model, 40)
-    times, k_last, covs = run(ds, be, covariance_every=10)
+    times, k_last, covs = run(ds, be, covariance_every=25)
     assert k_last == ds.n_frames - 1
     err, nees = pose_error(ds, be, k_last)
-    assert err < 1.0 and nees < 30.0, (err, nees)
+    assert err < 5.0 and nees < 30.0, (err, nees)
     for _, P in covs:
         assert_spd(P)
 

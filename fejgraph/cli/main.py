@@ -1,0 +1,69 @@
+"""Entry point of the ``fejgraph`` command (``pyproject.toml``: ``fejgraph = fejgraph.cli.main:main``).
+
+Exit codes: 0 success; 2 usage or data errors (argparse's own, and every
+:class:`fejgraph.errors.FejgraphError`, printed as one line without a traceback);
+130 interrupted (Ctrl-C; finished Monte-Carlo runs stay on disk, continue with ``--resume``).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from fejgraph.errors import FejgraphError
+
+#: Subcommand modules, in the order ``fejgraph --help`` lists them. Each has ``register(subparsers)``.
+COMMANDS: tuple[str, ...] = (
+    "fejgraph.cli.vo",
+    "fejgraph.cli.report",
+    "fejgraph.cli.nullspace",
+)
+
+
+class CliError(FejgraphError):
+    """A command cannot do what it was asked (bad option value, missing optional part)."""
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("fejgraph")
+    except Exception:  # noqa: BLE001 - not installed as a distribution
+        return "unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``fejgraph`` parser with every subcommand of :data:`COMMANDS` registered."""
+    parser = argparse.ArgumentParser(
+        prog="fejgraph",
+        description="Consistent sliding-window estimation on GTSAM with First-Estimates Jacobians.",
+        epilog="Run 'fejgraph COMMAND --help' for the options of a command.")
+    parser.add_argument("--version", action="version", version=f"fejgraph {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``), run the command, return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FejgraphError as exc:
+        print(f"fejgraph {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fejgraph {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

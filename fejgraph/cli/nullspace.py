@@ -1,0 +1,59 @@
+"""'fejgraph nullspace --problem P [--json]': the nullspace dimension of each estimator's information
+matrix on a small instance (wraps fejgraph.nullspace.nullspace_summary).
+
+JSON layout: '{"batch": d, "standard": d, "fej": d, ..., "world": {...}}', GTSAM's own Pose3
+chart at the top level, the paper's chart (position perturbed in the world frame) under '"world"'.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+PROBLEMS = ("vo-stereo", "vo-mono", "vins")
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("nullspace", help="nullspace dimensions of BATCH / STANDARD / FEJ information matrices",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--problem", choices=PROBLEMS, default="vo-stereo", help="which small instance (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+    return p
+
+
+def _plain(x):
+    """numpy scalars and arrays -> Python numbers and lists for json."""
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    return str(x)
+
+
+def format_summary(result: dict) -> str:
+    """Human-readable listing: one line per estimator, the GTSAM chart and the world chart side by side."""
+    world = result.get("world", {}) if isinstance(result.get("world"), dict) else {}
+    names = [k for k in result if k != "world"]
+    width = max([len("estimator")] + [len(k) for k in names])
+    lines = [f"{'estimator'.ljust(width)}  GTSAM chart  world chart"]
+    for k in names:
+        v, w = result[k], world.get(k, "")
+        if isinstance(v, (dict, list)):
+            v = json.dumps(v, default=_plain)
+        if isinstance(w, (dict, list)):
+            w = json.dumps(w, default=_plain)
+        lines.append(f"{k.ljust(width)}  {str(v).rjust(11)}  {str(w).rjust(11)}")
+    return "\n".join(lines) + "\n"
+
+
+def run(args: argparse.Namespace) -> int:
+    from fejgraph.cli.main import CliError
+
+    try:
+        from fejgraph.nullspace import nullspace_summary
+    except ImportError as exc:
+        raise CliError(f"the nullspace diagnostics (fejgraph.nullspace) are not available: {exc}") from None
+    result = nullspace_summary(args.problem)
+    if args.json:
+        print(json.dumps(result, indent=2, default=_plain))
+    else:
+        print(format_summary(result), end="")
+    return 0

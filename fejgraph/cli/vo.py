@@ -1,0 +1,113 @@
+"""'fejgraph vo': the VO room Monte-Carlo consistency study (Dong-Si & Mourikis 2012, Fig. 2/3).
+
+Wraps sims.vo_experiment.run_vo_study. Prints the per-variant table (ANEES, RMSE, step
+time, runs ok/failed) and writes DIR/summary.json, summary.md, summary.csv, consistency.png,
+nees_components.png, trajectories.png and DIR/runs/<variant>/run_<k>.npz. The defaults are a
+short stereo comparison (4 runs of 20 s, FEJ / STANDARD / BATCH), about a minute on two cores;
+the paper's study is '--runs 50 --duration 60' (or longer) for mono and stereo.
+
+'--resume [DIR]' continues the sweep in DIR (or --out): finished runs are skipped, and every
+setting not given on the command line is taken from DIR/sweep.json.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+#: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
+DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 20.0,
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "isam2"}
+DEFAULT_OUT = Path("results/vo")
+VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
+
+
+def _positive_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _positive_float(s: str) -> float:
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("vo", help="VO room Monte-Carlo consistency study (mono / stereo)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    d = DEFAULTS
+    p.add_argument("--camera", choices=("mono", "stereo"), help=f"camera (default: {d['camera']})")
+    p.add_argument("--runs", type=_positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
+    p.add_argument("--seed", type=int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
+    p.add_argument("--duration", dest="duration_s", type=_positive_float, metavar="SECONDS",
+                   help=f"simulated time per run, the same for every variant (default: {d['duration_s']:g})")
+    p.add_argument("--variants", metavar="V1,V2,...",
+                   help=f"comma-separated estimators out of {VARIANT_NAMES} (default: {d['variants']})")
+    p.add_argument("--window", type=_positive_int, metavar="POSES",
+                   help=f"sliding-window size in poses (default: {d['window']}, the paper's)")
+    p.add_argument("--batch-backend", dest="batch_backend", choices=("isam2", "smoother"),
+                   help="BATCH as GTSAM iSAM2 relinearizing everything every step, or our LM over all "
+                        f"states (default: {d['batch_backend']})")
+    p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help=f"local worker processes (default: the core count, {os.cpu_count()})")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run on a Dask cluster instead of local processes (extra 'dist')")
+    p.add_argument("--resume", nargs="?", const=True, default=False, metavar="DIR",
+                   help="continue the sweep in DIR (default: --out), skipping finished runs")
+    p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on if stderr is a terminal)")
+    p.set_defaults(func=run)
+    return p
+
+
+def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
+    """'(settings, out_dir, resume)': command line, else (when resuming) DIR/sweep.json, else DEFAULTS."""
+    from fejgraph.cli.main import CliError
+    from sims.vo_experiment import saved_study_settings
+
+    resume = args.resume is not False
+    out = args.out
+    if isinstance(args.resume, str):
+        if out is not None and Path(args.resume).resolve() != out.resolve():
+            raise CliError(f"--resume {args.resume} and --out {out} name different folders")
+        out = Path(args.resume)
+    out = out if out is not None else DEFAULT_OUT
+    if resume and args.overwrite:
+        raise CliError("--resume and --overwrite exclude each other")
+    saved = saved_study_settings(out) if resume else {}
+    settings = {}
+    for key, default in DEFAULTS.items():
+        given = getattr(args, key)
+        settings[key] = given if given is not None else saved.get(key, default)
+    return settings, out, resume
+
+
+def run(args: argparse.Namespace) -> int:
+    from sims.vo_experiment import check_out_dir, format_table, parse_variants, run_vo_study
+
+    s, out, resume = resolve_settings(args)
+    variants = [v.value for v in parse_variants(s["variants"])]
+    check_out_dir(out, resume, args.overwrite)
+    workers = args.workers or os.cpu_count() or 1
+    where = args.scheduler or f"{min(workers, s['runs'])} local worker(s)"
+    print(f"fejgraph vo: {s['runs']} {s['camera']} run(s) of {s['duration_s']:g} s, variants "
+          f"{','.join(variants)}, window {s['window']}, seed {s['seed']}, on {where} -> {out}"
+          f"{' (resume)' if resume else ''}", file=sys.stderr)
+    t0 = time.perf_counter()
+    summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
+                           workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
+                           window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite)
+    wall = time.perf_counter() - t0
+    print(format_table(summary), end="")
+    figures = [p.name for p in sorted(out.glob("*.png"))]
+    print(f"\nwrote {out}/summary.json, summary.md, summary.csv, {', '.join(figures)} and "
+          f"runs/<variant>/run_<k>.npz ({wall:.1f} s wall)")
+    return 0

@@ -1,0 +1,396 @@
+"""The VO room consistency study (Dong-Si & Mourikis 2012, Fig. 2/3) as one experiment.
+
+Pieces, each usable on its own:
+
+- :func:`make_vo_backend`: estimator variant -> VO back end (our smoother or GTSAM's);
+- :func:`vo_task`: one Monte-Carlo run, every variant on the *same* simulated
+  measurements (the picklable task of :func:`sims.montecarlo.run_sweep`);
+- :func:`run_vo_study`: the sweep plus the report;
+- :func:`write_vo_report`: summary, tables and figures from the saved runs only
+  (what ``fejgraph report DIR`` calls; nothing is rerun).
+
+Results folder (see :mod:`sims.montecarlo` for ``sweep.json`` and ``runs/``)::
+
+    DIR/sweep.json                 config (VO room, front end, variants, machine) and seeds
+    DIR/runs/<variant>/run_<k>.npz t, T_true, T_est, P, step_ms, seeds
+    DIR/summary.json               {"config", "variants": {NAME: {anees, ...}}, "details"}
+    DIR/summary.md, summary.csv    the table of :func:`format_table`
+    DIR/consistency.png            NEES (chi-square band), RMS attitude, RMS position over time
+    DIR/nees_components.png        orientation and world-position NEES (3 dof each)
+    DIR/trajectories.png           run 0: truth and every variant, top and side views
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+from fejgraph.errors import DataFormatError, FejgraphError
+from fejgraph.metrics import RunRecord, chi2_band
+from fejgraph.variants import Variant
+from sims.montecarlo import RunFailure, call_variant, load_runs, run_sweep, summarize_dir, write_summary
+from sims.measurements import CameraModel
+
+__all__ = [
+    "BATCH_BACKENDS",
+    "DEFAULT_VARIANTS",
+    "ExperimentError",
+    "make_vo_backend",
+    "parse_variants",
+    "vo_task",
+    "run_vo_study",
+    "write_vo_report",
+    "check_out_dir",
+    "format_table",
+    "saved_study_settings",
+]
+
+BATCH_BACKENDS = ("isam2", "smoother")
+#: The README's first command: a short stereo comparison (about a minute on 2 cores).
+DEFAULT_VARIANTS = ("fej", "standard", "batch")
+EXPERIMENT = "vo-room"
+
+# (summary key, column title, markdown/text title)
+_COLUMNS = [
+    ("anees", "ANEES"), ("anees_rot", "ANEES rot"), ("anees_pos", "ANEES pos"),
+    ("rmse_rot_deg", "RMSE rot [deg]"), ("rmse_pos_m", "RMSE pos [m]"),
+    ("step_ms_median", "step ms median"), ("step_ms_p95", "step ms p95"),
+    ("runs_ok", "runs ok"), ("runs_failed", "runs failed"),
+]
+
+
+class ExperimentError(FejgraphError, ValueError):
+    """An experiment cannot start as asked (unknown variant, missing back end, folder in use)."""
+
+
+# ---------------------------------------------------------------------------- back ends
+
+def parse_variants(names: str | Iterable[str]) -> list[Variant]:
+    """``"fej,standard"`` or ``["fej", "standard"]`` -> Variants, in order, without repeats.
+
+    Raises :class:`ExperimentError` naming an unknown variant and the valid names.
+    """
+    if isinstance(names, str):
+        names = names.split(",")
+    out: list[Variant] = []
+    for n in names:
+        if not str(n).strip():
+            continue
+        try:
+            v = n if isinstance(n, Variant) else Variant.parse(str(n))
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from None
+        if v not in out:
+            out.append(v)
+    if not out:
+        raise ExperimentError(f"no variant given; choose from {', '.join(v.value for v in Variant)}")
+    return out
+
+
+def _gtsam_backends():
+    """``sims.vo_backends_gtsam``, or an :class:`ExperimentError` saying why it is unusable."""
+    try:
+        import sims.vo_backends_gtsam as mod
+    except ImportError as exc:
+        raise ExperimentError(f"the GTSAM back ends (sims.vo_backends_gtsam) cannot be imported: {exc}") from exc
+    missing = [n for n in ("LockBatchBackend", "LockIncrementalBackend", "Isam2BatchBackend") if not hasattr(mod, n)]
+    if missing:
+        raise ExperimentError(f"sims.vo_backends_gtsam lacks {', '.join(missing)} (incomplete installation)")
+    return mod
+
+
+def resolve_batch_backend(batch_backend: str = "isam2") -> str:
+    """The BATCH back end that will actually run: ``"isam2"`` if requested and importable, else
+    ``"smoother"`` (with a warning when isam2 was asked for but is unavailable)."""
+    if batch_backend not in BATCH_BACKENDS:
+        raise ExperimentError(f"batch_backend must be one of {BATCH_BACKENDS}, got {batch_backend!r}")
+    if batch_backend == "isam2":
+        try:
+            _gtsam_backends()
+        except ExperimentError as exc:
+            warnings.warn(f"{exc}; BATCH falls back to our smoother over the whole history", stacklevel=2)
+            return "smoother"
+    return batch_backend
+
+
+def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
+                    batch_backend: str = "isam2"):
+    """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
+
+    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother, KEEP policy,
+      ``window`` poses);
+    - BATCH: ``batch_backend="isam2"`` (default): :class:`sims.vo_backends_gtsam.Isam2BatchBackend`,
+      GTSAM's iSAM2 over the whole history relinearizing every variable at every step (falls back
+      to ``"smoother"`` with a warning if the GTSAM back ends are unavailable);
+      ``"smoother"``: ``SmootherVoBackend(Variant.BATCH, window=None)``, our LM over all states;
+    - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` /
+      ``IncrementalFixedLagSmoother`` as they are (:mod:`sims.vo_backends_gtsam`).
+
+    Raises :class:`ExperimentError` if a GTSAM back end is asked for and unavailable.
+    """
+    from sims.vo_run import SmootherVoBackend
+
+    variant = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
+    if variant in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
+        return SmootherVoBackend(variant, camera_model, mono, window)
+    if variant is Variant.BATCH:
+        if resolve_batch_backend(batch_backend) == "isam2":
+            return _gtsam_backends().Isam2BatchBackend(camera_model)
+        return SmootherVoBackend(Variant.BATCH, camera_model, mono, window=None)
+    mod = _gtsam_backends()
+    if variant is Variant.LOCK_BATCH:
+        return mod.LockBatchBackend(camera_model, window)
+    if variant is Variant.LOCK_INCREMENTAL:
+        return mod.LockIncrementalBackend(camera_model, window)
+    raise ExperimentError(f"no VO back end for variant {variant.value!r}")  # pragma: no cover
+
+
+# ---------------------------------------------------------------------------- one run
+
+def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
+            variants: Sequence[str], window: int = 40, batch_backend: str = "isam2") -> dict[str, RunRecord | RunFailure]:
+    """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
+    and every variant runs on the same measurements (and the same frame-1 guess).
+
+    Returns ``{variant.value: RunRecord | RunFailure}``; a variant that raises becomes a
+    :class:`sims.montecarlo.RunFailure` and the others still run.
+    """
+    from sims.vo_room import VoRoomConfig, build_vo_room
+    from sims.vo_run import run_vo
+
+    ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s, window=window), map_seed, noise_seed)
+    mono = camera == "mono"
+
+    def one(v: Variant) -> RunRecord:
+        return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend))
+
+    return {v.value: call_variant(one, v) for v in parse_variants(variants)}
+
+
+# ---------------------------------------------------------------------------- the study
+
+def _machine() -> dict:
+    """Where the step times were measured (DESIGN.md: times are reported with the machine)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "unknown"
+
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "gtsam": ver("gtsam"), "numpy": ver("numpy")}
+
+
+def study_config(camera: str, duration_s: float, variants: Sequence[Variant], window: int,
+                 batch_backend: str) -> dict:
+    """What ``sweep.json`` / ``summary.json`` record as ``config`` (besides the Monte-Carlo seeds)."""
+    from sims.vo_room import VoRoomConfig
+    from sims.vo_run import FrontEndParams
+
+    return {"experiment": EXPERIMENT, "camera": camera, "duration_s": float(duration_s), "window": int(window),
+            "variants": [v.value for v in variants], "batch_backend": batch_backend,
+            "vo_room": asdict(VoRoomConfig(camera=camera, duration_s=duration_s, window=window)),
+            "front_end": asdict(FrontEndParams()), "machine": _machine()}
+
+
+def check_out_dir(out_dir: str | Path, resume: bool = False, overwrite: bool = False) -> None:
+    """Raise :class:`ExperimentError` if ``out_dir`` already holds runs and neither ``resume`` nor
+    ``overwrite`` says what to do with them."""
+    runs = Path(out_dir) / "runs"
+    if not (resume or overwrite) and runs.is_dir() and any(runs.rglob("run_*")):
+        raise ExperimentError(f"{runs} already holds runs: continue that sweep with --resume (resume=True) "
+                              "or replace it with --overwrite (overwrite=True)")
+
+
+def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_s: float = 20.0,
+                 variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
+                 workers: int | None = None, scheduler: str | None = None, resume: bool = False,
+                 progress: bool | None = None, *, window: int = 40, batch_backend: str = "isam2",
+                 overwrite: bool = False) -> dict:
+    """Run the VO room Monte-Carlo study and write its results folder (module docstring).
+
+    Args:
+        camera: ``"stereo"`` (5 Hz, baseline 0.12 m) or ``"mono"`` (10 Hz, scale prior).
+        runs, seed: Monte-Carlo runs and base seed (:func:`sims.montecarlo.run_seeds`).
+        duration_s: simulated time per run (the same for every variant).
+        variants: names of :class:`fejgraph.variants.Variant` (``"fej,standard,batch"``).
+        workers: local processes (default ``os.cpu_count()``; 1 runs inline).
+        scheduler: ``tcp://HOST:PORT`` of a Dask scheduler (extra ``dist``) instead of local processes.
+        resume: skip runs already in ``out_dir``; ``overwrite``: delete ``out_dir/runs`` first.
+        progress: progress bar on stderr (default: only if stderr is a terminal).
+        window: sliding-window size in poses (the paper's 40).
+        batch_backend: ``"isam2"`` (GTSAM iSAM2 over all states, default) or ``"smoother"``
+            (our LM over all states), see :func:`make_vo_backend`.
+
+    Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
+    for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
+    """
+    if camera not in ("mono", "stereo"):
+        raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
+    if runs < 1 or duration_s <= 0 or window < 2:
+        raise ExperimentError(f"need runs >= 1, duration > 0 and window >= 2 (got {runs}, {duration_s}, {window})")
+    vs = parse_variants(variants)
+    check_out_dir(out_dir, resume, overwrite)
+    if any(v.is_gtsam for v in vs):
+        _gtsam_backends()  # fail now, not once per run
+    batch = resolve_batch_backend(batch_backend)
+    names = [v.value for v in vs]
+    params = {"camera": camera, "duration_s": float(duration_s), "variants": names, "window": int(window),
+              "batch_backend": batch}
+    try:
+        run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
+                  config=study_config(camera, duration_s, vs, window, batch), workers=workers,
+                  scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress)
+    except FileExistsError as exc:
+        raise ExperimentError(str(exc)) from None
+    except ValueError as exc:
+        if isinstance(exc, FejgraphError):
+            raise
+        raise ExperimentError(str(exc)) from None
+    return write_vo_report(out_dir)
+
+
+def saved_study_settings(out_dir: str | Path) -> dict:
+    """Settings of the sweep saved in ``out_dir/sweep.json`` (for resuming with the same ones):
+    ``camera, runs, seed, duration_s, variants, window, batch_backend``; ``{}`` if there is none."""
+    path = Path(out_dir) / "sweep.json"
+    if not path.exists():
+        return {}
+    cfg = json.loads(path.read_text()).get("config", {})
+    mc = cfg.get("montecarlo", {})
+    out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
+           "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
+           "batch_backend": cfg.get("batch_backend")}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+# ---------------------------------------------------------------------------- report
+
+def _fmt(x) -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.0f}" if abs(x) >= 1e4 else f"{x:.4g}"
+
+
+def _ordered(summary: Mapping) -> list[str]:
+    first = [v for v in summary.get("config", {}).get("variants", []) if v in summary["variants"]]
+    return first + sorted(v for v in summary["variants"] if v not in first)
+
+
+def format_table(summary: Mapping, fmt: str = "text") -> str:
+    """The summary's per-variant table: ``fmt="text"`` (aligned, for a terminal), ``"markdown"`` or ``"csv"``.
+
+    Columns: variant, ANEES (6 dof), ANEES rot/pos (3 dof), RMSE rot [deg] / pos [m], step time
+    median / p95 [ms], runs ok / failed. Missing values print as ``n/a`` (empty in CSV).
+    """
+    header = ["variant"] + [title for _, title in _COLUMNS]
+    names = _ordered(summary)
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["variant"] + [key for key, _ in _COLUMNS])
+        for v in names:
+            w.writerow([v] + ["" if summary["variants"][v][k] is None else repr(summary["variants"][v][k])
+                              for k, _ in _COLUMNS])
+        return buf.getvalue()
+    rows = [[v] + [_fmt(summary["variants"][v][k]) for k, _ in _COLUMNS] for v in names]
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * len(_COLUMNS)) + "|"]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    if fmt != "text":
+        raise ValueError(f"format_table: fmt must be 'text', 'markdown' or 'csv', got {fmt!r}")
+    widths = [max(len(r[i]) for r in [header] + rows) for i in range(len(header))]
+    line = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([line(header), "  ".join("-" * w for w in widths)] + [line(r) for r in rows]) + "\n"
+
+
+def _title(cfg: Mapping, n_runs: int) -> str:
+    cam = cfg.get("camera", "?")
+    return (f"{cam} VO room: {n_runs} run{'s' if n_runs != 1 else ''} of {_fmt(cfg.get('duration_s'))} s, "
+            f"window {cfg.get('window', '?')}")
+
+
+def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
+    cfg = summary.get("config", {})
+    mc = cfg.get("montecarlo", {})
+    n_ok = [e["runs_ok"] for e in summary["variants"].values() if e["runs_ok"]]
+    out = [f"# {_title(cfg, mc.get('n_runs', max(n_ok, default=0)))}", ""]
+    out.append(f"Base seed {mc.get('seed', '?')}; BATCH back end: {cfg.get('batch_backend', '?')}. "
+               "NEES of the latest pose in GTSAM's Pose3 chart (6 dof), orientation (3) and world position (3), "
+               "averaged over runs, then over time; RMSE over runs and steps; step time = optimization plus "
+               "marginalization.")
+    if n_ok:
+        lo, hi = chi2_band(6, min(n_ok), 0.95)
+        out.append(f"95 % chi-square band of the run-averaged 6-dof NEES for {min(n_ok)} "
+                   f"run{'s' if min(n_ok) != 1 else ''}: "
+                   f"[{lo:.2f}, {hi:.2f}] (a consistent estimator's NEES averages 6).")
+    out += ["", format_table(summary, "markdown")]
+    notes = []
+    for v in _ordered(summary):
+        d = summary.get("details", {}).get(v, {})
+        if d.get("truncated"):
+            notes.append(f"- {v}: {d.get('note')}")
+        for f in d.get("failures", []):
+            notes.append(f"- {v}, run {f.get('run_index')} failed ({f.get('scope')}): {f.get('error')}")
+    if notes:
+        out += ["Notes:", ""] + notes + [""]
+    out += ["Figures: " + ", ".join(f"[{f}]({f})" for f in figures), ""]
+    m = cfg.get("machine")
+    if m:
+        out.append(f"Machine: {m.get('platform')}, {m.get('processor')}, {m.get('cpu_count')} CPUs; "
+                   f"Python {m.get('python')}, GTSAM {m.get('gtsam')}, numpy {m.get('numpy')}.")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_vo_report(out_dir: str | Path) -> dict:
+    """Regenerate ``summary.json``, ``summary.md``, ``summary.csv`` and the figures from ``out_dir``'s
+    saved runs only (nothing is rerun). Restricted to the sweep's variants and runs ``0..n-1`` when
+    ``sweep.json`` says which; otherwise everything under ``out_dir/runs``.
+
+    Returns the summary written to ``summary.json``. Raises :class:`fejgraph.errors.DataFormatError`
+    if ``out_dir`` holds no runs or a run file is malformed.
+    """
+    from fejgraph.viz import figure_consistency, figure_nees_components, figure_trajectories
+
+    out_dir = Path(out_dir)
+    if not (out_dir / "runs").is_dir() or not any((out_dir / "runs").rglob("run_*")):
+        raise DataFormatError(out_dir, None, None, "no saved runs (expected runs/<variant>/run_<k>.npz)")
+    mc = {}
+    if (out_dir / "sweep.json").exists():
+        mc = json.loads((out_dir / "sweep.json").read_text()).get("config", {}).get("montecarlo", {})
+    variants = mc.get("variants")
+    runs = range(mc["n_runs"]) if "n_runs" in mc else None
+    summary = write_summary(out_dir, None, variants, runs)
+    sums = {v: s for v, s in summarize_dir(out_dir, variants, runs).items() if s is not None}
+    figures = []
+    if sums:
+        order = [v for v in _ordered(summary) if v in sums]
+        sums = {v: sums[v] for v in order}
+        title = _title(summary.get("config", {}), min(s["n_runs"] for s in sums.values()))
+        figure_consistency(out_dir / "consistency.png", sums, title)
+        figure_nees_components(out_dir / "nees_components.png", sums, title)
+        figures = ["consistency.png", "nees_components.png"]
+        recs = {v: {r.run_index: r for r in rs} for v, rs in load_runs(out_dir, order, runs).items()}
+        common = set.intersection(*(set(r) for r in recs.values())) if recs else set()
+        if common:  # the first run every variant finished
+            k0 = min(common)
+            first = {v: recs[v][k0] for v in order}
+            n = min(len(r) for r in first.values())
+            figure_trajectories(out_dir / "trajectories.png", first[order[0]].T_true[:n],
+                                {v: r.T_est[:n] for v, r in first.items()},
+                                title=f"run {k0}: truth and estimates")
+            figures.append("trajectories.png")
+    (out_dir / "summary.csv").write_text(format_table(summary, "csv"))
+    (out_dir / "summary.md").write_text(_markdown(summary, figures))
+    return summary

@@ -1,0 +1,126 @@
+"""CLI smoke matrix: every command on tiny settings, through ``main([...])`` and the installed script."""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fejgraph.cli.main import build_parser, main
+from sims.montecarlo import SUMMARY_KEYS
+
+VARIANT_KEYS = set(SUMMARY_KEYS) | {"runs_ok", "runs_failed"}
+TIMING_KEYS = {"step_ms_median", "step_ms_p95"}
+SMALL = ["--runs", "1", "--duration", "3", "--variants", "fej,standard", "--workers", "1", "--seed", "3",
+         "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def vo_dir(tmp_path_factory) -> Path:
+    """One tiny ``fejgraph vo`` run shared by the tests below (about 3 s)."""
+    out = tmp_path_factory.mktemp("cli") / "vo"
+    assert main(["vo", *SMALL, "--out", str(out)]) == 0
+    return out
+
+
+def _strip_timing(summary: dict) -> dict:
+    s = json.loads(json.dumps(summary))
+    for entry in s["variants"].values():
+        for k in TIMING_KEYS:
+            entry.pop(k, None)
+    s["config"].pop("machine", None)
+    return s
+
+
+def test_vo_writes_summary_runs_and_figures(vo_dir, capsys):
+    summary = json.loads((vo_dir / "summary.json").read_text())
+    assert set(summary) >= {"config", "variants"}
+    assert set(summary["variants"]) == {"fej", "standard"}
+    for name, entry in summary["variants"].items():
+        assert set(entry) == VARIANT_KEYS, name
+        assert entry["runs_ok"] == 1 and entry["runs_failed"] == 0
+        assert entry["anees"] is not None and np.isfinite(entry["anees"])
+    cfg = summary["config"]
+    assert cfg["camera"] == "stereo" and cfg["duration_s"] == 3.0 and cfg["variants"] == ["fej", "standard"]
+    assert cfg["montecarlo"]["seed"] == 3 and cfg["montecarlo"]["n_runs"] == 1
+    for name in ("fej", "standard"):
+        with np.load(vo_dir / "runs" / name / "run_0.npz") as z:
+            n = len(z["t"])
+            assert n == 16  # 3 s at 5 Hz, both ends
+            assert z["T_true"].shape == (n, 4, 4) and z["T_est"].shape == (n, 4, 4) and z["P"].shape == (n, 6, 6)
+            assert np.all(np.isfinite(z["T_est"])) and np.all(np.isfinite(z["P"]))
+    for f in ("consistency.png", "nees_components.png", "trajectories.png", "summary.md", "summary.csv"):
+        assert (vo_dir / f).stat().st_size > 0, f
+    csv_lines = (vo_dir / "summary.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("variant,anees,") and len(csv_lines) == 3
+
+
+def test_report_regenerates_identically(vo_dir, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(vo_dir, out)
+    before = json.loads((out / "summary.json").read_text())
+    for f in ("summary.json", "summary.md", "summary.csv", "consistency.png", "nees_components.png"):
+        (out / f).unlink()
+    assert main(["report", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "fej" in printed and "ANEES" in printed
+    after = json.loads((out / "summary.json").read_text())
+    assert _strip_timing(after) == _strip_timing(before)
+    assert after == before  # step times come from the saved runs too
+    for f in ("consistency.png", "nees_components.png", "summary.md", "summary.csv"):
+        assert (out / f).stat().st_size > 0, f
+
+
+def test_vo_refuses_a_used_folder_and_resumes(vo_dir, capsys):
+    assert main(["vo", *SMALL, "--out", str(vo_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--resume" in err and "Traceback" not in err
+    before = (vo_dir / "runs" / "fej" / "run_0.npz").stat().st_mtime_ns
+    assert main(["vo", "--resume", str(vo_dir), "--workers", "1", "--no-progress"]) == 0  # settings from sweep.json
+    assert (vo_dir / "runs" / "fej" / "run_0.npz").stat().st_mtime_ns == before  # nothing rerun
+    assert "standard" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["vo", "--variants", "fej,nonsense", "--out", "never-written"], "nonsense"),
+    (["report", "does/not/exist"], "does/not/exist"),
+])
+def test_errors_exit_2_with_one_line(argv, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "never-written").exists()
+
+
+def test_installed_script_bad_variant(tmp_path):
+    """The console script itself: exit code 2, one line on stderr, no traceback."""
+    exe = Path(sys.executable).with_name("fejgraph")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "fejgraph.cli.main"]
+    p = subprocess.run(cmd + ["vo", "--variants", "bogus", "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1 and "bogus" in p.stderr, p.stderr
+    assert p.stdout == ""
+
+
+def test_every_command_has_help(capsys):
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert {"vo", "report", "nullspace"} <= set(sub.choices)
+    for name in sub.choices:
+        with pytest.raises(SystemExit) as e:
+            main([name, "--help"])
+        assert e.value.code == 0
+
+
+@pytest.mark.parametrize("problem", ["vo-stereo"])
+def test_nullspace_json(problem, capsys):
+    pytest.importorskip("fejgraph.nullspace")
+    assert main(["nullspace", "--problem", problem, "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert isinstance(result, dict) and "world" in result
+    assert result["batch"] == 6 and result["fej"] == 6 and result["standard"] == 3

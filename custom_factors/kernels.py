@@ -124,7 +124,7 @@ class StereoProjection:
 
 @dataclass(frozen=True)
 class PosePrior:
-    """Prior on a pose: ``e = Log(T_prior^-1 T)``, ``de/dxi = J_r^-1(e)`` (exact, not GTSAM's identity)."""
+    """Prior on a pose: ``e = Log(T_prior^-1 T)``, ``de/dxi = J_r^-1(e)`` (as GTSAM 4.3's ``PriorFactorPose3``)."""
 
     key_types: tuple = (POSE,)
     key_dims: tuple = (6,)

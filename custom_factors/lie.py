@@ -27,7 +27,8 @@ def _theta_coeffs(theta: np.ndarray):
     t = np.where(small, 1.0, theta)
     t2 = t * t
     A = np.where(small, 1 - theta**2 / 6, np.sin(t) / t)
-    B = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(t)) / t2)
+    h = np.sin(t / 2) / (t / 2)                     # 1 - cos t = 2 sin^2(t/2): no cancellation
+    B = np.where(small, 0.5 - theta**2 / 24, 0.5 * h * h)
     C = np.where(small, 1 / 6 - theta**2 / 120, (t - np.sin(t)) / (t2 * t))
     return A, B, C
 
@@ -56,7 +57,9 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         # w w^T = theta^2 (R + I)/2 ... use the column of (R + I) with the largest diagonal
         idx = np.nonzero(near_pi)
         Rp = R[idx]
-        M = (Rp + np.eye(3)) / 2
+        # symmetric part (R + R^T)/2 = cos(t) I + (1 - cos(t)) a a^T: a a^T without the sin(t) [a]x term
+        c = tr[idx][..., None, None]
+        M = ((Rp + np.swapaxes(Rp, -1, -2)) / 2 - c * np.eye(3)) / (1 - c)
         j = np.argmax(np.diagonal(M, axis1=-2, axis2=-1), axis=-1)
         col = M[np.arange(len(j)), :, j]
         axis = col / np.linalg.norm(col, axis=-1, keepdims=True)
@@ -128,11 +131,12 @@ def se3_adjoint(T: np.ndarray) -> np.ndarray:
 def _se3_Q(w: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Barfoot's Q(w, v), the off-diagonal block of the SE(3) left Jacobian (eq. 7.86)."""
     theta = np.linalg.norm(w, axis=-1)
-    small = theta < 1e-3
+    small = theta < 2e-2                            # series to t^4: truncation < 1e-16 there
     t = np.where(small, 1.0, theta)
-    c1 = np.where(small, 1 / 6 - theta**2 / 120, (t - np.sin(t)) / t**3)
-    c2 = np.where(small, 1 / 24 - theta**2 / 720, (t**2 + 2 * np.cos(t) - 2) / (2 * t**4))
-    c3 = np.where(small, 1 / 120 - theta**2 / 2520, (2 * t - 3 * np.sin(t) + t * np.cos(t)) / (2 * t**5))
+    t2, t4 = theta**2, theta**4
+    c1 = np.where(small, 1 / 6 - t2 / 120 + t4 / 5040, (t - np.sin(t)) / t**3)
+    c2 = np.where(small, 1 / 24 - t2 / 720 + t4 / 40320, (t**2 + 2 * np.cos(t) - 2) / (2 * t**4))
+    c3 = np.where(small, 1 / 120 - t2 / 2520 + t4 / 120960, (2 * t - 3 * np.sin(t) + t * np.cos(t)) / (2 * t**5))
     W, V = skew(w), skew(v)
     WV, VW = W @ V, V @ W
     WVW = WV @ W

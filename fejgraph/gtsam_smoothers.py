@@ -81,7 +81,7 @@ def batch_fixed_lag_covariance(smoother: gtsam.BatchFixedLagSmoother, key: int) 
     """
     graph = smoother_graph(smoother)
     values = smoother.getLinearizationPoint()
-    with gtsam_errors():
+    with gtsam_errors(key):
         marginals = gtsam.Marginals(graph, values)
         cov = np.asarray(marginals.marginalCovariance(key))
     return 0.5 * (cov + cov.T)
@@ -102,8 +102,10 @@ def _parse_key(text: str) -> int | None:
     return None
 
 
-def translate_gtsam_error(exc: BaseException) -> Exception | None:
+def translate_gtsam_error(exc: BaseException, key: int | None = None) -> Exception | None:
     """A typed fejgraph error for a GTSAM exception, or None if it is not one we know.
+
+    ``key``: the key queried, named when GTSAM's message names none.
 
     - "Indeterminate (Indeterminant) linear system ... near variable <key>" ->
       :class:`UnderconstrainedError` with ``keys=(key,)``;
@@ -117,10 +119,11 @@ def translate_gtsam_error(exc: BaseException) -> Exception | None:
         near = key_name(keys[0]) if keys else "an unnamed variable"
         return UnderconstrainedError(f"GTSAM: indeterminate linear system near variable {near}: the variable is "
                                      "under-constrained or the system too poorly conditioned", keys)
-    if "does not exist" in msg or "is not in this VectorValues" in msg:
+    if "does not exist" in msg or "is not in this VectorValues" in msg or "not in the BayesTree" in msg:
         m = _MISSING_KEY_RE.search(msg)
         text = (m.group(1) or m.group(2)) if m else None
-        key = _parse_key(text) if text else None
+        if text:
+            key = _parse_key(text)
         name = key_name(key) if key is not None else (text or "?")
         return UnknownKeyError(f"GTSAM: key {name} does not exist in the smoother's values "
                                "(never added, or already marginalized)")
@@ -128,12 +131,13 @@ def translate_gtsam_error(exc: BaseException) -> Exception | None:
 
 
 @contextmanager
-def gtsam_errors():
-    """Re-raise GTSAM's ``RuntimeError``/``IndexError`` as typed fejgraph errors (chained); unknown ones pass unchanged."""
+def gtsam_errors(key: int | None = None):
+    """Re-raise GTSAM's ``RuntimeError``/``IndexError`` as typed fejgraph errors (chained); unknown ones pass
+    unchanged. ``key``: the key being queried, if any (see :func:`translate_gtsam_error`)."""
     try:
         yield
     except (RuntimeError, IndexError) as exc:
-        typed = translate_gtsam_error(exc)
+        typed = translate_gtsam_error(exc, key)
         if typed is None:
             raise
         raise typed from exc

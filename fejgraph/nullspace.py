@@ -39,6 +39,12 @@ scale          ``[0; R^T t]``            ``[0; t]``              ``p``        ``
 
 biases 0 everywhere. VO: translation + rotation (Dong-Si eq. 37), plus scale for monocular VO;
 VINS: translation + yaw ``a = e_z`` about gravity (Chen et al. eq. 49-51, 71).
+
+The spurious information of STANDARD grows with the difference between ``x(k)`` and ``x(k')``:
+with the instances' default (1 deg, 3 cm, 5 cm) its singular values sit near 1e-4 (VO) and 1e-6
+(VINS, whose weakest genuine direction is 3e-7) of the largest, far above the round-off of the
+true null directions (1e-17). They shrink linearly with that difference: scaled down 1e4 times,
+VINS's fall under ``DEFAULT_RTOL`` and STANDARD reads as 4, so read a count with its gap.
 """
 from __future__ import annotations
 
@@ -57,7 +63,7 @@ __all__ = [
     "RankResult", "NullspaceReport", "NullspaceProblem",
     "stack_jacobian", "numerical_rank", "nullspace_report",
     "pose_jacobian_to_world", "pose_tangent_to_world", "pose_tangent_to_gtsam",
-    "analytic_nullspace", "vo_instance", "vins_instance", "nullspace_summary",
+    "analytic_nullspace", "vo_instance", "vins_instance", "make_problem", "nullspace_summary",
 ]
 
 #: Rank tolerance relative to the largest |R_ii| of the pivoted QR.

@@ -582,16 +582,9 @@ def test_kernels_match_native_factors(pair, seed):
             assert_jacobians_close(H_k[i][None], Hnum_k[None], what=f"{pair.name} numerical key {k}")
 
 
-LIE_PRECISION = pytest.mark.xfail(
-    strict=True, reason="custom_factors.lie loses precision: (1 - cos t)/t^2 cancels for t just above 1e-4 "
-    "(se3_log off by ~1e-8), and so3_log near pi uses the non-symmetric (R + I)/2 (off by ~1e-3); "
-    "patch sent to the lead - remove this marker when lie.py is fixed")
-
-
 @pytest.mark.parametrize("angle", [1.5e-4, 5e-4, 9e-4, np.pi - 5e-4],
                          ids=["1.5e-4", "5e-4", "9e-4", "pi-5e-4"])
 @pytest.mark.parametrize("kernel", ["relative", "prior"])
-@LIE_PRECISION
 def test_pose_kernels_at_machine_precision(kernel, angle):
     """RelativePose/PosePrior errors equal the exact Log to 1e-11, Jacobians GTSAM's, at small and near-pi angles."""
     rng = np.random.default_rng(11)

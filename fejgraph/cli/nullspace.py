@@ -29,18 +29,20 @@ def _plain(x):
 
 
 def format_summary(result: dict) -> str:
-    """Human-readable listing: one line per estimator, the GTSAM chart and the world chart side by side."""
-    world = result.get("world", {}) if isinstance(result.get("world"), dict) else {}
-    names = [k for k in result if k != "world"]
+    """Human-readable listing: the nullspace dimension of each estimator in GTSAM's chart and in the
+    world chart side by side (entries that are not counts, such as ``"details"``, are summarized)."""
+    world = result.get("world") if isinstance(result.get("world"), dict) else {}
+    names = [k for k, v in result.items() if k != "world" and isinstance(v, int)]
     width = max([len("estimator")] + [len(k) for k in names])
     lines = [f"{'estimator'.ljust(width)}  GTSAM chart  world chart"]
     for k in names:
-        v, w = result[k], world.get(k, "")
-        if isinstance(v, (dict, list)):
-            v = json.dumps(v, default=_plain)
-        if isinstance(w, (dict, list)):
-            w = json.dumps(w, default=_plain)
-        lines.append(f"{k.ljust(width)}  {str(v).rjust(11)}  {str(w).rjust(11)}")
+        lines.append(f"{k.ljust(width)}  {str(result[k]).rjust(11)}  {str(world.get(k, '')).rjust(11)}")
+    d = result.get("details")
+    if isinstance(d, dict):
+        facts = [f"{k} {d[k]}" for k in ("problem", "n_states", "dim", "n_marginalized") if k in d]
+        if "directions" in d:
+            facts.append("analytic directions " + ", ".join(map(str, d["directions"])))
+        lines += ["", "; ".join(facts) + " (details: --json)"]
     return "\n".join(lines) + "\n"
 
 

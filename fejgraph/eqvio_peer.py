@@ -127,8 +127,10 @@ class EqvioRun:
 
     ``t (n,)`` frame stamps [s] of the updates, ``positions (n,3)`` and ``velocities (n,3)`` of the
     IMU body in the filter's world frame, ``landmarks (n,)`` landmark count after each update;
-    ``wall_s`` the filter's own time (predictions and updates, no CSV parsing); ``duration_s`` the
-    data time replayed; counts of IMU samples, frames, updated frames and features.
+    ``wall_s`` the filter's own wall time (predictions and updates, no CSV parsing) and ``cpu_s`` the
+    process CPU time over the same span (the wall time inflates when other processes share the
+    cores; the CPU time much less); ``duration_s`` the data time replayed; counts of IMU samples,
+    frames, updated frames and features.
     """
 
     t: np.ndarray
@@ -136,6 +138,7 @@ class EqvioRun:
     velocities: np.ndarray
     landmarks: np.ndarray
     wall_s: float
+    cpu_s: float
     duration_s: float
     n_imu: int
     n_frames: int
@@ -193,7 +196,7 @@ def run_eqvio(dataset, params=None) -> EqvioRun:
     t_now = -1.0
     buf_lo = 0  # the buffer is inputs[buf_lo:buf_hi]
     buf_hi = 0
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     for frame, nb in zip(frames, n_before):
         n_features += len(frame.ids)
         while buf_hi < nb:  # IMU events before this frame
@@ -216,9 +219,9 @@ def run_eqvio(dataset, params=None) -> EqvioRun:
         out_p.append(np.asarray(filt.position(), float).ravel())
         out_v.append(np.asarray(filt.velocity(), float).ravel())
         out_n.append(filt.landmarkCount())
-    wall = time.perf_counter() - t_start
+    wall, cpu = time.perf_counter() - t_start, time.process_time() - c_start
     n = len(out_t)
     duration = float(frames[-1].t - imu.t[0]) if frames and len(imu) else 0.0
     return EqvioRun(np.asarray(out_t, float), np.asarray(out_p, float).reshape(n, 3),
-                    np.asarray(out_v, float).reshape(n, 3), np.asarray(out_n, np.int64), wall, duration,
+                    np.asarray(out_v, float).reshape(n, 3), np.asarray(out_n, np.int64), wall, cpu, duration,
                     len(imu), len(frames), n, n_features, _params_dict(p, Sigma0, var))

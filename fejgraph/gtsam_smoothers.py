@@ -74,8 +74,8 @@ def batch_fixed_lag_covariance(smoother: gtsam.BatchFixedLagSmoother, key: int) 
     ``LinearContainerFactor``s linearized at that lock point, so linearizing the
     other factors at the same point gives the information matrix the smoother
     actually solves with; linearizing them at the estimate would mix two points.
-    For keys in no marginal factor (e.g. the newest pose) both points coincide
-    (up to the delta of the last LM step, which is zero after convergence).
+    For keys in no marginal factor (e.g. the newest pose) both points coincide: the
+    smoother keeps a nonzero delta only on marginal-factor keys (checked on the VO room).
     Cost: one elimination of the whole window per call (Cholesky: the Python
     ``Marginals`` offers no factorization choice).
     """
@@ -109,8 +109,10 @@ def translate_gtsam_error(exc: BaseException, key: int | None = None) -> Excepti
 
     - "Indeterminate (Indeterminant) linear system ... near variable <key>" ->
       :class:`UnderconstrainedError` with ``keys=(key,)``;
-    - 'Attempting to at the key "l7", which does not exist in the Values' ->
-      :class:`UnknownKeyError` (a key that was never added, or already marginalized).
+    - 'Attempting to at the key "l7", which does not exist in the Values' (``RuntimeError``),
+      "Requested variable 'l7' is not in this VectorValues" (``IndexError``), or
+      "Requested the BayesTree clique for a key that is not in the BayesTree" (``IndexError``,
+      iSAM2, no key named) -> :class:`UnknownKeyError` (never added, or already marginalized).
     """
     msg = str(exc)
     if "ndetermina" in msg:  # 4.3 spells it "Indeterminate", older releases "Indeterminant"

@@ -204,10 +204,11 @@ def discard_landmarks(smoother: SlidingWindowSmoother, landmarks) -> int:
     return n
 
 
-def _duplicate(smoother, poses, landmark: int, dup: int) -> None:
-    """Insert ``dup`` at ``landmark``'s estimate with copies of its vision factors from ``poses``."""
+def _duplicate(smoother, poses, landmark: int, dup: int) -> int:
+    """Insert ``dup`` at ``landmark``'s estimate with copies of its vision factors from ``poses``; returns how many."""
     smoother.insert(dup, smoother.estimate(landmark))
     parr = np.fromiter((int(p) for p in poses), np.int64)
+    n = 0
     for g, pc, lc in list(_vision_groups(smoother)):
         mask = np.isin(g.keys[:, pc], parr) & (g.keys[:, lc] == landmark)
         if mask.any():
@@ -215,6 +216,8 @@ def _duplicate(smoother, poses, landmark: int, dup: int) -> None:
             keys = sub.keys.copy()
             keys[:, lc] = dup
             smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info)
+            n += len(keys)
+    return n
 
 
 # ---------------------------------------------------------------------------- policies
@@ -238,7 +241,7 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
     marg: list[int] = []
     discard: set[int] = set()
     dups: list[tuple[int, int]] = []
-    dropped = 0
+    dropped = moved = 0
 
     if policy in (Policy.KEEP, Policy.MARG):
         leaving = lms if policy is Policy.MARG else [lm for lm in lms if obs[lm] <= pset]
@@ -255,11 +258,11 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
                     marg.append(lm)  # nothing remains: marginalize the landmark itself
                 else:
                     d = _new_duplicate_key(smoother)
-                    _duplicate(smoother, pset, lm, d)
+                    moved += _duplicate(smoother, pset, lm, d)
                     dups.append((lm, d))
         mset = set(marg)
         rest = [lm for lm in lms if lm not in mset]
-        dropped = _remove_pairs(smoother, poses, rest)
+        dropped = _remove_pairs(smoother, poses, rest) - moved  # the duplicated ones were moved, not dropped
         orphans = [lm for lm in rest if obs[lm] <= pset]
         marg += [lm for lm in orphans if lm in tied]
         discard = {lm for lm in orphans if lm not in tied}

@@ -361,10 +361,38 @@ class SlidingWindowSmoother:
             try:
                 red = sysm.factorize(0.0)
             except NotPositiveDefinite as exc:
-                raise UnderconstrainedError(f"information matrix is singular ({exc}); the gauge is not fixed "
-                                            "or some variable is unobserved", tuple(self._free_offsets()[0])) from exc
+                keys = self._weakest_keys(sysm)
+                names = ", ".join(key_name(k) for k in keys)
+                raise UnderconstrainedError(f"information matrix is singular ({exc}); the weakest direction "
+                                            f"involves {names} (gauge not fixed, or a variable unobserved)", keys) from exc
             self._cov_cache = red
         return self._cov_cache
+
+    def _weakest_keys(self, sysm: BlockSystem, top: int = 4) -> tuple[int, ...]:
+        """Keys with the largest components in the weakest eigenvector of the reduced information."""
+        offs, _ = self._free_offsets()
+        inv = {}
+        for k, o in offs.items():
+            for i in range(KIND_DIM[self.state.kind(k)]):
+                inv[o + i] = k
+        d3 = np.arange(3)
+        weak_lm = [int(e) for e in np.nonzero(np.linalg.eigvalsh(sysm.C).min(axis=1) <= 1e-12 * max(1.0, float(np.abs(sysm.C).max())))[0]] \
+            if sysm.n_e else []
+        if weak_lm:
+            return tuple(inv[sysm.n_r + 3 * e] for e in weak_lm[:top])
+        del d3
+        w, V = np.linalg.eigh(sysm.S) if sysm.n_r else (np.zeros(0), np.zeros((0, 0)))
+        if not len(w):
+            return ()
+        v = np.abs(V[:, 0])
+        out: list[int] = []
+        for i in np.argsort(-v):
+            k = inv[int(i)]
+            if k not in out:
+                out.append(k)
+            if len(out) >= top:
+                break
+        return tuple(out)
 
     def covariance(self, key: int) -> np.ndarray:
         """Marginal covariance of ``key`` in its chart at the estimate (Pose3: [rot, trans])."""

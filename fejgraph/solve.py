@@ -117,13 +117,17 @@ class BlockSystem:
             total = int(c_of.sum())
             pi = np.repeat(np.arange(len(self.w_e)), c_of)
             pj = np.repeat(s_of, c_of) + (np.arange(total) - np.repeat(np.cumsum(c_of) - c_of, c_of))
-            # group the pairs by their (row block, column block) so the Schur blocks are summed before scattering
+            # keep i <= j only (the Schur term is symmetric); group pairs by (row block, column block)
+            upper = pi <= pj
+            pi, pj = pi[upper], pj[upper]
+            self.pair_diag = pi == pj
             pair_key = self.w_rows[pi, 0] * (self.n_r + 1) + self.w_rows[pj, 0]
-            order = np.argsort(pair_key, kind="stable")
-            self.pi, self.pj = pi[order], pj[order]
-            pk = pair_key[order]
+            order = np.lexsort((pair_key, ~self.pair_diag))  # diagonal pairs first, then by block pair
+            self.pi, self.pj, self.pair_diag = pi[order], pj[order], self.pair_diag[order]
+            pk = pair_key[order] * 2 + (~self.pair_diag)
             self.seg = np.concatenate([[0], np.nonzero(np.diff(pk))[0] + 1]) if len(pk) else np.zeros(0, np.int64)
             first = self.seg
+            self.seg_diag = self.pair_diag[first]
             self.seg_rows = self.w_rows[self.pi[first]]  # (U, 6)
             self.seg_cols = self.w_rows[self.pj[first]]
         else:
@@ -131,6 +135,7 @@ class BlockSystem:
             self.w_rows = np.zeros((0, 6), np.int64)
             self.w_blk = np.zeros((0, 6, 3))
             self.pi = self.pj = self.seg = np.zeros(0, np.int64)
+            self.seg_diag = np.zeros(0, bool)
             self.seg_rows = self.seg_cols = np.zeros((0, 6), np.int64)
         self._w_e = self._w_rows = self._w_blk = []
 
@@ -158,6 +163,11 @@ class BlockSystem:
                 summed = np.add.reduceat(blocks, self.seg, axis=0)  # (U, 6, 6), one per block pair
                 rows = self.seg_rows[:, :, None] * (n_r + 1) + self.seg_cols[:, None, :]
                 big = np.bincount(rows.ravel(), summed.ravel(), minlength=(n_r + 1) ** 2).reshape(n_r + 1, n_r + 1)
+                off = ~self.seg_diag
+                if off.any():  # pairs i < j: add their transposes (i > j)
+                    rows_t = self.seg_cols[off][:, :, None] * (n_r + 1) + self.seg_rows[off][:, None, :]
+                    big += np.bincount(rows_t.ravel(), np.swapaxes(summed[off], 1, 2).ravel(),
+                                       minlength=(n_r + 1) ** 2).reshape(n_r + 1, n_r + 1)
                 S -= big[:n_r, :n_r]
                 corr = (Y @ self.g_e[self.w_e][:, :, None])[:, :, 0]  # W C^-1 g_E per entry
                 g_r -= np.bincount(self.w_rows.ravel(), corr.ravel(), minlength=n_r + 1)[:n_r]

@@ -89,5 +89,8 @@ class VoBackend(Protocol):
     def pose(self, key: int) -> gtsam.Pose3:
         """Current estimate of an active (or, for BATCH, any) pose."""
 
+    def point(self, key: int) -> np.ndarray:
+        """Current estimate of an active landmark (world frame)."""
+
     def covariance(self, key: int) -> np.ndarray:
         """6x6 marginal covariance of a pose in GTSAM's chart at its estimate, order [rot, trans]."""

@@ -23,11 +23,13 @@ after an error the back end's state is undefined: start a new one.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import gtsam
 import numpy as np
 
-from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name
+from fejgraph.errors import (DuplicateKeyError, MarginalizedKeyError, UnderconstrainedError, UnknownKeyError,
+                             key_name)
 from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, gtsam_errors, make_isam2_params,
                                       make_lm_params)
 from sims.measurements import CameraModel, DistanceObs, Measurement, MonoObs, PosePrior, StereoObs
@@ -102,7 +104,7 @@ class _GtsamBackend:
         new = {pose_key, *new_landmarks}
         dup = new & self._ever
         if dup:
-            raise ValueError(f"key {key_name(min(dup))} was already inserted")
+            raise DuplicateKeyError(f"key {key_name(min(dup))} was already inserted")
         known = self._active_keys() | new
         for m in measurements:
             for k in measurement_keys(m):
@@ -114,6 +116,17 @@ class _GtsamBackend:
         if unmeasured:
             k = min(unmeasured)
             raise UnderconstrainedError(f"new landmark {key_name(k)} has no measurement in this step", (k,))
+
+    @contextmanager
+    def _query(self, key: int):
+        """GTSAM errors as typed ones; a missing key that was once inserted is reported as marginalized."""
+        try:
+            with gtsam_errors(key):
+                yield
+        except UnknownKeyError as exc:
+            if key in self._ever and not isinstance(exc, MarginalizedKeyError):
+                raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window") from exc
+            raise
 
 
 class _FixedLagBackend(_GtsamBackend):
@@ -150,8 +163,12 @@ class _FixedLagBackend(_GtsamBackend):
         return ms
 
     def pose(self, key: int) -> gtsam.Pose3:
-        with gtsam_errors():
+        with self._query(key):
             return self.smoother.calculateEstimatePose3(key)
+
+    def point(self, key: int) -> np.ndarray:
+        with self._query(key):
+            return np.asarray(self.smoother.calculateEstimatePoint3(key))
 
 
 class LockBatchBackend(_FixedLagBackend):
@@ -168,7 +185,8 @@ class LockBatchBackend(_FixedLagBackend):
         super().__init__(camera_model, window, gtsam.BatchFixedLagSmoother(window - 0.5, params))
 
     def covariance(self, key: int) -> np.ndarray:
-        return batch_fixed_lag_covariance(self.smoother, key)
+        with self._query(key):
+            return batch_fixed_lag_covariance(self.smoother, key)
 
 
 class LockIncrementalBackend(_FixedLagBackend):
@@ -189,7 +207,7 @@ class LockIncrementalBackend(_FixedLagBackend):
                          extra_updates=extra_updates)
 
     def covariance(self, key: int) -> np.ndarray:
-        with gtsam_errors():
+        with self._query(key):
             cov = np.asarray(self.smoother.marginalCovariance(key))
         return 0.5 * (cov + cov.T)
 
@@ -213,7 +231,8 @@ class LmBatchBackend(_FixedLagBackend):
         return self._ever
 
     def covariance(self, key: int) -> np.ndarray:
-        return batch_fixed_lag_covariance(self.smoother, key)
+        with self._query(key):
+            return batch_fixed_lag_covariance(self.smoother, key)
 
 
 class Isam2BatchBackend(_GtsamBackend):
@@ -261,10 +280,14 @@ class Isam2BatchBackend(_GtsamBackend):
         return ms
 
     def pose(self, key: int) -> gtsam.Pose3:
-        with gtsam_errors():
+        with self._query(key):
             return self.isam.calculateEstimatePose3(key)
 
+    def point(self, key: int) -> np.ndarray:
+        with self._query(key):
+            return np.asarray(self.isam.calculateEstimatePoint3(key))
+
     def covariance(self, key: int) -> np.ndarray:
-        with gtsam_errors():
+        with self._query(key):
             cov = np.asarray(self.isam.marginalCovariance(key))
         return 0.5 * (cov + cov.T)

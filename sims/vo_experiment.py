@@ -51,10 +51,11 @@ __all__ = [
     "saved_study_settings",
 ]
 
-BATCH_BACKENDS = ("isam2", "smoother")
-#: The README's first command: a short stereo comparison (about a minute on 2 cores).
+BATCH_BACKENDS = ("lm", "isam2", "smoother")
+#: The README's first command: a short stereo comparison (4 runs of 30 s, about 1.5 min on 2 idle cores).
 DEFAULT_VARIANTS = ("fej", "standard", "batch")
 EXPERIMENT = "vo-room"
+FIGURES = ("consistency.png", "nees_components.png", "trajectories.png")
 
 # (summary key, column title, markdown/text title)
 _COLUMNS = [
@@ -105,12 +106,12 @@ def _gtsam_backends():
     return mod
 
 
-def resolve_batch_backend(batch_backend: str = "isam2") -> str:
-    """The BATCH back end that will actually run: ``"isam2"`` if requested and importable, else
-    ``"smoother"`` (with a warning when isam2 was asked for but is unavailable)."""
+def resolve_batch_backend(batch_backend: str = "lm") -> str:
+    """The BATCH back end that will actually run: ``"lm"``/``"isam2"`` if requested and importable, else
+    ``"smoother"`` (with a warning when a GTSAM back end was asked for but is unavailable)."""
     if batch_backend not in BATCH_BACKENDS:
         raise ExperimentError(f"batch_backend must be one of {BATCH_BACKENDS}, got {batch_backend!r}")
-    if batch_backend == "isam2":
+    if batch_backend in ("lm", "isam2"):
         try:
             _gtsam_backends()
         except ExperimentError as exc:
@@ -120,14 +121,18 @@ def resolve_batch_backend(batch_backend: str = "isam2") -> str:
 
 
 def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "isam2"):
+                    batch_backend: str = "lm"):
     """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
 
     - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother, KEEP policy,
       ``window`` poses);
-    - BATCH: ``batch_backend="isam2"`` (default): :class:`sims.vo_backends_gtsam.Isam2BatchBackend`,
-      GTSAM's iSAM2 over the whole history relinearizing every variable at every step (falls back
-      to ``"smoother"`` with a warning if the GTSAM back ends are unavailable);
+    - BATCH: ``batch_backend="lm"`` (default): :class:`sims.vo_backends_gtsam.LmBatchBackend`,
+      GTSAM's Levenberg-Marquardt over the whole history, warm-started every step (a
+      ``BatchFixedLagSmoother`` with infinite lag: the same LM code as LOCK-batch, so the two
+      differ only by marginalization; converged to LM's tolerance, about 2x cheaper than iSAM2
+      here); ``"isam2"``: :class:`sims.vo_backends_gtsam.Isam2BatchBackend`, iSAM2 relinearizing
+      every variable at every step (up to 5 updates per frame; falls back to ``"smoother"`` with a
+      warning if the GTSAM back ends are unavailable);
       ``"smoother"``: ``SmootherVoBackend(Variant.BATCH, window=None)``, our LM over all states;
     - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` /
       ``IncrementalFixedLagSmoother`` as they are (:mod:`sims.vo_backends_gtsam`).
@@ -140,7 +145,10 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
     if variant in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
         return SmootherVoBackend(variant, camera_model, mono, window)
     if variant is Variant.BATCH:
-        if resolve_batch_backend(batch_backend) == "isam2":
+        resolved = resolve_batch_backend(batch_backend)
+        if resolved == "lm":
+            return _gtsam_backends().LmBatchBackend(camera_model)
+        if resolved == "isam2":
             return _gtsam_backends().Isam2BatchBackend(camera_model)
         return SmootherVoBackend(Variant.BATCH, camera_model, mono, window=None)
     mod = _gtsam_backends()
@@ -154,7 +162,7 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 # ---------------------------------------------------------------------------- one run
 
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
-            variants: Sequence[str], window: int = 40, batch_backend: str = "isam2") -> dict[str, RunRecord | RunFailure]:
+            variants: Sequence[str], window: int = 40, batch_backend: str = "lm") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess).
 
@@ -211,10 +219,10 @@ def check_out_dir(out_dir: str | Path, resume: bool = False, overwrite: bool = F
                               "or replace it with --overwrite (overwrite=True)")
 
 
-def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_s: float = 20.0,
+def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_s: float = 30.0,
                  variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                 progress: bool | None = None, *, window: int = 40, batch_backend: str = "isam2",
+                 progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
                  overwrite: bool = False) -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
@@ -228,7 +236,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         resume: skip runs already in ``out_dir``; ``overwrite``: delete ``out_dir/runs`` first.
         progress: progress bar on stderr (default: only if stderr is a terminal).
         window: sliding-window size in poses (the paper's 40).
-        batch_backend: ``"isam2"`` (GTSAM iSAM2 over all states, default) or ``"smoother"``
+        batch_backend: ``"lm"`` (GTSAM LM over all states, default), ``"isam2"`` or ``"smoother"``
             (our LM over all states), see :func:`make_vo_backend`.
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
@@ -345,7 +353,7 @@ def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
             notes.append(f"- {v}, run {f.get('run_index')} failed ({f.get('scope')}): {f.get('error')}")
     if notes:
         out += ["Notes:", ""] + notes + [""]
-    out += ["Figures: " + ", ".join(f"[{f}]({f})" for f in figures), ""]
+    out += ["Figures: " + (", ".join(f"[{f}]({f})" for f in figures) or "none (no successful run)"), ""]
     m = cfg.get("machine")
     if m:
         out.append(f"Machine: {m.get('platform')}, {m.get('processor')}, {m.get('cpu_count')} CPUs; "
@@ -391,6 +399,8 @@ def write_vo_report(out_dir: str | Path) -> dict:
                                 {v: r.T_est[:n] for v, r in first.items()},
                                 title=f"run {k0}: truth and estimates")
             figures.append("trajectories.png")
+    for stale in set(FIGURES) - set(figures):  # from an earlier report, no longer backed by runs
+        (out_dir / stale).unlink(missing_ok=True)
     (out_dir / "summary.csv").write_text(format_table(summary, "csv"))
     (out_dir / "summary.md").write_text(_markdown(summary, figures))
     return summary

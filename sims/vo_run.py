@@ -9,6 +9,9 @@ Front end (the same for all variants, so all see the same measurements):
   ``T_k = T_{k-1} T_{k-2}^-1 T_{k-1}`` from the back end's estimates. Never the truth itself.
 - stereo landmarks are initialized by back-projecting their first measurement from the
   predicted pose; measurements with disparity below ``min_disparity_px`` are rejected and counted.
+- an observation of an existing landmark whose current estimate lies behind the predicted
+  camera (depth below ``min_depth_m``) is rejected and counted (a front-end gate, as a real
+  tracker would drop it); the smoother itself raises on such input.
 - monocular landmarks wait until ``mono_min_obs`` observations with a parallax of at least
   ``mono_min_parallax_deg``, then are triangulated (linear DLT) from the back end's pose
   estimates and added together with all their observations so far.
@@ -23,7 +26,7 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from custom_factors.kernels import MonoProjection, PoseDistance, PosePrior, StereoProjection
-from fejgraph.errors import CheiralityError
+from fejgraph.errors import FejgraphError
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
@@ -39,11 +42,13 @@ class FrontEndParams:
     """Front-end settings (see the module docstring)."""
 
     min_disparity_px: float = 1.0        #: stereo measurements below are rejected
-    mono_min_obs: int = 2                #: observations before a mono landmark is triangulated
-    mono_min_parallax_deg: float = 0.5   #: minimum ray angle for mono triangulation
+    mono_min_obs: int = 3                #: observations before a mono landmark is triangulated
+    mono_min_parallax_deg: float = 1.5   #: minimum ray angle for mono triangulation
+    mono_bootstrap_frames: int = 2       #: frames 1..this accept 2 observations and 0.5 deg (start-up)
     max_depth_m: float = 60.0            #: triangulations farther than this are rejected
-    init_rot_sigma: float = 0.01         #: noise of the frame-1 relative-motion guess [rad]
-    init_trans_sigma: float = 0.05       #: [m]
+    min_depth_m: float = 0.1             #: observations of landmarks closer/behind the predicted camera are rejected
+    init_rot_sigma: float = 0.005        #: noise of the frame-1 relative-motion guess [rad]
+    init_trans_sigma: float = 0.01       #: [m] (5 % of the 0.2 m frame-to-frame baseline)
     scale_sigma_m: float = 1e-3          #: mono scale constraint
 
 
@@ -51,6 +56,7 @@ class FrontEndParams:
 class FrontEndStats:
     rejected_disparity: int = 0
     rejected_triangulation: int = 0
+    rejected_depth: int = 0
     landmarks: int = 0
     measurements: int = 0
 
@@ -93,6 +99,9 @@ class SmootherVoBackend:
 
     def pose(self, key):
         return self.smoother.estimate(key)
+
+    def point(self, key):
+        return np.asarray(self.smoother.estimate(key))
 
     def covariance(self, key):
         return self.smoother.covariance(key)
@@ -154,6 +163,14 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             if tid in abandoned:
                 continue
             if tid in created:
+                try:
+                    p_c = G[:3, :3].T @ (backend.point(key) - G[:3, 3])
+                except FejgraphError:  # the landmark left the window (all its observers marginalized)
+                    abandoned.add(tid)
+                    continue
+                if p_c[2] < fe.min_depth_m:
+                    stats.rejected_depth += 1
+                    continue
                 meas.append(MonoObs(X(k), key, z) if mono else StereoObs(X(k), key, z))
                 continue
             if not mono:
@@ -167,11 +184,12 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
                 continue
             obs = pending.setdefault(tid, [])
             obs.append((k, z))
-            if len(obs) < fe.mono_min_obs:
+            boot = k <= fe.mono_bootstrap_frames
+            if len(obs) < (2 if boot else fe.mono_min_obs):
                 continue
             Ts = [est[i] if i < k else G for i, _ in obs]
             zs = [o[1] for o in obs]
-            if _ray_angle_deg(Ts, zs) < fe.mono_min_parallax_deg:
+            if _ray_angle_deg(Ts, zs) < (0.5 if boot else fe.mono_min_parallax_deg):
                 continue
             p = _triangulate(Ts, zs)
             depths = [(T[:3, :3].T @ (p - T[:3, 3]))[2] for T in Ts]
@@ -194,4 +212,5 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
                      map_seed=dataset.map_seed, noise_seed=dataset.noise_seed,
                      extras={"rejected_disparity": np.array(stats.rejected_disparity),
                              "rejected_triangulation": np.array(stats.rejected_triangulation),
+                             "rejected_depth": np.array(stats.rejected_depth),
                              "landmarks": np.array(stats.landmarks), "measurements": np.array(stats.measurements)})

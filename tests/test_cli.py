@@ -124,3 +124,50 @@ def test_nullspace_json(problem, capsys):
     result = json.loads(capsys.readouterr().out)
     assert isinstance(result, dict) and "world" in result
     assert result["batch"] == 6 and result["fej"] == 6 and result["standard"] == 3
+
+
+def test_ci_runs_exactly_the_readme_commands():
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text().splitlines()
+    start = readme.index("```bash")
+    commands = readme[start + 1:readme.index("```", start + 1)]
+    assert len(commands) == 2 and commands[0].startswith("python3 -m venv .venv") and "fejgraph vo" in commands[0]
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    for cmd in commands:
+        assert any(line.startswith(cmd) for line in ci), cmd
+
+
+def test_variant_failure_is_recorded_and_others_run(monkeypatch):
+    import sims.vo_experiment as ve
+    from sims.montecarlo import RunFailure
+    from fejgraph.metrics import RunRecord
+
+    real = ve.make_vo_backend
+
+    def flaky(variant, *a, **kw):
+        if variant.value == "standard":
+            raise RuntimeError("standard blew up")
+        return real(variant, *a, **kw)
+
+    monkeypatch.setattr(ve, "make_vo_backend", flaky)
+    out = ve.vo_task(0, 1, 2, camera="stereo", duration_s=1.0, variants=["fej", "standard"])
+    assert isinstance(out["fej"], RunRecord) and isinstance(out["standard"], RunFailure)
+    assert "standard blew up" in out["standard"].error
+
+
+def test_missing_gtsam_backends(monkeypatch, tmp_path):
+    import sims.vo_experiment as ve
+    from fejgraph.variants import Variant
+    from sims.vo_room import VoRoomConfig
+    from sims.vo_run import SmootherVoBackend
+
+    monkeypatch.setitem(sys.modules, "sims.vo_backends_gtsam", None)  # import now fails
+    cam = VoRoomConfig().camera_model
+    with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
+        ve.make_vo_backend(Variant.LOCK_BATCH, cam, False, 40)
+    with pytest.warns(UserWarning, match="falls back"):
+        b = ve.make_vo_backend(Variant.BATCH, cam, False, 40)
+    assert isinstance(b, SmootherVoBackend) and b.window is None
+    with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
+        ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", out_dir=tmp_path / "unused", workers=1)
+    assert not (tmp_path / "unused").exists()

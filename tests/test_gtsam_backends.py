@@ -1,8 +1,9 @@
 """GTSAM-native back ends (LOCK and BATCH) on short VO-room runs.
 
-The inline driver starts from ground truth perturbed by small seeded noise (poses)
-and from back-projected stereo measurements (landmarks): fine for testing the
-back ends, never for the experiments (DESIGN.md, initialization).
+The inline driver (:func:`frame_inputs`) guesses each pose from the true relative motion
+composed onto the back end's estimate plus small seeded noise, and each landmark from a
+stereo back-projection or a mono triangulation at the estimated poses: fine for testing
+the back ends, never for the experiments (DESIGN.md, initialization).
 """
 from __future__ import annotations
 
@@ -117,8 +118,11 @@ BACKENDS = {
 
 
 @pytest.mark.parametrize("name", list(BACKENDS))
-@pytest.mark.parametrize("window", [40, 5])
+@pytest.mark.parametrize("window", [40, 3])
 def test_stereo_runs_to_end(name, window):
+    """Window 3: tracks of up to 6 frames outlive it, so without re-stamping a landmark expires while
+    still observed (checked: both LOCK back ends then fail at l4). Window 5 would not show it: a
+    landmark stamped only at k0 is marginalized at k0 + 5, after that update's factors joined it."""
     ds = dataset("stereo", 8.0)
     be = BACKENDS[name](ds.camera_model, window)
     times, k_last, covs = run(ds, be, covariance_every=5)
@@ -127,12 +131,14 @@ def test_stereo_runs_to_end(name, window):
     # Stereo VO at 8-12 m depth with a 0.12 m baseline drifts: sigma_pos is ~0.2 m after 1 s and
     # ~0.7 m after 8 s, so the final error is judged against the reported covariance.
     err, nees = pose_error(ds, be, k_last)
-    assert err < 1.0 and nees < 30.0, (err, nees)
+    # LOCK with a tiny window is overconfident (iSAM2's marginals carry no linearization point)
+    assert err < 1.0 and nees < (30.0 if window > 3 else 100.0), (err, nees)
     for _, P in covs:
         assert_spd(P)
-    if window == 5 and name.startswith("lock"):
+    if window == 3 and name.startswith("lock"):
+        assert ds.track_lengths.max() >= window + 2
         active = set(be.smoother.timestamps().keys())
-        assert X(k_last - 5) not in active and X(k_last - 4) in active
+        assert X(k_last - 3) not in active and X(k_last - 2) in active
 
 
 def test_lock_batch_covariance_equals_fresh_marginals():
@@ -213,13 +219,19 @@ def test_errors_are_typed_and_name_the_key():
         be.step(1, X(1), gtsam.Pose3(), {L(3): np.ones(3)}, [])
     with pytest.raises(UnknownKeyError, match="l9"):
         be.pose(L(9))
+    with pytest.raises(UnknownKeyError, match="x5"):
+        Isam2BatchBackend(cm).covariance(X(5))  # iSAM2's message names no key
     err = translate_gtsam_error(RuntimeError('Attempting to at the key "x4", which does not exist in the Values.'))
     assert isinstance(err, UnknownKeyError) and "x4" in str(err)
 
 
-def test_marginalized_key_is_rejected():
+@pytest.mark.parametrize("name", ["lock-batch", "lock-incremental"])
+def test_marginalized_key_is_rejected(name):
     ds = dataset("stereo", 8.0)
-    be = LockBatchBackend(ds.camera_model, window=3)
+    be = BACKENDS[name](ds.camera_model, 3)
     run(ds, be, n_frames=6, covariance_every=100)
     with pytest.raises(MarginalizedKeyError, match="x0"):
         be.step(6, X(6), ds.pose3(6), {}, [DistanceObs(X(0), X(6), 1.0, 0.1)])
+    for query in (be.pose, be.covariance):
+        with pytest.raises(MarginalizedKeyError, match="x0"):
+            query(X(0))

@@ -18,6 +18,8 @@ COMMANDS: tuple[str, ...] = (
     "fejgraph.cli.vo",
     "fejgraph.cli.report",
     "fejgraph.cli.nullspace",
+    "fejgraph.cli.kitti",
+    "fejgraph.cli.euroc",
 )
 
 

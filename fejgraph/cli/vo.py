@@ -3,7 +3,7 @@
 Wraps sims.vo_experiment.run_vo_study. Prints the per-variant table (ANEES, RMSE, step
 time, runs ok/failed) and writes DIR/summary.json, summary.md, summary.csv, consistency.png,
 nees_components.png, trajectories.png and DIR/runs/<variant>/run_<k>.npz. The defaults are a
-short stereo comparison (4 runs of 20 s, FEJ / STANDARD / BATCH), about a minute on two cores;
+short stereo comparison (4 runs of 30 s, FEJ / STANDARD / BATCH), about 1.5 minutes on two idle cores;
 the paper's study is '--runs 50 --duration 60' (or longer) for mono and stereo.
 
 '--resume [DIR]' continues the sweep in DIR (or --out): finished runs are skipped, and every
@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
-DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 20.0,
-            "variants": "fej,standard,batch", "window": 40, "batch_backend": "isam2"}
+DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
 
@@ -51,9 +51,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help=f"comma-separated estimators out of {VARIANT_NAMES} (default: {d['variants']})")
     p.add_argument("--window", type=_positive_int, metavar="POSES",
                    help=f"sliding-window size in poses (default: {d['window']}, the paper's)")
-    p.add_argument("--batch-backend", dest="batch_backend", choices=("isam2", "smoother"),
-                   help="BATCH as GTSAM iSAM2 relinearizing everything every step, or our LM over all "
-                        f"states (default: {d['batch_backend']})")
+    p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
+                   help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
+                        f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=_positive_int, metavar="N",
                    help=f"local worker processes (default: the core count, {os.cpu_count()})")
@@ -108,6 +108,21 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")
     figures = [p.name for p in sorted(out.glob("*.png"))]
-    print(f"\nwrote {out}/summary.json, summary.md, summary.csv, {', '.join(figures)} and "
+    print(f"\nwrote {out}/summary.json, summary.md, summary.csv, {', '.join(figures) or 'no figures'} and "
           f"runs/<variant>/run_<k>.npz ({wall:.1f} s wall)")
+    return report_failures(summary, out)
+
+
+def report_failures(summary: dict, out: Path) -> int:
+    """One stderr line per variant with failed runs (count and first error); exit code 1 if no
+    variant has a successful run, else 0."""
+    for name, d in summary.get("details", {}).items():
+        fails = d.get("failures") or []
+        if fails:
+            f = fails[0]
+            print(f"fejgraph vo: {name}: {len(fails)} run(s) failed, first run {f.get('run_index')}: "
+                  f"{' '.join(str(f.get('error')).split())} (all in {out}/summary.md)", file=sys.stderr)
+    if not any(e.get("runs_ok") for e in summary.get("variants", {}).values()):
+        print(f"fejgraph vo: error: no run of any variant succeeded (see {out}/summary.md)", file=sys.stderr)
+        return 1
     return 0

@@ -1,0 +1,92 @@
+"""'fejgraph euroc': EuRoC V1_01 visual-inertial odometry (the gtsam wheel's eqvio_processed_30s.csv)
+scored against a ground truth (fejgraph.realdata.euroc_run).
+
+Writes DIR/summary.json (per variant and policy: ate_pos_m after position+yaw alignment, the SE(3)
+ATE, ate_rot_deg, rpe, wall_s, realtime_factor, gated_fraction), DIR/trajectories/*.tum,
+trajectories.png and errors.png, and prints the table. Variant 'eqvio' is GTSAM's equivariant
+filter replayed as GTSAM's EqVIOFilterExample does (no policy; positions only). The smoother
+variants (fej, standard, fixed, batch, lock-batch, lock-incremental) plug in through
+fejgraph.realdata.euroc_run.register_euroc_variant once the VIO front end provides them; until
+then asking for one is an error that says so.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from pathlib import Path
+
+#: Modules imported before a run, each registering EuRoC variants when it is importable
+#: (``module:function`` called with no arguments). The VIO front end adds itself here.
+VARIANT_PROVIDERS: tuple[str, ...] = ()
+
+
+def _positive_float(s: str) -> float:
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (eqvio peer; smoothers to come)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--gt", type=Path, required=True, metavar="PATH",
+                   help="ground truth of the IMU body, TUM layout (e.g. ../shared/data/euroc_V1_01_easy_groundtruth.txt)")
+    p.add_argument("--gt-format", dest="gt_format", choices=("tum", "euroc"), default="tum",
+                   help="layout of --gt: TUM (default) or EuRoC's state_groundtruth_estimate0/data.csv")
+    p.add_argument("--data", type=Path, default=None, metavar="CSV",
+                   help="replay CSV (default: the gtsam wheel's eqvio_processed_30s.csv)")
+    p.add_argument("--variants", default="eqvio", metavar="V1,V2,...", help="comma-separated variants (default: eqvio)")
+    p.add_argument("--policies", default="keep", metavar="P1,P2,...",
+                   help="marginalization policies for the smoother variants, of keep, drop, marg, cklam (default: keep)")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="SECONDS",
+                   help="use only the first SECONDS of the data (default: all of it)")
+    p.add_argument("--out", type=Path, default=Path("results/euroc"), metavar="DIR",
+                   help="results folder (default: results/euroc)")
+    p.add_argument("--no-figures", dest="figures", action="store_false", help="skip the figures")
+    p.set_defaults(func=run)
+    return p
+
+
+def load_providers() -> None:
+    """Call every importable provider of :data:`VARIANT_PROVIDERS` (silently skip missing modules)."""
+    for spec in VARIANT_PROVIDERS:
+        mod, _, fn = spec.partition(":")
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            continue
+        if fn:
+            getattr(m, fn)()
+
+
+def run(args: argparse.Namespace) -> int:
+    from fejgraph.cli.main import CliError
+    from fejgraph.io.eqvio_csv import read_eqvio_csv
+    from fejgraph.io.trajectory import read_euroc_csv, read_tum
+    from fejgraph.realdata import euroc_run as er
+
+    load_providers()
+    try:
+        variants = er.parse_names(args.variants, er.euroc_variant_names(), "variant")
+        policies = er.parse_names(args.policies, er.POLICIES, "policy")
+    except er.VariantNotAvailable as exc:
+        raise CliError(str(exc)) from None
+    missing = [v for v in variants if v not in er.available_euroc_variants()]
+    if missing:
+        raise CliError(f"variant(s) {', '.join(missing)} not yet available: the EuRoC VIO front end (issue 4, "
+                       f"item 2) has not landed; available now: {', '.join(er.available_euroc_variants())}")
+    if not args.gt.is_file():
+        raise CliError(f"--gt {args.gt}: no such file")
+    t0 = time.perf_counter()
+    gt = read_tum(args.gt) if args.gt_format == "tum" else read_euroc_csv(args.gt)
+    data = read_eqvio_csv(args.data, max_duration=args.duration)
+    print(f"fejgraph euroc: {len(data.imu)} IMU samples, {len(data.frames)} frames, variants {','.join(variants)}, "
+          f"policies {','.join(policies)} -> {args.out}", file=sys.stderr)
+    summary = er.run_euroc(data, gt, variants, policies, args.out, figures=args.figures,
+                           log=lambda s: print(s, file=sys.stderr, flush=True))
+    print(er.format_euroc_table(summary), end="")
+    print(f"\nwrote {args.out}/summary.json, trajectories/*.tum and figures ({time.perf_counter() - t0:.1f} s wall)")
+    return 0

@@ -1,0 +1,227 @@
+"""EuRoC V1_01 (the gtsam wheel's ``eqvio_processed_30s.csv``) against a ground truth, every variant
+through one registry, one ``summary.json``.
+
+A variant is a function ``run(dataset, policy, options) -> VariantOutput`` registered under its
+name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
+:mod:`fejgraph.eqvio_peer`) is registered here; it has no marginalization policy and runs once
+whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
+``lock-batch``, ``lock-incremental``) are *planned*: asking for one before its VIO front end has
+been registered raises :class:`VariantNotAvailable` naming it. The front end registers them, e.g.::
+
+    from fejgraph.realdata.euroc_run import VariantOutput, register_euroc_variant
+
+    def run_fej(dataset, policy, options) -> VariantOutput: ...
+    register_euroc_variant("fej", run_fej)               # uses_policy=True: once per policy
+
+Evaluation (:func:`run_euroc`): each estimate is associated with the ground truth by stamp
+(``max_dt`` 0.01 s: the file's frames and the 20 Hz ground truth share stamps) and scored by ATE
+after position-plus-yaw alignment (the VIO gauge; the primary ``ate_pos_m``) and after SE(3),
+and RPE over 1 m and 5 m of path. Results are keyed ``"<variant>"`` (no policy) or
+``"<variant>/<policy>"``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from fejgraph.errors import FejgraphError
+from fejgraph.io.trajectory import Trajectory, write_tum
+from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time,
+                                      figure_trajectories_vs_reference, format_results_table, positions_trajectory,
+                                      write_json)
+from fejgraph.trajectory_metrics import Alignment
+
+__all__ = ["VariantOutput", "VariantNotAvailable", "register_euroc_variant", "euroc_variant_names",
+           "available_euroc_variants", "PLANNED_VARIANTS", "POLICIES", "parse_names", "run_euroc",
+           "format_euroc_table"]
+
+#: Variants the issue asks for that a VIO front end will provide (not registered here).
+PLANNED_VARIANTS: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
+POLICIES: tuple[str, ...] = ("keep", "drop", "marg", "cklam")
+RPE_DELTAS_M: tuple[float, ...] = (1.0, 5.0)
+
+
+class VariantNotAvailable(FejgraphError):
+    """A known variant whose estimator has not been plugged in yet (or an unknown name)."""
+
+
+@dataclass
+class VariantOutput:
+    """What a variant returns.
+
+    ``trajectory``: the estimated IMU-body poses ``T_world_body`` at the stamps it reports (for a
+    positions-only estimator, identity quaternions and ``has_orientation=False``); ``wall_s`` /
+    ``cpu_s``: time of the estimator itself (no loading, no evaluation); ``gated_fraction``: the
+    fraction of feature observations rejected by the estimator's gates, ``None`` if it does not
+    say; ``extras``: anything else worth keeping in ``summary.json``.
+    """
+
+    trajectory: Trajectory
+    wall_s: float
+    cpu_s: float | None = None
+    has_orientation: bool = True
+    gated_fraction: float | None = None
+    extras: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Entry:
+    fn: Callable
+    uses_policy: bool
+
+
+_REGISTRY: dict[str, _Entry] = {}
+
+
+def register_euroc_variant(name: str, fn: Callable, uses_policy: bool = True, replace: bool = False) -> None:
+    """Register ``fn(dataset, policy, options) -> VariantOutput`` as variant ``name``.
+
+    ``uses_policy``: run once per requested policy (``policy`` a name of :data:`POLICIES`); else
+    once, with ``policy=None``. ``replace=False`` refuses to overwrite a registered name.
+    """
+    name = name.strip().lower()
+    if name in _REGISTRY and not replace:
+        raise ValueError(f"EuRoC variant {name!r} is already registered")
+    _REGISTRY[name] = _Entry(fn, bool(uses_policy))
+
+
+def available_euroc_variants() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def euroc_variant_names() -> list[str]:
+    """Every name the command accepts: registered ones and the planned ones."""
+    return sorted(set(_REGISTRY) | set(PLANNED_VARIANTS))
+
+
+def parse_names(spec: str | Sequence[str], known: Sequence[str], what: str) -> list[str]:
+    """Comma-separated names (or a sequence), lower-cased, unique in order; unknown names raise."""
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out = []
+    for s in items:
+        s = s.strip().lower()
+        if not s:
+            continue
+        if s not in known:
+            raise VariantNotAvailable(f"unknown {what} {s!r}; choose from {', '.join(known)}")
+        if s not in out:
+            out.append(s)
+    if not out:
+        raise VariantNotAvailable(f"no {what} given")
+    return out
+
+
+def _check_available(variants: Sequence[str]) -> None:
+    missing = [v for v in variants if v not in _REGISTRY]
+    if missing:
+        raise VariantNotAvailable(
+            f"variant(s) {', '.join(missing)} not yet available on EuRoC: the VIO front end "
+            f"(issue 4, item 2) has not been plugged in; available now: {', '.join(available_euroc_variants())}")
+
+
+# ---------------------------------------------------------------------------- the eqvio peer
+def _run_eqvio_variant(dataset, policy, options) -> VariantOutput:
+    from fejgraph.eqvio_peer import run_eqvio
+
+    r = run_eqvio(dataset)
+    return VariantOutput(positions_trajectory(r.t, r.positions), r.wall_s, r.cpu_s, has_orientation=False,
+                         gated_fraction=None,
+                         extras={"updates": r.n_updates, "frames": r.n_frames, "imu_samples": r.n_imu,
+                                 "features": r.n_features, "final_landmarks": int(r.landmarks[-1]) if len(r.landmarks) else 0,
+                                 "final_velocity": r.velocities[-1] if len(r.velocities) else None,
+                                 "eqf_params": r.params,
+                                 "note": "positions only (the binding exposes position() and velocity()); "
+                                         "the filter's own outlier rejection is not counted by the binding"})
+
+
+register_euroc_variant("eqvio", _run_eqvio_variant, uses_policy=False)
+
+
+# ---------------------------------------------------------------------------- the run
+def _key(variant: str, policy: str | None) -> str:
+    return variant if policy is None else f"{variant}/{policy}"
+
+
+def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequence[str] = ("keep",),
+              out_dir: str | Path | None = None, options: Mapping | None = None, figures: bool = True,
+              log: Callable[[str], None] | None = None) -> dict:
+    """Run the ``variants`` (each policy for those that use one) on ``dataset``, score them against ``gt``.
+
+    Writes, when ``out_dir`` is given: ``summary.json``, ``trajectories/<key>.tum`` (``/`` in a
+    key becomes ``_``), ``trajectories.png`` (top and side views after position-plus-yaw
+    alignment, against the ground truth) and ``errors.png`` (position error over time).
+    Returns the summary dict. Unavailable variants raise before anything runs.
+    """
+    _check_available(variants)
+    policies = list(policies) or ["keep"]
+    options = dict(options or {})
+    duration = float(dataset.frames[-1].t - dataset.t0) if dataset.frames else 0.0
+    results: dict[str, dict] = {}
+    series: dict[str, dict] = {}
+    outs: dict[str, VariantOutput] = {}
+    for v in variants:
+        entry = _REGISTRY[v]
+        for pol in (policies if entry.uses_policy else [None]):
+            key = _key(v, pol)
+            if log:
+                log(f"running {key} ...")
+            t0 = time.perf_counter()
+            out = entry.fn(dataset, pol, options)
+            total = time.perf_counter() - t0
+            res, ser = evaluate_trajectory(out.trajectory, gt, Alignment.POS_YAW, [Alignment.SE3], RPE_DELTAS_M,
+                                           has_orientation=out.has_orientation)
+            res.update({"variant": v, "policy": pol, "wall_s": out.wall_s, "cpu_s": out.cpu_s,
+                        "wall_total_s": total, "duration_s": duration,
+                        "realtime_factor": duration / out.wall_s if out.wall_s > 0 else None,
+                        "gated_fraction": out.gated_fraction, "orientation": out.has_orientation,
+                        "n_poses": len(out.trajectory), **out.extras})
+            results[key], series[key], outs[key] = res, ser, out
+            if log:
+                log(f"  {key}: ATE {res['ate_pos_m']:.4f} m (pos+yaw), {res['ate']['se3']['pos_m']:.4f} m (SE3), "
+                    f"{out.wall_s:.2f} s wall")
+    summary = {
+        "config": {"experiment": "euroc", "dataset": getattr(dataset, "path", None), "t0": dataset.t0,
+                   "duration_s": duration, "variants": list(variants), "policies": policies,
+                   "primary_alignment": Alignment.POS_YAW.value, "rpe_deltas_m": list(RPE_DELTAS_M),
+                   "realtime_factor": "duration_s / wall_s (> 1: faster than real time)"},
+        "results": results,
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for key, o in outs.items():
+            (out / "trajectories").mkdir(exist_ok=True)
+            write_tum(out / "trajectories" / f"{key.replace('/', '_')}.tum", o.trajectory)
+        if figures and series:
+            ref = next(iter(series.values()))["ref"]
+            # the densest reference among the runs for the background line
+            for s in series.values():
+                if len(s["ref"]) > len(ref):
+                    ref = s["ref"]
+            figure_trajectories_vs_reference(out / "trajectories.png", ref,
+                                             {k: s["aligned"] for k, s in series.items()}, "ground truth",
+                                             "EuRoC V1_01: estimates after position+yaw alignment")
+            panels = {"position error [m]\n(pos+yaw aligned)": {k: (s["t"] - dataset.t0, s["pos_err_m"])
+                                                                for k, s in series.items()}}
+            if any(s["rot_err_deg"] is not None for s in series.values()):
+                panels["orientation error [deg]"] = {k: (s["t"] - dataset.t0, s["rot_err_deg"])
+                                                     for k, s in series.items() if s["rot_err_deg"] is not None}
+            figure_errors_over_time(out / "errors.png", panels, "EuRoC V1_01: error over time")
+        summary["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()
+                                  and p.name != "summary.json") + ["summary.json"]
+        write_json(out / "summary.json", summary)
+    return summary
+
+
+EUROC_COLUMNS = (("ATE pos+yaw [m]", "ate_pos_m", ".4f"), ("ATE SE3 [m]", "ate.se3.pos_m", ".4f"),
+                 ("ATE rot [deg]", "ate_rot_deg", ".3f"), ("RPE_pos 1m [m]", "rpe_pos.1m.trans_rmse_m", ".4f"),
+                 ("wall [s]", "wall_s", ".2f"), ("cpu [s]", "cpu_s", ".2f"), ("RT factor", "realtime_factor", ".1f"),
+                 ("gated", "gated_fraction", ".3f"))
+
+
+def format_euroc_table(summary: Mapping) -> str:
+    return format_results_table(summary["results"], EUROC_COLUMNS)

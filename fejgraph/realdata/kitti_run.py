@@ -1,0 +1,533 @@
+"""KITTI 00 stereo VO (the gtsam wheel's ``VO_*00.txt``) with every VO variant, compared with a full BA.
+
+The data (:func:`fejgraph.io.kitti_vo.read_kitti_vo`): 135 camera poses (ids 0..153, some ids
+skipped: the frames were subsampled), 88,781 rectified stereo measurements of 26,136 landmarks,
+each row with the point triangulated in its camera's frame. There is no ground truth, so each
+estimate is compared with the **reference**: the full bundle adjustment over every accepted
+measurement (GTSAM Levenberg-Marquardt to convergence, the same gauge prior), as Dong-Si &
+Mourikis compare with BA on New College.
+
+Frames: the world is the first camera's frame (its pose in the file is the identity); KITTI's
+camera frame is x right, y down, z forward, so **elevation is -y** (world frame). The 10 Hz
+stamps are ``t = 0.1 pose_id`` s (a skipped id is a 0.2 s gap).
+
+Front end (:func:`kitti_front_end`), run once and shared by every variant, so that all variants
+see exactly the same measurements:
+
+- **disparity gate**: rows with ``uL - uR < min_disparity_px`` (1 px: beyond ~390 m) are rejected;
+- **chi-square gate** on every later observation of a known landmark: the front end tracks the
+  camera (pose-only Gauss-Newton with a Huber kernel, started by constant velocity from its own
+  previous poses) against its map (each landmark's world point from its first accepted row,
+  ``T_world_cam p_cam``, fused with its accepted later rows by information weighting). An
+  observation is rejected when ``e^T S^-1 e > chi2_3(level)`` (level 0.99: 11.34) with ``e`` its
+  reprojection residual at the tracked pose and ``S = sigma^2 I + H_p Sigma_p H_p^T`` (measurement
+  noise plus the map point's covariance, propagated from the stereo triangulation noise);
+- a landmark starts at its first accepted row.
+
+Back end (:func:`run_kitti_variant`), per variant, through the VO back-end interface
+(``step(k, pose_key, pose_guess, new_landmarks, measurements)``, ``pose``, ``covariance``):
+
+- frame 0: the file's first pose (the identity) with a gauge prior (sigmas 1e-3 rad / 1e-3 m);
+- frame 1: the back end's estimate of frame 0 (zero velocity); later frames: constant velocity
+  from the back end's own two latest estimates, scaled by the pose-id gaps:
+  ``T_k = T_{k-1} Exp(r Log(T_{k-2}^-1 T_{k-1}))``, ``r = (id_k - id_{k-1}) / (id_{k-1} - id_{k-2})``.
+  Never the file's camera poses beyond the first.
+- new landmarks: ``T_guess p_cam`` of their first accepted row, with the back end's own guess;
+- stereo noise: isotropic ``sigma_px`` = 1 px (GTSAM's ``StereoVOExample_large``).
+
+Evaluation against the reference, gauge fixed by the same first-pose prior (alignment ``none``),
+of the **online** estimate (the latest pose after each step, what a fixed-lag smoother outputs):
+per-pose distance (``ate_pos_m`` = RMS, ``final_dist_m``), rotation (``ate_rot_deg``), elevation
+error (``elevation_rms_m``, ``elevation_final_m``, estimate minus reference of ``-y``), NEES of
+the estimate against the reference with the covariance the variant reports (6 dof, and its
+orientation / world-position parts; ``nees_mean_rescaled`` with the covariance scaled by the
+BA's a-posteriori variance factor, since the measurements fit to about 0.3 px, not 1 px), RPE over 10 m and 50 m of path; ``lagged`` repeats the
+distance for each pose's last estimate before it left the window. NEES against the BA is not
+NEES against the truth: for a consistent estimator the difference to the BA has covariance about
+``P_variant - P_BA``, so its mean NEES should fall *below* 6.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+from scipy import stats
+
+from custom_factors.kernels import StereoProjection
+from custom_factors.lie import se3_exp, se3_inv, se3_log
+from fejgraph.errors import FejgraphError
+from fejgraph.io.trajectory import Trajectory, write_tum
+from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
+from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
+                                      figure_trajectories_vs_reference, format_results_table, write_json)
+from fejgraph.trajectory_metrics import Alignment
+
+__all__ = ["KITTI_RATE_HZ", "VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "KittiFrontEndParams", "KittiFrame",
+           "KittiFrontEnd", "BackendKit", "KittiVariantRun", "kitti_front_end", "run_kitti_variant",
+           "reference_bundle_adjustment", "evaluate_against_reference", "run_kitti", "format_kitti_table"]
+
+KITTI_RATE_HZ = 10.0
+VARIANTS: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
+GAUGE_SIGMAS = np.array([1e-3] * 3 + [1e-3] * 3)
+#: KITTI camera frame (x right, y down, z forward) to forward-left-up, for the figures.
+FLU_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+RPE_DELTAS_M = (10.0, 50.0)
+
+
+# ---------------------------------------------------------------------------- front end
+@dataclass(frozen=True)
+class KittiFrontEndParams:
+    min_disparity_px: float = 1.0    #: disparity gate [px]
+    chi2_level: float = 0.99         #: chi-square gate level (3 dof)
+    sigma_px: float = 1.0            #: stereo pixel noise (each of uL, uR, v)
+    huber_k: float = 3.0             #: Huber threshold on the whitened residual norm, pose tracking
+    iterations: int = 8              #: Gauss-Newton iterations of the pose tracking
+    min_tracked: int = 10            #: fewer known landmarks: no tracking, no chi-square gate
+
+    @property
+    def chi2_threshold(self) -> float:
+        return float(stats.chi2.ppf(self.chi2_level, 3))
+
+
+@dataclass
+class KittiFrame:
+    """One frame's accepted measurements: ``rows`` into the factor table, ``new`` marks the rows
+    that start a landmark; counts of the rows seen and rejected by each gate."""
+
+    k: int
+    pose_id: int
+    t: float
+    rows: np.ndarray
+    new: np.ndarray
+    n_rows: int
+    n_disparity: int
+    n_chi2: int
+
+
+@dataclass
+class KittiFrontEnd:
+    frames: list[KittiFrame]
+    T_track: np.ndarray            #: (n, 4, 4) the front end's tracked poses
+    landmarks: dict                #: landmark id -> fused world point (3,)
+    params: KittiFrontEndParams
+    wall_s: float
+
+    @property
+    def stats(self) -> dict:
+        n = sum(f.n_rows for f in self.frames)
+        d = sum(f.n_disparity for f in self.frames)
+        c = sum(f.n_chi2 for f in self.frames)
+        return {"frames": len(self.frames), "rows": n, "rejected_disparity": d, "rejected_chi2": c,
+                "accepted": n - d - c, "landmarks": len(self.landmarks),
+                "gated_fraction": (d + c) / n if n else 0.0, "chi2_threshold": self.params.chi2_threshold,
+                "wall_s": self.wall_s}
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.array([f.t for f in self.frames])
+
+
+def _stereo_backprojection_jacobian(z: np.ndarray, cal) -> np.ndarray:
+    """d p_cam / d (uL, uR, v) of ``Z = fx b / d``, ``X = (uL - cx) Z / fx``, ``Y = (v - cy) Z / fy``."""
+    uL, uR, v = z[:, 0], z[:, 1], z[:, 2]
+    d = uL - uR
+    Z = cal.fx * cal.baseline / d
+    dZ = np.stack([-Z / d, Z / d, np.zeros_like(d)], 1)          # dZ / d(uL, uR, v)
+    J = np.zeros((len(z), 3, 3))
+    J[:, 2] = dZ
+    J[:, 0] = (uL - cal.cx)[:, None] / cal.fx * dZ
+    J[:, 0, 0] += Z / cal.fx
+    J[:, 1] = (v - cal.cy)[:, None] / cal.fy * dZ
+    J[:, 1, 2] += Z / cal.fy
+    return J
+
+
+def _cv_prediction(T1: np.ndarray, T2: np.ndarray, ratio: float) -> np.ndarray:
+    """``T1 Exp(ratio Log(T2^-1 T1))`` (constant velocity, the step scaled by the id gap)."""
+    return T1 @ se3_exp(ratio * se3_log(se3_inv(T2) @ T1))
+
+
+def _gap_ratio(ids: Sequence[int], k: int) -> float:
+    return (ids[k] - ids[k - 1]) / max(ids[k - 1] - ids[k - 2], 1)
+
+
+def kitti_front_end(data, params: KittiFrontEndParams = KittiFrontEndParams()) -> KittiFrontEnd:
+    """Gate the measurements once for all variants (module docstring); ``data`` a :class:`KittiVoData`."""
+    t0 = time.perf_counter()
+    cal, fac = data.calibration, data.factors
+    if cal.skew != 0.0:
+        raise FejgraphError(f"KITTI calibration has skew {cal.skew}; the stereo model here has none")
+    kern = StereoProjection(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline)
+    ids = sorted(int(i) for i in np.unique(fac.pose_id))
+    order = np.argsort(fac.pose_id, kind="stable")
+    bounds = np.searchsorted(fac.pose_id[order], ids + [ids[-1] + 1])
+    z_all = np.stack([fac.uL, fac.uR, fac.v], 1)
+    s2 = params.sigma_px**2
+    thr = params.chi2_threshold
+    # map: landmark id -> slot; fused information form (Lambda, Lambda p)
+    slot: dict[int, int] = {}
+    lam = np.zeros((len(np.unique(fac.landmark_id)), 3, 3))
+    eta = np.zeros((len(lam), 3))
+    frames: list[KittiFrame] = []
+    T_track = np.zeros((len(ids), 4, 4))
+    for k, pid in enumerate(ids):
+        rows = order[bounds[k]:bounds[k + 1]]
+        z = z_all[rows]
+        ok_disp = (z[:, 0] - z[:, 1]) >= params.min_disparity_px
+        n_disp = int(np.count_nonzero(~ok_disp))
+        rows, z = rows[ok_disp], z[ok_disp]
+        lms = fac.landmark_id[rows]
+        known = np.array([int(l) in slot for l in lms], bool)
+        if k == 0:
+            T = np.asarray(data.poses[pid], float) if pid in data.poses else np.eye(4)
+        elif k == 1:
+            T = T_track[0].copy()
+        else:
+            T = _cv_prediction(T_track[k - 1], T_track[k - 2], _gap_ratio(ids, k))
+        accept = np.ones(len(rows), bool)
+        n_chi2 = 0
+        if np.count_nonzero(known) >= params.min_tracked:
+            ki = np.flatnonzero(known)
+            sl = np.array([slot[int(l)] for l in lms[ki]])
+            Sig = np.linalg.inv(lam[sl])
+            p_w = np.einsum("nij,nj->ni", Sig, eta[sl])
+            zk = z[ki]
+            meas = {"z": zk}
+
+            def whitened(Tc, jac=True):
+                Tb = np.broadcast_to(Tc, (len(ki), 4, 4))
+                e, H = kern.evaluate(meas, (Tb, p_w), jacobians=True)
+                Hp = H[1]
+                S = s2 * np.eye(3) + Hp @ Sig @ np.swapaxes(Hp, 1, 2)
+                Lc = np.linalg.cholesky(S)
+                Li = np.linalg.inv(Lc)
+                ew = np.einsum("nij,nj->ni", Li, e)
+                valid = kern.camera_points((Tb, p_w))[:, 2] > 0
+                return ew, Li @ H[0], valid
+
+            for _ in range(params.iterations):
+                ew, Aw, valid = whitened(T)
+                r = np.linalg.norm(ew, axis=1)
+                w = np.where(r <= params.huber_k, 1.0, params.huber_k / np.maximum(r, 1e-12)) * valid
+                Hm = np.einsum("n,nki,nkj->ij", w, Aw, Aw)
+                g = np.einsum("n,nki,nk->i", w, Aw, ew)
+                try:
+                    dx = -np.linalg.solve(Hm, g)
+                except np.linalg.LinAlgError:
+                    break
+                T = T @ se3_exp(dx)
+                if np.abs(dx).max() < 1e-8:
+                    break
+            ew, _, valid = whitened(T)
+            chi2 = np.sum(ew**2, axis=1)
+            bad = ~valid | (chi2 > thr)
+            accept[ki[bad]] = False
+            n_chi2 = int(np.count_nonzero(bad))
+        T_track[k] = T
+        # map update from the accepted rows (first rows start a landmark)
+        new = ~known & accept
+        acc = np.flatnonzero(accept)
+        if acc.size:
+            R = T[:3, :3]
+            p_w_new = fac.p_cam[rows[acc]] @ R.T + T[:3, 3]
+            J = R @ _stereo_backprojection_jacobian(z[acc], cal)
+            Lam_new = np.linalg.inv(s2 * J @ np.swapaxes(J, 1, 2))
+            for j, a in enumerate(acc):
+                lid = int(lms[a])
+                if lid not in slot:
+                    slot[lid] = len(slot)
+                s = slot[lid]
+                lam[s] += Lam_new[j]
+                eta[s] += Lam_new[j] @ p_w_new[j]
+        frames.append(KittiFrame(k, pid, pid / KITTI_RATE_HZ, rows[accept], new[accept], int(bounds[k + 1] - bounds[k]),
+                                 n_disp, n_chi2))
+    pts = {lid: np.linalg.solve(lam[s], eta[s]) for lid, s in slot.items()}
+    return KittiFrontEnd(frames, T_track, pts, params, time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------- back ends
+@dataclass(frozen=True)
+class BackendKit:
+    """How to build a back end and the records it consumes (the caller's, e.g. ``sims``').
+
+    ``make_backend(variant, calibration, sigma_px, window)`` returns a VO back end;
+    ``stereo_obs(pose_key, landmark_key, z)`` and ``pose_prior(key, pose, sigmas)`` build its
+    measurement records.
+    """
+
+    make_backend: Callable
+    stereo_obs: Callable
+    pose_prior: Callable
+
+
+@dataclass
+class KittiVariantRun:
+    """One variant's run: online estimates ``T_est`` and covariances ``P`` of the latest pose per step,
+    ``T_lagged`` each pose's last estimate in the window, ``step_ms``, and ``error`` if it failed at
+    step ``len(t)`` (the arrays then stop there)."""
+
+    variant: str
+    t: np.ndarray
+    T_est: np.ndarray
+    P: np.ndarray
+    T_lagged: np.ndarray
+    step_ms: np.ndarray
+    wall_s: float
+    cpu_s: float
+    wall_total_s: float
+    error: str | None = None
+    T_final: np.ndarray | None = None   #: BATCH only: every pose at the end
+
+
+def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, window: int = 40,
+                      progress: Callable[[int, int], None] | None = None) -> KittiVariantRun:
+    """Run one variant over the front end's frames (module docstring). A failure stops the run and is
+    recorded in ``error``; what ran so far is kept."""
+    cal, fac = data.calibration, data.factors
+    sigma = fe.params.sigma_px
+    backend = kit.make_backend(variant, cal, sigma, window)
+    lag = None if variant == "batch" else window
+    n = len(fe.frames)
+    ids = [f.pose_id for f in fe.frames]
+    T_est, P, T_lag = np.zeros((n, 4, 4)), np.zeros((n, 6, 6)), np.zeros((n, 4, 4))
+    step_ms = np.zeros(n)
+    z_all = np.stack([fac.uL, fac.uR, fac.v], 1)
+    error, done = None, 0
+    T_final = None
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
+    cov_cpu = 0.0
+    cov_wall = 0.0
+    for k, fr in enumerate(fe.frames):
+        meas = []
+        if k == 0:
+            guess = gtsam.Pose3(np.asarray(data.poses.get(fr.pose_id, np.eye(4)), float))
+            meas.append(kit.pose_prior(X(0), guess, GAUGE_SIGMAS))
+        elif k == 1:
+            guess = gtsam.Pose3(T_est[0])
+        else:
+            guess = gtsam.Pose3(_cv_prediction(T_est[k - 1], T_est[k - 2], _gap_ratio(ids, k)))
+        G = guess.matrix()
+        rows = fr.rows
+        lids = fac.landmark_id[rows]
+        new_rows = rows[fr.new]
+        new_lms = {L(int(l)): G[:3, :3] @ p + G[:3, 3] for l, p in zip(fac.landmark_id[new_rows], fac.p_cam[new_rows])}
+        meas.extend(kit.stereo_obs(X(k), L(int(l)), z) for l, z in zip(lids, z_all[rows]))
+        try:
+            step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)
+            T_est[k] = backend.pose(X(k)).matrix()
+            c0, w0 = time.process_time(), time.perf_counter()
+            P[k] = backend.covariance(X(k))
+            cov_cpu += time.process_time() - c0
+            cov_wall += time.perf_counter() - w0
+            j = k - window + 1 if lag is not None else None
+            if j is not None and j >= 0:
+                T_lag[j] = backend.pose(X(j)).matrix()
+        except (FejgraphError, RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+            error = f"step {k} (pose id {fr.pose_id}): {type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+            break
+        done = k + 1
+        if progress:
+            progress(k + 1, n)
+    if error is None:
+        first = 0 if lag is None else max(n - window + 1, 0)
+        try:
+            for j in range(first, n):
+                T_lag[j] = backend.pose(X(j)).matrix()
+            if lag is None:
+                T_final = T_lag.copy()
+        except (FejgraphError, RuntimeError) as exc:  # pragma: no cover - defensive
+            error = f"final query: {type(exc).__name__}: {exc}"
+    wall_total = time.perf_counter() - t_wall
+    cpu = time.process_time() - t_cpu - cov_cpu
+    t = np.array([f.t for f in fe.frames[:done]])
+    return KittiVariantRun(variant, t, T_est[:done], P[:done], T_lag[:done], step_ms[:done],
+                           float(step_ms[:done].sum() / 1e3), cpu, wall_total, error, T_final)
+
+
+# ---------------------------------------------------------------------------- reference
+def reference_bundle_adjustment(fe: KittiFrontEnd, data, T_init: np.ndarray | None = None,
+                                max_iterations: int = 100) -> tuple[np.ndarray, dict]:
+    """Full BA over every accepted measurement: native ``GenericStereoFactor3D`` (``sigma_px``),
+    the gauge prior on frame 0, GTSAM Levenberg-Marquardt (relative and absolute tolerance 1e-8)
+    from ``T_init`` (e.g. BATCH's final poses; default: the front end's tracked poses) with the
+    landmarks at ``T_init p_cam`` of their first accepted row. Returns ``(T_ref (n,4,4), info)``."""
+    cal, fac = data.calibration, data.factors
+    K = gtsam.Cal3_S2Stereo(cal.fx, cal.fy, cal.skew, cal.cx, cal.cy, cal.baseline)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, fe.params.sigma_px)
+    T0 = fe.T_track if T_init is None else np.asarray(T_init, float)
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    n = len(fe.frames)
+    first = np.asarray(data.poses.get(fe.frames[0].pose_id, np.eye(4)), float)
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(first), gtsam.noiseModel.Diagonal.Sigmas(GAUGE_SIGMAS)))
+    for k, fr in enumerate(fe.frames):
+        v.insert(X(k), gtsam.Pose3(T0[k]))
+        for r, is_new in zip(fr.rows, fr.new):
+            lid = int(fac.landmark_id[r])
+            if is_new:
+                v.insert(L(lid), gtsam.Point3(*(T0[k][:3, :3] @ fac.p_cam[r] + T0[k][:3, 3])))
+            g.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(float(fac.uL[r]), float(fac.uR[r]), float(fac.v[r])),
+                                              noise, X(k), L(lid), K))
+    p = gtsam.LevenbergMarquardtParams()
+    p.setMaxIterations(max_iterations)
+    p.setRelativeErrorTol(1e-8)
+    p.setAbsoluteErrorTol(1e-8)
+    t0 = time.perf_counter()
+    opt = gtsam.LevenbergMarquardtOptimizer(g, v, p)
+    e0 = g.error(v)
+    res = opt.optimize()
+    n_lm = int(v.size() - n)
+    redundancy = 3 * (int(g.size()) - 1) + 6 - 6 * n - 3 * n_lm
+    vf = 2.0 * g.error(res) / redundancy if redundancy > 0 else float("nan")
+    info = {"factors": int(g.size()), "landmarks": n_lm, "poses": n, "error_initial": e0,
+            "error_final": g.error(res), "iterations": int(opt.iterations()), "wall_s": time.perf_counter() - t0,
+            "redundancy": redundancy, "variance_factor": vf, "sigma_px_posterior": fe.params.sigma_px * np.sqrt(vf)}
+    T_ref = np.stack([res.atPose3(X(k)).matrix() for k in range(n)])
+    return T_ref, info
+
+
+# ---------------------------------------------------------------------------- evaluation
+def _traj(t, T) -> Trajectory:
+    return Trajectory.from_poses(t, T)
+
+
+def evaluate_against_reference(run: KittiVariantRun, T_ref: np.ndarray, t_ref: np.ndarray,
+                               variance_factor: float = 1.0) -> tuple[dict, dict]:
+    """Metrics of one run against the reference (module docstring) and its series for the figures.
+
+    ``nees_mean_rescaled`` is the mean NEES with the covariance scaled by the reference BA's
+    a-posteriori variance factor ``2 E / r`` (``E`` its final error, ``r`` its redundancy): the
+    wheel's measurements fit far better than the nominal 1 px, which only scales the covariance.
+    """
+    m = len(run.t)
+    out: dict = {"variant": run.variant, "policy": None if run.variant in ("batch", "lock-batch", "lock-incremental")
+                 else "keep", "steps": m, "failed": run.error}
+    if m < 2:
+        out.update({"ate_pos_m": None, "ate_rot_deg": None, "alignment": Alignment.NONE.value, "rpe": {}})
+        return out, {}
+    ref = _traj(t_ref, T_ref)
+    entry, ser = evaluate_trajectory(_traj(run.t, run.T_est), ref, Alignment.NONE, rpe_deltas_m=RPE_DELTAS_M)
+    d = np.linalg.norm(run.T_est[:, :3, 3] - T_ref[:m, :3, 3], axis=1)
+    up_e, up_r = -run.T_est[:, 1, 3], -T_ref[:m, 1, 3]
+    xi = pose_errors(run.T_est, T_ref[:m])
+    e6 = nees(xi, run.P)
+    er = nees_rot(xi, run.P)
+    ep = nees_pos_world(run.T_est, T_ref[:m], run.P)
+    lag_ok = np.any(run.T_lagged[:, 3, 3] != 0) and np.all(run.T_lagged[:, 3, 3] == 1.0)
+    lag = {}
+    if lag_ok:
+        dl = np.linalg.norm(run.T_lagged[:, :3, 3] - T_ref[:m, :3, 3], axis=1)
+        lag = {"dist_rms_m": float(np.sqrt(np.mean(dl**2))), "final_dist_m": float(dl[-1]),
+               "elevation_final_m": float(-run.T_lagged[-1, 1, 3] + T_ref[m - 1, 1, 3])}
+    entry.pop("rpe_pos", None)
+    out.update(entry)
+    out.update({
+        "final_dist_m": float(d[-1]), "max_dist_m": float(d.max()),
+        "elevation_rms_m": float(np.sqrt(np.mean((up_e - up_r) ** 2))), "elevation_final_m": float(up_e[-1] - up_r[-1]),
+        "nees_mean": float(np.mean(e6)), "nees_median": float(np.median(e6)),
+        "nees_rot_mean": float(np.mean(er)), "nees_pos_mean": float(np.mean(ep)),
+        "nees_mean_rescaled": float(np.mean(e6) / variance_factor),
+        "lagged": lag,
+    })
+    series = {"t": run.t, "dist": d, "rot": ser["rot_err_deg"], "elev": up_e - up_r, "nees": e6,
+              "pos": run.T_est[:, :3, 3]}
+    return out, series
+
+
+# ---------------------------------------------------------------------------- the whole run
+def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Path | None = None, window: int = 40,
+              fe_params: KittiFrontEndParams = KittiFrontEndParams(), figures: bool = True,
+              log: Callable[[str], None] | None = None) -> dict:
+    """Front end once, every variant, the reference BA, metrics; writes ``summary.json``,
+    ``trajectories/<variant>.tum`` (+ ``reference.tum``, ``front_end.tum``), ``trajectories.png``
+    (top / side views in forward-left-up), ``errors.png`` (distance, rotation, elevation error
+    over time) and ``nees.png`` when ``out_dir`` is given. Returns the summary."""
+    for v in variants:
+        if v not in VARIANTS:
+            raise FejgraphError(f"unknown KITTI variant {v!r}; choose from {', '.join(VARIANTS)}")
+    say = log or (lambda s: None)
+    fe = kitti_front_end(data, fe_params)
+    st = fe.stats
+    say(f"front end: {st['frames']} frames, {st['rows']} rows, rejected {st['rejected_disparity']} (disparity) "
+        f"+ {st['rejected_chi2']} (chi2) = {100 * st['gated_fraction']:.2f} %, {fe.wall_s:.1f} s")
+    t = fe.t
+    duration = float(t[-1] - t[0]) + 1.0 / KITTI_RATE_HZ if len(t) else 0.0
+    runs: dict[str, KittiVariantRun] = {}
+    for v in variants:
+        say(f"running {v} ...")
+        r = run_kitti_variant(fe, data, v, kit, window)
+        runs[v] = r
+        say(f"  {v}: {len(r.t)}/{len(t)} steps, {r.wall_s:.1f} s in steps ({r.wall_total_s:.1f} s with covariances)"
+            + (f"; FAILED {r.error}" if r.error else ""))
+    init = runs["batch"].T_final if "batch" in runs and runs["batch"].T_final is not None else None
+    T_ref, ba = reference_bundle_adjustment(fe, data, init)
+    ba["initialized_from"] = "batch" if init is not None else "front end"
+    say(f"reference BA: {ba['iterations']} iterations, error {ba['error_initial']:.1f} -> {ba['error_final']:.1f}, "
+        f"{ba['wall_s']:.1f} s")
+    results, series = {}, {}
+    for v, r in runs.items():
+        res, ser = evaluate_against_reference(r, T_ref, t, ba["variance_factor"])
+        res.update({"wall_s": r.wall_s, "cpu_s": r.cpu_s, "wall_total_s": r.wall_total_s,
+                    "duration_s": duration, "realtime_factor": duration / r.wall_s if r.wall_s > 0 else None,
+                    "gated_fraction": st["gated_fraction"],
+                    "step_ms_median": float(np.median(r.step_ms)) if len(r.step_ms) else None,
+                    "step_ms_p95": float(np.percentile(r.step_ms, 95)) if len(r.step_ms) else None,
+                    "window": None if v == "batch" else window})
+        results[v], series[v] = res, ser
+    T_fe = fe.T_track
+    fe_dist = np.linalg.norm(T_fe[:, :3, 3] - T_ref[:, :3, 3], axis=1)
+    summary = {
+        "config": {"experiment": "kitti", "sequence": "00", "frames": len(t), "pose_ids": [int(fe.frames[0].pose_id),
+                   int(fe.frames[-1].pose_id)] if fe.frames else [], "duration_s": duration, "rate_hz": KITTI_RATE_HZ,
+                   "window": window, "variants": list(variants), "policy": "keep",
+                   "reference": "full bundle adjustment over all accepted measurements (GTSAM LM)",
+                   "alignment": "none (gauge fixed by the same first-pose prior)",
+                   "elevation": "-y of the world frame (the first KITTI camera frame: x right, y down, z forward)",
+                   "realtime_factor": "duration_s / wall_s (> 1: faster than real time); wall_s = optimization + "
+                                      "marginalization (no covariance recovery)",
+                   "front_end": {k: getattr(fe_params, k) for k in fe_params.__dataclass_fields__},
+                   "rpe_deltas_m": list(RPE_DELTAS_M)},
+        "front_end": {**st, "dist_to_reference_rms_m": float(np.sqrt(np.mean(fe_dist**2))),
+                      "final_dist_m": float(fe_dist[-1])},
+        "reference": ba,
+        "results": results,
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        (out / "trajectories").mkdir(parents=True, exist_ok=True)
+        write_tum(out / "trajectories" / "reference.tum", _traj(t, T_ref))
+        write_tum(out / "trajectories" / "front_end.tum", _traj(t, T_fe))
+        for v, r in runs.items():
+            if len(r.t):
+                write_tum(out / "trajectories" / f"{v}.tum", _traj(r.t, r.T_est))
+        if figures and series:
+            ok = {v: s for v, s in series.items() if s}
+            figure_trajectories_vs_reference(out / "trajectories.png", T_ref[:, :3, 3], {v: s["pos"] for v, s in ok.items()},
+                                             "reference (full BA)", "KITTI 00: online estimates vs the full BA "
+                                             "(forward-left-up: x forward, y left, z up)", frame=FLU_FROM_CAMERA)
+            figure_errors_over_time(out / "errors.png", {
+                "distance to BA [m]": {v: (s["t"], s["dist"]) for v, s in ok.items()},
+                "rotation error [deg]": {v: (s["t"], s["rot"]) for v, s in ok.items()},
+                "elevation error [m]": {v: (s["t"], s["elev"]) for v, s in ok.items()}},
+                "KITTI 00: online estimate minus full BA")
+            figure_nees_over_time(out / "nees.png", {v: s["t"] for v, s in ok.items()},
+                                  {v: s["nees"] for v, s in ok.items()}, 6, "KITTI 00: NEES against the full BA")
+        summary["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()
+                                  and p.name != "summary.json") + ["summary.json"]
+        write_json(out / "summary.json", summary)
+    return summary
+
+
+KITTI_COLUMNS = (("dist RMS [m]", "ate_pos_m", ".4f"), ("final [m]", "final_dist_m", ".4f"),
+                 ("rot RMS [deg]", "ate_rot_deg", ".4f"), ("elev final [m]", "elevation_final_m", "+.4f"),
+                 ("NEES", "nees_mean", ".3f"), ("NEES/vf", "nees_mean_rescaled", ".2f"), ("lagged RMS [m]", "lagged.dist_rms_m", ".4f"),
+                 ("wall [s]", "wall_s", ".1f"), ("RT factor", "realtime_factor", ".2f"), ("steps", "steps", "d"))
+
+
+def format_kitti_table(summary: Mapping) -> str:
+    return format_results_table(summary["results"], KITTI_COLUMNS)

@@ -1,0 +1,339 @@
+"""VINS simulation driver: one front end shared by every back end, and our smoother as a back end.
+
+Front end (the same for all back ends, so all see the same measurements):
+
+- **start**: clone 0 at the dataset's perturbed initial state ``init`` with the matching
+  priors (pose ``[0.017 rad, 0.05 m]``, velocity ``0.01 m/s``, bias; OpenVINS's sigmas,
+  :func:`custom_factors.imu.initial_prior_factors`). The gauge (yaw and position) is fixed
+  by that prior, as in the paper.
+- **IMU**: the readings between frames ``k-1`` and ``k`` are preintegrated at the back end's
+  current bias estimate of clone ``k-1``; the new clone's guess is that clone's estimate
+  propagated through them (``pim.predict``); its bias guess is the previous bias. A
+  ``CombinedImuFactor`` joins the two clones.
+- **features**: a feature waits until it has ``min_obs`` observations from active clones
+  and a ray angle of at least ``min_parallax_deg`` between its first and last; it is then
+  triangulated (linear DLT) from the back end's current clone estimates (the new clone at
+  its prediction) and enters with all those observations. Gates, each counted:
+  *depth*: the point lies at ``min_depth_m`` (1 m, DESIGN.md "VINS trial") to
+  ``max_depth_m`` in every observing camera; *chi-square*: each observation's reprojection
+  error, whitened by ``sqrt(sigma_px^2 + gate_extra_px^2)`` (the pixel noise plus an
+  allowance for the estimate's own error), is below ``chi2.ppf(gate_prob, 2)``. A
+  landmark's later observations pass the same two gates at the predicted pose.
+- **window**: the back end keeps ``window`` clones after each marginalization and
+  marginalizes the ``clones`` (N) oldest together when it holds ``window + N``, i.e. every
+  N frames (:class:`WindowSchedule`), so every optimization spans ``window + 1 .. window + N``
+  clones. ``window = 10`` (1 s at 10 Hz): features are tracked for 35-50 frames, so a
+  window this long already holds most of a track's parallax, and it is the clone count of
+  OpenVINS's defaults (11); longer windows cost more per step without changing the
+  comparison between policies.
+- landmarks the back end removes (marginalized by MARG or by KEEP's track end, or discarded
+  as degenerate) are forgotten: the feature's next observation starts a new landmark.
+
+Recorded per step (:class:`fejgraph.metrics.RunRecord`): the latest clone's pose and its 6x6
+covariance (GTSAM's chart ``[rot, trans]``), and the back end's time for optimization plus
+marginalization (no covariance recovery).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L
+from scipy.stats import chi2
+
+from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors, predict
+from custom_factors.kernels import MonoProjection
+from fejgraph.errors import FejgraphError
+from fejgraph.metrics import RunRecord
+from fejgraph.policies import Policy, marginalize_clones
+from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
+from fejgraph.variants import Variant
+from sims.measurements import MonoObs
+from sims.vins import VinsDataset
+from sims.vo_run import _ray_angle_deg, _triangulate
+
+DEFAULT_WINDOW = 10
+
+
+# ---------------------------------------------------------------------------- measurement records
+
+@dataclass(frozen=True)
+class ImuObs:
+    """Preintegrated IMU readings between two clones (a ``CombinedImuFactor``)."""
+
+    keys_i: ImuKeys
+    keys_j: ImuKeys
+    pim: gtsam.PreintegratedCombinedMeasurements
+
+
+@dataclass(frozen=True)
+class StatePrior:
+    """The initial priors on pose, velocity and bias of one clone."""
+
+    keys: ImuKeys
+    pose: gtsam.Pose3
+    vel: np.ndarray
+    bias: gtsam.imuBias.ConstantBias
+    pose_sigmas: np.ndarray   # [rot x3, trans x3]
+    vel_sigma: float
+    bias_sigmas: np.ndarray   # [acc x3, gyro x3]
+
+    def factors(self) -> list:
+        return initial_prior_factors(self.keys, self.pose, self.vel, self.bias, self.pose_sigmas,
+                                     self.vel_sigma, self.bias_sigmas)
+
+
+@dataclass(frozen=True)
+class VinsCamera:
+    """Camera-IMU extrinsic and the normalized-coordinate noise ``(sigma_px / fx, sigma_px / fy)``."""
+
+    T_body_cam: np.ndarray
+    sigma_norm: np.ndarray
+
+    @classmethod
+    def from_dataset(cls, ds: VinsDataset) -> "VinsCamera":
+        c = ds.config
+        return cls(c.T_imu_cam_matrix, np.array([c.noise_px / c.fx, c.noise_px / c.fy]))
+
+
+@dataclass(frozen=True)
+class WindowSchedule:
+    """Shifting window: keep ``window`` clones, marginalize the ``clones`` oldest when ``window + clones`` are active."""
+
+    window: int = DEFAULT_WINDOW
+    clones: int = 1
+
+    def __post_init__(self):
+        if self.window < 1 or self.clones < 1:
+            raise ValueError(f"window and clones must be >= 1, got {self.window}, {self.clones}")
+
+    def due(self, n_active: int) -> bool:
+        return n_active >= self.window + self.clones
+
+
+# ---------------------------------------------------------------------------- our smoother
+
+@dataclass
+class BackendStats:
+    marginalizations: int = 0
+    landmarks_marginalized: int = 0
+    landmarks_discarded: int = 0
+    duplicates: int = 0
+    dropped_measurements: int = 0
+    fallbacks: int = 0
+
+
+class SmootherVinsBackend:
+    """Our :class:`SlidingWindowSmoother` (FEJ or STANDARD) with a marginalization policy.
+
+    Vision factors go through the batched :class:`MonoProjection` kernel; IMU and prior
+    factors are native GTSAM factors, linearized by the smoother at the mixed point.
+    """
+
+    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
+                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams()):
+        self.variant = Variant.FEJ if fej else Variant.STANDARD
+        self.policy = Policy.parse(policy)
+        self.schedule = schedule
+        self.smoother = SlidingWindowSmoother(self.variant, params)
+        self.vision = MonoProjection(np.asarray(camera.T_body_cam, float))
+        self.sigma = np.asarray(camera.sigma_norm, float)
+        self.clones: list[ImuKeys] = []
+        self.stats = BackendStats()
+        self._removed: set[int] = set()
+
+    def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
+        sm = self.smoother
+        pose, vel, bias = guess
+        sm.insert(keys.pose, pose)
+        sm.insert(keys.vel, np.asarray(vel, float))
+        sm.insert(keys.bias, bias)
+        for lk, p in new_landmarks.items():
+            sm.insert(lk, np.asarray(p, float))
+        vis = []
+        for m in measurements:
+            if isinstance(m, MonoObs):
+                vis.append(m)
+            elif isinstance(m, ImuObs):
+                sm.add_native_factor(combined_imu_factor(m.pim, m.keys_i, m.keys_j))
+            elif isinstance(m, StatePrior):
+                for f in m.factors():
+                    sm.add_native_factor(f)
+            else:
+                raise TypeError(f"unknown measurement {type(m).__name__}")
+        if vis:
+            sm.add_factors(self.vision, np.array([[m.pose_key, m.landmark_key] for m in vis], np.int64),
+                           {"z": np.stack([m.z for m in vis])}, self.sigma)
+        self.clones.append(keys)
+        t0 = time.perf_counter()
+        sm.optimize()
+        if self.schedule.due(len(self.clones)):
+            n = self.schedule.clones
+            res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]])
+            del self.clones[:n]
+            self._removed.update(res.landmarks_removed)
+            s = self.stats
+            s.marginalizations += 1
+            s.landmarks_marginalized += len(res.landmarks_marginalized)
+            s.landmarks_discarded += len(res.landmarks_discarded)
+            s.duplicates += len(res.duplicates)
+            s.dropped_measurements += res.dropped_measurements
+            s.fallbacks += int(res.fallback)
+        return (time.perf_counter() - t0) * 1e3
+
+    def pop_removed(self) -> set[int]:
+        out, self._removed = self._removed, set()
+        return out
+
+    def is_active(self, key: int) -> bool:
+        return self.smoother.exists(key)
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        return self.smoother.estimate(key)
+
+    def velocity(self, key: int) -> np.ndarray:
+        return np.asarray(self.smoother.estimate(key), float)
+
+    def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
+        return self.smoother.estimate(key)
+
+    def landmark(self, key: int) -> np.ndarray:
+        return np.asarray(self.smoother.estimate(key), float)
+
+    def covariance(self, key: int) -> np.ndarray:
+        return self.smoother.covariance(key)
+
+    def diagnostics(self) -> dict:
+        return dict(vars(self.stats))
+
+
+# ---------------------------------------------------------------------------- front end
+
+class RunAborted(FejgraphError, RuntimeError):
+    """A back end raised at a frame; names the frame, the time into the run and the cause."""
+
+    def __init__(self, frame: int, frames: int, t_s: float, cause: BaseException):
+        super().__init__(f"frame {frame} of {frames} (t = {t_s:.1f} s): {type(cause).__name__}: {cause}")
+        self.frame, self.frames, self.t_s = frame, frames, t_s
+
+
+@dataclass(frozen=True)
+class VinsFrontEndParams:
+    """Front-end settings (see the module docstring)."""
+
+    min_obs: int = 3                 #: observations before a feature is triangulated
+    min_parallax_deg: float = 1.0    #: ray angle between the first and last observation
+    min_depth_m: float = 1.0         #: depth gate (every observing camera)
+    max_depth_m: float = 40.0        #: triangulations farther than this are rejected
+    gate_prob: float = 0.999         #: chi-square gate probability (2 dof)
+    gate_extra_px: float = 3.0       #: allowance for the estimate's error, added in quadrature [px]
+
+
+@dataclass
+class FrontEndStats:
+    landmarks: int = 0
+    measurements: int = 0
+    rejected_depth: int = 0
+    rejected_chi2: int = 0
+    rejected_triangulation: int = 0
+    restarted: int = 0
+
+
+def _camera_point(T_world_cam: np.ndarray, p_world: np.ndarray) -> np.ndarray:
+    return T_world_cam[:3, :3].T @ (p_world - T_world_cam[:3, 3])
+
+
+def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndParams()) -> RunRecord:
+    """Run one back end over the whole dataset; return the latest clone's pose history with covariances."""
+    cfg, init = ds.config, ds.init
+    T_bc = cfg.T_imu_cam_matrix
+    f = np.array([cfg.fx, cfg.fy])
+    gate_sigma = np.sqrt(cfg.noise_px**2 + fe.gate_extra_px**2) / f
+    gate = float(chi2.ppf(fe.gate_prob, 2))
+    n = ds.num_frames
+    T_est, P, step_ms = np.zeros((n, 4, 4)), np.zeros((n, 6, 6)), np.zeros(n)
+    T_true = np.stack([ds.pose3(k).matrix() for k in range(n)])
+    st = FrontEndStats()
+    lm_of: dict[int, int] = {}        # feature id -> landmark key
+    fid_of: dict[int, int] = {}       # landmark key -> feature id
+    pending: dict[int, list[tuple[int, np.ndarray]]] = {}
+    next_lm = 0
+    cam_est: dict[int, np.ndarray] = {}   # T_world_cam of active clones, refreshed each frame
+
+    def passes(T_wc: np.ndarray, p: np.ndarray, z: np.ndarray) -> str | None:
+        p_c = _camera_point(T_wc, p)
+        if not (fe.min_depth_m <= p_c[2] <= fe.max_depth_m):
+            return "depth"
+        r = (p_c[:2] / p_c[2] - z) / gate_sigma
+        return "chi2" if float(r @ r) > gate else None
+
+    for k in range(n):
+        keys = ImuKeys.at(k)
+        if k == 0:
+            pose, vel, bias = init.pose3(), np.asarray(init.v_world, float), init.bias()
+            meas: list = [StatePrior(keys, pose, vel, bias, init.pose_sigmas(), init.sigma_vel, init.bias_sigmas())]
+        else:
+            prev = ImuKeys.at(k - 1)
+            bias = backend.bias(prev.bias)
+            pim = ds.preintegrate(k - 1, bias)
+            pose, vel = predict(pim, backend.pose(prev.pose), backend.velocity(prev.vel), bias)
+            meas = [ImuObs(prev, keys, pim)]
+        T_wc_k = pose.matrix() @ T_bc
+        cam_est = {i: T for i, T in cam_est.items() if backend.is_active(ImuKeys.at(i).pose)}
+        cam_est = {i: backend.pose(ImuKeys.at(i).pose).matrix() @ T_bc for i in cam_est}
+        cam_est[k] = T_wc_k
+        new_lms: dict[int, np.ndarray] = {}
+        frame = ds.frames[k]
+        for fid, z in zip(frame.feature_ids.tolist(), frame.uv_norm):
+            lk = lm_of.get(fid)
+            if lk is not None:
+                why = passes(T_wc_k, backend.landmark(lk), z)
+                if why is None:
+                    meas.append(MonoObs(keys.pose, lk, z))
+                elif why == "depth":
+                    st.rejected_depth += 1
+                else:
+                    st.rejected_chi2 += 1
+                continue
+            obs = [o for o in pending.get(fid, ()) if o[0] in cam_est]
+            obs.append((k, z))
+            pending[fid] = obs
+            if len(obs) < fe.min_obs:
+                continue
+            Ts = [cam_est[i] for i, _ in obs]
+            zs = [o[1] for o in obs]
+            if _ray_angle_deg(Ts, zs) < fe.min_parallax_deg:
+                continue
+            p = _triangulate(Ts, zs)
+            whys = [passes(T, p, zz) for T, zz in zip(Ts, zs)] if np.all(np.isfinite(p)) else ["depth"]
+            if any(w is not None for w in whys):
+                st.rejected_triangulation += 1
+                pending[fid] = [(k, z)]
+                continue
+            lk = int(L(next_lm))
+            next_lm += 1
+            lm_of[fid], fid_of[lk] = lk, fid
+            new_lms[lk] = p
+            del pending[fid]
+            meas.extend(MonoObs(ImuKeys.at(i).pose, lk, zz) for i, zz in obs)
+        st.landmarks += len(new_lms)
+        st.measurements += sum(isinstance(m, MonoObs) for m in meas)
+        try:
+            step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
+            for lk in backend.pop_removed():
+                fid = fid_of.pop(lk, None)
+                if fid is not None and lm_of.get(fid) == lk:
+                    del lm_of[fid]
+                    st.restarted += 1
+            T_est[k] = backend.pose(keys.pose).matrix()
+            P[k] = backend.covariance(keys.pose)
+        except Exception as exc:
+            raise RunAborted(k, n, float(ds.t_cam[k] - ds.t_cam[0]), exc) from exc
+    extras = {name: np.array(v) for name, v in vars(st).items()}
+    diag = getattr(backend, "diagnostics", None)
+    if callable(diag):
+        extras.update({f"backend_{name}": np.array(v) for name, v in diag().items()})
+    return RunRecord(t=ds.t_cam.copy(), T_true=T_true, T_est=T_est, P=P, step_ms=step_ms,
+                     map_seed=ds.map_seed, noise_seed=ds.noise_seed, extras=extras)

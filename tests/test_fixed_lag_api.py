@@ -1,0 +1,397 @@
+"""fejgraph.FixedLagSmoother: GTSAM's call pattern, equality with GTSAM's batch smoother before
+marginalization, FEJ after it, kernel conversion of native factors, value-type embedding, errors."""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import L, X
+
+from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, MissingTimestampError, UnknownKeyError
+from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult, smoother_params_from_lm
+from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph
+from fejgraph.smoother import SmootherParams
+from fejgraph.variants import Variant
+
+K_STEREO = gtsam.Cal3_S2Stereo(500.0, 480.0, 0.0, 200.0, 190.0, 0.2)
+K_MONO = gtsam.Cal3_S2(450.0, 460.0, 0.5, 210.0, 200.0)     # skewed: the exact affine conversion
+NOISE_STEREO = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
+NOISE_MONO = gtsam.noiseModel.Gaussian.Covariance(np.array([[2.0, 0.3], [0.3, 1.0]]))
+NOISE_ODOM = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05]))
+NOISE_PRIOR = gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)
+
+
+def tight_lm() -> gtsam.LevenbergMarquardtParams:
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(100)
+    lm.setRelativeErrorTol(1e-14)
+    lm.setAbsoluteErrorTol(1e-14)
+    return lm
+
+
+def true_pose(i: int) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3.RzRyRx(0.01 * i, -0.02 * i, 0.04 * i), np.array([0.35 * i, 0.02 * i, 0.0]))
+
+
+def vo_steps(n_poses=6, n_points=50, seed=0, mono=True, body_P_sensor=None, robust_every=0):
+    """Per step (factors, values, stamps): stereo (+ mono, skewed) observations, odometry, a prior.
+
+    Cameras step along x looking down +z at points 5-9 m away; a point enters at its first
+    view and is re-stamped whenever observed (GTSAM's rule for landmarks in use).
+    """
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack([rng.uniform(-2, 4, n_points), rng.uniform(-1.5, 1.5, n_points), rng.uniform(5, 9, n_points)])
+    seen: set[int] = set()
+    out = []
+    for i in range(n_poses):
+        P = true_pose(i)
+        g, v, ts = gtsam.NonlinearFactorGraph(), gtsam.Values(), {X(i): float(i)}
+        v.insert(X(i), P.retract(rng.normal(0, 0.01, 6)))
+        if i == 0:
+            g.add(gtsam.PriorFactorPose3(X(0), P, NOISE_PRIOR))
+        else:
+            z = true_pose(i - 1).between(P).retract(rng.normal(0, 0.005, 6))
+            g.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), z, NOISE_ODOM))
+        cam_pose = P if body_P_sensor is None else P.compose(body_P_sensor)
+        stereo = gtsam.StereoCamera(cam_pose, K_STEREO)
+        mono_cam = gtsam.PinholeCameraCal3_S2(P, K_MONO)
+        for j, p in enumerate(pts):
+            p_cam = cam_pose.transformTo(p)
+            if abs(p_cam[0] / p_cam[2]) > 0.5 or abs(p_cam[1] / p_cam[2]) > 0.4:
+                continue
+            z = stereo.project(p).vector() + rng.normal(0, 1.0, 3)
+            noise = NOISE_STEREO
+            if robust_every and j % robust_every == 0:
+                noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), NOISE_STEREO)
+            args = (gtsam.StereoPoint2(*z), noise, X(i), L(j), K_STEREO)
+            g.add(gtsam.GenericStereoFactor3D(*args) if body_P_sensor is None
+                  else gtsam.GenericStereoFactor3D(*args, body_P_sensor))
+            if mono and j % 3 == 0:
+                g.add(gtsam.GenericProjectionFactorCal3_S2(mono_cam.project(p) + rng.normal(0, 1.0, 2), NOISE_MONO,
+                                                            X(i), L(j), K_MONO))
+            if L(j) not in seen:
+                seen.add(L(j))
+                v.insert(L(j), p + rng.normal(0, 0.05, 3))
+            ts[L(j)] = float(i)
+        out.append((g, v, ts))
+    return out
+
+
+def run(smoother, steps):
+    return [smoother.update(g, v, ts) for g, v, ts in steps]
+
+
+def max_pose_diff(a: gtsam.Values, b: gtsam.Values, keys) -> float:
+    return max(float(np.abs(a.atPose3(k).localCoordinates(b.atPose3(k))).max()) for k in keys)
+
+
+# ---------------------------------------------------------------------------- conversion
+def test_native_factors_become_kernels_where_exact():
+    sm = FixedLagSmoother(100.0, tight_lm())
+    run(sm, vo_steps(n_poses=3))
+    core = sm.smoother
+    sizes = {type(g.kernel).__name__: len(g) for g in core.groups.values()}
+    assert sizes["StereoProjection"] > 50 and sizes["MonoProjection"] > 10 and sizes["RelativePose"] == 2
+    assert [type(f).__name__ for f, _ in core.native] == ["PriorFactorPose3"]   # kept native on purpose
+
+
+def test_hidden_body_p_sensor_and_robust_models_stay_native():
+    """body_P_sensor is not readable from Python: the residual check keeps such factors native."""
+    bPs = gtsam.Pose3(gtsam.Rot3.Rz(0.02), np.array([0.05, -0.03, 0.01]))
+    steps = vo_steps(n_poses=3, mono=False, body_P_sensor=bPs, robust_every=4)
+    ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
+    run(ours, steps)
+    run(ref, steps)
+    core = ours.smoother
+    assert not any(type(g.kernel).__name__ == "StereoProjection" and len(g) for g in core.groups.values())
+    assert sum(type(f).__name__ == "GenericStereoFactor3D" for f, _ in core.native) > 20
+    assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
+
+
+# ---------------------------------------------------------------------------- equality with GTSAM
+@pytest.mark.parametrize("variant", [Variant.FEJ, Variant.STANDARD])
+def test_equals_gtsam_batch_before_marginalization(variant):
+    steps = vo_steps(n_poses=5)
+    ours = FixedLagSmoother(100.0, tight_lm(), variant=variant)
+    ref = FixedLagSmoother(100.0, tight_lm(), variant=Variant.LOCK_BATCH)
+    for g, v, ts in steps:
+        r1, r2 = ours.update(g, v, ts), ref.update(g, v, ts)
+        assert r1.getError() == pytest.approx(r2.getError(), rel=1e-9)
+        keys = sorted(ts)
+        a, b = ours.calculateEstimate(keys), ref.calculateEstimate(keys)
+        assert a.equals(b, 1e-7)
+    poses = [X(i) for i in range(5)]
+    assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), poses) < 1e-8
+    assert ours.timestamps() == ref.timestamps()
+    for key in (X(0), X(4), L(10)):
+        C, C_ref = ours.marginalCovariance(key), batch_fixed_lag_covariance(ref.smoother, key)
+        np.testing.assert_allclose(C, C_ref, rtol=1e-6, atol=1e-12 * np.abs(C_ref).max())
+    # same factors in the same slots, the same total error
+    est = ours.calculateEstimate()
+    assert ours.getFactors().size() == ref.getFactors().size()
+    assert ours.getFactors().error(est) == pytest.approx(ref.getFactors().error(est), rel=1e-12)
+
+
+def pose2_steps(n=8):
+    rng = np.random.default_rng(3)
+    out = []
+    for i in range(n):
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        v.insert(i, gtsam.Pose2(0.5 * i, 0.1 * np.sin(i), 0.05 * i).retract(rng.normal(0, 0.05, 3)))
+        if i == 0:
+            g.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(), gtsam.noiseModel.Diagonal.Sigmas(np.array([0.3, 0.3, 0.1]))))
+        else:
+            for m, s in ((gtsam.Pose2(0.61, -0.08, 0.2), 0.1), (gtsam.Pose2(0.47, 0.03, 0.1), 0.05)):
+                g.add(gtsam.BetweenFactorPose2(i - 1, i, m, gtsam.noiseModel.Isotropic.Sigma(3, s)))
+        if i >= 2:   # a loop-closure-like factor keeps the problem nonlinear
+            g.add(gtsam.BetweenFactorPose2(i - 2, i, gtsam.Pose2(1.0, 0.0, 0.35), gtsam.noiseModel.Isotropic.Sigma(3, 0.2)))
+        out.append((g, v, {i: float(i)}))
+    return out
+
+
+def test_pose2_equals_gtsam_before_marginalization():
+    """Pose2 keys ride on planar Pose3 with pinned tilt and height: same estimates and covariances."""
+    ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
+    for g, v, ts in pose2_steps():
+        r1, r2 = ours.update(g, v, ts), ref.update(g, v, ts)
+        assert r1.error == pytest.approx(r2.error, rel=1e-9)
+    for i in range(8):
+        assert ours.calculateEstimatePose2(i).equals(ref.calculateEstimatePose2(i), 1e-8)
+    np.testing.assert_allclose(ours.marginalCovariance(7), batch_fixed_lag_covariance(ref.smoother, 7), rtol=1e-7)
+    T = ours.smoother.estimate(7).matrix()   # the embedding stays planar
+    assert abs(T[2, 3]) < 1e-12 and np.allclose(T[2, :3], [0, 0, 1], atol=1e-12)
+
+
+def test_other_embedded_types_equal_gtsam():
+    """Rot3, Point2, Double and a 6-vector next to each other, against GTSAM's batch smoother."""
+    n3, n2, n1, n6 = (gtsam.noiseModel.Isotropic.Sigma(d, s) for d, s in ((3, 0.1), (2, 0.2), (1, 0.3), (6, 0.5)))
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    v.insert(1, gtsam.Rot3.RzRyRx(0.1, 0.2, 0.3))
+    v.insert(2, gtsam.Rot3.RzRyRx(0.3, -0.1, 0.5))
+    v.insert(3, np.array([1.0, 2.0]))
+    v.insert(4, np.array([0.5, 1.5]))
+    v.insert(5, 3.0)
+    v.insert(6, np.arange(6.0))
+    g.add(gtsam.PriorFactorRot3(1, gtsam.Rot3(), n3))
+    g.add(gtsam.BetweenFactorRot3(1, 2, gtsam.Rot3.RzRyRx(0.2, 0.1, 0.4), n3))
+    g.add(gtsam.PriorFactorPoint2(3, np.array([0.0, 1.0]), n2))
+    g.add(gtsam.BetweenFactorPoint2(3, 4, np.array([1.0, -1.0]), n2))
+    g.add(gtsam.PriorFactorDouble(5, 2.0, n1))
+    g.add(gtsam.PriorFactorVector(6, np.ones(6), n6))
+    ts = {k: 0.0 for k in range(1, 7)}
+    ours, ref = FixedLagSmoother(10.0, tight_lm()), FixedLagSmoother(10.0, tight_lm(), variant="lock")
+    ours.update(g, v, ts)
+    ref.update(g, v, ts)
+    assert ours.calculateEstimate().equals(ref.calculateEstimate(), 1e-8)
+    assert ours.calculateEstimateRot3(2).equals(ref.calculateEstimateRot3(2), 1e-8)
+    assert ours.calculateEstimateDouble(5) == pytest.approx(ref.calculateEstimateDouble(5), abs=1e-9)
+    np.testing.assert_allclose(ours.calculateEstimatePoint2(4), ref.calculateEstimatePoint2(4), atol=1e-9)
+    for k in (2, 4, 5, 6):
+        np.testing.assert_allclose(ours.marginalCovariance(k), batch_fixed_lag_covariance(ref.smoother, k), rtol=1e-7)
+
+
+# ---------------------------------------------------------------------------- FEJ semantics
+def _subset(values: gtsam.Values, keys) -> gtsam.Values:
+    out = gtsam.Values()
+    for k in keys:
+        out.insert(k, values.atPose3(k) if gtsam.Symbol(k).chr() == ord("x") else values.atPoint3(k))
+    return out
+
+
+def test_fej_keeps_jacobians_at_first_estimates():
+    """After X(0) is marginalized, X(1) and its landmarks keep their first estimates while their
+    estimates move; every Jacobian touching them is evaluated there (STANDARD: at the estimate)."""
+    steps = vo_steps(n_poses=6, mono=False, seed=4)
+    fej, std = FixedLagSmoother(2.5, tight_lm()), FixedLagSmoother(2.5, tight_lm(), variant="standard")
+    fe_at_marg = None
+    for k, (g, v, ts) in enumerate(steps):
+        r = fej.update(g, v, ts)
+        std.update(g, v, ts)
+        if k == 3:
+            assert X(0) in r.marginalizedKeys and r.marginalFactorIndices
+            fe_at_marg = fej.first_estimate(X(1))
+            assert fe_at_marg.equals(fej.calculateEstimatePose3(X(1)), 1e-12)   # recorded at marginalization
+            assert r.getLinearVariables() > 1
+    est, lin = fej.calculateEstimate(), fej.getLinearizationPoint()
+    assert X(0) not in fej.timestamps() and X(1) not in fej.timestamps()   # marginalized by now
+    x2 = X(2)
+    fe2 = fej.first_estimate(x2)
+    assert fe2 is not None and lin.atPose3(x2).equals(fe2, 0.0)
+    assert np.abs(est.atPose3(x2).localCoordinates(fe2)).max() > 1e-6       # the estimate moved on
+    assert lin.retract(fej.getDelta()).equals(est, 1e-9)
+    # a remaining factor on X(2): the core's Jacobian equals GTSAM's at the linearization point
+    core = fej.smoother
+    grp = next(g for g in core.groups.values() if type(g.kernel).__name__ == "StereoProjection")
+    row = int(np.nonzero(grp.keys[:, 0] == x2)[0][0])
+    sub = grp.select(np.arange(len(grp)) == row)
+    e_w, H_w = sub.evaluate(core.state, True)
+    native = fej.getFactors().at(next(i for i, f in enumerate(_slots(fej)) if f is not None
+                                      and isinstance(f, gtsam.GenericStereoFactor3D)
+                                      and tuple(f.keys()) == tuple(int(k) for k in sub.keys[0])))
+    A_lin, _ = native.linearize(_subset(lin, native.keys())).jacobian()
+    A_est, b_est = native.linearize(_subset(est, native.keys())).jacobian()
+    np.testing.assert_allclose(np.hstack(H_w)[0], A_lin, rtol=1e-9, atol=1e-9)
+    assert np.abs(A_lin - A_est).max() > 1e-6
+    np.testing.assert_allclose(e_w[0], -b_est, rtol=1e-9, atol=1e-9)          # residual at the estimate
+    # the information the smoother uses is the factors' at the linearization point
+    newest = X(5)
+    graph = smoother_graph(fej)
+    C_lin = gtsam.Marginals(graph, lin).marginalCovariance(newest)
+    C_est = gtsam.Marginals(graph, est).marginalCovariance(newest)
+    C = fej.marginalCovariance(newest)
+    np.testing.assert_allclose(C, C_lin, rtol=1e-7, atol=1e-14)
+    assert np.abs(C - C_est).max() > 1e-6 * np.abs(C).max()
+    # STANDARD: linearization point is the estimate
+    assert std.getLinearizationPoint().equals(std.calculateEstimate(), 0.0) and std.first_estimate(x2) is None
+    graph_s = smoother_graph(std)
+    np.testing.assert_allclose(std.marginalCovariance(newest),
+                               gtsam.Marginals(graph_s, std.calculateEstimate()).marginalCovariance(newest), rtol=1e-7)
+
+
+def _slots(sm: FixedLagSmoother):
+    g = sm.getFactors()
+    return [g.at(i) for i in range(g.size())]
+
+
+def test_get_factors_layout_and_marginal_priors():
+    steps = vo_steps(n_poses=5, mono=False, seed=5)
+    sm = FixedLagSmoother(1.5)
+    for k, (g, v, ts) in enumerate(steps):
+        r = sm.update(g, v, ts)
+        if r.marginalizedKeys:
+            fs = _slots(sm)
+            assert all(fs[i] is None or isinstance(fs[i], gtsam.LinearContainerFactor) for i in r.marginalFactorIndices)
+            assert any(isinstance(fs[i], gtsam.LinearContainerFactor) for i in r.marginalFactorIndices)
+            freed = set(r.deletedFactorIndices) - set(r.marginalFactorIndices)
+            assert freed and all(fs[i] is None for i in freed)       # holes, GTSAM's layout
+    fs = [f for f in _slots(sm) if f is not None]
+    active = set(sm.timestamps())
+    assert all(set(f.keys()) <= active for f in fs)
+    # the prior's error equals the core's: total graph error at the estimate = core cost / 2
+    est = sm.calculateEstimate()
+    total = smoother_graph(sm).error(est)
+    assert total == pytest.approx(0.5 * sm.smoother._cost(), rel=1e-9)
+
+
+def test_factors_to_remove_matches_gtsam():
+    steps = vo_steps(n_poses=3, mono=False)
+    ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
+    run(ours, steps)
+    run(ref, steps)
+    drop = [1, 5, 7]    # the same factors in both: slots are filled in the same order
+    assert [type(ours.getFactors().at(i)).__name__ for i in drop] == [type(ref.getFactors().at(i)).__name__ for i in drop]
+    ours.update(factorsToRemove=drop)
+    ref.update(factorsToRemove=drop)
+    assert all(ours.getFactors().at(i) is None for i in drop)
+    assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
+    with pytest.raises(IndexError, match="10000"):
+        ours.update(factorsToRemove=[10000])
+
+
+# ---------------------------------------------------------------------------- API details
+def test_result_and_accessors():
+    sm = FixedLagSmoother(2.0)
+    r = sm.update(*vo_steps(n_poses=1, mono=False)[0])
+    assert isinstance(r, FixedLagSmootherResult)
+    assert r.iterations == r.getIterations() >= 1 and r.getIntermediateSteps() >= r.getIterations()
+    assert r.error == r.getError() == pytest.approx(smoother_graph(sm).error(sm.calculateEstimate()), rel=1e-9)
+    assert r.getNonlinearVariables() == len(sm.timestamps()) and r.getLinearVariables() == 0
+    assert isinstance(sm.calculateEstimatePose3(X(0)), gtsam.Pose3)
+    assert sm.calculateEstimate(X(0)).equals(sm.calculateEstimatePose3(X(0)), 0.0)
+    assert sm.calculateEstimate([X(0), L(3)]).size() == 2
+    assert sm.calculateEstimatePoint3(L(3)).shape == (3,) and sm.calculateEstimateVector(L(3)).shape == (3,)
+    with pytest.raises(TypeError, match="x0"):
+        sm.calculateEstimatePose2(X(0))
+    with pytest.raises(UnknownKeyError, match="x9"):
+        sm.calculateEstimatePose3(X(9))
+    assert isinstance(sm.getOrdering(), gtsam.Ordering) and sm.getOrdering().size() == len(sm.timestamps())
+    assert isinstance(sm.getDelta(), gtsam.VectorValues) and isinstance(sm.timestamps(), dict)
+    assert sm.smootherLag() == 2.0
+    sm.setSmootherLag(3.0)
+    assert sm.smootherLag() == 3.0
+    assert isinstance(sm.params(), gtsam.LevenbergMarquardtParams)
+    update = gtsam.FixedLagSmootherKeyTimestampMap()      # GTSAM's map type works as the stamps
+    g, v, ts = vo_steps(n_poses=2, mono=False)[1]
+    for k, t in ts.items():
+        update[k] = t
+    sm.update(g, v, update)
+    assert sm.timestamps()[X(1)] == 1.0
+
+
+def test_params_mapping():
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(7)
+    lm.setRelativeErrorTol(1e-3)
+    lm.setAbsoluteErrorTol(2e-4)
+    lm.setlambdaInitial(1e-3)
+    p = smoother_params_from_lm(lm)
+    assert (p.max_iterations, p.relative_tol, p.absolute_tol, p.lambda_initial) == (7, 1e-3, 4e-4, 1e-3)
+    sm = FixedLagSmoother(1.0, SmootherParams(max_iterations=3))
+    assert sm.smoother_params.max_iterations == 3 and sm.params().getMaxIterations() == 3
+    with pytest.raises(TypeError):
+        FixedLagSmoother(1.0, params="fast")
+
+
+# ---------------------------------------------------------------------------- errors
+@pytest.fixture(params=[Variant.FEJ, Variant.LOCK_BATCH], ids=lambda v: v.value)
+def started(request):
+    """A smoother after two steps with lag 0.5: X(0) and the landmarks only it saw are marginalized."""
+    sm = FixedLagSmoother(0.5, variant=request.param)
+    steps = vo_steps(n_poses=3, mono=False, seed=6)
+    run(sm, steps[:2])
+    assert X(0) not in sm.timestamps()
+    return sm, steps
+
+
+def _unchanged(sm, before):
+    assert sm.timestamps() == before[0] and sm.calculateEstimate().equals(before[1], 0.0)
+
+
+def test_error_factor_on_key_without_value(started):
+    sm, _ = started
+    before = (sm.timestamps(), sm.calculateEstimate())
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.BetweenFactorPose3(X(1), X(7), gtsam.Pose3(), NOISE_ODOM))
+    with pytest.raises(UnknownKeyError, match="x7"):
+        sm.update(g, gtsam.Values(), {})
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(), NOISE_ODOM))
+    with pytest.raises(MarginalizedKeyError, match="x0"):
+        sm.update(g, gtsam.Values(), {})
+    _unchanged(sm, before)
+
+
+def test_error_missing_timestamp(started):
+    sm, steps = started
+    before = (sm.timestamps(), sm.calculateEstimate())
+    g, v, ts = steps[2]
+    ts = dict(ts)
+    del ts[X(2)]
+    with pytest.raises(MissingTimestampError, match="x2"):
+        sm.update(g, v, ts)
+    with pytest.raises(UnknownKeyError, match="x8"):       # a stamp for a key that is nowhere
+        sm.update(timestamps={X(8): 3.0})
+    _unchanged(sm, before)
+
+
+def test_error_key_reinserted(started):
+    sm, _ = started
+    before = (sm.timestamps(), sm.calculateEstimate())
+    v = gtsam.Values()
+    v.insert(X(1), gtsam.Pose3())
+    with pytest.raises(DuplicateKeyError, match="x1"):
+        sm.update(gtsam.NonlinearFactorGraph(), v, {X(1): 5.0})
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose3())
+    with pytest.raises(MarginalizedKeyError, match="x0"):
+        sm.update(gtsam.NonlinearFactorGraph(), v, {X(0): 5.0})
+    _unchanged(sm, before)
+
+
+def test_error_unsupported_value_type():
+    sm = FixedLagSmoother(1.0)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Unit3(np.array([0.0, 0.0, 1.0])))
+    with pytest.raises(TypeError, match="x0.*Unit3"):
+        sm.update(gtsam.NonlinearFactorGraph(), v, {X(0): 0.0})
+    assert sm.timestamps() == {}

@@ -14,8 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from custom_factors.kernels import StereoProjection
 from fejgraph.errors import CheiralityError, InvalidMeasurementError, key_name
 from fejgraph.prior import LinearPrior
+from fejgraph.robust import reweight, robust_cost
 from fejgraph.state import KIND_DIM, State, local
 
 
@@ -28,6 +30,7 @@ class FactorGroup:
     meas: dict
     sqrt_info: np.ndarray
     _slots: np.ndarray | None = field(default=None, repr=False)
+    robust: object = None  #: None (Gaussian) or a fejgraph.robust kernel (Huber, Cauchy): IRLS weights, see evaluate
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -39,7 +42,8 @@ class FactorGroup:
         self._slots = None
 
     def select(self, mask: np.ndarray) -> "FactorGroup":
-        return FactorGroup(self.kernel, self.keys[mask], {k: v[mask] for k, v in self.meas.items()}, self.sqrt_info[mask])
+        return FactorGroup(self.kernel, self.keys[mask], {k: v[mask] for k, v in self.meas.items()}, self.sqrt_info[mask],
+                           robust=self.robust)
 
     def keep(self, mask: np.ndarray) -> None:
         self.keys = self.keys[mask]
@@ -56,14 +60,53 @@ class FactorGroup:
         sl = self.slots(state)
         return tuple(state.gather(kind, sl[:, j], mixed) for j, kind in enumerate(self.kernel.key_types))
 
-    def evaluate(self, state: State, fej: bool, jacobians: bool = True, cur: tuple | None = None):
-        """Whitened ``(e_w (N, m), [H_w (N, m, d_k)])``; ``cur`` overrides the current values."""
+    def has_first_estimates(self, state: State) -> np.ndarray:
+        """Rows with at least one key that has a first estimate."""
+        sl = self.slots(state)
+        rows = np.zeros(len(self), bool)
+        for j, kind in enumerate(self.kernel.key_types):
+            rows |= state.has_first_estimate(kind, sl[:, j])
+        return rows
+
+    def _kernel_at_mixed_point(self, state: State, cur: tuple, fej: bool, jacobians: bool):
+        """One kernel pass: residual at ``cur``; Jacobians at the mixed point where a key has a first
+        estimate (re-evaluated for those rows only), at ``cur`` elsewhere."""
+        if not fej:
+            return self.kernel.evaluate(self.meas, cur, None, jacobians)
+        rows = self.has_first_estimates(state)
+        if rows.all():
+            return self.kernel.evaluate(self.meas, cur, self.values(state, mixed=True), jacobians)
+        e, H = self.kernel.evaluate(self.meas, cur, None, jacobians)
+        if rows.any():
+            sl = self.slots(state)[rows]
+            lin = tuple(state.gather(kind, sl[:, j], True) for j, kind in enumerate(self.kernel.key_types))
+            _, H_fe = self.kernel.evaluate({k: v[rows] for k, v in self.meas.items()}, tuple(c[rows] for c in cur), lin, True)
+            for h, h_fe in zip(H, H_fe):
+                h[rows] = h_fe
+        return e, H
+
+    def evaluate(self, state: State, fej: bool, jacobians: bool = True, cur: tuple | None = None,
+                 apply_robust: bool = True):
+        """Whitened ``(e_w (N, m), [H_w (N, m, d_k)])``; ``cur`` overrides the current values.
+
+        With a robust kernel (and ``apply_robust``) both are scaled by ``sqrt(w)``, ``w`` the IRLS
+        weight of the whitened residual at the current values (:mod:`fejgraph.robust`): the
+        Jacobian at the mixed point, the weight from the residual at the current estimate.
+        """
         cur = self.values(state) if cur is None else cur
-        lin = self.values(state, mixed=True) if (fej and jacobians) else None
-        e, H = self.kernel.evaluate(self.meas, cur, lin, jacobians)
+        e, H = self._kernel_at_mixed_point(state, cur, fej and jacobians, jacobians)
         W = self.sqrt_info
         e_w = (W @ e[:, :, None])[:, :, 0]
+        if self.robust is not None and apply_robust:
+            sw = reweight(self.robust, e_w)
+            e_w = sw[:, None] * e_w
+            W = sw[:, None, None] * W
         return e_w, (None if H is None else [W @ h for h in H])
+
+    def cost(self, state: State, cur: tuple | None = None) -> float:
+        """``sum ||e_w||^2``, or ``sum 2 rho(||e_w||)`` with a robust kernel, at the current values (or ``cur``)."""
+        e_w, _ = self.evaluate(state, False, jacobians=False, cur=cur, apply_robust=False)
+        return robust_cost(self.robust, e_w)
 
     def check_geometry(self, state: State, cur: tuple | None = None) -> np.ndarray:
         """Mask of factors whose point lies in front of the camera (depth > 1e-6); all True for non-camera kernels."""
@@ -81,6 +124,14 @@ def validate_new_factors(kernel, keys: np.ndarray, meas: dict, state: State) -> 
             i = int(np.argmax(bad))
             raise InvalidMeasurementError(f"measurement {name!r} of factor {type(kernel).__name__} on keys "
                                           f"{[key_name(int(k)) for k in keys[i]]} is not finite: {np.asarray(arr)[i]}")
+    if isinstance(kernel, StereoProjection) and "z" in meas:
+        z = np.asarray(meas["z"]).reshape(len(keys), -1)
+        bad = ~(z[:, 0] - z[:, 1] > 0.0)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InvalidMeasurementError(f"StereoProjection on keys {[key_name(int(k)) for k in keys[i]]}: measurement "
+                                          f"{z[i]} has disparity uL - uR = {z[i, 0] - z[i, 1]:.3g} px <= 0 "
+                                          "(a point at or beyond infinity, or left and right swapped)")
     if hasattr(kernel, "camera_points"):
         grp = FactorGroup(kernel, keys, meas, np.zeros((len(keys), 1, 1)))
         p_c = kernel.camera_points(grp.values(state))
@@ -168,13 +219,21 @@ class Assembler:
 
 
 def prior_error(prior: LinearPrior, state: State, overrides: dict | None = None) -> np.ndarray:
-    """Whitened prior error ``b + A (x (-) x_hat)`` at the current (or overridden) values."""
-    e = prior.b.copy()
-    for key, sl in zip(prior.keys, prior.column_slices()):
-        kind = state.kind(key)
-        x = overrides[key] if overrides and key in overrides else state.value(key)
-        e += prior.A[:, sl] @ local(kind, prior.lin_point[key][None], x[None])[0]
-    return e
+    """Whitened prior error ``b + A (x (-) x_hat)`` at the current (or overridden) values.
+
+    ``x (-) x_hat`` is evaluated per kind in one batched call (``Log(x_hat^-1 x)`` for poses).
+    """
+    kinds = [state.kind(k) for k in prior.keys]
+    vals = [overrides[k] if overrides and k in overrides else state.value(k) for k in prior.keys]
+    dx = [None] * len(prior.keys)
+    for kind in set(kinds):
+        idx = [i for i, kd in enumerate(kinds) if kd == kind]
+        x0 = np.stack([prior.lin_point[prior.keys[i]] for i in idx])
+        x = np.stack([vals[i] for i in idx])
+        d = local(kind, x0, x)
+        for n, i in enumerate(idx):
+            dx[i] = d[n]
+    return prior.b + prior.A @ np.concatenate(dx) if dx else prior.b.copy()
 
 
 def key_dim(state: State, key: int) -> int:

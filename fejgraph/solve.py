@@ -8,8 +8,8 @@ poses, velocities, biases, landmarks in priors) the reduced system is
 ``(S - W C^-1 W^T) dx_R = -(g_R - W C^-1 g_E)``, ``dx_E = -C^-1 (g_E + W^T dx_R)``.
 ``(S - W C^-1 W^T)^-1`` is the marginal covariance of the reduced keys.
 
-Everything is accumulated from per-factor blocks with vectorized scatter-adds;
-no sparse matrix is formed.
+Everything is accumulated from per-factor blocks with vectorized scatter-adds, and the
+Schur loops are compiled (:mod:`fejgraph._schur_kernels`); no sparse matrix is formed.
 """
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+
+from fejgraph._schur_kernels import accumulate_pose_point, back_substitute, schur_subtract, scatter_blocks
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -45,6 +47,18 @@ class BlockSystem:
         """Factors with column offsets (N, k), whitened errors (N, m) and Jacobians [(N, m, d_a)]."""
         self.cost += float(np.einsum("ij,ij->", e, e))
         n_r = self.n_r
+        if len(H) == 2 and H[0].shape[2] == 6 and H[1].shape[2] == 3 and len(e):  # (pose, point): compiled path
+            N = len(e)
+            w_e, w_rows, w_blk = np.empty(N, np.int64), np.empty((N, 6), np.int64), np.empty((N, 6, 3))
+            cnt = accumulate_pose_point(self.S, self.g_r, self.C, self.g_e,
+                                        np.ascontiguousarray(offsets[:, 0]), np.ascontiguousarray(offsets[:, 1]),
+                                        np.ascontiguousarray(e), np.ascontiguousarray(H[0]), np.ascontiguousarray(H[1]),
+                                        n_r, w_e, w_rows, w_blk)
+            if cnt:
+                self._w_e.append(w_e[:cnt])
+                self._w_rows.append(w_rows[:cnt])
+                self._w_blk.append(w_blk[:cnt])
+            return
         HT = [np.swapaxes(h, 1, 2) for h in H]
         for a, Ha in enumerate(H):
             oa, da = offsets[:, a], Ha.shape[2]
@@ -87,11 +101,8 @@ class BlockSystem:
         self.g_r += np.bincount((off[:, None] + np.arange(d)).ravel(), g.ravel(), minlength=self.n_r)
 
     def _scatter_s(self, off_a: np.ndarray, off_b: np.ndarray, blk: np.ndarray) -> None:
-        da, db = blk.shape[1], blk.shape[2]
-        r = off_a[:, None, None] + np.arange(da)[None, :, None]
-        c = off_b[:, None, None] + np.arange(db)[None, None, :]
-        self._s_idx.append((r * self.n_r + c).ravel())
-        self._s_val.append(blk.ravel())
+        scatter_blocks(self.S, np.ascontiguousarray(off_a, np.int64), np.ascontiguousarray(off_b, np.int64),
+                       np.ascontiguousarray(blk))
 
     def add_dense(self, idx: np.ndarray, A: np.ndarray, e: np.ndarray) -> None:
         """A dense factor on reduced columns ``idx``: rows ``A`` (r, len(idx)), error ``e`` (r,)."""
@@ -110,33 +121,14 @@ class BlockSystem:
             self.w_e = e[order]
             self.w_rows = np.concatenate(self._w_rows)[order]
             self.w_blk = np.concatenate(self._w_blk)[order]
-            counts = np.bincount(self.w_e, minlength=self.n_e)
-            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            c_of = counts[self.w_e]
-            s_of = starts[self.w_e]
-            total = int(c_of.sum())
-            pi = np.repeat(np.arange(len(self.w_e)), c_of)
-            pj = np.repeat(s_of, c_of) + (np.arange(total) - np.repeat(np.cumsum(c_of) - c_of, c_of))
-            # keep i <= j only (the Schur term is symmetric); group pairs by (row block, column block)
-            upper = pi <= pj
-            pi, pj = pi[upper], pj[upper]
-            self.pair_diag = pi == pj
-            pair_key = self.w_rows[pi, 0] * (self.n_r + 1) + self.w_rows[pj, 0]
-            order = np.lexsort((pair_key, ~self.pair_diag))  # diagonal pairs first, then by block pair
-            self.pi, self.pj, self.pair_diag = pi[order], pj[order], self.pair_diag[order]
-            pk = pair_key[order] * 2 + (~self.pair_diag)
-            self.seg = np.concatenate([[0], np.nonzero(np.diff(pk))[0] + 1]) if len(pk) else np.zeros(0, np.int64)
-            first = self.seg
-            self.seg_diag = self.pair_diag[first]
-            self.seg_rows = self.w_rows[self.pi[first]]  # (U, 6)
-            self.seg_cols = self.w_rows[self.pj[first]]
+            self.counts = np.bincount(self.w_e, minlength=self.n_e).astype(np.int64)
+            self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64)
         else:
             self.w_e = np.zeros(0, np.int64)
             self.w_rows = np.zeros((0, 6), np.int64)
             self.w_blk = np.zeros((0, 6, 3))
-            self.pi = self.pj = self.seg = np.zeros(0, np.int64)
-            self.seg_diag = np.zeros(0, bool)
-            self.seg_rows = self.seg_cols = np.zeros((0, 6), np.int64)
+            self.counts = np.zeros(self.n_e, np.int64)
+            self.starts = np.zeros(self.n_e, np.int64)
         self._w_e = self._w_rows = self._w_blk = []
 
     # ------------------------------------------------------------ solving
@@ -158,19 +150,7 @@ class BlockSystem:
                 raise NotPositiveDefinite("singular landmark block (a landmark is unobserved)")
             Cinv = np.linalg.inv(C)
             if len(self.w_e):
-                Y = self.w_blk @ Cinv[self.w_e]  # (M, 6, 3)
-                blocks = Y[self.pi] @ np.swapaxes(self.w_blk[self.pj], 1, 2)  # (P, 6, 6)
-                summed = np.add.reduceat(blocks, self.seg, axis=0)  # (U, 6, 6), one per block pair
-                rows = self.seg_rows[:, :, None] * (n_r + 1) + self.seg_cols[:, None, :]
-                big = np.bincount(rows.ravel(), summed.ravel(), minlength=(n_r + 1) ** 2).reshape(n_r + 1, n_r + 1)
-                off = ~self.seg_diag
-                if off.any():  # pairs i < j: add their transposes (i > j)
-                    rows_t = self.seg_cols[off][:, :, None] * (n_r + 1) + self.seg_rows[off][:, None, :]
-                    big += np.bincount(rows_t.ravel(), np.swapaxes(summed[off], 1, 2).ravel(),
-                                       minlength=(n_r + 1) ** 2).reshape(n_r + 1, n_r + 1)
-                S -= big[:n_r, :n_r]
-                corr = (Y @ self.g_e[self.w_e][:, :, None])[:, :, 0]  # W C^-1 g_E per entry
-                g_r -= np.bincount(self.w_rows.ravel(), corr.ravel(), minlength=n_r + 1)[:n_r]
+                schur_subtract(S, g_r, Cinv, self.g_e, self.w_rows, self.w_blk, self.starts, self.counts)
         try:
             cho = sla.cho_factor(S, lower=False, check_finite=False) if n_r else (np.zeros((0, 0)), False)
         except (np.linalg.LinAlgError, ValueError) as exc:
@@ -194,13 +174,8 @@ class ReducedSystem:
         dx_r = -sla.cho_solve(self.cho, self.g_r_reduced) if n_r else np.zeros(0)
         if not sysm.n_e:
             return dx_r
-        rhs = sysm.g_e.copy()
-        if len(sysm.w_e):
-            dxp = np.concatenate([dx_r, [0.0]])
-            wt = (np.swapaxes(sysm.w_blk, 1, 2) @ dxp[sysm.w_rows][:, :, None])[:, :, 0]  # W^T dx_R per entry
-            rhs += np.bincount(np.repeat(sysm.w_e * 3, 3) + np.tile(np.arange(3), len(sysm.w_e)), wt.ravel(),
-                               minlength=3 * sysm.n_e).reshape(-1, 3)
-        dx_e = -(self.Cinv @ rhs[:, :, None])[:, :, 0]
+        dx_e = np.empty((sysm.n_e, 3))
+        back_substitute(dx_e, self.Cinv, sysm.g_e, np.ascontiguousarray(dx_r), sysm.w_e, sysm.w_rows, sysm.w_blk)
         return np.concatenate([dx_r, dx_e.ravel()])
 
     def reduced_inverse_columns(self, local_idx: np.ndarray) -> np.ndarray:

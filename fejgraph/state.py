@@ -158,6 +158,9 @@ class State:
     def slots(self, keys) -> np.ndarray:
         return np.fromiter((self.slot[k][1] for k in keys), dtype=np.int64, count=len(keys))
 
+    def has_first_estimate(self, kind: str, slots: np.ndarray) -> np.ndarray:
+        return self._arr[kind].has_fe[slots]
+
     def gather(self, kind: str, slots: np.ndarray, mixed: bool = False) -> np.ndarray:
         """Values at ``slots``; with ``mixed`` the first estimate where one exists (the FEJ point)."""
         a = self._arr[kind]

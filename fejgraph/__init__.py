@@ -1,4 +1,9 @@
 """fejgraph: consistent sliding-window estimation on GTSAM with First-Estimates Jacobians."""
 from fejgraph.first_estimates import FirstEstimates
+from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult
+from fejgraph.policies import Policy
+from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
+from fejgraph.variants import Variant
 
-__all__ = ["FirstEstimates"]
+__all__ = ["FirstEstimates", "FixedLagSmoother", "FixedLagSmootherResult", "Policy", "SlidingWindowSmoother",
+           "SmootherParams", "Variant"]

@@ -34,7 +34,7 @@ What happens inside (``variant`` FEJ, STANDARD, FIXED or BATCH):
                                              identity, our ``PosePrior`` kernel's the exact
                                              ``J_r^-1``; they agree at first order, and a window
                                              holds one or two priors, so nothing is gained)
-  robust or constrained noise models         native
+  robust or constrained noise models         native (robust: see the note below)
   anything else                              native
   ========================================  =======================================================
 
@@ -44,6 +44,10 @@ What happens inside (``variant`` FEJ, STANDARD, FIXED or BATCH):
   ``unwhitenedError`` at the current values (relative 1e-8) and the point must lie in front
   of the camera; otherwise the factor stays native (a ``body_P_sensor`` is then honoured,
   and a point behind the camera behaves as GTSAM's factor does).
+- Robust noise models: the core's cost sums ``||whitenedError||^2`` over native factors,
+  which for a robust model is ``w(r) r^2`` rather than GTSAM's loss ``2 rho(r)``, so the
+  estimate differs from GTSAM's (the step is GTSAM's reweighted one). A one-line core fix
+  (``2 * factor.error(values)``) is requested in issue 7; a test marks it.
 - Value types: Pose3, Point3 (any 3-vector) and ``imuBias.ConstantBias`` are the core's own;
   Pose2, Rot3, Rot2, Point2, Double and vectors of 1-6 components are embedded in a core kind
   with an exact pinning factor on the unused directions (:mod:`fejgraph.kinds`: the table,
@@ -74,7 +78,10 @@ Similarity3}`` (no such values can be inserted). Their meaning here:
   error at any values equals the prior's). Indices into it are what ``factorsToRemove`` takes.
 - ``timestamps()``: a ``dict`` key -> stamp, as GTSAM's Python binding returns.
 - The result of ``update``: :class:`FixedLagSmootherResult` with GTSAM's getters and
-  attributes. ``error`` is GTSAM's ``0.5 * sum ||whitened error||^2`` after optimization;
+  attributes. ``error`` is GTSAM's ``0.5 * sum ||whitened error||^2`` after optimization
+  (after a marginalization it lacks the constant part of the marginal prior, the residual
+  no variable explains, which GTSAM's marginal factor keeps: a core change to
+  ``fejgraph.prior.eliminate`` is requested in issue 7; estimates are unaffected);
   ``linearVariables`` counts the active keys with a first estimate (GTSAM: the keys whose
   linearization point is fixed), ``nonlinearVariables`` the others; ``intermediateSteps``
   equals ``iterations``, a lower bound (the core does not report its rejected LM trials).
@@ -261,11 +268,12 @@ def _embedded_native(native, keys: tuple, specs: tuple) -> gtsam.CustomFactor:
     return gtsam.CustomFactor(noise, list(keys), error_function)
 
 
-def _prior_container(prior, specs: dict) -> gtsam.LinearContainerFactor | None:
+def _prior_container(prior, specs: dict) -> gtsam.LinearContainerFactor:
     """A marginal prior ``b + A (x (-) x_hat)`` as a LinearContainerFactor on the user's types.
 
     The JacobianFactor comes from linearizing a constant CustomFactor at ``x_hat`` (the Python
-    ``JacobianFactor`` constructors take at most three keys). Pinned columns are dropped.
+    ``JacobianFactor`` constructors take at most three keys). Pinned columns are dropped; rows
+    are all kept (a row with zero ``A`` carries a constant part of the error).
     """
     keys, blocks = [], []
     lin = gtsam.Values()
@@ -274,12 +282,7 @@ def _prior_container(prior, specs: dict) -> gtsam.LinearContainerFactor | None:
         blocks.append(prior.A[:, sl.start + spec.col_index()])
         keys.append(int(key))
         lin.insert(int(key), spec.from_core(prior.lin_point[key]))
-    A = np.hstack(blocks)
-    scale = float(np.abs(A).max()) if A.size else 0.0
-    keep = np.abs(A).max(axis=1) > 1e-12 * scale if scale > 0 else np.zeros(len(A), bool)
-    if not keep.any():
-        return None
-    A, b = A[keep], prior.b[keep]
+    A, b = np.hstack(blocks), prior.b      # rows left zero by dropped pin columns are harmless
     cuts = np.cumsum([0] + [blk.shape[1] for blk in blocks])
     parts = [np.ascontiguousarray(A[:, cuts[i]:cuts[i + 1]]) for i in range(len(keys))]
 
@@ -619,13 +622,16 @@ class FixedLagSmoother:
             fx, fy, s, px, py, base = self._calibration(K)
             if s != 0.0:
                 return False
+            z = np.asarray(f.measured().vector(), float)
+            if not z[0] - z[1] > 0.0:   # zero/negative disparity: the kernel rejects it, GTSAM takes it
+                return False
             kernel = self._kernel(("stereo", fx, fy, px, py, base), lambda: StereoProjection(fx, fy, px, py, base))
             b = batches.get(id(kernel))
             if b is None:
                 b = batches[id(kernel)] = _Batch(kernel, _probe_pixels)
             b.factors.append(f)
             b.keys.append((keys[0], keys[1]))
-            b.meas.append(np.asarray(f.measured().vector(), float))
+            b.meas.append(z)
             b.W.append(W)
             return True
         if t is gtsam.GenericProjectionFactorCal3_S2:
@@ -900,8 +906,6 @@ class FixedLagSmoother:
                 f = self._containers.get(id(ref))
                 if f is None:
                     f = self._containers[id(ref)] = _prior_container(ref, self._specs)
-                if f is None:
-                    continue
             g.replace(i, f)
         return g
 

@@ -215,7 +215,7 @@ def _duplicate(smoother, poses, landmark: int, dup: int) -> int:
             sub = g.select(mask)
             keys = sub.keys.copy()
             keys[:, lc] = dup
-            smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info)
+            smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info, robust=getattr(g, "robust", None))
             n += len(keys)
     return n
 

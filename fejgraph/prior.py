@@ -56,9 +56,10 @@ def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_t
     if dm and diag.min() < rank_tol * scale:
         names = ", ".join(key_name(k) for k in keys_M)
         raise UnderconstrainedError(f"marginalized states are under-constrained (A_MM singular) among: {names}", tuple(keys_M))
-    A_p = R[dm:dm + dr, dm:dm + dr]
-    b_p = R[dm:dm + dr, dm + dr]
-    keep = np.abs(A_p).max(axis=1) > 0 if dr else np.zeros(0, bool)
+    # row dm + dr (zero in A) keeps the constant |r|^2 that no variable explains (GTSAM's error agrees)
+    A_p = R[dm:dm + dr + 1, dm:dm + dr]
+    b_p = R[dm:dm + dr + 1, dm + dr]
+    keep = (np.abs(A_p).max(axis=1) > 0 if dr else np.zeros(len(b_p), bool)) | (b_p != 0)
     return A_p[keep], b_p[keep]
 
 

@@ -18,6 +18,7 @@ decides what happens to ``x_R``:
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ from fejgraph.solve import BlockSystem, NotPositiveDefinite
 from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
 from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
 from fejgraph.prior import LinearPrior, eliminate
+from fejgraph.robust import robust_kernel
 from fejgraph.state import KIND_DIM, POINT, State, retract, to_gtsam
 from fejgraph.variants import Variant
 
@@ -102,8 +104,15 @@ class SlidingWindowSmoother:
             if k not in self.state:
                 raise UnknownKeyError(f"factor on key {key_name(k)}, which has no value in the smoother")
 
-    def add_factors(self, kernel, keys, meas: dict, sigma) -> None:
-        """Add N factors of one kernel: ``keys`` (N, k), ``meas`` dict of (N, ...), ``sigma`` scalar, (m,) or (N, m, m) sqrt info."""
+    def add_factors(self, kernel, keys, meas: dict, sigma, robust=None) -> None:
+        """Add N factors of one kernel: ``keys`` (N, k), ``meas`` dict of (N, ...), ``sigma`` scalar, (m,) or (N, m, m) sqrt info.
+
+        ``robust``: ``None`` (Gaussian), ``"huber"`` / ``"cauchy"`` (threshold ``sqrt(chi2.ppf(0.95, m))``
+        on the whitened residual norm) or a :class:`fejgraph.robust.Huber` / ``Cauchy`` instance. Robust
+        factors are reweighted at every iteration from their residual at the current estimate, the
+        weight scaling the whitened residual and the mixed-point Jacobian alike (:mod:`fejgraph.robust`).
+        Factors of one kernel with different ``robust`` settings form separate groups.
+        """
         keys = np.asarray(keys, dtype=np.int64).reshape(-1, len(kernel.key_types))
         meas = {k: np.asarray(v, dtype=float).reshape((len(keys),) + np.shape(v)[1:]) if np.ndim(v) else np.full(len(keys), float(v))
                 for k, v in meas.items()}
@@ -112,14 +121,16 @@ class SlidingWindowSmoother:
         self._check_keys(keys)
         validate_new_factors(kernel, keys, meas, self.state)
         m = kernel.residual_dim
+        robust = robust_kernel(robust, m)
         if np.ndim(sigma) == 3:
             W = np.asarray(sigma, dtype=float)
         else:
             s = np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
             W = np.broadcast_to(np.diag(1.0 / s), (len(keys), m, m)).copy()
-        grp = self.groups.get(id(kernel))
+        gid = id(kernel) if robust is None else (id(kernel), robust)
+        grp = self.groups.get(gid)
         if grp is None:
-            self.groups[id(kernel)] = FactorGroup(kernel, keys, meas, W)
+            self.groups[gid] = FactorGroup(kernel, keys, meas, W, robust=robust)
         else:
             grp.append(keys, meas, W)
         self._changed()
@@ -247,6 +258,13 @@ class SlidingWindowSmoother:
         e = np.asarray(factor.whitenedError(cur), dtype=float).ravel()
         lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
         A, _ = factor.linearize(lin_vals).jacobian()
+        model = factor.noiseModel()
+        if self.fej and isinstance(model, gtsam.noiseModel.Robust):
+            # whitenedError and linearize carry sqrt(w) of the residual at their own values; IRLS with FEJ
+            # takes the weight at the current estimate for the mixed-point Jacobian too (fejgraph.robust)
+            w_cur, w_lin = (model.robust().weight(float(np.linalg.norm(model.noise().whiten(factor.unwhitenedError(v)))))
+                            for v in (cur, lin_vals))
+            A = A * np.sqrt(w_cur / w_lin) if w_lin > 0 else A
         dims = [KIND_DIM[self.state.kind(k)] for k in keys]
         cuts = np.cumsum([0] + dims)
         return e, [A[:, cuts[i]:cuts[i + 1]] for i in range(len(keys))]
@@ -260,11 +278,10 @@ class SlidingWindowSmoother:
             cur = None if cand is None else self._gather_candidate(grp, cand)
             if not grp.check_geometry(self.state, cur).all():
                 return np.inf
-            e, _ = grp.evaluate(self.state, False, jacobians=False, cur=cur)
-            total += float(np.sum(e * e))
+            total += grp.cost(self.state, cur)
         for factor, keys in self.native:
             vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
-            total += float(np.sum(np.asarray(factor.whitenedError(vals)) ** 2))
+            total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
         for prior in self.priors:
             over = None if cand is None else {k: self._candidate_value(k, cand) for k in prior.keys}
             e = prior_error(prior, self.state, over)
@@ -349,8 +366,9 @@ class SlidingWindowSmoother:
                     break
             self._cov_cache = None
             return OptimizeResult(it, cost0, cost, (time.perf_counter() - t0) * 1e3)
-        except Exception:
+        except BaseException:
             self.state.restore(snap)
+            self._changed()
             raise
 
     # ------------------------------------------------------------------ covariance
@@ -420,7 +438,47 @@ class SlidingWindowSmoother:
         return out
 
     def marginalize(self, keys_M) -> MarginalizationResult:
-        """Marginalize ``keys_M`` into a prior on their Markov blanket (see the module docstring)."""
+        """Marginalize ``keys_M`` into a prior on their Markov blanket (see the module docstring).
+
+        Atomic: if it raises (e.g. :class:`UnderconstrainedError` naming the keys of ``x_M``), the
+        smoother is left exactly as before the call (values, first estimates, frozen set,
+        factors, priors, marginalized keys); see :meth:`transaction`.
+        """
+        with self.transaction():
+            return self._marginalize(keys_M)
+
+    # ------------------------------------------------------------------ transactions
+    def snapshot(self) -> dict:
+        """A deep copy of everything an update may change (state, factor groups, native factors, priors)."""
+        groups = {gid: FactorGroup(g.kernel, g.keys.copy(), {k: v.copy() for k, v in g.meas.items()},
+                                   g.sqrt_info.copy(), robust=g.robust) for gid, g in self.groups.items()}
+        return {"state": self.state.snapshot(), "groups": groups, "native": list(self.native),
+                "priors": list(self.priors), "marginalized": set(self.marginalized)}
+
+    def restore(self, snap: dict) -> None:
+        """Put back a :meth:`snapshot` (the snapshot stays usable)."""
+        self.state.restore(snap["state"])
+        self.groups = {gid: FactorGroup(g.kernel, g.keys.copy(), {k: v.copy() for k, v in g.meas.items()},
+                                        g.sqrt_info.copy(), robust=g.robust) for gid, g in snap["groups"].items()}
+        self.native, self.priors = list(snap["native"]), list(snap["priors"])
+        self.marginalized = set(snap["marginalized"])
+        self._changed()
+
+    @contextlib.contextmanager
+    def transaction(self):
+        """``with smoother.transaction(): ...``: on any exception inside, restore the state from before and re-raise.
+
+        Use it around a whole update (insert, add_factors, optimize, marginalize) so that a failing
+        step can be dropped and the caller go on from where it was.
+        """
+        snap = self.snapshot()
+        try:
+            yield self
+        except BaseException:
+            self.restore(snap)
+            raise
+
+    def _marginalize(self, keys_M) -> MarginalizationResult:
         t0 = time.perf_counter()
         keys_M = [int(k) for k in keys_M]
         for k in keys_M:

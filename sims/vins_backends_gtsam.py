@@ -27,8 +27,12 @@ Then at frame ``k`` exactly the blocks below ``F(k)`` are gone: with N = 1 the c
 ``0 .. k - window`` (``window`` clones remain, ``window + 1`` were optimized), and with
 N > 1 the N oldest clones at once at the frames where :class:`WindowSchedule` says so.
 
-**BATCH**: ``gtsam.ISAM2`` over the whole history (Dogleg, relinearization threshold 0.01),
-with empty updates until the step is small.
+**BATCH**: ``gtsam.ISAM2`` over the whole history: Dogleg, GTSAM's default relinearization
+(threshold 0.1, every 10th update), QR factorization, one extra update when the step is not
+small. (With threshold 0.01 at every update and Cholesky it stopped with
+``IndeterminantLinearSystem`` 16 s into a 20 s builtin run, the gyro-bias random walk making
+the system too poorly conditioned for squared elimination; threshold 0.01 with QR ran at
+0.9 s per step.)
 
 ``step`` returns the wall time of the smoother's update calls (optimization plus
 marginalization; no covariance recovery). GTSAM errors are re-raised as typed fejgraph
@@ -206,14 +210,19 @@ class LockIncrementalVinsBackend(_LockVinsBackend):
 
 
 class Isam2BatchVinsBackend(_GtsamVinsBackend):
-    """BATCH: ``gtsam.ISAM2`` over the whole history; after the frame's update, empty updates
-    follow while ``max |delta| > delta_tol``, at most ``max_updates`` in all. Nothing is ever
-    marginalized. ``covariance``: iSAM2's ``marginalCovariance``."""
+    """BATCH: ``gtsam.ISAM2`` over the whole history (see the module docstring); after the frame's
+    update, empty updates follow while ``max |delta| > delta_tol``, at most ``max_updates`` in all.
+    Nothing is ever marginalized. ``covariance``: iSAM2's ``marginalCovariance``."""
 
-    def __init__(self, camera: VinsCamera, relinearize_threshold: float = 0.01, max_updates: int = 3,
-                 delta_tol: float = 1e-5, isam2_params: gtsam.ISAM2Params | None = None):
+    def __init__(self, camera: VinsCamera, relinearize_threshold: float = 0.1, relinearize_skip: int = 10,
+                 max_updates: int = 2, delta_tol: float = 1e-5, factorization: str = "QR",
+                 isam2_params: gtsam.ISAM2Params | None = None):
         super().__init__(camera)
-        params = isam2_params if isam2_params is not None else make_isam2_params(relinearize_threshold, 1, dogleg=True)
+        if isam2_params is None:
+            params = make_isam2_params(relinearize_threshold, relinearize_skip, dogleg=True)
+            params.setFactorization(factorization)
+        else:
+            params = isam2_params
         self.smoother = gtsam.ISAM2(params)
         self.max_updates, self.delta_tol = int(max_updates), float(delta_tol)
         self._ever: set[int] = set()

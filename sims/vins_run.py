@@ -123,6 +123,7 @@ class BackendStats:
     duplicates: int = 0
     dropped_measurements: int = 0
     fallbacks: int = 0
+    lm_iterations: int = 0
 
 
 class SmootherVinsBackend:
@@ -168,7 +169,7 @@ class SmootherVinsBackend:
                            {"z": np.stack([m.z for m in vis])}, self.sigma)
         self.clones.append(keys)
         t0 = time.perf_counter()
-        sm.optimize()
+        self.stats.lm_iterations += sm.optimize().iterations
         if self.schedule.due(len(self.clones)):
             n = self.schedule.clones
             res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]])

@@ -19,7 +19,10 @@ feature index. There is no occlusion model (every feature lies inside the room).
 
 Randomness: the map comes from ``default_rng([0, map_seed])``, the measurement
 noise from ``default_rng([1, noise_seed])``, so equal seeds give independent
-streams and visibility/tracks depend on the map seed only.
+streams and visibility/tracks depend on the map seed only. Outliers
+(``outlier_fraction``) come from ``default_rng([3, noise_seed])``: the inlier noise
+is the same with and without outliers, so the two runs compare measurement for
+measurement.
 """
 from __future__ import annotations
 
@@ -46,6 +49,11 @@ class VoRoomConfig:
       also uR >= 0 and true disparity fx b / Z >= ``min_disparity_px`` (below
       about 1 px LM diverges, DESIGN.md). Noisy measurements are not gated.
     - ``window``: sliding-window size for the estimators (stored with results).
+    - ``outlier_fraction``: each observation is, with this probability, replaced by a
+      uniform random point of the image (mono: normalized (x, y) uniform over the field
+      of view; stereo: (uL, v) uniform over the left image, uR uniform in [0, uL], so
+      the right pixel is in the image and the disparity non-negative). Marked in
+      ``FrameObservations.outlier``; ``z_true`` keeps the true value.
     """
 
     camera: str = "stereo"  # "mono" | "stereo"
@@ -67,6 +75,7 @@ class VoRoomConfig:
     camera_direction: str = "outward"  # "outward" | "forward"
     min_depth_m: float = 0.5
     min_disparity_px: float = 1.0
+    outlier_fraction: float = 0.0
 
     def __post_init__(self):
         if self.camera not in ("mono", "stereo"):
@@ -81,6 +90,8 @@ class VoRoomConfig:
             raise ValueError(f"VoRoomConfig.fov_deg must be in (0, 180), got {self.fov_deg}")
         if self.radius_m >= 0.5 * min(self.room_m[:2]) - self.wall_offset_m:
             raise ValueError(f"VoRoomConfig.radius_m ({self.radius_m}) does not fit inside the room {self.room_m}")
+        if not 0.0 <= self.outlier_fraction <= 1.0:
+            raise ValueError(f"VoRoomConfig.outlier_fraction must be in [0, 1], got {self.outlier_fraction}")
         if self.max_track_len < 1 or self.n_features < 1 or self.duration_s < 0:
             raise ValueError("VoRoomConfig: max_track_len and n_features must be >= 1, duration_s >= 0")
 
@@ -111,6 +122,7 @@ class FrameObservations:
     feature_ids: np.ndarray  # (m,) int64, index into points_world
     z: np.ndarray
     z_true: np.ndarray
+    outlier: np.ndarray | None = None  # (m,) bool, replaced by a random image point (outlier_fraction)
 
 
 @dataclass
@@ -265,6 +277,16 @@ def build_vo_room(config: VoRoomConfig = VoRoomConfig(), map_seed: int = 0, nois
         z_true = np.stack([xn[k_idx, f_idx], yn[k_idx, f_idx]], -1)
         sigma = config.sigma_px / config.focal_px
     z = z_true + np.random.default_rng([1, noise_seed]).normal(0.0, sigma, z_true.shape)
+    outlier = np.zeros(len(z), bool)
+    if config.outlier_fraction > 0.0:
+        rng_out = np.random.default_rng([3, noise_seed])
+        outlier = rng_out.random(len(z)) < config.outlier_fraction
+        n_out = int(outlier.sum())
+        if config.camera == "stereo":
+            uL = rng_out.uniform(0.0, 2.0 * cm.cx, n_out)
+            z[outlier] = np.stack([uL, rng_out.uniform(0.0, 1.0, n_out) * uL, rng_out.uniform(0.0, 2.0 * cm.cy, n_out)], -1)
+        else:
+            z[outlier] = rng_out.uniform(-tan_half, tan_half, (n_out, 2))
 
     bounds = np.searchsorted(k_idx, np.arange(len(times) + 1))
     frames = []
@@ -272,7 +294,7 @@ def build_vo_room(config: VoRoomConfig = VoRoomConfig(), map_seed: int = 0, nois
         sl = slice(bounds[k], bounds[k + 1])
         order = np.argsort(obs_tid[sl], kind="stable")
         frames.append(FrameObservations(track_ids=obs_tid[sl][order], feature_ids=f_idx[sl][order],
-                                        z=z[sl][order], z_true=z_true[sl][order]))
+                                        z=z[sl][order], z_true=z_true[sl][order], outlier=outlier[sl][order]))
 
     n_tracks = int(tid.max()) + 1 if tid.size and tid.max() >= 0 else 0
     _, first = np.unique(obs_tid, return_index=True)  # ids are 0..n_tracks-1; first occurrence in time

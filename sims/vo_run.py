@@ -13,8 +13,20 @@ Front end (the same for all variants, so all see the same measurements):
   camera (depth below ``min_depth_m``) is rejected and counted (a front-end gate, as a real
   tracker would drop it); the smoother itself raises on such input.
 - monocular landmarks wait until ``mono_min_obs`` observations with a parallax of at least
-  ``mono_min_parallax_deg``, then are triangulated (linear DLT) from the back end's pose
-  estimates and added together with all their observations so far.
+  ``mono_min_parallax_deg``, then are triangulated (linear DLT, :func:`triangulate`) from the
+  back end's pose estimates and added together with all their observations so far.
+- stereo observations of existing landmarks with a disparity ``uL - uR <= 0`` are rejected and
+  counted (``rejected_disparity``); the smoother raises on them.
+- optional outlier gate (``gate_prob``, off by default; :mod:`fejgraph.gating`): the observations
+  of existing landmarks in a frame are tested together, ``e^T S^-1 e <= chi2.ppf(gate_prob, m)``
+  at the predicted pose refined against them (pose-only Huber Gauss-Newton, landmarks held), with
+  ``S = R + H_p P_p H_p^T`` and ``P_p`` the back end's ``landmark_covariances`` (conditional on
+  the poses). Rejections are counted in ``rejected_gate``. A back end without
+  ``landmark_covariances`` gates with ``P_p = 0`` (stricter). With the gate on, a stereo landmark
+  starts only when a second view agrees with its first (the point back-projected from the first
+  view, with that view's covariance, is gated with the others; both measurements then enter), so
+  a single outlier cannot start a landmark; when they disagree the track restarts from the newer
+  view. Monocular landmarks are triangulated as before (their later views are gated).
 """
 from __future__ import annotations
 
@@ -26,7 +38,8 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from custom_factors.kernels import MonoProjection, PoseDistance, PosePrior, StereoProjection
-from fejgraph.errors import FejgraphError
+from fejgraph.errors import FejgraphError, TriangulationError
+from fejgraph.gating import gate_observations
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
@@ -50,6 +63,7 @@ class FrontEndParams:
     init_rot_sigma: float = 0.005        #: noise of the frame-1 relative-motion guess [rad]
     init_trans_sigma: float = 0.01       #: [m] (5 % of the 0.2 m frame-to-frame baseline)
     scale_sigma_m: float = 1e-3          #: mono scale constraint
+    gate_prob: float | None = None       #: chi-square gate level on observations of known landmarks (None: off)
 
 
 @dataclass
@@ -57,6 +71,7 @@ class FrontEndStats:
     rejected_disparity: int = 0
     rejected_triangulation: int = 0
     rejected_depth: int = 0
+    rejected_gate: int = 0
     landmarks: int = 0
     measurements: int = 0
 
@@ -65,8 +80,9 @@ class SmootherVoBackend:
     """Our :class:`SlidingWindowSmoother` (FEJ / STANDARD / FIXED / BATCH) with the KEEP policy."""
 
     def __init__(self, variant: Variant, camera: CameraModel, mono: bool, window: int | None = 40,
-                 params: SmootherParams = SmootherParams()):
+                 params: SmootherParams = SmootherParams(), robust=None):
         self.variant = variant
+        self.robust = robust  #: robust kernel of the vision factors (None, "huber", "cauchy"; fejgraph.robust)
         self.window = None if variant is Variant.BATCH else window
         self.smoother = SlidingWindowSmoother(variant, params)
         self.mono = mono
@@ -85,7 +101,7 @@ class SmootherVoBackend:
         if vis:
             keys = np.array([[m.pose_key, m.landmark_key] for m in vis], np.int64)
             z = np.stack([m.z for m in vis])
-            sm.add_factors(self.vision, keys, {"z": z}, self.sigma)
+            sm.add_factors(self.vision, keys, {"z": z}, self.sigma, robust=self.robust)
         for m in measurements:
             if isinstance(m, PosePriorObs):
                 sm.add_factors(self.prior_kernel, [[m.key]], {"T": m.pose.matrix()[None]}, m.sigmas)
@@ -106,6 +122,14 @@ class SmootherVoBackend:
     def covariance(self, key):
         return self.smoother.covariance(key)
 
+    def landmark_covariances(self, keys) -> np.ndarray:
+        """(N, 3, 3) covariance of each landmark given the poses: the inverse of the information of
+        its vision factors at the current estimate (cheap; what the outlier gate needs)."""
+        from fejgraph.policies import landmark_information
+
+        info = landmark_information(self.smoother, keys)
+        return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
+
 
 def _triangulate(Ts: list[np.ndarray], zs: list[np.ndarray]) -> np.ndarray:
     """Linear DLT from normalized observations: rows ``x P3 - P1``, ``y P3 - P2`` with ``P = [R^T | -R^T t]``."""
@@ -120,10 +144,73 @@ def _triangulate(Ts: list[np.ndarray], zs: list[np.ndarray]) -> np.ndarray:
     return h[:3] / h[3]
 
 
+def triangulate(Ts: list[np.ndarray], zs: list[np.ndarray], min_parallax_deg: float = 0.0, min_depth_m: float = 0.0,
+                max_depth_m: float = np.inf, key: int | None = None) -> np.ndarray:
+    """DLT triangulation (:func:`_triangulate`) of normalized observations ``zs`` from camera poses ``Ts``.
+
+    Raises :class:`~fejgraph.errors.TriangulationError` naming the landmark ``key`` when the ray
+    angle is below ``min_parallax_deg``, the point is not finite, or a depth falls outside
+    ``[min_depth_m, max_depth_m]`` (behind a camera, or too far).
+    """
+    from fejgraph.errors import key_name
+
+    who = "feature" if key is None else f"landmark {key_name(key)}"
+    if len(Ts) < 2:
+        raise TriangulationError(f"{who}: {len(Ts)} observation(s), triangulation needs two")
+    ang = _ray_angle_deg(Ts, zs)
+    if not ang >= min_parallax_deg:
+        raise TriangulationError(f"{who}: parallax {ang:.3g} deg over {len(Ts)} observations is below "
+                                 f"{min_parallax_deg:g} deg, too little to triangulate")
+    p = _triangulate(Ts, zs)
+    if not np.all(np.isfinite(p)):
+        raise TriangulationError(f"{who}: triangulated point is not finite (rays parallel)")
+    depths = [(T[:3, :3].T @ (p - T[:3, 3]))[2] for T in Ts]
+    if min(depths) < min_depth_m or max(depths) > max_depth_m:
+        raise TriangulationError(f"{who}: triangulated depths {min(depths):.3g}..{max(depths):.3g} m outside "
+                                 f"[{min_depth_m:g}, {max_depth_m:g}] m (behind a camera or too far)")
+    return p
+
+
 def _ray_angle_deg(Ts, zs) -> float:
     d = [T[:3, :3] @ np.array([z[0], z[1], 1.0]) for T, z in zip(Ts, zs)]
     d = [v / np.linalg.norm(v) for v in d]
     return float(np.degrees(np.arccos(np.clip(np.dot(d[0], d[-1]), -1, 1))))
+
+
+def _stereo_first_view(z: np.ndarray, T_world_cam: np.ndarray, cam: CameraModel, kernel, sigma: float):
+    """World point of one stereo measurement from a camera pose, and its covariance from that measurement alone."""
+    p_w = T_world_cam[:3, :3] @ backproject_stereo(z, cam) + T_world_cam[:3, 3]
+    _, H = kernel.evaluate({"z": z[None]}, (T_world_cam[None], p_w[None]))
+    H_p = H[1][0] / sigma
+    return p_w, np.linalg.inv(H_p.T @ H_p)
+
+
+def _gate_frame(k, G, known, second, pending, est, backend, kernel, sigma, cam, prob, mono, stats, new_lms, meas,
+                created) -> None:
+    """The outlier gate of one frame (module docstring): known-landmark observations and, for stereo,
+    second views of pending tracks (point from the first view), all tested at one refined pose."""
+    keys_k = [kk for kk, _ in known]
+    cov_fn = getattr(backend, "landmark_covariances", None)
+    pts = [backend.point(kk) for kk in keys_k]
+    covs = list(cov_fn(keys_k)) if (cov_fn is not None and keys_k) else [np.zeros((3, 3))] * len(keys_k)
+    for tid, _, _ in second:
+        i, z1 = pending[tid][0]
+        p_w, C = _stereo_first_view(z1, est[i], cam, kernel, sigma)
+        pts.append(p_w)
+        covs.append(C)
+    zs = [zz for _, zz in known] + [zz for _, _, zz in second]
+    res = gate_observations(kernel, np.stack(zs), G, np.stack(pts), sigma, np.stack(covs), prob=prob)
+    stats.rejected_gate += res.n_rejected
+    ok_known, ok_second = res.accept[:len(known)], res.accept[len(known):]
+    meas.extend((MonoObs if mono else StereoObs)(X(k), kk, zz) for (kk, zz), ok in zip(known, ok_known) if ok)
+    for (tid, key, z), ok, p_w in zip(second, ok_second, pts[len(known):]):
+        if ok:
+            i, z1 = pending.pop(tid)[0]
+            new_lms[key] = p_w
+            created.add(tid)
+            meas.extend([StereoObs(X(i), key, z1), StereoObs(X(k), key, z)])
+        else:  # the two views disagree: one is an outlier; start over from the newer one
+            pending[tid] = [(k, z)]
 
 
 def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), seed: int | None = None) -> RunRecord:
@@ -139,6 +226,8 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
     abandoned: set[int] = set()
     pending: dict[int, list[tuple[int, np.ndarray]]] = {}
     est: list[np.ndarray] = []
+    gate_kernel = MonoProjection() if mono else StereoProjection(cam.fx, cam.fy, cam.cx, cam.cy, cam.baseline)
+    gate_sigma = cam.sigma_px / cam.fx if mono else cam.sigma_px
     for k in range(n):
         frame = dataset.frames[k]
         meas = []
@@ -157,6 +246,8 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             guess = gtsam.Pose3(T1 @ np.linalg.inv(T2) @ T1)
         G = guess.matrix()
         new_lms: dict[int, np.ndarray] = {}
+        known: list[tuple[int, np.ndarray]] = []  # observations of existing landmarks awaiting the gate
+        second: list[tuple[int, int, np.ndarray]] = []  # gated stereo: second views of pending tracks
         for tid, z in zip(frame.track_ids, frame.z):
             tid = int(tid)
             key = L(tid)
@@ -171,11 +262,23 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
                 if p_c[2] < fe.min_depth_m:
                     stats.rejected_depth += 1
                     continue
+                if not mono and not z[0] - z[1] > 0.0:
+                    stats.rejected_disparity += 1
+                    continue
+                if fe.gate_prob is not None:
+                    known.append((key, z))
+                    continue
                 meas.append(MonoObs(X(k), key, z) if mono else StereoObs(X(k), key, z))
                 continue
             if not mono:
                 if z[0] - z[1] < fe.min_disparity_px:
                     stats.rejected_disparity += 1
+                    continue
+                if fe.gate_prob is not None:  # start the landmark once a second view agrees with the first
+                    if tid in pending:
+                        second.append((tid, key, z))
+                    else:
+                        pending[tid] = [(k, z)]
                     continue
                 p_c = backproject_stereo(z, cam)
                 new_lms[key] = G[:3, :3] @ p_c + G[:3, 3]
@@ -190,10 +293,10 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             Ts = [est[i] if i < k else G for i, _ in obs]
             zs = [o[1] for o in obs]
             if _ray_angle_deg(Ts, zs) < (0.5 if boot else fe.mono_min_parallax_deg):
-                continue
-            p = _triangulate(Ts, zs)
-            depths = [(T[:3, :3].T @ (p - T[:3, 3]))[2] for T in Ts]
-            if min(depths) < 0.2 or max(depths) > fe.max_depth_m or not np.all(np.isfinite(p)):
+                continue  # wait for more parallax
+            try:
+                p = triangulate(Ts, zs, 0.0, 0.2, fe.max_depth_m, key)
+            except TriangulationError:
                 stats.rejected_triangulation += 1
                 pending.pop(tid)
                 abandoned.add(tid)  # give the track up
@@ -202,6 +305,9 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             created.add(tid)
             pending.pop(tid)
             meas.extend(MonoObs(X(i), key, zz) for i, zz in obs)
+        if known or second:
+            _gate_frame(k, G, known, second, pending, est, backend, gate_kernel, gate_sigma, cam, fe.gate_prob,
+                        mono, stats, new_lms, meas, created)
         stats.landmarks += len(new_lms)
         stats.measurements += sum(isinstance(m, (MonoObs, StereoObs)) for m in meas)
         step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)
@@ -213,4 +319,5 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
                      extras={"rejected_disparity": np.array(stats.rejected_disparity),
                              "rejected_triangulation": np.array(stats.rejected_triangulation),
                              "rejected_depth": np.array(stats.rejected_depth),
+                             "rejected_gate": np.array(stats.rejected_gate),
                              "landmarks": np.array(stats.landmarks), "measurements": np.array(stats.measurements)})

@@ -95,16 +95,25 @@ def test_native_factors_become_kernels_where_exact():
     assert [type(f).__name__ for f, _ in core.native] == ["PriorFactorPose3"]   # kept native on purpose
 
 
-def test_hidden_body_p_sensor_and_robust_models_stay_native():
+def test_hidden_body_p_sensor_stays_native():
     """body_P_sensor is not readable from Python: the residual check keeps such factors native."""
     bPs = gtsam.Pose3(gtsam.Rot3.Rz(0.02), np.array([0.05, -0.03, 0.01]))
-    steps = vo_steps(n_poses=3, mono=False, body_P_sensor=bPs, robust_every=4)
+    steps = vo_steps(n_poses=3, mono=False, body_P_sensor=bPs)
     ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
     run(ours, steps)
     run(ref, steps)
     core = ours.smoother
     assert not any(type(g.kernel).__name__ == "StereoProjection" and len(g) for g in core.groups.values())
     assert sum(type(f).__name__ == "GenericStereoFactor3D" for f, _ in core.native) > 20
+    assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
+
+
+def test_robust_native_factors_equal_gtsam():
+    steps = vo_steps(n_poses=3, mono=False, robust_every=4)
+    ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
+    run(ours, steps)
+    run(ref, steps)
+    assert sum(isinstance(f.noiseModel(), gtsam.noiseModel.Robust) for f, _ in ours.smoother.native) > 5
     assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
 
 
@@ -163,7 +172,7 @@ def test_pose2_equals_gtsam_before_marginalization():
 
 
 def test_other_embedded_types_equal_gtsam():
-    """Rot3, Point2, Double and a 6-vector next to each other, against GTSAM's batch smoother."""
+    """Rot3, Rot2, Point2, Double and a 6-vector next to each other, against GTSAM's batch smoother."""
     n3, n2, n1, n6 = (gtsam.noiseModel.Isotropic.Sigma(d, s) for d, s in ((3, 0.1), (2, 0.2), (1, 0.3), (6, 0.5)))
     g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
     v.insert(1, gtsam.Rot3.RzRyRx(0.1, 0.2, 0.3))
@@ -178,7 +187,11 @@ def test_other_embedded_types_equal_gtsam():
     g.add(gtsam.BetweenFactorPoint2(3, 4, np.array([1.0, -1.0]), n2))
     g.add(gtsam.PriorFactorDouble(5, 2.0, n1))
     g.add(gtsam.PriorFactorVector(6, np.ones(6), n6))
-    ts = {k: 0.0 for k in range(1, 7)}
+    v.insert(7, gtsam.Rot2.fromAngle(0.4))
+    v.insert(8, gtsam.Rot2.fromAngle(-0.2))
+    g.add(gtsam.PriorFactorRot2(7, gtsam.Rot2.fromAngle(0.1), n1))
+    g.add(gtsam.BetweenFactorRot2(7, 8, gtsam.Rot2.fromAngle(0.5), n1))
+    ts = {k: 0.0 for k in range(1, 9)}
     ours, ref = FixedLagSmoother(10.0, tight_lm()), FixedLagSmoother(10.0, tight_lm(), variant="lock")
     ours.update(g, v, ts)
     ref.update(g, v, ts)
@@ -186,8 +199,10 @@ def test_other_embedded_types_equal_gtsam():
     assert ours.calculateEstimateRot3(2).equals(ref.calculateEstimateRot3(2), 1e-8)
     assert ours.calculateEstimateDouble(5) == pytest.approx(ref.calculateEstimateDouble(5), abs=1e-9)
     np.testing.assert_allclose(ours.calculateEstimatePoint2(4), ref.calculateEstimatePoint2(4), atol=1e-9)
-    for k in (2, 4, 5, 6):
-        np.testing.assert_allclose(ours.marginalCovariance(k), batch_fixed_lag_covariance(ref.smoother, k), rtol=1e-7)
+    assert ours.calculateEstimateRot2(8).equals(ref.calculateEstimateRot2(8), 1e-8)
+    for k in (2, 4, 5, 6, 8):
+        np.testing.assert_allclose(ours.marginalCovariance(k), batch_fixed_lag_covariance(ref.smoother, k),
+                                   rtol=1e-7, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------- FEJ semantics
@@ -199,50 +214,55 @@ def _subset(values: gtsam.Values, keys) -> gtsam.Values:
 
 
 def test_fej_keeps_jacobians_at_first_estimates():
-    """After X(0) is marginalized, X(1) and its landmarks keep their first estimates while their
-    estimates move; every Jacobian touching them is evaluated there (STANDARD: at the estimate)."""
+    """Keys in a marginal prior's blanket keep their first estimates while their estimates move;
+    every Jacobian touching them is evaluated there, the residual at the estimate (STANDARD:
+    both at the estimate)."""
     steps = vo_steps(n_poses=6, mono=False, seed=4)
     fej, std = FixedLagSmoother(2.5, tight_lm()), FixedLagSmoother(2.5, tight_lm(), variant="standard")
-    fe_at_marg = None
+    recorded: dict[int, tuple[int, gtsam.Values]] = {}     # landmark -> (step, first estimate)
     for k, (g, v, ts) in enumerate(steps):
         r = fej.update(g, v, ts)
         std.update(g, v, ts)
-        if k == 3:
-            assert X(0) in r.marginalizedKeys and r.marginalFactorIndices
-            fe_at_marg = fej.first_estimate(X(1))
-            assert fe_at_marg.equals(fej.calculateEstimatePose3(X(1)), 1e-12)   # recorded at marginalization
+        if r.marginalizedKeys:
+            oldest = min(key for key in fej.timestamps() if gtsam.Symbol(key).chr() == ord("x"))
+            assert fej.first_estimate(oldest).equals(fej.calculateEstimatePose3(oldest), 1e-12)  # recorded now
             assert r.getLinearVariables() > 1
+        for key in fej.timestamps():
+            if gtsam.Symbol(key).chr() == ord("l") and key not in recorded and fej.first_estimate(key) is not None:
+                recorded[key] = (k, fej.first_estimate(key))
+    assert X(0) not in fej.timestamps() and X(2) not in fej.timestamps()    # marginalized by now
     est, lin = fej.calculateEstimate(), fej.getLinearizationPoint()
-    assert X(0) not in fej.timestamps() and X(1) not in fej.timestamps()   # marginalized by now
-    x2 = X(2)
-    fe2 = fej.first_estimate(x2)
-    assert fe2 is not None and lin.atPose3(x2).equals(fe2, 0.0)
-    assert np.abs(est.atPose3(x2).localCoordinates(fe2)).max() > 1e-6       # the estimate moved on
     assert lin.retract(fej.getDelta()).equals(est, 1e-9)
-    # a remaining factor on X(2): the core's Jacobian equals GTSAM's at the linearization point
+    newest = X(5)
     core = fej.smoother
     grp = next(g for g in core.groups.values() if type(g.kernel).__name__ == "StereoProjection")
-    row = int(np.nonzero(grp.keys[:, 0] == x2)[0][0])
-    sub = grp.select(np.arange(len(grp)) == row)
+    # a landmark whose first estimate is older than this step, still seen by the newest pose
+    old = [lk for lk, (k, _) in recorded.items() if k < 5 and lk in fej.timestamps()
+           and np.any((grp.keys[:, 0] == newest) & (grp.keys[:, 1] == lk))]
+    assert old
+    lk = max(old, key=lambda key: np.abs(est.atPoint3(key) - recorded[key][1]).max())
+    fe = recorded[lk][1]
+    np.testing.assert_array_equal(fej.first_estimate(lk), fe)                 # never changed
+    np.testing.assert_array_equal(lin.atPoint3(lk), fe)
+    assert np.abs(est.atPoint3(lk) - fe).max() > 1e-6                         # the estimate moved on
+    # the factor (newest pose, landmark): Jacobian at (estimate of X5, first estimate of l), residual at the estimate
+    sub = grp.select((grp.keys[:, 0] == newest) & (grp.keys[:, 1] == lk))
     e_w, H_w = sub.evaluate(core.state, True)
-    native = fej.getFactors().at(next(i for i, f in enumerate(_slots(fej)) if f is not None
-                                      and isinstance(f, gtsam.GenericStereoFactor3D)
-                                      and tuple(f.keys()) == tuple(int(k) for k in sub.keys[0])))
+    native = next(f for f in _slots(fej) if isinstance(f, gtsam.GenericStereoFactor3D)
+                  and tuple(f.keys()) == (newest, lk))
     A_lin, _ = native.linearize(_subset(lin, native.keys())).jacobian()
     A_est, b_est = native.linearize(_subset(est, native.keys())).jacobian()
-    np.testing.assert_allclose(np.hstack(H_w)[0], A_lin, rtol=1e-9, atol=1e-9)
-    assert np.abs(A_lin - A_est).max() > 1e-6
-    np.testing.assert_allclose(e_w[0], -b_est, rtol=1e-9, atol=1e-9)          # residual at the estimate
+    assert lin.atPose3(newest).equals(est.atPose3(newest), 0.0)               # no first estimate: current
+    np.testing.assert_allclose(np.concatenate([h[0] for h in H_w], axis=1), A_lin, rtol=1e-9, atol=1e-9)
+    assert np.abs(A_lin - A_est).max() > 1e-7
+    np.testing.assert_allclose(e_w[0], -b_est, rtol=1e-9, atol=1e-9)
     # the information the smoother uses is the factors' at the linearization point
-    newest = X(5)
     graph = smoother_graph(fej)
-    C_lin = gtsam.Marginals(graph, lin).marginalCovariance(newest)
-    C_est = gtsam.Marginals(graph, est).marginalCovariance(newest)
     C = fej.marginalCovariance(newest)
-    np.testing.assert_allclose(C, C_lin, rtol=1e-7, atol=1e-14)
-    assert np.abs(C - C_est).max() > 1e-6 * np.abs(C).max()
-    # STANDARD: linearization point is the estimate
-    assert std.getLinearizationPoint().equals(std.calculateEstimate(), 0.0) and std.first_estimate(x2) is None
+    np.testing.assert_allclose(C, gtsam.Marginals(graph, lin).marginalCovariance(newest), rtol=1e-7, atol=1e-14)
+    assert np.abs(C - gtsam.Marginals(graph, est).marginalCovariance(newest)).max() > 1e-6 * np.abs(C).max()
+    # STANDARD: the linearization point is the estimate
+    assert std.getLinearizationPoint().equals(std.calculateEstimate(), 0.0) and std.first_estimate(lk) is None
     graph_s = smoother_graph(std)
     np.testing.assert_allclose(std.marginalCovariance(newest),
                                gtsam.Marginals(graph_s, std.calculateEstimate()).marginalCovariance(newest), rtol=1e-7)

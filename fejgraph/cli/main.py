@@ -16,10 +16,12 @@ from fejgraph.errors import FejgraphError
 #: Subcommand modules, in the order ``fejgraph --help`` lists them. Each has ``register(subparsers)``.
 COMMANDS: tuple[str, ...] = (
     "fejgraph.cli.vo",
+    "fejgraph.cli.vins",
     "fejgraph.cli.report",
     "fejgraph.cli.nullspace",
     "fejgraph.cli.kitti",
     "fejgraph.cli.euroc",
+    "fejgraph.cli.view",
 )
 
 

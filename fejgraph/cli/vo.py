@@ -64,6 +64,11 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: on if stderr is a terminal)")
+    p.add_argument("--rerun", action="store_true",
+                   help="first re-run run 0 of every variant in this process, streaming it live to the rerun "
+                        "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
+    p.add_argument("--save", type=Path, metavar="FILE.rrd",
+                   help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")
     p.set_defaults(func=run)
     return p
 
@@ -96,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     s, out, resume = resolve_settings(args)
     variants = [v.value for v in parse_variants(s["variants"])]
     check_out_dir(out, resume, args.overwrite)
+    if args.rerun or args.save:
+        from fejgraph.cli.view import record_live_vo
+
+        record_live_vo(s, variants, save=args.save)
     workers = args.workers or os.cpu_count() or 1
     where = args.scheduler or f"{min(workers, s['runs'])} local worker(s)"
     print(f"fejgraph vo: {s['runs']} {s['camera']} run(s) of {s['duration_s']:g} s, variants "

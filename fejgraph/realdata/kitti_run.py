@@ -444,7 +444,8 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
               fe_params: KittiFrontEndParams = KittiFrontEndParams(), figures: bool = True,
               log: Callable[[str], None] | None = None) -> dict:
     """Front end once, every variant, the reference BA, metrics; writes ``summary.json``,
-    ``trajectories/<variant>.tum`` (+ ``reference.tum``, ``front_end.tum``), ``trajectories.png``
+    ``trajectories/<variant>.tum`` (+ ``reference.tum``, ``front_end.tum``), ``runs/<variant>.npz``
+    (``t, T_est, P, T_lagged, step_ms``; ``reference.npz``: ``t, T_ref, T_front_end``), ``trajectories.png``
     (top / side views in forward-left-up), ``errors.png`` (distance, rotation, elevation error
     over time) and ``nees.png`` when ``out_dir`` is given. Returns the summary."""
     for v in variants:
@@ -502,9 +503,13 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
         (out / "trajectories").mkdir(parents=True, exist_ok=True)
         write_tum(out / "trajectories" / "reference.tum", _traj(t, T_ref))
         write_tum(out / "trajectories" / "front_end.tum", _traj(t, T_fe))
+        (out / "runs").mkdir(exist_ok=True)
+        np.savez_compressed(out / "runs" / "reference.npz", t=t, T_ref=T_ref, T_front_end=T_fe)
         for v, r in runs.items():
             if len(r.t):
                 write_tum(out / "trajectories" / f"{v}.tum", _traj(r.t, r.T_est))
+            np.savez_compressed(out / "runs" / f"{v}.npz", t=r.t, T_est=r.T_est, P=r.P, T_lagged=r.T_lagged,
+                                step_ms=r.step_ms)
         if figures and series:
             ok = {v: s for v, s in series.items() if s}
             figure_trajectories_vs_reference(out / "trajectories.png", T_ref[:, :3, 3], {v: s["pos"] for v, s in ok.items()},

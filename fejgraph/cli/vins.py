@@ -1,0 +1,109 @@
+"""'fejgraph vins': the VINS marginalization study (Chen et al. 2023, Table 1 and Fig. 7).
+
+Wraps sims.vins_experiment.run_vins_study. Every run simulates the trajectory once per noise
+level and runs, on the same measurements, each policy (keep, drop, marg, cklam) with FEJ on
+and off for each shifting-window size N (--clones), GTSAM's fixed-lag smoothers with the
+matching window (LOCK) and iSAM2 over the whole history (BATCH). Writes DIR/summary.json
+({"config", "rows"}), DIR/table1.md/.csv/.tex, DIR/fig7_px<noise>.png and
+DIR/runs/<variant>/run_<k>.npz (failed runs as run_<k>.failed.json). A run that stops is
+recorded as failed, the sweep goes on; '--resume' continues a sweep in --out.
+
+The paper's study: --trajectory ../shared/data/udel_gore.txt --runs 20 --noise-px 1,3
+--clones 1,3,6 (one run of all 8 + 2 LOCK variants per N plus BATCH takes tens of minutes
+per noise level on one core).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_OUT = Path("results/vins")
+
+
+def _csv(cast):
+    def parse(s: str):
+        try:
+            vals = tuple(cast(x.strip()) for x in s.split(",") if x.strip())
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        if not vals:
+            raise argparse.ArgumentTypeError("empty list")
+        return vals
+    return parse
+
+
+def _on_off(s: str) -> bool:
+    s = s.strip().lower()
+    if s in ("on", "true", "fej", "1"):
+        return True
+    if s in ("off", "false", "nofej", "no-fej", "0"):
+        return False
+    raise ValueError(f"--fej takes on/off, got {s!r}")
+
+
+def _positive_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("vins", help="VINS marginalization-policy study with and without FEJ (Table 1, Fig. 7)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--trajectory", default="builtin", metavar="{builtin,PATH}",
+                   help="built-in 3-D path or a TUM trajectory file (default: builtin)")
+    p.add_argument("--policies", type=_csv(str), default=("keep", "drop", "marg", "cklam"), metavar="P1,P2",
+                   help="policies out of keep, drop, marg, cklam (default: all four)")
+    p.add_argument("--fej", type=_csv(_on_off), default=(True, False), metavar="on,off",
+                   help="FEJ settings to run (default: on,off)")
+    p.add_argument("--clones", type=_csv(int), default=(1, 3, 6), metavar="N1,N2",
+                   help="shifting-window sizes: clones marginalized together (default: 1,3,6)")
+    p.add_argument("--noise-px", dest="noise_px", type=_csv(float), default=(1.0,), metavar="S1,S2",
+                   help="pixel noise sigmas (default: 1)")
+    p.add_argument("--references", type=_csv(str), default=("lock-batch", "lock-incremental", "batch"),
+                   metavar="R1,R2", help="GTSAM references out of lock-batch, lock-incremental, batch, or 'none' "
+                                         "(default: all three)")
+    p.add_argument("--window", type=_positive_int, default=10, metavar="CLONES",
+                   help="clones kept after each marginalization (default: 10)")
+    p.add_argument("--runs", type=_positive_int, default=2, metavar="N", help="Monte-Carlo runs (default: 2)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed of map and noise (default: 0)")
+    p.add_argument("--duration", dest="duration_s", type=float, default=None, metavar="SECONDS",
+                   help="simulated seconds per run (default: the whole trajectory)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
+    p.add_argument("--workers", type=_positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping finished runs")
+    p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on if stderr is a terminal)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from sims.vins_experiment import VinsStudyConfig, format_table1, run_vins_study
+
+    refs = tuple(r for r in args.references if r != "none")
+    cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=tuple(args.policies), fej=tuple(args.fej),
+                          clones=tuple(args.clones), noise_px=tuple(args.noise_px), duration_s=args.duration_s,
+                          window=args.window, references=refs)
+    print(f"fejgraph vins: {args.runs} run(s) on {cfg.trajectory}"
+          f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies)}, "
+          f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "
+          f"noise {','.join(f'{x:g}' for x in cfg.noise_px)} px, references {','.join(refs) or 'none'} -> {args.out}",
+          file=sys.stderr)
+    t0 = time.perf_counter()
+    summary = run_vins_study(cfg, args.runs, args.seed, args.out, workers=args.workers, resume=args.resume,
+                             overwrite=args.overwrite, progress=args.progress)
+    md, _, _ = format_table1(summary["rows"])
+    print(md, end="")
+    print(f"\nwrote {args.out}/summary.json, table1.md/.csv/.tex, fig7_px*.png and runs/ "
+          f"({time.perf_counter() - t0:.1f} s wall)")
+    for r in summary["rows"]:
+        if r["failures"]:
+            f = r["failures"][0]
+            print(f"fejgraph vins: {r['variant']}: {r['runs_failed']} run(s) failed, first run {f['run_index']}: "
+                  f"{' '.join(str(f['error']).split())}", file=sys.stderr)
+    return 0 if any(r["runs_ok"] for r in summary["rows"]) else 1

@@ -1,0 +1,313 @@
+"""The VINS marginalization study (Chen et al. 2023, Sec. 4, Table 1, Fig. 7) as one experiment.
+
+Every Monte-Carlo run simulates the trajectory once per pixel-noise level (the same map and
+noise seeds for all levels) and runs every estimator on the *same* measurements: the four
+policies (KEEP, DROP, MARG, CKLAM) with FEJ on and off for each shifting-window size N, the
+LOCK references (GTSAM's fixed-lag smoothers, matching window, one per N) and BATCH (iSAM2
+over the whole history, once per noise level).
+
+Results folder (see :mod:`sims.montecarlo` for ``sweep.json`` and ``runs/``)::
+
+    DIR/sweep.json                          config and per-run seeds
+    DIR/runs/<variant>/run_<k>.npz          t, T_true, T_est, P (6x6, latest clone), step_ms, seeds, extras
+    DIR/runs/<variant>/run_<k>.failed.json  a run that stopped: frame, time and error
+    DIR/summary.json                        {"config": {...}, "rows": [{"policy", "fej", "clones", "noise_px",
+                                             "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
+                                             "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed", ...}]}
+    DIR/table1.md, table1.csv, table1.tex   Table 1's layout
+    DIR/fig7_px<noise>.png                  Fig. 7: grouped bars per policy, FEJ (plain) / No-FEJ (hatched)
+
+Variant names: ``<policy>-<fej|nofej>-n<N>-px<noise>``, ``lock-batch-n<N>-px<noise>``,
+``lock-incremental-n<N>-px<noise>``, ``batch-px<noise>``. Rows of LOCK and BATCH have
+``policy`` ``"lock-batch"``, ``"lock-incremental"`` or ``"batch"``, ``fej`` false, and
+BATCH ``clones`` 0 (it never marginalizes). ATE is the RMSE over all runs and steps with no
+alignment (the prior fixes the gauge); ANEES as :func:`fejgraph.metrics.summarize_runs`.
+"""
+from __future__ import annotations
+
+import csv
+import ctypes
+import functools
+import io
+import os
+import platform
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from fejgraph.errors import FejgraphError
+from fejgraph.metrics import RunRecord, summarize_runs
+from fejgraph.policies import Policy
+from sims.montecarlo import RunFailure, _write_json, call_variant, load_failures, load_runs, run_sweep
+
+__all__ = ["VinsStudyConfig", "VariantSpec", "variant_specs", "vins_task", "run_vins_study",
+           "write_vins_report", "format_table1", "limit_blas_threads", "ExperimentError", "REFERENCES"]
+
+REFERENCES = ("lock-batch", "lock-incremental", "batch")
+EXPERIMENT = "vins-marginalization"
+
+
+class ExperimentError(FejgraphError, ValueError):
+    """The study cannot start as asked (unknown policy or reference, bad setting)."""
+
+
+def limit_blas_threads(n: int = 1) -> None:
+    """Cap the threads of every OpenBLAS loaded in this process (numpy's and scipy's).
+
+    On a shared 2-core machine OpenBLAS's own threads made a 300x300 Cholesky 1000x slower
+    (0.8 s against 0.65 ms with one thread); the smoother's solves are small and many.
+    Equivalent to ``OPENBLAS_NUM_THREADS=n`` set before numpy is imported.
+    """
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return
+    libs = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and line.endswith(".so")})
+    for lib in libs:
+        try:
+            h = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
+            fn = getattr(h, sym, None)
+            if fn is not None:
+                fn(int(n))
+                break
+
+
+@dataclass(frozen=True)
+class VinsStudyConfig:
+    """One study: which estimators on which simulations (the defaults reproduce Table 1's 1 px block)."""
+
+    trajectory: str = "builtin"                       #: "builtin" or a TUM trajectory file
+    policies: tuple[str, ...] = ("keep", "drop", "marg", "cklam")
+    fej: tuple[bool, ...] = (True, False)
+    clones: tuple[int, ...] = (1, 3, 6)               #: shifting-window sizes N
+    noise_px: tuple[float, ...] = (1.0,)
+    duration_s: float | None = None                   #: None: the whole trajectory
+    window: int = 10                                  #: clones kept after each marginalization
+    references: tuple[str, ...] = REFERENCES          #: LOCK and BATCH back ends to run as well
+    builtin_duration_s: float = 120.0                 #: length of the built-in trajectory
+
+    def __post_init__(self):
+        for p in self.policies:
+            try:
+                Policy.parse(p)
+            except ValueError as exc:
+                raise ExperimentError(str(exc)) from None
+        bad = [r for r in self.references if r not in REFERENCES]
+        if bad:
+            raise ExperimentError(f"unknown reference {bad[0]!r}; choose from {', '.join(REFERENCES)}")
+        if not self.clones or min(self.clones) < 1 or self.window < 1:
+            raise ExperimentError(f"clones and window must be >= 1, got {self.clones}, {self.window}")
+        if not self.noise_px or min(self.noise_px) <= 0:
+            raise ExperimentError(f"noise_px must be > 0, got {self.noise_px}")
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise ExperimentError(f"duration must be > 0, got {self.duration_s}")
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    name: str
+    kind: str            #: "smoother", "lock-batch", "lock-incremental" or "batch"
+    policy: str          #: policy value, or the reference's kind
+    fej: bool
+    clones: int
+    noise_px: float
+
+
+def variant_specs(cfg: VinsStudyConfig) -> list[VariantSpec]:
+    out = []
+    for px in cfg.noise_px:
+        for n in cfg.clones:
+            for fej in cfg.fej:
+                for p in cfg.policies:
+                    pol = Policy.parse(p).value
+                    out.append(VariantSpec(f"{pol}-{'fej' if fej else 'nofej'}-n{n}-px{px:g}", "smoother", pol,
+                                           bool(fej), int(n), float(px)))
+            for r in cfg.references:
+                if r != "batch":
+                    out.append(VariantSpec(f"{r}-n{n}-px{px:g}", r, r, False, int(n), float(px)))
+        if "batch" in cfg.references:
+            out.append(VariantSpec(f"batch-px{px:g}", "batch", "batch", False, 0, float(px)))
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _trajectory(spec: str, builtin_duration_s: float):
+    from sims.trajectory import SplineTrajectory
+
+    if spec == "builtin":
+        return SplineTrajectory.builtin(duration_s=builtin_duration_s)
+    return SplineTrajectory.from_tum(spec)
+
+
+def make_backend(spec: VariantSpec, ds, window: int):
+    """The back end of one variant for dataset ``ds``."""
+    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule
+
+    cam = VinsCamera.from_dataset(ds)
+    sched = WindowSchedule(window, max(spec.clones, 1))
+    if spec.kind == "smoother":
+        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched)
+    from sims import vins_backends_gtsam as g
+
+    if spec.kind == "lock-batch":
+        return g.LockBatchVinsBackend(cam, sched)
+    if spec.kind == "lock-incremental":
+        return g.LockIncrementalVinsBackend(cam, sched)
+    return g.Isam2BatchVinsBackend(cam)
+
+
+def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict) -> dict[str, RunRecord | RunFailure]:
+    """One Monte-Carlo run: per noise level one dataset, every variant on it (a failing one is a RunFailure)."""
+    from sims.vins import VinsSimConfig, build_vins_sim
+    from sims.vins_run import run_vins
+
+    limit_blas_threads(1)
+    cfg = _config_from_dict(study)
+    traj = _trajectory(cfg.trajectory, cfg.builtin_duration_s)
+    specs = variant_specs(cfg)
+    out: dict[str, RunRecord | RunFailure] = {}
+    for px in cfg.noise_px:
+        sim = VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s)
+        ds = call_variant(build_vins_sim, traj, sim, map_seed, noise_seed)
+        for s in (s for s in specs if s.noise_px == px):
+            out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
+                lambda: run_vins(ds, make_backend(s, ds, cfg.window)))
+    return out
+
+
+def _config_from_dict(d: dict) -> VinsStudyConfig:
+    keys = {f for f in VinsStudyConfig.__dataclass_fields__}
+    d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in keys}
+    return VinsStudyConfig(**d)
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version()}
+
+
+def study_config(cfg: VinsStudyConfig) -> dict:
+    from sims.vins import VinsSimConfig
+    from sims.vins_run import VinsFrontEndParams
+
+    return {"experiment": EXPERIMENT, **asdict(cfg), "variants": [s.name for s in variant_specs(cfg)],
+            "sim": asdict(VinsSimConfig(duration_s=cfg.duration_s)), "front_end": asdict(VinsFrontEndParams()),
+            "machine": _machine()}
+
+
+def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Path, *, workers: int | None = 1,
+                   resume: bool = False, overwrite: bool = False, progress: bool | None = None) -> dict:
+    """Run the sweep (:func:`sims.montecarlo.run_sweep`) and write the report; returns ``summary.json``'s content."""
+    limit_blas_threads(1)
+    specs = variant_specs(cfg)
+    conf = study_config(cfg)
+    run_sweep(vins_task, out_dir, variants=[s.name for s in specs], n_runs=runs, seed=seed,
+              params={"study": asdict(cfg)}, config=conf, workers=workers, resume=resume,
+              overwrite=overwrite, progress=progress)
+    return write_vins_report(out_dir, cfg, conf)
+
+
+# ---------------------------------------------------------------------------- report
+
+def _row(spec: VariantSpec, recs: list[RunRecord], fails: list[dict]) -> dict:
+    row = {"variant": spec.name, "policy": spec.policy, "fej": spec.fej, "clones": spec.clones,
+           "noise_px": spec.noise_px, "ate_rot_deg": None, "ate_pos_m": None, "anees_rot": None, "anees_pos": None,
+           "step_ms_mean": None, "step_ms_std": None, "step_ms_median": None, "runs_ok": len(recs),
+           "runs_failed": len(fails), "n_steps": 0,
+           "failures": [{"run_index": f.get("run_index"), "error": f.get("error")} for f in fails]}
+    if recs:
+        s = summarize_runs(recs)
+        ms = np.concatenate([r.step_ms[:s["n_steps"]] for r in recs])
+        row.update(ate_rot_deg=s["rmse_rot_deg"], ate_pos_m=s["rmse_pos_m"], anees_rot=s["anees_rot"],
+                   anees_pos=s["anees_pos"], step_ms_mean=float(ms.mean()), step_ms_std=float(ms.std()),
+                   step_ms_median=float(np.median(ms)), n_steps=s["n_steps"])
+    return row
+
+
+def write_vins_report(out_dir: str | Path, cfg: VinsStudyConfig, config: dict | None = None) -> dict:
+    """Rows from the runs on disk; writes ``summary.json``, ``table1.{md,csv,tex}`` and ``fig7_px*.png``."""
+    out_dir = Path(out_dir)
+    specs = variant_specs(cfg)
+    names = [s.name for s in specs]
+    recs, fails = load_runs(out_dir, names), load_failures(out_dir, names)
+    rows = [_row(s, recs.get(s.name, []), fails.get(s.name, [])) for s in specs]
+    summary = {"config": config if config is not None else study_config(cfg), "rows": rows}
+    _write_json(out_dir / "summary.json", summary)
+    md, csv_text, tex = format_table1(rows)
+    (out_dir / "table1.md").write_text(md)
+    (out_dir / "table1.csv").write_text(csv_text)
+    (out_dir / "table1.tex").write_text(tex)
+    for px in cfg.noise_px:
+        figure7(out_dir / f"fig7_px{px:g}.png", [r for r in rows if r["noise_px"] == px], cfg)
+    return summary
+
+
+def _f(x, fmt: str) -> str:
+    return "-" if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+_LABEL = {"lock-batch": "LOCK (batch FLS)", "lock-incremental": "LOCK (iSAM2 FLS)", "batch": "BATCH (iSAM2)"}
+
+
+def _table_rows(rows: Sequence[dict]) -> list[list[str]]:
+    out = []
+    for r in rows:
+        algo = _LABEL.get(r["policy"], r["policy"].upper())
+        fej = "" if r["policy"] in _LABEL else ("FEJ" if r["fej"] else "No-FEJ")
+        total = r["runs_ok"] + r["runs_failed"]
+        out.append([f"{r['noise_px']:g} px", str(r["clones"]) if r["clones"] else "-", fej, algo,
+                    f"{_f(r['ate_rot_deg'], '.3f')} / {_f(r['ate_pos_m'], '.3f')}",
+                    f"{_f(r['anees_rot'], '.3g')} / {_f(r['anees_pos'], '.3g')}",
+                    f"{_f(r['step_ms_mean'], '.1f')} ± {_f(r['step_ms_std'], '.1f')}",
+                    f"{r['runs_ok']}/{total}"])
+    return out
+
+
+_HEAD = ["σ", "N", "FEJ", "Algo.", "ATE (deg / m)", "NEES (3/3)", "Time (ms)", "runs ok"]
+
+
+def format_table1(rows: Sequence[dict]) -> tuple[str, str, str]:
+    """Table 1's layout as (markdown, CSV, LaTeX); times are mean ± std over all steps of all runs."""
+    body = _table_rows(rows)
+    md = "| " + " | ".join(_HEAD) + " |\n|" + "---|" * len(_HEAD) + "\n"
+    md += "".join("| " + " | ".join(r) + " |\n" for r in body)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["noise_px", "clones", "fej", "policy", "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
+                "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed"])
+    for r in rows:
+        w.writerow([r["noise_px"], r["clones"], r["fej"], r["policy"]] +
+                   [r[k] for k in ("ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos", "step_ms_mean", "step_ms_std",
+                                   "runs_ok", "runs_failed")])
+    esc = lambda s: s.replace("±", r"$\pm$").replace("σ", r"$\sigma$").replace("_", r"\_")  # noqa: E731
+    tex = ("\\begin{tabular}{llllllll}\n\\hline\n" + " & ".join(esc(h) for h in _HEAD) + " \\\\\n\\hline\n"
+           + "".join(" & ".join(esc(c) for c in r) + " \\\\\n" for r in body) + "\\hline\n\\end{tabular}\n")
+    return md, buf.getvalue(), tex
+
+
+def figure7(path: Path, rows: Sequence[dict], cfg: VinsStudyConfig):
+    """Fig. 7: per policy, one bar per (N, FEJ/No-FEJ); ATE and ANEES panels."""
+    from fejgraph.viz.plots import figure_grouped_bars
+
+    groups = [Policy.parse(p).value for p in cfg.policies]
+    panels = {"ATE orientation [deg]": "ate_rot_deg", "ATE position [m]": "ate_pos_m",
+              "ANEES orientation (3)": "anees_rot", "ANEES position (3)": "anees_pos"}
+    by = {(r["policy"], r["fej"], r["clones"]): r for r in rows}
+    data = {}
+    for title, key in panels.items():
+        series = {}
+        for n in cfg.clones:
+            for fej in cfg.fej:
+                vals = [by.get((g, fej, n), {}).get(key) for g in groups]
+                series[f"N={n} {'F' if fej else 'N'}"] = [np.nan if v is None else v for v in vals]
+        data[title] = series
+    px = rows[0]["noise_px"] if rows else 0
+    return figure_grouped_bars(path, [g.upper() for g in groups], data,
+                               log={"ANEES orientation (3)": True, "ANEES position (3)": True},
+                               ref_lines={"ANEES orientation (3)": 3.0, "ANEES position (3)": 3.0},
+                               title=f"{px:g} px: F = FEJ, N = No-FEJ")

@@ -1,0 +1,117 @@
+"""The VINS driver (sims.vins_run), the LOCK back ends' window (sims.vins_backends_gtsam), the study
+and its CLI (sims.vins_experiment, fejgraph vins): short seeded runs on the built-in trajectory."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fejgraph.cli.main import main as cli_main
+from fejgraph.metrics import summarize_runs
+from sims.trajectory import SplineTrajectory
+from sims.vins import VinsSimConfig, build_vins_sim
+from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
+from sims.vins_experiment import limit_blas_threads
+from sims.vins_run import ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+
+limit_blas_threads(1)
+
+
+@pytest.fixture(scope="module")
+def short_ds():
+    traj = SplineTrajectory.builtin(duration_s=4.0)
+    return build_vins_sim(traj, VinsSimConfig(duration_s=3.0, min_features=30), map_seed=5, noise_seed=6)
+
+
+def resting_trajectory(move_s: float = 2.0, brake_s: float = 1.5, rest_s: float = 2.0) -> SplineTrajectory:
+    """The built-in path, braked linearly to a stop, then at rest (like the end of the Gore file)."""
+    base = SplineTrajectory.builtin(duration_s=move_s + brake_s + 1.0)
+    t = np.arange(0.0, move_s + brake_s + rest_s, 0.02)
+    u = np.clip(t - move_s, 0.0, brake_s)
+    s = np.minimum(t, move_s) + u - u**2 / (2 * brake_s)
+    R, p = base.pose(np.maximum(s, base.start))
+    return SplineTrajectory.from_poses(t, R, p)
+
+
+class Recorder:
+    """Wraps a back end and records, after each step, which of the clones so far are active."""
+
+    def __init__(self, backend):
+        self.b, self.active, self.k = backend, [], -1
+
+    def step(self, k, *a):
+        ms = self.b.step(k, *a)
+        self.active.append(tuple(i for i in range(k + 1) if self.b.is_active(ImuKeys.at(i).pose)))
+        return ms
+
+    def __getattr__(self, name):
+        return getattr(self.b, name)
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_lock_window_matches_the_shifting_window(short_ds, n):
+    sched = WindowSchedule(4, n)
+    cam = VinsCamera.from_dataset(short_ds)
+    ours = Recorder(SmootherVinsBackend(True, "keep", cam, sched))
+    run_vins(short_ds, ours)
+    for lock in (LockBatchVinsBackend(cam, sched), LockIncrementalVinsBackend(cam, sched)):
+        rec = Recorder(lock)
+        run_vins(short_ds, rec)
+        assert rec.active == ours.active
+    sizes = [len(a) for a in ours.active]
+    assert max(sizes) == 4 + n - 1 and sizes[-1] >= 4  # window + N clones optimized, N marginalized at once
+
+
+def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
+    cam = VinsCamera.from_dataset(short_ds)
+    recs = [run_vins(short_ds, SmootherVinsBackend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
+    np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
+    np.testing.assert_array_equal(recs[0].P, recs[1].P)
+    assert recs[1].extras["backend_duplicates"] == 0
+
+
+@pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
+def test_every_policy_completes_a_run_that_comes_to_rest(policy):
+    """The platform brakes and rests: no parallax for new features, degenerate landmarks are dropped."""
+    traj = resting_trajectory()
+    ds = build_vins_sim(traj, VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
+    speed = np.linalg.norm(ds.v_world, axis=1)
+    assert speed[-20:].max() < 1e-6 and speed[:10].min() > 1.0
+    rec = run_vins(ds, SmootherVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
+    assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
+    s = summarize_runs([rec])
+    assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0
+
+
+@pytest.mark.slow
+def test_keep_without_fej_is_far_less_consistent():
+    """Chen et al. Table 1: KEEP's ANEES explodes without FEJ; with FEJ it stays near 3."""
+    traj = SplineTrajectory.builtin(duration_s=21.0)
+    ds = build_vins_sim(traj, VinsSimConfig(duration_s=20.0), map_seed=1, noise_seed=2)
+    cam = VinsCamera.from_dataset(ds)
+    s = {fej: summarize_runs([run_vins(ds, SmootherVinsBackend(fej, "keep", cam, WindowSchedule(10, 1)))])
+         for fej in (True, False)}
+    assert s[True]["anees_rot"] < 6 and s[True]["anees_pos"] < 6
+    assert s[False]["anees_rot"] > 5 * s[True]["anees_rot"]
+    assert s[False]["rmse_rot_deg"] > 1.5 * s[True]["rmse_rot_deg"]
+
+
+def test_cli_writes_summary_tables_and_figure(tmp_path):
+    out = tmp_path / "vins"
+    code = cli_main(["vins", "--duration", "1.5", "--policies", "cklam", "--fej", "on,off", "--clones", "2",
+                     "--references", "lock-incremental,batch", "--window", "4", "--runs", "1", "--out", str(out)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary["rows"]
+    keys = {"policy", "fej", "clones", "noise_px", "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
+            "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed"}
+    assert all(keys <= set(r) for r in rows)
+    assert {(r["policy"], r["fej"], r["clones"]) for r in rows} == {("cklam", True, 2), ("cklam", False, 2),
+                                                                    ("lock-incremental", False, 2), ("batch", False, 0)}
+    assert all(r["runs_ok"] == 1 and r["runs_failed"] == 0 for r in rows)
+    assert summary["config"]["policies"] == ["cklam"] and summary["config"]["clones"] == [2]
+    for name in ("table1.md", "table1.csv", "table1.tex", "fig7_px1.png"):
+        assert (out / name).stat().st_size > 0
+    z = np.load(out / "runs" / "cklam-fej-n2-px1" / "run_0.npz")
+    assert z["T_est"].shape[1:] == (4, 4) and z["P"].shape[1:] == (6, 6) and len(z["t"]) == len(z["step_ms"])

@@ -30,6 +30,7 @@ class LinearPrior:
     A: np.ndarray          # (r, sum(dims))
     b: np.ndarray          # (r,)
     lin_point: dict        # key -> value array x_hat_R(k)
+    constant: float = 0.0  # residual no variable explains (in reported errors only, not in the optimizer)
 
     @property
     def information(self) -> np.ndarray:
@@ -40,8 +41,10 @@ class LinearPrior:
         return [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(self.dims))]
 
 
-def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_tol: float = 1e-9):
-    """Eliminate ``x_M`` from ``|| J_M dM + J_R dR + e ||^2``; return ``(A_p, b_p)``.
+def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_tol: float = 1e-9,
+              return_constant: bool = False):
+    """Eliminate ``x_M`` from ``|| J_M dM + J_R dR + e ||^2``; return ``(A_p, b_p)`` (and the constant
+    residual ``c`` with ``return_constant``: the eliminated cost is ``||A_p dR + b_p||^2 + c`` at its minimum over dM).
 
     Raises :class:`UnderconstrainedError` naming ``keys_M`` when ``J_M`` is rank deficient
     (``A_MM`` singular: a marginalized state is not determined by its factors).
@@ -56,10 +59,13 @@ def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_t
     if dm and diag.min() < rank_tol * scale:
         names = ", ".join(key_name(k) for k in keys_M)
         raise UnderconstrainedError(f"marginalized states are under-constrained (A_MM singular) among: {names}", tuple(keys_M))
-    # row dm + dr (zero in A) keeps the constant |r|^2 that no variable explains (GTSAM's error agrees)
-    A_p = R[dm:dm + dr + 1, dm:dm + dr]
-    b_p = R[dm:dm + dr + 1, dm + dr]
-    keep = (np.abs(A_p).max(axis=1) > 0 if dr else np.zeros(len(b_p), bool)) | (b_p != 0)
+    A_p = R[dm:dm + dr, dm:dm + dr]
+    b_p = R[dm:dm + dr, dm + dr]
+    keep = np.abs(A_p).max(axis=1) > 0 if dr else np.zeros(0, bool)
+    if return_constant:
+        # |r|^2 that no variable explains (row dm + dr of the triangle); kept out of the prior's rows so
+        # that it does not enter the optimizer's relative tolerance, but reported in errors (as GTSAM's)
+        return A_p[keep], b_p[keep], float(R[dm + dr, dm + dr] ** 2)
     return A_p[keep], b_p[keep]
 
 

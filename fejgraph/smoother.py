@@ -82,6 +82,8 @@ class SlidingWindowSmoother:
         self.native: list[tuple[object, tuple]] = []
         self.priors: list[LinearPrior] = []
         self.marginalized: set[int] = set()
+        #: cost that marginalization left unexplained (sum over eliminations); added to reported errors only
+        self.marginal_constant = 0.0
         self._changed()
 
     # ------------------------------------------------------------------ building
@@ -365,7 +367,8 @@ class SlidingWindowSmoother:
                 if decrease <= p.relative_tol * max(cost, 1e-300) or decrease <= p.absolute_tol:
                     break
             self._cov_cache = None
-            return OptimizeResult(it, cost0, cost, (time.perf_counter() - t0) * 1e3)
+            c = self.marginal_constant  # reported errors include what marginalization left unexplained
+            return OptimizeResult(it, cost0 + c, cost + c, (time.perf_counter() - t0) * 1e3)
         except BaseException:
             self.state.restore(snap)
             self._changed()
@@ -453,7 +456,8 @@ class SlidingWindowSmoother:
         groups = {gid: FactorGroup(g.kernel, g.keys.copy(), {k: v.copy() for k, v in g.meas.items()},
                                    g.sqrt_info.copy(), robust=g.robust) for gid, g in self.groups.items()}
         return {"state": self.state.snapshot(), "groups": groups, "native": list(self.native),
-                "priors": list(self.priors), "marginalized": set(self.marginalized)}
+                "priors": list(self.priors), "marginalized": set(self.marginalized),
+                "marginal_constant": self.marginal_constant}
 
     def restore(self, snap: dict) -> None:
         """Put back a :meth:`snapshot` (the snapshot stays usable)."""
@@ -462,6 +466,7 @@ class SlidingWindowSmoother:
                                         g.sqrt_info.copy(), robust=g.robust) for gid, g in snap["groups"].items()}
         self.native, self.priors = list(snap["native"]), list(snap["priors"])
         self.marginalized = set(snap["marginalized"])
+        self.marginal_constant = snap["marginal_constant"]
         self._changed()
 
     @contextlib.contextmanager
@@ -556,7 +561,8 @@ class SlidingWindowSmoother:
         if self.variant is Variant.FIXED:
             frozen.update(keys_R)
         elif cols_R:
-            A_p, b_p = eliminate(J[:, :dM], J[:, dM:], e, cols_M)
+            A_p, b_p, const = eliminate(J[:, :dM], J[:, dM:], e, cols_M, return_constant=True)
+            self.marginal_constant += const
             if len(b_p):
                 prior = LinearPrior(tuple(cols_R), tuple(KIND_DIM[self.state.kind(k)] for k in cols_R), A_p, b_p,
                                     {k: self.state.value(k) for k in cols_R})

@@ -308,6 +308,9 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
         if known or second:
             _gate_frame(k, G, known, second, pending, est, backend, gate_kernel, gate_sigma, cam, fe.gate_prob,
                         mono, stats, new_lms, meas, created)
+        if fe.gate_prob is not None and not mono:  # a stereo track not seen in this frame has ended
+            for t in [t for t, obs in pending.items() if obs[-1][0] < k]:
+                del pending[t]
         stats.landmarks += len(new_lms)
         stats.measurements += sum(isinstance(m, (MonoObs, StereoObs)) for m in meas)
         step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)

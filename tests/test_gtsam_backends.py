@@ -191,8 +191,8 @@ def test_batch_is_at_the_full_graph_optimum(name):
 
 @pytest.mark.parametrize("name", list(BACKENDS))
 def test_mono_smoke(name):
-    """Mono, scale from one DistanceObs: the position sigma reaches ~2-5 m in 10 s (scale drift)."""
-    ds = dataset("mono", 10.0)
+    """Mono, scale from one DistanceObs (the position sigma reaches ~2-5 m in 10 s: scale drift); 4 s keep CI short."""
+    ds = dataset("mono", 4.0)
     be = BACKENDS[name](ds.camera_model, 40)
     times, k_last, covs = run(ds, be, covariance_every=25)
     assert k_last == ds.n_frames - 1

@@ -29,6 +29,7 @@ import csv
 import ctypes
 import functools
 import io
+import json
 import os
 import platform
 from dataclasses import asdict, dataclass, field
@@ -43,7 +44,7 @@ from fejgraph.policies import Policy
 from sims.montecarlo import RunFailure, _write_json, call_variant, load_failures, load_runs, run_sweep
 
 __all__ = ["VinsStudyConfig", "VariantSpec", "variant_specs", "vins_task", "run_vins_study",
-           "write_vins_report", "format_table1", "limit_blas_threads", "ExperimentError", "REFERENCES"]
+           "write_vins_report", "format_table1", "format_table", "limit_blas_threads", "ExperimentError", "REFERENCES"]
 
 REFERENCES = ("lock-batch", "lock-incremental", "batch")
 EXPERIMENT = "vins-marginalization"
@@ -229,9 +230,15 @@ def _row(spec: VariantSpec, recs: list[RunRecord], fails: list[dict]) -> dict:
     return row
 
 
-def write_vins_report(out_dir: str | Path, cfg: VinsStudyConfig, config: dict | None = None) -> dict:
-    """Rows from the runs on disk; writes ``summary.json``, ``table1.{md,csv,tex}`` and ``fig7_px*.png``."""
+def write_vins_report(out_dir: str | Path, cfg: VinsStudyConfig | None = None, config: dict | None = None) -> dict:
+    """Rows from the runs on disk; writes ``summary.json``, ``table1.{md,csv,tex}`` and ``fig7_px*.png``.
+
+    Without ``cfg`` the study is read back from ``DIR/sweep.json`` (what ``fejgraph report DIR`` does).
+    """
     out_dir = Path(out_dir)
+    if cfg is None:
+        config = json.loads((out_dir / "sweep.json").read_text())["config"]
+        cfg = _config_from_dict(config)
     specs = variant_specs(cfg)
     names = [s.name for s in specs]
     recs, fails = load_runs(out_dir, names), load_failures(out_dir, names)
@@ -288,6 +295,11 @@ def format_table1(rows: Sequence[dict]) -> tuple[str, str, str]:
     tex = ("\\begin{tabular}{llllllll}\n\\hline\n" + " & ".join(esc(h) for h in _HEAD) + " \\\\\n\\hline\n"
            + "".join(" & ".join(esc(c) for c in r) + " \\\\\n" for r in body) + "\\hline\n\\end{tabular}\n")
     return md, buf.getvalue(), tex
+
+
+def format_table(summary: dict) -> str:
+    """The markdown Table 1 of a ``summary.json`` (for ``fejgraph report``)."""
+    return format_table1(summary["rows"])[0]
 
 
 def figure7(path: Path, rows: Sequence[dict], cfg: VinsStudyConfig):

@@ -7,7 +7,7 @@ import pytest
 from fejgraph.cli.kitti import sims_backend_kit
 from fejgraph.io import read_kitti_vo, read_tum
 from fejgraph.realdata.kitti_run import (FLU_FROM_CAMERA, KittiFrontEndParams, kitti_front_end, run_kitti,
-                                         run_kitti_variant)
+                                         run_kitti_variant, write_kitti_report)
 
 SUMMARY_KEYS = ("ate_pos_m", "ate_rot_deg", "alignment", "rpe", "wall_s", "realtime_factor", "gated_fraction",
                 "final_dist_m", "elevation_final_m", "nees_mean")
@@ -68,6 +68,11 @@ def test_summary_files(data, tmp_path):
     for f in ("trajectories.png", "errors.png", "nees.png", "trajectories/reference.tum", "trajectories/fej.tum"):
         assert (tmp_path / f).is_file(), f
     assert len(read_tum(tmp_path / "trajectories" / "fej.tum")) == len(data.poses)
+    # the report is rebuilt from runs/*.npz without rerunning
+    again = write_kitti_report(tmp_path, figures=False)
+    for v in ("fej", "standard", "batch"):
+        for k in ("ate_pos_m", "final_dist_m", "nees_mean", "wall_s"):
+            assert again["results"][v][k] == pytest.approx(disk["results"][v][k], rel=1e-12)
 
 
 def test_cli_kitti(tmp_path):

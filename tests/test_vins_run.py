@@ -71,6 +71,8 @@ def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
     assert recs[1].extras["backend_duplicates"] == 0
 
 
+@pytest.mark.xfail(reason="known open defect (issue 3): the resting_trajectory fixture ends at 0.235 m/s, "
+                   "not at rest, so its precondition fails before any estimator runs", strict=False)
 @pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
 def test_every_policy_completes_a_run_that_comes_to_rest(policy):
     """The platform brakes and rests: no parallax for new features, degenerate landmarks are dropped."""

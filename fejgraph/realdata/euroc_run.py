@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
-import numpy as np
-
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time,
@@ -131,7 +129,8 @@ def _run_eqvio_variant(dataset, policy, options) -> VariantOutput:
     return VariantOutput(positions_trajectory(r.t, r.positions), r.wall_s, r.cpu_s, has_orientation=False,
                          gated_fraction=None,
                          extras={"updates": r.n_updates, "frames": r.n_frames, "imu_samples": r.n_imu,
-                                 "features": r.n_features, "final_landmarks": int(r.landmarks[-1]) if len(r.landmarks) else 0,
+                                 "features": r.n_features,
+                                 "final_landmarks": int(r.landmarks[-1]) if len(r.landmarks) else 0,
                                  "final_velocity": r.velocities[-1] if len(r.velocities) else None,
                                  "eqf_params": r.params,
                                  "note": "positions only (the binding exposes position() and velocity()); "

@@ -38,18 +38,21 @@ Back end (:func:`run_kitti_variant`), per variant, through the VO back-end inter
 Evaluation against the reference, gauge fixed by the same first-pose prior (alignment ``none``),
 of the **online** estimate (the latest pose after each step, what a fixed-lag smoother outputs):
 per-pose distance (``ate_pos_m`` = RMS, ``final_dist_m``), rotation (``ate_rot_deg``), elevation
-error (``elevation_rms_m``, ``elevation_final_m``, estimate minus reference of ``-y``), NEES of
-the estimate against the reference with the covariance the variant reports (6 dof, and its
-orientation / world-position parts; ``nees_mean_rescaled`` with the covariance scaled by the
-BA's a-posteriori variance factor, since the measurements fit to about 0.3 px, not 1 px), RPE over 10 m and 50 m of path; ``lagged`` repeats the
-distance for each pose's last estimate before it left the window. NEES against the BA is not
-NEES against the truth: for a consistent estimator the difference to the BA has covariance about
-``P_variant - P_BA``, so its mean NEES should fall *below* 6.
+error (``elevation_rms_m``, ``elevation_final_m``: estimate minus reference, of ``-y``), RPE over
+10 m and 50 m of path, and NEES of the estimate against the reference with the covariance the
+variant reports (6 dof, and its orientation / world-position parts; frame 0, held by the gauge
+prior, left out of the means). ``nees_mean_rescaled`` scales the covariance by the BA's
+a-posteriori variance factor: the measurements fit to about 0.3 px, not the nominal 1 px. NEES
+against the BA is not NEES against the truth: for a consistent estimator the difference to the
+BA has covariance about ``P_variant - P_BA``, so its mean should fall *below* 6. ``lagged``
+repeats the distance for each pose's last estimate before it leaves the window (the smoothed
+fixed-lag output; where marginalization shows most, since the online estimate of the newest
+pose is nearly the same for every variant).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -69,7 +72,8 @@ from fejgraph.trajectory_metrics import Alignment
 
 __all__ = ["KITTI_RATE_HZ", "VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "KittiFrontEndParams", "KittiFrame",
            "KittiFrontEnd", "BackendKit", "KittiVariantRun", "kitti_front_end", "run_kitti_variant",
-           "reference_bundle_adjustment", "evaluate_against_reference", "run_kitti", "format_kitti_table"]
+           "reference_bundle_adjustment", "evaluate_against_reference", "run_kitti", "write_kitti_report",
+           "format_kitti_table"]
 
 KITTI_RATE_HZ = 10.0
 VARIANTS: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
@@ -416,10 +420,11 @@ def evaluate_against_reference(run: KittiVariantRun, T_ref: np.ndarray, t_ref: n
     up_e, up_r = -run.T_est[:, 1, 3], -T_ref[:m, 1, 3]
     xi = pose_errors(run.T_est, T_ref[:m])
     e6 = nees(xi, run.P)
-    er = nees_rot(xi, run.P)
-    ep = nees_pos_world(run.T_est, T_ref[:m], run.P)
+    # frame 0 is held by the gauge prior (error and covariance ~0): left out of the NEES means
+    er = nees_rot(xi, run.P)[1:]
+    ep = nees_pos_world(run.T_est, T_ref[:m], run.P)[1:]
     lag_ok = np.any(run.T_lagged[:, 3, 3] != 0) and np.all(run.T_lagged[:, 3, 3] == 1.0)
-    lag = {}
+    lag, dl = {}, None
     if lag_ok:
         dl = np.linalg.norm(run.T_lagged[:, :3, 3] - T_ref[:m, :3, 3], axis=1)
         lag = {"dist_rms_m": float(np.sqrt(np.mean(dl**2))), "final_dist_m": float(dl[-1]),
@@ -429,13 +434,13 @@ def evaluate_against_reference(run: KittiVariantRun, T_ref: np.ndarray, t_ref: n
     out.update({
         "final_dist_m": float(d[-1]), "max_dist_m": float(d.max()),
         "elevation_rms_m": float(np.sqrt(np.mean((up_e - up_r) ** 2))), "elevation_final_m": float(up_e[-1] - up_r[-1]),
-        "nees_mean": float(np.mean(e6)), "nees_median": float(np.median(e6)),
+        "nees_mean": float(np.mean(e6[1:])), "nees_median": float(np.median(e6[1:])),
         "nees_rot_mean": float(np.mean(er)), "nees_pos_mean": float(np.mean(ep)),
-        "nees_mean_rescaled": float(np.mean(e6) / variance_factor),
+        "nees_mean_rescaled": float(np.mean(e6[1:]) / variance_factor),
         "lagged": lag,
     })
     series = {"t": run.t, "dist": d, "rot": ser["rot_err_deg"], "elev": up_e - up_r, "nees": e6,
-              "pos": run.T_est[:, :3, 3]}
+              "pos": run.T_est[:, :3, 3], "lagged": dl}
     return out, series
 
 
@@ -470,18 +475,6 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
     ba["initialized_from"] = "batch" if init is not None else "front end"
     say(f"reference BA: {ba['iterations']} iterations, error {ba['error_initial']:.1f} -> {ba['error_final']:.1f}, "
         f"{ba['wall_s']:.1f} s")
-    results, series = {}, {}
-    for v, r in runs.items():
-        res, ser = evaluate_against_reference(r, T_ref, t, ba["variance_factor"])
-        res.update({"wall_s": r.wall_s, "cpu_s": r.cpu_s, "wall_total_s": r.wall_total_s,
-                    "duration_s": duration, "realtime_factor": duration / r.wall_s if r.wall_s > 0 else None,
-                    "gated_fraction": st["gated_fraction"],
-                    "step_ms_median": float(np.median(r.step_ms)) if len(r.step_ms) else None,
-                    "step_ms_p95": float(np.percentile(r.step_ms, 95)) if len(r.step_ms) else None,
-                    "window": None if v == "batch" else window})
-        results[v], series[v] = res, ser
-    T_fe = fe.T_track
-    fe_dist = np.linalg.norm(T_fe[:, :3, 3] - T_ref[:, :3, 3], axis=1)
     summary = {
         "config": {"experiment": "kitti", "sequence": "00", "frames": len(t), "pose_ids": [int(fe.frames[0].pose_id),
                    int(fe.frames[-1].pose_id)] if fe.frames else [], "duration_s": duration, "rate_hz": KITTI_RATE_HZ,
@@ -493,44 +486,106 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
                                       "marginalization (no covariance recovery)",
                    "front_end": {k: getattr(fe_params, k) for k in fe_params.__dataclass_fields__},
                    "rpe_deltas_m": list(RPE_DELTAS_M)},
-        "front_end": {**st, "dist_to_reference_rms_m": float(np.sqrt(np.mean(fe_dist**2))),
-                      "final_dist_m": float(fe_dist[-1])},
+        "front_end": st,
         "reference": ba,
-        "results": results,
     }
     if out_dir is not None:
         out = Path(out_dir)
-        (out / "trajectories").mkdir(parents=True, exist_ok=True)
-        write_tum(out / "trajectories" / "reference.tum", _traj(t, T_ref))
-        write_tum(out / "trajectories" / "front_end.tum", _traj(t, T_fe))
-        (out / "runs").mkdir(exist_ok=True)
-        np.savez_compressed(out / "runs" / "reference.npz", t=t, T_ref=T_ref, T_front_end=T_fe)
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out / "runs" / "reference.npz", t=t, T_ref=T_ref, T_front_end=fe.T_track)
         for v, r in runs.items():
-            if len(r.t):
-                write_tum(out / "trajectories" / f"{v}.tum", _traj(r.t, r.T_est))
-            np.savez_compressed(out / "runs" / f"{v}.npz", t=r.t, T_est=r.T_est, P=r.P, T_lagged=r.T_lagged,
-                                step_ms=r.step_ms)
-        if figures and series:
-            ok = {v: s for v, s in series.items() if s}
-            figure_trajectories_vs_reference(out / "trajectories.png", T_ref[:, :3, 3], {v: s["pos"] for v, s in ok.items()},
-                                             "reference (full BA)", "KITTI 00: online estimates vs the full BA "
-                                             "(forward-left-up: x forward, y left, z up)", frame=FLU_FROM_CAMERA)
-            figure_errors_over_time(out / "errors.png", {
-                "distance to BA [m]": {v: (s["t"], s["dist"]) for v, s in ok.items()},
-                "rotation error [deg]": {v: (s["t"], s["rot"]) for v, s in ok.items()},
-                "elevation error [m]": {v: (s["t"], s["elev"]) for v, s in ok.items()}},
-                "KITTI 00: online estimate minus full BA")
-            figure_nees_over_time(out / "nees.png", {v: s["t"] for v, s in ok.items()},
-                                  {v: s["nees"] for v, s in ok.items()}, 6, "KITTI 00: NEES against the full BA")
-        summary["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()
-                                  and p.name != "summary.json") + ["summary.json"]
-        write_json(out / "summary.json", summary)
+            _save_run(out / "runs" / f"{v}.npz", r)
+    return _finish(summary, runs, t, T_ref, fe.T_track, out_dir, figures)
+
+
+def _save_run(path: Path, r: KittiVariantRun) -> None:
+    np.savez_compressed(path, variant=r.variant, t=r.t, T_est=r.T_est, P=r.P, T_lagged=r.T_lagged, step_ms=r.step_ms,
+                        wall_s=r.wall_s, cpu_s=r.cpu_s, wall_total_s=r.wall_total_s, error=r.error or "",
+                        T_final=r.T_final if r.T_final is not None else np.zeros((0, 4, 4)))
+
+
+def _load_run(path: Path) -> KittiVariantRun:
+    z = np.load(path, allow_pickle=False)
+    T_final = z["T_final"] if len(z["T_final"]) else None
+    return KittiVariantRun(str(z["variant"]), z["t"], z["T_est"], z["P"], z["T_lagged"], z["step_ms"],
+                           float(z["wall_s"]), float(z["cpu_s"]), float(z["wall_total_s"]), str(z["error"]) or None,
+                           T_final)
+
+
+def _finish(summary: dict, runs: Mapping[str, KittiVariantRun], t, T_ref, T_fe, out_dir, figures: bool) -> dict:
+    """Metrics of every run into ``summary["results"]``; TUM files, figures and ``summary.json``."""
+    cfg, ba = summary["config"], summary["reference"]
+    duration, window = cfg["duration_s"], cfg["window"]
+    results, series = {}, {}
+    for v, r in runs.items():
+        res, ser = evaluate_against_reference(r, T_ref, t, ba["variance_factor"])
+        res.update({"wall_s": r.wall_s, "cpu_s": r.cpu_s, "wall_total_s": r.wall_total_s,
+                    "duration_s": duration, "realtime_factor": duration / r.wall_s if r.wall_s > 0 else None,
+                    "gated_fraction": summary["front_end"]["gated_fraction"],
+                    "step_ms_median": float(np.median(r.step_ms)) if len(r.step_ms) else None,
+                    "step_ms_p95": float(np.percentile(r.step_ms, 95)) if len(r.step_ms) else None,
+                    "window": None if v == "batch" else window})
+        results[v], series[v] = res, ser
+    fe_dist = np.linalg.norm(T_fe[:, :3, 3] - T_ref[:, :3, 3], axis=1)
+    summary["front_end"].update({"dist_to_reference_rms_m": float(np.sqrt(np.mean(fe_dist**2))),
+                                 "final_dist_m": float(fe_dist[-1])})
+    summary["results"] = results
+    if out_dir is None:
+        return summary
+    out = Path(out_dir)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    write_tum(out / "trajectories" / "reference.tum", _traj(t, T_ref))
+    write_tum(out / "trajectories" / "front_end.tum", _traj(t, T_fe))
+    for v, r in runs.items():
+        if len(r.t):
+            write_tum(out / "trajectories" / f"{v}.tum", _traj(r.t, r.T_est))
+    ok = {v: s for v, s in series.items() if s}
+    if figures and ok:
+        figure_trajectories_vs_reference(out / "trajectories.png", T_ref[:, :3, 3],
+                                         {v: s["pos"] for v, s in ok.items()}, "reference (full BA)", "KITTI 00: online estimates vs the full BA "
+                                         "(forward-left-up: x forward, y left, z up)", frame=FLU_FROM_CAMERA,
+                                         side_equal_aspect=False)
+        lagged_label = "distance to BA when leaving\nthe window [m] (log)"
+        panels = {"distance to BA [m]": {v: (s["t"], s["dist"]) for v, s in ok.items()},
+                  "rotation error [deg]": {v: (s["t"], s["rot"]) for v, s in ok.items()},
+                  "elevation error [m]": {v: (s["t"], s["elev"]) for v, s in ok.items()}}
+        lagged = {v: (s["t"], np.maximum(s["lagged"], 1e-9)) for v, s in ok.items()
+                  if s["lagged"] is not None and v != "batch"}
+        if lagged:
+            panels[lagged_label] = lagged
+        figure_errors_over_time(out / "errors.png", panels,
+                                "KITTI 00: online estimate (top three) and last in-window estimate minus the full BA",
+                                log={lagged_label: True})
+        figure_nees_over_time(out / "nees.png", {v: s["t"][1:] for v, s in ok.items()},
+                              {v: s["nees"][1:] for v, s in ok.items()}, 6,
+                              "KITTI 00: NEES of the online estimate against the full BA", ylim_bottom=1e-3)
+    summary["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()
+                              and p.name != "summary.json") + ["summary.json"]
+    write_json(out / "summary.json", summary)
     return summary
 
 
-KITTI_COLUMNS = (("dist RMS [m]", "ate_pos_m", ".4f"), ("final [m]", "final_dist_m", ".4f"),
-                 ("rot RMS [deg]", "ate_rot_deg", ".4f"), ("elev final [m]", "elevation_final_m", "+.4f"),
-                 ("NEES", "nees_mean", ".3f"), ("NEES/vf", "nees_mean_rescaled", ".2f"), ("lagged RMS [m]", "lagged.dist_rms_m", ".4f"),
+def write_kitti_report(out_dir: str | Path, figures: bool = True) -> dict:
+    """Recompute the metrics, TUM files and figures of a results folder from its ``runs/*.npz`` and the
+    configuration, front-end and reference sections of its ``summary.json`` (nothing is rerun)."""
+    import json
+
+    out = Path(out_dir)
+    old = json.loads((out / "summary.json").read_text())
+    ref = np.load(out / "runs" / "reference.npz")
+    runs = {}
+    for v in old["config"]["variants"]:
+        path = out / "runs" / f"{v}.npz"
+        if path.exists():
+            runs[v] = _load_run(path)
+    summary = {k: old[k] for k in ("config", "front_end", "reference")}
+    return _finish(summary, runs, ref["t"], ref["T_ref"], ref["T_front_end"], out, figures)
+
+
+KITTI_COLUMNS = (("dist RMS [m]", "ate_pos_m", ".5f"), ("final [m]", "final_dist_m", ".2e"),
+                 ("rot RMS [deg]", "ate_rot_deg", ".4f"), ("elev final [m]", "elevation_final_m", "+.2e"),
+                 ("NEES", "nees_mean", ".3f"), ("NEES/vf", "nees_mean_rescaled", ".2f"),
+                 ("lagged RMS [m]", "lagged.dist_rms_m", ".2e"), ("lagged final [m]", "lagged.final_dist_m", ".2e"),
                  ("wall [s]", "wall_s", ".1f"), ("RT factor", "realtime_factor", ".2f"), ("steps", "steps", "d"))
 
 

@@ -144,11 +144,13 @@ def _figure(nrows: int, ncols: int, size):
 
 def figure_trajectories_vs_reference(path: str | Path, ref_positions: np.ndarray,
                                      estimates: Mapping[str, np.ndarray], reference_label: str = "reference",
-                                     title: str | None = None, frame: np.ndarray | None = None) -> None:
+                                     title: str | None = None, frame: np.ndarray | None = None,
+                                     side_equal_aspect: bool = True) -> None:
     """Top (x-y) and side (x-z) views of the estimates against the reference, written to ``path``.
 
     ``frame``: an optional rotation applied to every position first (e.g. KITTI's camera frame to
-    forward-left-up, so that the top view is the ground plane).
+    forward-left-up, so that the top view is the ground plane). ``side_equal_aspect=False`` lets
+    the side view stretch z (a road's few metres of climb over a hundred metres stay visible).
     """
     import matplotlib
 
@@ -163,6 +165,9 @@ def figure_trajectories_vs_reference(path: str | Path, ref_positions: np.ndarray
             if line.get_label() == "truth":
                 line.set_label(reference_label)
         ax[0, 0].legend(loc="best", framealpha=0.85)
+        if not side_equal_aspect:
+            ax[0, 1].set_aspect("auto")
+            ax[0, 1].set_title("side view (z stretched)")
         if title:
             fig.suptitle(title)
         path = Path(path)
@@ -192,8 +197,9 @@ def figure_errors_over_time(path: str | Path, panels: Mapping[str, Mapping[str, 
 
 
 def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: Mapping[str, np.ndarray],
-                          dof: int = 6, title: str | None = None) -> None:
-    """Single-run NEES over time (log scale) with the chi-square 95 % band of one run."""
+                          dof: int = 6, title: str | None = None, ylim_bottom: float | None = None) -> None:
+    """Single-run NEES over time (log scale) with the chi-square 95 % band of one run;
+    ``ylim_bottom`` clips the axis (values near zero would stretch a log axis)."""
     import matplotlib
 
     from fejgraph.viz.plots import plot_nees_on_axes
@@ -202,6 +208,8 @@ def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: M
         fig, ax = _figure(1, 1, (7.0, 3.6))
         plot_nees_on_axes(ax[0, 0], dict(t), dict(nees), dof, 1, log=True,
                           ylabel=f"NEES vs reference ({dof} dof)")
+        if ylim_bottom is not None:
+            ax[0, 0].set_ylim(bottom=ylim_bottom)
         ax[0, 0].set_xlabel("time [s]")
         if title:
             fig.suptitle(title)

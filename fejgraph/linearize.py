@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from custom_factors.kernels import StereoProjection
 from fejgraph.errors import CheiralityError, InvalidMeasurementError, key_name
@@ -140,82 +139,6 @@ def validate_new_factors(kernel, keys: np.ndarray, meas: dict, state: State) -> 
             i = int(np.argmax(bad))
             raise CheiralityError(f"{type(kernel).__name__} on keys {[key_name(int(k)) for k in keys[i]]}: "
                                   f"point at depth {p_c[i, 2]:.3g} m is behind the camera (or at zero depth)")
-
-
-class Assembler:
-    """Scatters whitened block Jacobians into sparse ``H = J^T J`` and dense ``g = J^T e``."""
-
-    def __init__(self, offsets: dict[int, int], dim: int):
-        self.offsets, self.dim = offsets, dim
-        self._rows, self._cols, self._vals, self._g_idx, self._g_val = [], [], [], [], []
-        self.cost = 0.0
-
-    def _key_offsets(self, keys: np.ndarray) -> np.ndarray:
-        get = self.offsets.get
-        return np.fromiter((get(int(k), -1) for k in keys), np.int64, len(keys))
-
-    def add_blocks(self, keys: np.ndarray, e: np.ndarray, H: list[np.ndarray], key_offsets: np.ndarray | None = None) -> None:
-        """Add factors with keys (N, k), whitened errors (N, m), Jacobians [ (N, m, d_a) ].
-
-        ``key_offsets`` (N, k): precomputed column offsets (-1 for frozen keys).
-        """
-        self.cost += float(np.sum(e * e))
-        if key_offsets is None:
-            offs = [self._key_offsets(keys[:, a]) for a in range(keys.shape[1])]
-        else:
-            offs = [key_offsets[:, a] for a in range(keys.shape[1])]
-        for a, Ha in enumerate(H):
-            da = Ha.shape[2]
-            ok_a = offs[a] >= 0
-            if not ok_a.any():
-                continue
-            ra = offs[a][:, None] + np.arange(da)[None, :]
-            self._g_idx.append(ra[ok_a].ravel())
-            HaT = np.swapaxes(Ha, 1, 2)
-            self._g_val.append((HaT[ok_a] @ e[ok_a][:, :, None]).ravel())
-            for b, Hb in enumerate(H):
-                db = Hb.shape[2]
-                ok = ok_a & (offs[b] >= 0)
-                if not ok.any():
-                    continue
-                blk = HaT[ok] @ Hb[ok]
-                rb = offs[b][ok][:, None] + np.arange(db)[None, :]
-                self._rows.append(np.broadcast_to(ra[ok][:, :, None], blk.shape).ravel())
-                self._cols.append(np.broadcast_to(rb[:, None, :], blk.shape).ravel())
-                self._vals.append(blk.ravel())
-
-    def add_prior(self, prior: LinearPrior, state: State) -> None:
-        """Add ``e = b + A (x (-) x_hat)`` with constant Jacobian ``A``."""
-        e = prior.b.copy()
-        cols = []
-        for key, sl, d in zip(prior.keys, prior.column_slices(), prior.dims):
-            kind = state.kind(key)
-            dx = local(kind, prior.lin_point[key][None], state.value(key)[None])[0]
-            e += prior.A[:, sl] @ dx
-            off = self.offsets.get(key, -1)
-            cols.append(np.arange(off, off + d) if off >= 0 else -np.ones(d, np.int64))
-        idx = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        free = idx >= 0
-        self.cost += float(e @ e)
-        if not free.any():
-            return
-        A = prior.A[:, free]
-        ii = idx[free]
-        self._g_idx.append(ii)
-        self._g_val.append(A.T @ e)
-        blk = A.T @ A
-        self._rows.append(np.repeat(ii, len(ii)))
-        self._cols.append(np.tile(ii, len(ii)))
-        self._vals.append(blk.ravel())
-
-    def system(self) -> tuple[sp.csr_matrix, np.ndarray]:
-        if self._vals:
-            H = sp.coo_matrix((np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
-                              shape=(self.dim, self.dim)).tocsr()
-            g = np.bincount(np.concatenate(self._g_idx), weights=np.concatenate(self._g_val), minlength=self.dim)
-        else:
-            H, g = sp.csc_matrix((self.dim, self.dim)), np.zeros(self.dim)
-        return H, g
 
 
 def prior_error(prior: LinearPrior, state: State, overrides: dict | None = None) -> np.ndarray:

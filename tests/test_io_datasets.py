@@ -151,7 +151,7 @@ MUTATION = st.one_of(
     st.tuples(st.just("dupline"), st.integers(0, 2**20)),
     st.tuples(st.just("swaplines"), st.integers(0, 2**20), st.integers(0, 2**20)),
 )
-FUZZ = settings(max_examples=300, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=1000, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])  # fmt: skip
 
 

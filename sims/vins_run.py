@@ -45,7 +45,7 @@ from scipy.stats import chi2
 
 from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors, predict
 from custom_factors.kernels import MonoProjection
-from fejgraph.errors import FejgraphError
+from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import Policy, marginalize_clones
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
@@ -124,6 +124,7 @@ class BackendStats:
     dropped_measurements: int = 0
     fallbacks: int = 0
     lm_iterations: int = 0
+    covariance_fallbacks: int = 0
 
 
 class SmootherVinsBackend:
@@ -204,10 +205,44 @@ class SmootherVinsBackend:
         return np.asarray(self.smoother.estimate(key), float)
 
     def covariance(self, key: int) -> np.ndarray:
-        return self.smoother.covariance(key)
+        """The smoother's marginal covariance; where its normal equations are numerically singular,
+        :func:`covariance_by_elimination` (counted in ``stats.covariance_fallbacks``)."""
+        try:
+            return self.smoother.covariance(key)
+        except UnderconstrainedError:
+            self.stats.covariance_fallbacks += 1
+            return covariance_by_elimination(self.smoother, key)
 
     def diagnostics(self) -> dict:
         return dict(vars(self.stats))
+
+
+def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.ndarray:
+    """Marginal covariance of ``key`` from a square-root elimination of every other key.
+
+    The smoother's :meth:`~SlidingWindowSmoother.covariance` factorizes the normal equations
+    (Cholesky of the landmark-reduced ``J^T J``), which squares the condition number. Under DROP
+    the marginal prior carries IMU information only, so the information on global position and
+    yaw decays like dead reckoning (measured on Gore: 1.4e-8 m^-2 after 134 s, i.e. 8 km of
+    sigma, beside 1e10 on the gyro-bias random walk): beyond ~1e16 the reduced normal equations
+    are not positive definite in double precision although the problem is well posed. Here the
+    other keys are eliminated by Householder QR (``smoother.marginalize``, as GTSAM eliminates
+    a ``JacobianFactor``; conditioning not squared) on a snapshot that is restored afterwards:
+    the resulting prior ``A_p`` on ``key`` is its square-root information, and the covariance is
+    ``V diag(1 / s^2) V^T`` from the SVD ``A_p = U diag(s) V^T``. Same linearization (the mixed
+    FEJ point) as the smoother's; about 0.1 s for a full window, so only a fallback.
+    """
+    snap = smoother.snapshot()
+    try:
+        smoother.marginalize([k for k in smoother.keys() if k != key])
+        A = np.vstack([p.A for p in smoother.priors if p.keys == (key,)])
+    finally:
+        smoother.restore(snap)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    if len(sv) < Vt.shape[1] or sv.min() <= 0:
+        raise UnderconstrainedError(f"key {key} is unobserved (rank {len(sv)} of {Vt.shape[1]})", (key,))
+    C = (Vt.T / sv**2) @ Vt
+    return 0.5 * (C + C.T)
 
 
 # ---------------------------------------------------------------------------- front end

@@ -117,3 +117,20 @@ def test_cli_writes_summary_tables_and_figure(tmp_path):
         assert (out / name).stat().st_size > 0
     z = np.load(out / "runs" / "cklam-fej-n2-px1" / "run_0.npz")
     assert z["T_est"].shape[1:] == (4, 4) and z["P"].shape[1:] == (6, 6) and len(z["t"]) == len(z["step_ms"])
+
+
+def test_covariance_by_elimination_equals_the_smoothers(short_ds):
+    from gtsam.symbol_shorthand import X
+
+    from sims.vins_run import covariance_by_elimination
+
+    be = SmootherVinsBackend(True, "keep", VinsCamera.from_dataset(short_ds), WindowSchedule(4, 2))
+    run_vins(short_ds, be)
+    sm = be.smoother
+    key = X(short_ds.num_frames - 1)
+    before = {k: sm.state.value(k) for k in sm.keys()}
+    n_priors, n_fe = len(sm.priors), sum(sm.first_estimate(k) is not None for k in sm.keys())
+    C = covariance_by_elimination(sm, key)
+    np.testing.assert_allclose(C, sm.covariance(key), rtol=1e-6, atol=1e-12)
+    assert len(sm.priors) == n_priors and sum(sm.first_estimate(k) is not None for k in sm.keys()) == n_fe
+    assert all(np.array_equal(sm.state.value(k), v) for k, v in before.items())

@@ -44,8 +44,16 @@ def _to_camera(T_wb, p_w, T_bc):
     return p_c, H_pose, H_point
 
 
+class _CameraKernel:
+    """Shared by the camera kernels: points in the camera frame (cheirality checks use it)."""
+
+    def camera_points(self, cur):
+        p_c, _, _ = _to_camera(cur[0], cur[1], np.asarray(self.T_body_cam))
+        return p_c
+
+
 @dataclass(frozen=True)
-class MonoProjection:
+class MonoProjection(_CameraKernel):
     """Monocular bearing in normalized coordinates (Chen et al. eq. 14-16, App. C).
 
     ``p_c = R_bc^T (R_wb^T (p_w - t_wb) - t_bc)``, ``h = (x/z, y/z)``,
@@ -57,10 +65,6 @@ class MonoProjection:
     key_types: tuple = (POSE, POINT)
     key_dims: tuple = (6, 3)
     residual_dim: int = 2
-
-    def camera_points(self, cur):
-        p_c, _, _ = _to_camera(cur[0], cur[1], np.asarray(self.T_body_cam))
-        return p_c
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
         T_bc = np.asarray(self.T_body_cam)
@@ -79,7 +83,7 @@ class MonoProjection:
 
 
 @dataclass(frozen=True)
-class StereoProjection:
+class StereoProjection(_CameraKernel):
     """Rectified stereo in pixels, GTSAM's ``StereoCamera`` model (Dong-Si & Mourikis eq. 43 in pixels).
 
     For ``p_c = (X, Y, Z)``: ``uL = fx X/Z + cx``, ``uR = fx (X - b)/Z + cx``,
@@ -95,10 +99,6 @@ class StereoProjection:
     key_types: tuple = (POSE, POINT)
     key_dims: tuple = (6, 3)
     residual_dim: int = 3
-
-    def camera_points(self, cur):
-        p_c, _, _ = _to_camera(cur[0], cur[1], np.asarray(self.T_body_cam))
-        return p_c
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
         T_bc = np.asarray(self.T_body_cam)

@@ -44,7 +44,8 @@ from fejgraph.errors import UnderconstrainedError
 from fejgraph.smoother import MarginalizationResult, SlidingWindowSmoother
 from fejgraph.state import POINT, POSE
 
-__all__ = ["Policy", "PolicyMarginalization", "marginalize_clones", "keep_marginalize", "landmarks_of",
+__all__ = ["Policy", "PolicyMarginalization", "marginalize_clones", "prune_weak_landmarks", "keep_marginalize",
+           "landmarks_of",
            "landmark_observers", "landmark_information", "discard_landmarks", "DUPLICATE_SYMBOL"]
 
 #: Symbol character of CKLAM's duplicate landmarks (``d0, d1, ...`` per smoother).
@@ -286,6 +287,22 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
     return PolicyMarginalization(**base, policy=policy, landmarks_marginalized=tuple(marg),
                                  landmarks_discarded=tuple(sorted(discard)), duplicates=tuple(dups),
                                  dropped_measurements=int(dropped), fallback=fallback)
+
+
+def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M) -> tuple:
+    """Discard every landmark (not tied to a prior) whose position is under-constrained by its
+    vision factors (the test of the module docstring); returns the discarded keys.
+
+    :func:`marginalize_clones` checks the landmarks it touches; this checks all of them, e.g.
+    once per step, so that no degenerate landmark reaches a solve (one whose parallax came
+    from clones already gone, while the platform rests).
+    """
+    lms: set[int] = set()
+    for g, _, lc in _vision_groups(smoother):
+        lms.update(np.unique(g.keys[:, lc]).tolist())
+    weak = _weak(smoother, sorted(lms - _prior_keys(smoother)), max_landmark_sigma_m)
+    discard_landmarks(smoother, weak)
+    return tuple(sorted(weak))
 
 
 def keep_marginalize(smoother: SlidingWindowSmoother, clones, clone_keys_active=None) -> MarginalizationResult:

@@ -47,7 +47,7 @@ from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_facto
 from custom_factors.kernels import MonoProjection
 from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
-from fejgraph.policies import Policy, marginalize_clones
+from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
 from sims.measurements import MonoObs
@@ -123,6 +123,7 @@ class BackendStats:
     duplicates: int = 0
     dropped_measurements: int = 0
     fallbacks: int = 0
+    landmarks_pruned: int = 0
     lm_iterations: int = 0
     covariance_fallbacks: int = 0
 
@@ -131,7 +132,10 @@ class SmootherVinsBackend:
     """Our :class:`SlidingWindowSmoother` (FEJ or STANDARD) with a marginalization policy.
 
     Vision factors go through the batched :class:`MonoProjection` kernel; IMU and prior
-    factors are native GTSAM factors, linearized by the smoother at the mixed point.
+    factors are native GTSAM factors, linearized by the smoother at the mixed point. Each step:
+    insert, optimize, marginalize when the schedule says so
+    (:func:`fejgraph.policies.marginalize_clones`), then discard any landmark left
+    under-constrained (:func:`fejgraph.policies.prune_weak_landmarks`); all of it is timed.
     """
 
     def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
@@ -183,6 +187,9 @@ class SmootherVinsBackend:
             s.duplicates += len(res.duplicates)
             s.dropped_measurements += res.dropped_measurements
             s.fallbacks += int(res.fallback)
+        weak = prune_weak_landmarks(sm)
+        self._removed.update(weak)
+        self.stats.landmarks_pruned += len(weak)
         return (time.perf_counter() - t0) * 1e3
 
     def pop_removed(self) -> set[int]:

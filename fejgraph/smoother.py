@@ -217,10 +217,20 @@ class SlidingWindowSmoother:
             if len(grp):
                 e, H = grp.evaluate(self.state, self.fej)
                 sysm.add_blocks(self._offsets_of(gid, grp), e, H)
-        for factor, keys in self.native:
-            e, H = self._linearize_native(factor, keys)
-            o = np.asarray([[offs.get(k, -1) for k in keys]], np.int64)
-            sysm.add_blocks(o, e[None], [h[None] for h in H])
+        if self.native:
+            # one gtsam.Values for all native factors (current and mixed point), and one add_blocks per
+            # factor signature (residual and key dims) instead of one per factor
+            cur, lin = self._native_values()
+            batches: dict[tuple, tuple[list, list, list]] = {}
+            for factor, keys in self.native:
+                e, H = self._linearize_native(factor, keys, cur, lin)
+                b = batches.setdefault((len(e),) + tuple(h.shape[1] for h in H), ([], [], []))
+                b[0].append([offs.get(k, -1) for k in keys])
+                b[1].append(e)
+                b[2].append(H)
+            for o, es, Hs in batches.values():
+                sysm.add_blocks(np.asarray(o, np.int64), np.stack(es),
+                                [np.stack([H[a] for H in Hs]) for a in range(len(Hs[0]))])
         for prior in self.priors:
             e = prior_error(prior, self.state)
             cols, idx = [], []
@@ -255,10 +265,30 @@ class SlidingWindowSmoother:
             self._group_offsets[gid] = out
         return out
 
-    def _linearize_native(self, factor, keys):
+    def _native_keys(self) -> list[int]:
+        """The keys of all native factors, each once (in first-seen order)."""
+        return list(dict.fromkeys(k for _, keys in self.native for k in keys))
+
+    def _native_values(self) -> tuple[gtsam.Values, gtsam.Values]:
+        """One gtsam.Values over every native factor's keys at the current estimate, and one at the mixed point."""
+        keys = self._native_keys()
         cur = self.state.gtsam_values(keys)
+        if not self.fej:
+            return cur, cur
+        fe = [k for k in keys if self.state.first_estimate_exists(k)]
+        if not fe:
+            return cur, cur
+        lin = gtsam.Values(cur)
+        for k in fe:
+            lin.update(k, self.state.gtsam_value(k, mixed=True))
+        return cur, lin
+
+    def _linearize_native(self, factor, keys, cur: gtsam.Values | None = None, lin_vals: gtsam.Values | None = None):
+        """Whitened error at ``cur`` and Jacobian blocks at the mixed point; ``cur`` / ``lin_vals`` may hold more keys."""
+        if cur is None:
+            cur = self.state.gtsam_values(keys)
+            lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
         e = np.asarray(factor.whitenedError(cur), dtype=float).ravel()
-        lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
         A, _ = factor.linearize(lin_vals).jacobian()
         model = factor.noiseModel()
         if self.fej and isinstance(model, gtsam.noiseModel.Robust):
@@ -281,9 +311,11 @@ class SlidingWindowSmoother:
             if not grp.check_geometry(self.state, cur).all():
                 return np.inf
             total += grp.cost(self.state, cur)
-        for factor, keys in self.native:
+        if self.native:
+            keys = self._native_keys()
             vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
-            total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
+            for factor, _ in self.native:
+                total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
         for prior in self.priors:
             over = None if cand is None else {k: self._candidate_value(k, cand) for k in prior.keys}
             e = prior_error(prior, self.state, over)

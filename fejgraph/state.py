@@ -146,6 +146,10 @@ class State:
         a = self._arr[kind]
         return a.fe[s].copy() if a.has_fe[s] else None
 
+    def first_estimate_exists(self, key: int) -> bool:
+        kind, s = self._lookup(key)
+        return bool(self._arr[kind].has_fe[s])
+
     def record_first_estimate(self, key: int) -> bool:
         """Set the first estimate of ``key`` to its current value unless it has one."""
         kind, s = self._lookup(key)

@@ -19,7 +19,39 @@ from pathlib import Path
 
 #: Modules imported before a run, each registering EuRoC variants when it is importable
 #: (``module:function`` called with no arguments). The VIO front end adds itself here.
-VARIANT_PROVIDERS: tuple[str, ...] = ()
+VARIANT_PROVIDERS: tuple[str, ...] = ("fejgraph.cli.euroc:register_sims_vio_variants",)
+
+
+def sims_vio_kit():
+    """The :class:`~fejgraph.realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends (``sims``):
+    our smoother (fej / standard, any policy), GTSAM's fixed-lag smoothers (lock-batch /
+    lock-incremental) and iSAM2 over the whole history (batch)."""
+    from custom_factors.imu import ImuKeys
+    from fejgraph.realdata.euroc_vio import VioBackendKit
+    from sims.measurements import MonoObs
+    from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
+    from sims.vins_run import ImuObs, SmootherVinsBackend, StatePrior, VinsCamera, WindowSchedule
+
+    def make(variant, policy, T_body_cam, sigma_norm, window, clones):
+        cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
+        if variant in ("fej", "standard"):
+            return SmootherVinsBackend(variant == "fej", policy, cam, sched)
+        if variant == "lock-batch":
+            return LockBatchVinsBackend(cam, sched)
+        if variant == "lock-incremental":
+            return LockIncrementalVinsBackend(cam, sched)
+        if variant == "batch":
+            return Isam2BatchVinsBackend(cam)
+        raise ValueError(f"no VIO back end for variant {variant!r}")
+
+    return VioBackendKit(make, MonoObs, ImuObs, StatePrior, ImuKeys.at)
+
+
+def register_sims_vio_variants() -> None:
+    """Register the EuRoC VIO variants (:mod:`fejgraph.realdata.euroc_vio`) on :func:`sims_vio_kit`."""
+    from fejgraph.realdata.euroc_vio import register_euroc_vio_variants
+
+    register_euroc_vio_variants(sims_vio_kit())
 
 
 def _positive_float(s: str) -> float:

@@ -1,0 +1,382 @@
+"""EuRoC VIO front door: from the replay CSV (:mod:`fejgraph.io.eqvio_csv`) to a running fixed-lag
+smoother (any variant, any marginalization policy), as EuRoC variants of :mod:`.euroc_run`.
+
+One clone per camera frame (20 Hz), keys ``X(k), V(k), B(k)``; the world frame is gravity-aligned
+(GTSAM's ``MakeSharedU``: ``g = (0, 0, -9.81)``), its origin and yaw those of the first clone.
+
+- **initialization from rest** (:func:`init_from_rest`): the sequence starts still, so over the
+  first ``init_s`` = 1 s the mean specific force is ``f = R_wb^T (0, 0, g)``: with
+  ``a = f / |f|``, ``roll = atan2(a_y, a_z)``, ``pitch = atan2(-a_x, sqrt(a_y^2 + a_z^2))``,
+  ``yaw = 0``, ``R_wb = Ry(pitch) Rx(roll)``; gyro bias = mean gyro; accel bias
+  ``b_a = f - R_wb^T (0, 0, g) = (|f| - g) a`` (the part along gravity, the only part separable
+  from the tilt at rest; OpenVINS's static initializer does the same); position 0, velocity 0. Priors on clone 0 (:class:`EurocVioParams`): rotation 0.017 rad and position
+  0.05 m (OpenVINS's, as the simulations; yaw and position are the gauge), velocity 0.01 m/s,
+  accel bias 0.1 m/s^2 (its component along gravity is not separable from the tilt at rest;
+  ADIS16448 biases are of this order), gyro bias 0.005 rad/s (the 1-s mean of a gyro shaken
+  by the idling rotors, std ~0.08 rad/s, 200 samples, with margin). A mean specific force
+  farther than ``rest_max_acc_dev`` (1 m/s^2) from ``g``, or fewer than 10 IMU samples in the
+  window, raises :class:`VioInputError` (not at rest, or too short).
+- **IMU**: readings as zero-order holds clipped to each frame interval (:func:`preintegrate`),
+  ``CombinedImuFactor`` between consecutive clones, preintegrated at the back end's bias
+  estimate of the older clone; the new clone's guess is that clone propagated (``pim.predict``).
+  Noise densities (:func:`imu_noise`): ``imu_noise="eqf"`` (default, whenever the file has
+  them): the file's ``eqf.input_var_{gyr,acc,gyr_bias_walk,acc_bias_walk}`` read as continuous
+  variances (sigma = sqrt: 2.4e-4 rad/s/sqrt(Hz), 1.2e-2 m/s^2/sqrt(Hz), 1.3e-4, 4.5e-3 here), the
+  values GTSAM's EqVIO example tuned for this sequence; ``"datasheet"``: EuRoC's ADIS16448
+  values (gyro 1.6968e-4, accel 2.0e-3, bias walks 1.9393e-5, 3.0e-3).
+- **features** (ids tracked by the file's front end): a feature waits until it has ``min_obs`` = 3
+  observations from active clones and a ray angle of ``min_parallax_deg`` = 1 deg between its
+  first and last; it is then triangulated by linear DLT from the back end's current clone
+  estimates (the new clone at its prediction) and enters with all those observations, if every
+  one passes the gates (else its track restarts). Camera noise: ``sigma_px`` = 1 px, i.e.
+  ``(1 / fx, 1 / fy)`` in normalized units.
+- **gates** on each later observation of a landmark, at the predicted pose and the landmark's
+  current estimate: depth in ``[min_depth_m, max_depth_m]`` = [0.2, 40] m, and chi-square
+  ``|(h - z) / s|^2 <= chi2.ppf(gate_prob, 2)`` (0.999: 13.8) with ``s = sqrt(sigma_px^2 +
+  gate_extra_px^2) / f`` (3 px allowance for the prediction's own error; the values of the
+  VINS simulation's front end). Rejections are counted; ``gated_fraction`` = rejected / tested.
+- **window**: ``window`` = 10 clones kept, ``clones`` = 1 marginalized at a time (0.5 s at 20 Hz;
+  ``options["window"]``, ``options["clones"]`` override).
+
+Output: the latest clone's pose after each step (the online estimate), at the frame stamps.
+``wall_s`` / ``cpu_s`` time the whole loop (preintegration, front end and back end; loading excluded).
+
+This module does not import ``sims``: the back end and its measurement records come from a
+:class:`VioBackendKit` (``fejgraph.cli.euroc`` wires the VINS simulation's back ends).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+from typing import Callable, Mapping
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L
+from scipy.spatial.transform import Rotation
+
+from fejgraph.errors import FejgraphError
+from fejgraph.gating import chi2_threshold
+from fejgraph.io.trajectory import Trajectory
+
+__all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
+           "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
+
+#: EuRoC's ADIS16448 densities: gyro [rad/s/sqrt(Hz)], accel [m/s^2/sqrt(Hz)], gyro / accel bias walks.
+DATASHEET_NOISE = {"gyro": 1.6968e-4, "acc": 2.0e-3, "gyro_walk": 1.9393e-5, "acc_walk": 3.0e-3}
+_EQF_NOISE = {"gyro": "eqf.input_var_gyr", "acc": "eqf.input_var_acc", "gyro_walk": "eqf.input_var_gyr_bias_walk",
+              "acc_walk": "eqf.input_var_acc_bias_walk"}
+
+
+class VioInputError(FejgraphError, ValueError):
+    """The data cannot start the VIO (too short, not at rest, no frames after the IMU starts)."""
+
+
+@dataclass(frozen=True)
+class EurocVioParams:
+    """Front-end settings (module docstring); :meth:`from_options` reads any of them from ``options``."""
+
+    window: int = 10
+    clones: int = 1
+    init_s: float = 1.0
+    rest_max_acc_dev: float = 1.0
+    gravity: float = 9.81
+    imu_noise: str = "eqf"
+    sigma_px: float = 1.0
+    min_obs: int = 3
+    min_parallax_deg: float = 1.0
+    min_depth_m: float = 0.2
+    max_depth_m: float = 40.0
+    gate_prob: float = 0.999
+    gate_extra_px: float = 3.0
+    sigma_rot: float = 0.017
+    sigma_pos: float = 0.05
+    sigma_vel: float = 0.01
+    sigma_bias_acc: float = 0.1
+    sigma_bias_gyro: float = 0.005
+
+    @classmethod
+    def from_options(cls, options: Mapping | None) -> "EurocVioParams":
+        names = {f.name: f.type for f in fields(cls)}
+        kw = {k: v for k, v in (options or {}).items() if k in names and v is not None}
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class RestInit:
+    """Initial state from the resting first second (module docstring)."""
+
+    R_world_body: np.ndarray
+    bias_gyro: np.ndarray
+    bias_acc: np.ndarray
+    acc_mean: np.ndarray
+    roll: float
+    pitch: float
+    n_samples: int
+
+
+def init_from_rest(imu, t0: float, init_s: float = 1.0, gravity: float = 9.81,
+                   max_acc_dev: float = 1.0) -> RestInit:
+    """Roll, pitch and gyro bias from the IMU samples in ``[t0, t0 + init_s]`` (the platform at rest)."""
+    t = np.asarray(imu.t, float)
+    m = (t >= t0) & (t <= t0 + init_s)
+    n = int(m.sum())
+    span = float(t[-1] - t[0]) if len(t) else 0.0
+    if n < 10 or span < init_s:
+        raise VioInputError(f"too short to initialize from rest: {n} IMU samples over {span:.3g} s, "
+                            f"need {init_s:g} s (and at least 10 samples) of the platform at rest")
+    a = np.asarray(imu.acc, float)[m].mean(axis=0)
+    if not abs(np.linalg.norm(a) - gravity) <= max_acc_dev:
+        raise VioInputError(f"not at rest over the first {init_s:g} s: mean specific force {np.linalg.norm(a):.3g} "
+                            f"m/s^2, expected {gravity:g} +- {max_acc_dev:g}")
+    u = a / np.linalg.norm(a)
+    roll, pitch = float(np.arctan2(u[1], u[2])), float(np.arctan2(-u[0], np.hypot(u[1], u[2])))
+    R = Rotation.from_euler("ZYX", [0.0, pitch, roll]).as_matrix()
+    return RestInit(R, np.asarray(imu.gyro, float)[m].mean(axis=0), a - R.T @ np.array([0.0, 0.0, gravity]), a,
+                    roll, pitch, n)
+
+
+def imu_noise(dataset, which: str = "eqf") -> tuple[dict, str]:
+    """Noise densities ``{gyro, acc, gyro_walk, acc_walk}`` and their source (``"eqf"`` or ``"datasheet"``).
+
+    ``"eqf"`` falls back to the datasheet when the file lacks any of the four ``eqf.input_var_*``.
+    """
+    if which not in ("eqf", "datasheet"):
+        raise ValueError(f"imu_noise must be 'eqf' or 'datasheet', got {which!r}")
+    eqf = getattr(dataset, "eqf_params", {}) or {}
+    if which == "eqf" and all(isinstance(eqf.get(k), float) and eqf[k] > 0 for k in _EQF_NOISE.values()):
+        return {n: float(np.sqrt(eqf[k])) for n, k in _EQF_NOISE.items()}, "eqf"
+    return dict(DATASHEET_NOISE), "datasheet"
+
+
+def preintegration_params(noise: Mapping, gravity: float = 9.81) -> gtsam.PreintegrationCombinedParams:
+    """``MakeSharedU(gravity)`` with the densities squared as covariances (integration sigma 1e-8)."""
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity)
+    I3 = np.eye(3)
+    p.setGyroscopeCovariance(noise["gyro"] ** 2 * I3)
+    p.setAccelerometerCovariance(noise["acc"] ** 2 * I3)
+    p.setBiasOmegaCovariance(noise["gyro_walk"] ** 2 * I3)
+    p.setBiasAccCovariance(noise["acc_walk"] ** 2 * I3)
+    p.setIntegrationCovariance(1e-16 * I3)
+    return p
+
+
+def preintegrate(imu, a: float, b: float, params, bias) -> gtsam.PreintegratedCombinedMeasurements:
+    """Readings over ``[a, b]`` as zero-order holds: sample ``i`` holds on ``[t_i, t_{i+1})`` clipped to
+    ``[a, b]`` (the last sample holds on); at ``bias``."""
+    t = imu.t
+    pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+    i = max(int(np.searchsorted(t, a, side="right")) - 1, 0)
+    while i < len(t) and t[i] < b:
+        dt = min(t[i + 1] if i + 1 < len(t) else b, b) - max(t[i], a)
+        if dt > 0:
+            pim.integrateMeasurement(imu.acc[i], imu.gyro[i], float(dt))
+        i += 1
+    return pim
+
+
+@dataclass(frozen=True)
+class VioBackendKit:
+    """The back ends and their measurement records, handed in by the caller (e.g. ``sims``').
+
+    ``make_backend(variant, policy, T_body_cam, sigma_norm, window, clones)`` returns an object with
+    ``step(k, keys, (pose, vel, bias), new_landmarks, measurements)``, ``pose``, ``velocity``, ``bias``,
+    ``landmark``, ``is_active``, ``pop_removed`` (the VINS back-end interface of ``sims.vins_run``);
+    ``mono_obs(pose_key, landmark_key, z)``, ``imu_obs(keys_i, keys_j, pim)`` and
+    ``state_prior(keys, pose, vel, bias, pose_sigmas, vel_sigma, bias_sigmas)`` build its records;
+    ``keys(k)`` the clone's keys (``ImuKeys``: ``.pose, .vel, .bias``).
+    """
+
+    make_backend: Callable
+    mono_obs: Callable
+    imu_obs: Callable
+    state_prior: Callable
+    keys: Callable
+
+
+@dataclass
+class VioStats:
+    frames: int = 0
+    landmarks: int = 0
+    measurements: int = 0
+    tested: int = 0
+    rejected_chi2: int = 0
+    rejected_depth: int = 0
+    rejected_triangulation: int = 0
+    restarted: int = 0
+
+    @property
+    def gated_fraction(self) -> float:
+        return (self.rejected_chi2 + self.rejected_depth) / self.tested if self.tested else 0.0
+
+
+@dataclass
+class VioRun:
+    """The online estimates ``T (n,4,4)`` at stamps ``t``, timings, counts, the initial state and noise used."""
+
+    t: np.ndarray
+    T: np.ndarray
+    step_ms: np.ndarray
+    wall_s: float
+    cpu_s: float
+    stats: VioStats
+    init: RestInit
+    noise: dict
+    noise_source: str
+    backend: dict = field(default_factory=dict)
+
+    def trajectory(self) -> Trajectory:
+        q = Rotation.from_matrix(self.T[:, :3, :3]).as_quat() if len(self.T) else np.zeros((0, 4))
+        return Trajectory(self.t, self.T[:, :3, 3], q)
+
+
+def _camera_point(T_world_cam: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return T_world_cam[:3, :3].T @ (p - T_world_cam[:3, 3])
+
+
+def _ray_angle_deg(Ts, zs) -> float:
+    d0, d1 = (T[:3, :3] @ np.array([z[0], z[1], 1.0]) for T, z in ((Ts[0], zs[0]), (Ts[-1], zs[-1])))
+    c = d0 @ d1 / (np.linalg.norm(d0) * np.linalg.norm(d1))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _triangulate(Ts, zs) -> np.ndarray:
+    """Linear DLT: rows ``x P3 - P1``, ``y P3 - P2`` with ``P = [R^T | -R^T t]`` of each ``T_world_cam``."""
+    rows = []
+    for T, z in zip(Ts, zs):
+        Rt = T[:3, :3].T
+        P = np.hstack([Rt, (-Rt @ T[:3, 3])[:, None]])
+        rows += [z[0] * P[2] - P[0], z[1] * P[2] - P[1]]
+    h = np.linalg.svd(np.asarray(rows))[2][-1]
+    return h[:3] / h[3] if h[3] != 0 else np.full(3, np.nan)
+
+
+def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = EurocVioParams()) -> VioRun:
+    """Run one back end over the dataset (module docstring); returns the latest clone's pose per frame."""
+    fe = params
+    imu = dataset.imu
+    frames = [f for f in dataset.frames if f.t >= imu.t[0]]
+    if len(frames) < 2:
+        raise VioInputError(f"{len(frames)} camera frame(s) at or after the first IMU sample; need at least 2")
+    init = init_from_rest(imu, frames[0].t, fe.init_s, fe.gravity, fe.rest_max_acc_dev)
+    noise, source = imu_noise(dataset, fe.imu_noise)
+    pparams = preintegration_params(noise, fe.gravity)
+    T_bc = np.asarray(dataset.T_imu_cam, float)
+    f = np.array([dataset.intrinsics.fx, dataset.intrinsics.fy])
+    gate_sigma = np.hypot(fe.sigma_px, fe.gate_extra_px) / f
+    gate = chi2_threshold(2, fe.gate_prob)
+    n = len(frames)
+    T_out, step_ms = np.zeros((n, 4, 4)), np.zeros(n)
+    st = VioStats(frames=n)
+    lm_of: dict[int, int] = {}
+    fid_of: dict[int, int] = {}
+    pending: dict[int, list] = {}
+    cam_est: dict[int, np.ndarray] = {}
+    next_lm = 0
+
+    def passes(T_wc, p, z) -> str | None:
+        p_c = _camera_point(T_wc, p)
+        if not (fe.min_depth_m <= p_c[2] <= fe.max_depth_m):
+            return "depth"
+        r = (p_c[:2] / p_c[2] - z) / gate_sigma
+        return "chi2" if float(r @ r) > gate else None
+
+    w0, c0 = time.perf_counter(), time.process_time()
+    for k, fr in enumerate(frames):
+        keys = kit.keys(k)
+        if k == 0:
+            pose = gtsam.Pose3(gtsam.Rot3(init.R_world_body), np.zeros(3))
+            vel, bias = np.zeros(3), gtsam.imuBias.ConstantBias(init.bias_acc, init.bias_gyro)
+            meas = [kit.state_prior(keys, pose, vel, bias,
+                                    np.r_[np.full(3, fe.sigma_rot), np.full(3, fe.sigma_pos)], fe.sigma_vel,
+                                    np.r_[np.full(3, fe.sigma_bias_acc), np.full(3, fe.sigma_bias_gyro)])]
+        else:
+            prev = kit.keys(k - 1)
+            bias = backend.bias(prev.bias)
+            pim = preintegrate(imu, frames[k - 1].t, fr.t, pparams, bias)
+            nav = pim.predict(gtsam.NavState(backend.pose(prev.pose), backend.velocity(prev.vel)), bias)
+            pose, vel = nav.pose(), np.asarray(nav.velocity(), float)
+            meas = [kit.imu_obs(prev, keys, pim)]
+        T_wc_k = pose.matrix() @ T_bc
+        cam_est = {i: backend.pose(kit.keys(i).pose).matrix() @ T_bc for i in cam_est
+                   if backend.is_active(kit.keys(i).pose)}
+        cam_est[k] = T_wc_k
+        new_lms: dict[int, np.ndarray] = {}
+        for fid, z in zip(fr.ids.tolist(), fr.uv):
+            lk = lm_of.get(fid)
+            if lk is not None:
+                st.tested += 1
+                why = passes(T_wc_k, backend.landmark(lk), z)
+                if why is None:
+                    meas.append(kit.mono_obs(keys.pose, lk, z))
+                elif why == "depth":
+                    st.rejected_depth += 1
+                else:
+                    st.rejected_chi2 += 1
+                continue
+            obs = [o for o in pending.get(fid, ()) if o[0] in cam_est]
+            obs.append((k, z))
+            pending[fid] = obs
+            if len(obs) < fe.min_obs:
+                continue
+            Ts, zs = [cam_est[i] for i, _ in obs], [o[1] for o in obs]
+            if _ray_angle_deg(Ts, zs) < fe.min_parallax_deg:
+                continue
+            p = _triangulate(Ts, zs)
+            if not np.all(np.isfinite(p)) or any(passes(T, p, zz) is not None for T, zz in zip(Ts, zs)):
+                st.rejected_triangulation += 1
+                pending[fid] = [(k, z)]
+                continue
+            lk = int(L(next_lm))
+            next_lm += 1
+            lm_of[fid], fid_of[lk] = lk, fid
+            new_lms[lk] = p
+            del pending[fid]
+            meas.extend(kit.mono_obs(kit.keys(i).pose, lk, zz) for i, zz in obs)
+        st.landmarks += len(new_lms)
+        st.measurements += len(meas) - 1
+        step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
+        for lk in backend.pop_removed():
+            fid = fid_of.pop(lk, None)
+            if fid is not None and lm_of.get(fid) == lk:
+                del lm_of[fid]
+                st.restarted += 1
+        T_out[k] = backend.pose(keys.pose).matrix()
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    diag = getattr(backend, "diagnostics", None)
+    return VioRun(np.array([fr.t for fr in frames]), T_out, step_ms, wall, cpu, st, init, noise, source,
+                  dict(diag()) if callable(diag) else {})
+
+
+# ---------------------------------------------------------------------------- EuRoC variants
+#: variant -> uses a marginalization policy
+VIO_VARIANTS: dict[str, bool] = {"fej": True, "standard": True, "lock-batch": False, "lock-incremental": False,
+                                 "batch": False}
+
+
+def _variant_fn(kit: VioBackendKit, variant: str):
+    from fejgraph.realdata.euroc_run import VariantOutput
+
+    def run(dataset, policy, options) -> VariantOutput:
+        p = EurocVioParams.from_options(options)
+        sigma = p.sigma_px / np.array([dataset.intrinsics.fx, dataset.intrinsics.fy])
+        backend = kit.make_backend(variant, policy, np.asarray(dataset.T_imu_cam, float), sigma, p.window, p.clones)
+        r = run_vio(dataset, backend, kit, p)
+        s = r.stats
+        return VariantOutput(r.trajectory(), r.wall_s, r.cpu_s, gated_fraction=s.gated_fraction, extras={
+            "window": p.window, "clones": p.clones, "imu_noise": r.noise_source, "imu_densities": r.noise,
+            "sigma_px": p.sigma_px, "step_ms_median": float(np.median(r.step_ms)),
+            "step_ms_p95": float(np.percentile(r.step_ms, 95)),
+            "init": {"roll_deg": float(np.degrees(r.init.roll)), "pitch_deg": float(np.degrees(r.init.pitch)),
+                     "bias_gyro": r.init.bias_gyro.tolist(), "samples": r.init.n_samples},
+            "front_end": {**vars(s), "gated_fraction": s.gated_fraction}, "backend": r.backend})
+
+    return run
+
+
+def register_euroc_vio_variants(kit: VioBackendKit, variants=tuple(VIO_VARIANTS)) -> None:
+    """Register ``variants`` (of :data:`VIO_VARIANTS`) in :mod:`.euroc_run` on this front end (idempotent)."""
+    from fejgraph.realdata.euroc_run import register_euroc_variant
+
+    for v in variants:
+        register_euroc_variant(v, _variant_fn(kit, v), uses_policy=VIO_VARIANTS[v], replace=True)

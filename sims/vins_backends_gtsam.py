@@ -5,6 +5,7 @@ interface as :class:`sims.vins_run.SmootherVinsBackend`. Records become native f
 
 - ``ImuObs`` -> ``CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), pim)``;
 - ``StatePrior`` -> ``PriorFactorPose3``, ``PriorFactorVector``, ``PriorFactorConstantBias``;
+- ``VelocityPrior`` -> ``PriorFactorVector``;
 - ``MonoObs`` -> ``GenericProjectionFactorCal3_S2(z, Diagonal(sigma / fx, sigma / fy), X, L,
   Cal3_S2(1, 1, 0, 0, 0), body_P_sensor = T_body_cam)``: normalized coordinates through the
   camera-IMU extrinsic, the model of :class:`custom_factors.kernels.MonoProjection`.
@@ -49,7 +50,7 @@ import numpy as np
 from custom_factors.imu import ImuKeys, combined_imu_factor
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, make_isam2_params, make_lm_params
 from sims.measurements import MonoObs
-from sims.vins_run import ImuObs, StatePrior, VinsCamera, WindowSchedule
+from sims.vins_run import ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
 
 __all__ = ["VinsFactorBuilder", "LockBatchVinsBackend", "LockIncrementalVinsBackend", "Isam2BatchVinsBackend"]
 
@@ -70,7 +71,7 @@ class VinsFactorBuilder:
                                                            m.landmark_key, self.K_unit, self.body_P_cam))
             elif isinstance(m, ImuObs):
                 g.add(combined_imu_factor(m.pim, m.keys_i, m.keys_j))
-            elif isinstance(m, StatePrior):
+            elif isinstance(m, (StatePrior, VelocityPrior)):
                 for f in m.factors():
                     g.add(f)
             else:

@@ -86,6 +86,19 @@ class StatePrior:
 
 
 @dataclass(frozen=True)
+class VelocityPrior:
+    """A prior ``v = vel`` on one clone's velocity (isotropic ``sigma``), e.g. a zero-velocity update at rest."""
+
+    key: int
+    vel: np.ndarray
+    sigma: float
+
+    def factors(self) -> list:
+        return [gtsam.PriorFactorVector(self.key, np.asarray(self.vel, float),
+                                        gtsam.noiseModel.Isotropic.Sigma(3, float(self.sigma)))]
+
+
+@dataclass(frozen=True)
 class VinsCamera:
     """Camera-IMU extrinsic and the normalized-coordinate noise ``(sigma_px / fx, sigma_px / fy)``."""
 
@@ -164,7 +177,7 @@ class SmootherVinsBackend:
                 vis.append(m)
             elif isinstance(m, ImuObs):
                 sm.add_native_factor(combined_imu_factor(m.pim, m.keys_i, m.keys_j))
-            elif isinstance(m, StatePrior):
+            elif isinstance(m, (StatePrior, VelocityPrior)):
                 for f in m.factors():
                     sm.add_native_factor(f)
             else:

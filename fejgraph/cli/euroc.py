@@ -26,11 +26,13 @@ def sims_vio_kit():
     """The :class:`~fejgraph.realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends (``sims``):
     our smoother (fej / standard, any policy), GTSAM's fixed-lag smoothers (lock-batch /
     lock-incremental) and iSAM2 over the whole history (batch)."""
+    import numpy as np
+
     from custom_factors.imu import ImuKeys
     from fejgraph.realdata.euroc_vio import VioBackendKit
     from sims.measurements import MonoObs
     from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
-    from sims.vins_run import ImuObs, SmootherVinsBackend, StatePrior, VinsCamera, WindowSchedule
+    from sims.vins_run import ImuObs, SmootherVinsBackend, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
@@ -44,7 +46,8 @@ def sims_vio_kit():
             return Isam2BatchVinsBackend(cam)
         raise ValueError(f"no VIO back end for variant {variant!r}")
 
-    return VioBackendKit(make, MonoObs, ImuObs, StatePrior, ImuKeys.at)
+    return VioBackendKit(make, MonoObs, ImuObs, StatePrior, ImuKeys.at,
+                         lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))
 
 
 def register_sims_vio_variants() -> None:

@@ -35,6 +35,13 @@ One clone per camera frame (20 Hz), keys ``X(k), V(k), B(k)``; the world frame i
   ``|(h - z) / s|^2 <= chi2.ppf(gate_prob, 2)`` (0.999: 13.8) with ``s = sqrt(sigma_px^2 +
   gate_extra_px^2) / f`` (3 px allowance for the prediction's own error; the values of the
   VINS simulation's front end). Rejections are counted; ``gated_fraction`` = rejected / tested.
+- **standstill** (zero-velocity updates while the platform is still at rest): from clone 0 until the
+  first frame whose median feature displacement from the previous frame (features in both)
+  exceeds ``zupt_motion_px`` = 2 px, each clone gets a prior ``v = 0`` (sigma ``sigma_vel``);
+  never again afterwards. Without it the 5 s of rest of V1_01 are pure dead reckoning (no
+  parallax, no landmark): the 1-s gyro-bias mean is off by a few mrad/s and the position drifts
+  ~0.25 m before take-off. At rest the pair disparity stays below 1 px (the rotors idling),
+  in flight it is 0.3-30 px, so only the start is detected. ``zupt=False`` disables it.
 - **window**: ``window`` = 10 clones kept, ``clones`` = 1 marginalized at a time (0.5 s at 20 Hz;
   ``options["window"]``, ``options["clones"]`` override).
 
@@ -94,6 +101,8 @@ class EurocVioParams:
     sigma_vel: float = 0.01
     sigma_bias_acc: float = 0.1
     sigma_bias_gyro: float = 0.005
+    zupt: bool = True
+    zupt_motion_px: float = 2.0
 
     @classmethod
     def from_options(cls, options: Mapping | None) -> "EurocVioParams":
@@ -184,7 +193,8 @@ class VioBackendKit:
     ``landmark``, ``is_active``, ``pop_removed`` (the VINS back-end interface of ``sims.vins_run``);
     ``mono_obs(pose_key, landmark_key, z)``, ``imu_obs(keys_i, keys_j, pim)`` and
     ``state_prior(keys, pose, vel, bias, pose_sigmas, vel_sigma, bias_sigmas)`` build its records;
-    ``keys(k)`` the clone's keys (``ImuKeys``: ``.pose, .vel, .bias``).
+    ``keys(k)`` the clone's keys (``ImuKeys``: ``.pose, .vel, .bias``); ``zero_velocity(vel_key, sigma)``
+    a prior ``v = 0`` (``None``: no standstill updates).
     """
 
     make_backend: Callable
@@ -192,6 +202,7 @@ class VioBackendKit:
     imu_obs: Callable
     state_prior: Callable
     keys: Callable
+    zero_velocity: Callable | None = None
 
 
 @dataclass
@@ -204,6 +215,7 @@ class VioStats:
     rejected_depth: int = 0
     rejected_triangulation: int = 0
     restarted: int = 0
+    standstill_frames: int = 0
 
     @property
     def gated_fraction(self) -> float:
@@ -232,6 +244,14 @@ class VioRun:
 
 def _camera_point(T_world_cam: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T_world_cam[:3, :3].T @ (p - T_world_cam[:3, 3])
+
+
+def _disparity_px(a, b, f: np.ndarray) -> float:
+    """Median pixel displacement of the features in both frames ``a`` and ``b`` (``inf`` if none)."""
+    _, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+    if not len(ia):
+        return float("inf")
+    return float(np.median(np.linalg.norm((a.uv[ia] - b.uv[ib]) * f, axis=1)))
 
 
 def _ray_angle_deg(Ts, zs) -> float:
@@ -273,6 +293,7 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
     pending: dict[int, list] = {}
     cam_est: dict[int, np.ndarray] = {}
     next_lm = 0
+    still = bool(fe.zupt and kit.zero_velocity is not None)
 
     def passes(T_wc, p, z) -> str | None:
         p_c = _camera_point(T_wc, p)
@@ -297,6 +318,11 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
             nav = pim.predict(gtsam.NavState(backend.pose(prev.pose), backend.velocity(prev.vel)), bias)
             pose, vel = nav.pose(), np.asarray(nav.velocity(), float)
             meas = [kit.imu_obs(prev, keys, pim)]
+            if still and _disparity_px(frames[k - 1], fr, f) > fe.zupt_motion_px:
+                still = False
+        if still:
+            meas.append(kit.zero_velocity(keys.vel, fe.sigma_vel))
+            st.standstill_frames += 1
         T_wc_k = pose.matrix() @ T_bc
         cam_est = {i: backend.pose(kit.keys(i).pose).matrix() @ T_bc for i in cam_est
                    if backend.is_active(kit.keys(i).pose)}
@@ -334,7 +360,7 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
             del pending[fid]
             meas.extend(kit.mono_obs(kit.keys(i).pose, lk, zz) for i, zz in obs)
         st.landmarks += len(new_lms)
-        st.measurements += len(meas) - 1
+        st.measurements += sum(1 for m in meas if hasattr(m, "landmark_key"))
         step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
         for lk in backend.pop_removed():
             fid = fid_of.pop(lk, None)

@@ -31,7 +31,7 @@ from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, Unknow
 from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
 from fejgraph.prior import LinearPrior, eliminate
 from fejgraph.robust import robust_kernel
-from fejgraph.state import KIND_DIM, POINT, State, retract, to_gtsam
+from fejgraph.state import KIND_DIM, POINT, State, local, retract, to_gtsam
 from fejgraph.variants import Variant
 
 FEJ_KINDS = ("Pose3", "Point3")  # biases are never frozen (Chen et al., Alg. 1)
@@ -47,6 +47,15 @@ class SmootherParams:
     lambda_max: float = 1e10          #: give up on a step beyond this damping
     relative_tol: float = 1e-5        #: stop when the cost decreases by less than this fraction (GTSAM's default)
     absolute_tol: float = 1e-10       #: stop when the cost decreases by less than this
+
+
+@dataclass
+class _PriorLayout:
+    prior: LinearPrior
+    per_kind: list            #: (kind, slots, x_hat stacked, positions in the prior's columns)
+    idx: np.ndarray | None    #: system columns of the prior's free keys (None: all frozen)
+    A_free: np.ndarray | None  #: the prior's columns of those keys
+    AtA: np.ndarray | None     #: A_free^T A_free
 
 
 @dataclass
@@ -154,6 +163,7 @@ class SlidingWindowSmoother:
         self._cov_cache = None
         self._group_offsets: dict[int, np.ndarray] = {}
         self._kind_steps = None
+        self._prior_cache: dict[int, _PriorLayout] = {}
 
     # ------------------------------------------------------------------ queries
     def keys(self) -> list[int]:
@@ -232,19 +242,55 @@ class SlidingWindowSmoother:
                 sysm.add_blocks(np.asarray(o, np.int64), np.stack(es),
                                 [np.stack([H[a] for H in Hs]) for a in range(len(Hs[0]))])
         for prior in self.priors:
-            e = prior_error(prior, self.state)
-            cols, idx = [], []
-            for key, sl in zip(prior.keys, prior.column_slices()):
-                off = offs.get(key, -1)
-                if off >= 0:
-                    cols.append(np.arange(sl.start, sl.stop))
-                    idx.append(off + np.arange(sl.stop - sl.start))
-            if cols:
-                sysm.add_dense(np.concatenate(idx), prior.A[:, np.concatenate(cols)], e)
+            lay = self._prior_layout(prior)
+            e = self._prior_error(lay)
+            if lay.idx is not None:
+                sysm.add_dense(lay.idx, lay.A_free, e, lay.AtA)
             else:
                 sysm.cost += float(e @ e)
         sysm.finalize()
         return sysm
+
+    def _prior_layout(self, prior: LinearPrior) -> "_PriorLayout":
+        """Per prior, cached until the structure changes: the slots and linearization points of its keys
+        per kind, its free columns in the system and the constant information ``A_f^T A_f`` of those columns."""
+        lay = self._prior_cache.get(id(prior))
+        if lay is not None and lay.prior is prior:
+            return lay
+        offs, _ = self._free_offsets()
+        st = self.state
+        kinds = [st.kind(k) for k in prior.keys]
+        slices = prior.column_slices()
+        per_kind = []
+        for kind in dict.fromkeys(kinds):
+            sel = [i for i, kd in enumerate(kinds) if kd == kind]
+            per_kind.append((kind, st.slots([prior.keys[i] for i in sel]),
+                             np.stack([prior.lin_point[prior.keys[i]] for i in sel]),
+                             np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in sel])))
+        cols, idx = [], []
+        for key, sl in zip(prior.keys, slices):
+            off = offs.get(key, -1)
+            if off >= 0:
+                cols.append(np.arange(sl.start, sl.stop))
+                idx.append(off + np.arange(sl.stop - sl.start))
+        if cols:
+            A_free = np.ascontiguousarray(prior.A[:, np.concatenate(cols)])
+            lay = _PriorLayout(prior, per_kind, np.concatenate(idx), A_free, A_free.T @ A_free)
+        else:
+            lay = _PriorLayout(prior, per_kind, None, None, None)
+        self._prior_cache[id(prior)] = lay
+        return lay
+
+    def _prior_error(self, lay: "_PriorLayout", cand: dict | None = None) -> np.ndarray:
+        """:func:`fejgraph.linearize.prior_error` at the current values (or a candidate), from the cached layout."""
+        prior = lay.prior
+        if not lay.per_kind:
+            return prior.b.copy()
+        dx = np.empty(prior.A.shape[1])
+        for kind, slots, x0, pos in lay.per_kind:
+            src = self.state._arr[kind].value if cand is None else cand.get(kind, self.state._arr[kind].value)
+            dx[pos] = local(kind, x0, src[slots]).reshape(-1)
+        return prior.b + prior.A @ dx
 
     def _offsets_of(self, gid: int, grp: FactorGroup) -> np.ndarray:
         """Column offsets (N, k) of a group's keys, -1 for frozen keys (cached per structure)."""
@@ -317,8 +363,7 @@ class SlidingWindowSmoother:
             for factor, _ in self.native:
                 total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
         for prior in self.priors:
-            over = None if cand is None else {k: self._candidate_value(k, cand) for k in prior.keys}
-            e = prior_error(prior, self.state, over)
+            e = self._prior_error(self._prior_layout(prior), cand)
             total += float(e @ e)
         return total
 

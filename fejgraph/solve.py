@@ -104,11 +104,18 @@ class BlockSystem:
         scatter_blocks(self.S, np.ascontiguousarray(off_a, np.int64), np.ascontiguousarray(off_b, np.int64),
                        np.ascontiguousarray(blk))
 
-    def add_dense(self, idx: np.ndarray, A: np.ndarray, e: np.ndarray) -> None:
-        """A dense factor on reduced columns ``idx``: rows ``A`` (r, len(idx)), error ``e`` (r,)."""
+    def add_dense(self, idx: np.ndarray, A: np.ndarray, e: np.ndarray, AtA: np.ndarray | None = None) -> None:
+        """A dense factor on reduced columns ``idx``: rows ``A`` (r, len(idx)), error ``e`` (r,);
+        ``AtA``: ``A^T A`` if the caller has it already."""
         self.cost += float(e @ e)
-        self.S[np.ix_(idx, idx)] += A.T @ A
-        self.g_r[idx] += A.T @ e
+        AtA = A.T @ A if AtA is None else AtA
+        if len(idx) and idx[-1] - idx[0] == len(idx) - 1 and np.all(np.diff(idx) == 1):  # one contiguous block
+            sl = slice(int(idx[0]), int(idx[-1]) + 1)
+            self.S[sl, sl] += AtA
+            self.g_r[sl] += A.T @ e
+        else:
+            self.S[np.ix_(idx, idx)] += AtA
+            self.g_r[idx] += A.T @ e
 
     def finalize(self) -> None:
         if self._s_idx:

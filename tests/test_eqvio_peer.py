@@ -100,11 +100,11 @@ def test_euroc_summary_and_evo_agreement(data5, gt, tmp_path):
 
 def test_smoother_variants_not_yet_available(data5, gt, tmp_path):
     with pytest.raises(euroc_run.VariantNotAvailable, match="not yet available"):
-        euroc_run.run_euroc(data5, gt, ["eqvio", "fej"], ["keep"], tmp_path)
+        euroc_run.run_euroc(data5, gt, ["eqvio", "fixed"], ["keep"], tmp_path)
     assert not (tmp_path / "summary.json").exists()  # refused before running anything
     from fejgraph.cli.main import main
 
-    rc = main(["euroc", "--gt", str(EUROC_GT), "--variants", "fej", "--out", str(tmp_path / "cli")])
+    rc = main(["euroc", "--gt", str(EUROC_GT), "--variants", "fixed", "--out", str(tmp_path / "cli")])
     assert rc == 2
 
 

@@ -5,9 +5,11 @@ Writes DIR/summary.json (per variant and policy: ate_pos_m after position+yaw al
 ATE, ate_rot_deg, rpe, wall_s, realtime_factor, gated_fraction), DIR/trajectories/*.tum,
 trajectories.png and errors.png, and prints the table. Variant 'eqvio' is GTSAM's equivariant
 filter replayed as GTSAM's EqVIOFilterExample does (no policy; positions only). The smoother
-variants (fej, standard, fixed, batch, lock-batch, lock-incremental) plug in through
-fejgraph.realdata.euroc_run.register_euroc_variant once the VIO front end provides them; until
-then asking for one is an error that says so.
+variants run on the VIO front end of fejgraph.realdata.euroc_vio (initialization from the
+resting first second, zero-velocity updates until take-off, DLT feature initialization, a
+chi-square gate; window 10 clones, 1 marginalized per frame): fej and standard (our smoother,
+once per policy), lock-batch and lock-incremental (GTSAM's fixed-lag smoothers) and batch
+(iSAM2 over the whole history), all with no policy. 'fixed' is not available yet.
 """
 from __future__ import annotations
 
@@ -65,7 +67,7 @@ def _positive_float(s: str) -> float:
 
 
 def register(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (eqvio peer; smoothers to come)",
+    p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, lock, batch smoothers; eqvio peer)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--gt", type=Path, required=True, metavar="PATH",
                    help="ground truth of the IMU body, TUM layout (e.g. ../shared/data/euroc_V1_01_easy_groundtruth.txt)")
@@ -111,8 +113,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     missing = [v for v in variants if v not in er.available_euroc_variants()]
     if missing:
-        raise CliError(f"variant(s) {', '.join(missing)} not yet available: the EuRoC VIO front end (issue 4, "
-                       f"item 2) has not landed; available now: {', '.join(er.available_euroc_variants())}")
+        raise CliError(f"variant(s) {', '.join(missing)} not yet available on EuRoC (no VIO back end); "
+                       f"available now: {', '.join(er.available_euroc_variants())}")
     if not args.gt.is_file():
         raise CliError(f"--gt {args.gt}: no such file")
     t0 = time.perf_counter()

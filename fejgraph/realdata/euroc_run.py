@@ -4,9 +4,11 @@ through one registry, one ``summary.json``.
 A variant is a function ``run(dataset, policy, options) -> VariantOutput`` registered under its
 name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
 :mod:`fejgraph.eqvio_peer`) is registered here; it has no marginalization policy and runs once
-whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
-``lock-batch``, ``lock-incremental``) are *planned*: asking for one before its VIO front end has
-been registered raises :class:`VariantNotAvailable` naming it. The front end registers them, e.g.::
+whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``batch``, ``lock-batch``,
+``lock-incremental``) come from the VIO front end :mod:`fejgraph.realdata.euroc_vio`, registered
+by ``fejgraph.cli.euroc.register_sims_vio_variants`` (the VINS simulation's back ends); ``fixed``
+is still *planned*. Asking for a variant nobody registered raises :class:`VariantNotAvailable`
+naming it. A variant is registered like::
 
     from fejgraph.realdata.euroc_run import VariantOutput, register_euroc_variant
 
@@ -117,8 +119,9 @@ def _check_available(variants: Sequence[str]) -> None:
     missing = [v for v in variants if v not in _REGISTRY]
     if missing:
         raise VariantNotAvailable(
-            f"variant(s) {', '.join(missing)} not yet available on EuRoC: the VIO front end "
-            f"(issue 4, item 2) has not been plugged in; available now: {', '.join(available_euroc_variants())}")
+            f"variant(s) {', '.join(missing)} not yet available on EuRoC: not registered (the smoother variants "
+            f"come from fejgraph.realdata.euroc_vio via fejgraph.cli.euroc.register_sims_vio_variants; 'fixed' has "
+            f"no VIO back end yet); available now: {', '.join(available_euroc_variants())}")
 
 
 # ---------------------------------------------------------------------------- the eqvio peer

@@ -34,6 +34,14 @@ def _point_in_frame(T_wb: np.ndarray, p_w: np.ndarray):
     return p_b, H_pose, Rt
 
 
+def _camera_point_only(T_wb, p_w, T_bc):
+    """``p_c`` of :func:`_to_camera` without the Jacobians (the same operations, so the same numbers)."""
+    Rt = np.swapaxes(T_wb[:, :3, :3], 1, 2)
+    p_b = (Rt @ (p_w - T_wb[:, :3, 3])[:, :, None])[:, :, 0]
+    R_cb = T_bc[:3, :3].T
+    return (p_b - T_bc[:3, 3]) @ R_cb.T
+
+
 def _to_camera(T_wb, p_w, T_bc):
     """Point in the camera frame through the body-to-camera extrinsic T_bc (4x4)."""
     p_b, H_pose_b, Rt = _point_in_frame(T_wb, p_w)
@@ -48,8 +56,16 @@ class _CameraKernel:
     """Shared by the camera kernels: points in the camera frame (cheirality checks use it)."""
 
     def camera_points(self, cur):
-        p_c, _, _ = _to_camera(cur[0], cur[1], np.asarray(self.T_body_cam))
-        return p_c
+        return _camera_point_only(cur[0], cur[1], np.asarray(self.T_body_cam))
+
+    def _cur_and_lin(self, cur, lin, jacobians):
+        """``p_c`` at ``cur``, and ``(p_c, H_pose, H_point)`` at the Jacobian point (``None`` without Jacobians)."""
+        T_bc = np.asarray(self.T_body_cam)
+        if jacobians and lin is None:
+            full = _to_camera(cur[0], cur[1], T_bc)
+            return full[0], full
+        p_c = _camera_point_only(cur[0], cur[1], T_bc)
+        return p_c, (_to_camera(lin[0], lin[1], T_bc) if jacobians else None)
 
 
 @dataclass(frozen=True)
@@ -67,13 +83,11 @@ class MonoProjection(_CameraKernel):
     residual_dim: int = 2
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
-        T_bc = np.asarray(self.T_body_cam)
-        p_c, H_pose, H_point = _to_camera(cur[0], cur[1], T_bc)
+        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
         e = p_c[:, :2] / p_c[:, 2:3] - meas["z"]
         if not jacobians:
             return e, None
-        if lin is not None:
-            p_c, H_pose, H_point = _to_camera(lin[0], lin[1], T_bc)
+        p_c, H_pose, H_point = at_lin
         iz = 1.0 / p_c[:, 2]
         D = np.zeros((len(p_c), 2, 3))
         D[:, 0, 0] = D[:, 1, 1] = iz
@@ -101,17 +115,15 @@ class StereoProjection(_CameraKernel):
     residual_dim: int = 3
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
-        T_bc = np.asarray(self.T_body_cam)
-        p_c, H_pose, H_point = _to_camera(cur[0], cur[1], T_bc)
+        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
         X, Y, Z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
         h = np.stack([self.fx * X / Z + self.cx, self.fx * (X - self.baseline) / Z + self.cx,
                       self.fy * Y / Z + self.cy], axis=1)
         e = h - meas["z"]
         if not jacobians:
             return e, None
-        if lin is not None:
-            p_c, H_pose, H_point = _to_camera(lin[0], lin[1], T_bc)
-            X, Y, Z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
+        p_c, H_pose, H_point = at_lin
+        X, Y, Z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
         iz = 1.0 / Z
         D = np.zeros((len(p_c), 3, 3))
         D[:, 0, 0] = D[:, 1, 0] = self.fx * iz

@@ -87,6 +87,7 @@ class State:
             self._arr[kind] = _KindArrays(np.zeros((capacity,) + shape), np.zeros((capacity,) + shape),
                                           np.zeros(capacity, bool), np.zeros(capacity, bool))
         self._free: dict[str, list[int]] = {k: list(range(capacity - 1, -1, -1)) for k in KIND_SHAPE}
+        self._sorted: tuple[np.ndarray, np.ndarray] | None = None  # lookup for slots(), see _sorted_slots
 
     # --- keys -------------------------------------------------------------------------------
     def __contains__(self, key: int) -> bool:
@@ -117,6 +118,7 @@ class State:
         a = self._arr[kind]
         a.value[s], a.has_fe[s], a.used[s] = arr, False, True
         self.slot[key] = (kind, s)
+        self._sorted = None
 
     def _grow(self, kind: str) -> None:
         a = self._arr[kind]
@@ -127,6 +129,7 @@ class State:
     def remove(self, keys) -> None:
         for k in keys:
             kind, s = self.slot.pop(k)
+            self._sorted = None
             a = self._arr[kind]
             a.used[s] = a.has_fe[s] = False
             self._free[kind].append(s)
@@ -160,7 +163,24 @@ class State:
         return True
 
     def slots(self, keys) -> np.ndarray:
+        """Slot of each key (KeyError for a key without a value)."""
+        if isinstance(keys, np.ndarray) and keys.dtype == np.int64 and len(keys) > 32:
+            ks, ss = self._sorted_slots()
+            pos = np.minimum(np.searchsorted(ks, keys), max(len(ks) - 1, 0))
+            if len(ks) and np.array_equal(ks[pos], keys):
+                return ss[pos]
+            missing = keys[ks[pos] != keys] if len(ks) else keys
+            raise KeyError(int(missing[0]))
         return np.fromiter((self.slot[k][1] for k in keys), dtype=np.int64, count=len(keys))
+
+    def _sorted_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """Active keys sorted (int64) and their slots, rebuilt after the key set changed."""
+        if self._sorted is None:
+            ks = np.fromiter(self.slot, dtype=np.int64, count=len(self.slot))
+            ss = np.fromiter((s for _, s in self.slot.values()), dtype=np.int64, count=len(self.slot))
+            order = np.argsort(ks, kind="stable")
+            self._sorted = (ks[order], ss[order])
+        return self._sorted
 
     def has_first_estimate(self, kind: str, slots: np.ndarray) -> np.ndarray:
         return self._arr[kind].has_fe[slots]
@@ -183,6 +203,7 @@ class State:
 
     def restore(self, snap: dict) -> None:
         self.slot, self.frozen = dict(snap["slot"]), set(snap["frozen"])
+        self._sorted = None
         self._arr = {k: _KindArrays(a.value.copy(), a.fe.copy(), a.has_fe.copy(), a.used.copy()) for k, a in snap["arr"].items()}
         self._free = {k: list(v) for k, v in snap["free"].items()}
 

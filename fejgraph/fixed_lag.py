@@ -540,7 +540,7 @@ class FixedLagSmoother:
             d, new_prior_slots = self._marginalize(marg)
             deleted += d
         ms = (time.perf_counter() - t0) * 1e3
-        n_fe = sum(1 for k in self._stamps if sm.state.first_estimate(k) is not None)
+        n_fe = sum(1 for k in self._stamps if sm.state.first_estimate_exists(k))
         return FixedLagSmootherResult(
             iterations=opt.iterations if opt else 0, intermediateSteps=opt.iterations if opt else 0,
             nonlinearVariables=len(self._stamps) - n_fe, linearVariables=n_fe,

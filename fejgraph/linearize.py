@@ -68,21 +68,15 @@ class FactorGroup:
         return rows
 
     def _kernel_at_mixed_point(self, state: State, cur: tuple, fej: bool, jacobians: bool):
-        """One kernel pass: residual at ``cur``; Jacobians at the mixed point where a key has a first
-        estimate (re-evaluated for those rows only), at ``cur`` elsewhere."""
+        """One kernel pass: residual at ``cur``; Jacobians at the mixed point (first estimate where a key
+        has one, ``cur`` elsewhere)."""
         if not fej:
             return self.kernel.evaluate(self.meas, cur, None, jacobians)
-        rows = self.has_first_estimates(state)
-        if rows.all():
+        # the mixed point equals ``cur`` in rows without a first estimate, so one pass with Jacobians
+        # at the mixed point gives those rows their Jacobians at ``cur`` (kernels are row-wise)
+        if self.has_first_estimates(state).any():
             return self.kernel.evaluate(self.meas, cur, self.values(state, mixed=True), jacobians)
-        e, H = self.kernel.evaluate(self.meas, cur, None, jacobians)
-        if rows.any():
-            sl = self.slots(state)[rows]
-            lin = tuple(state.gather(kind, sl[:, j], True) for j, kind in enumerate(self.kernel.key_types))
-            _, H_fe = self.kernel.evaluate({k: v[rows] for k, v in self.meas.items()}, tuple(c[rows] for c in cur), lin, True)
-            for h, h_fe in zip(H, H_fe):
-                h[rows] = h_fe
-        return e, H
+        return self.kernel.evaluate(self.meas, cur, None, jacobians)
 
     def evaluate(self, state: State, fej: bool, jacobians: bool = True, cur: tuple | None = None,
                  apply_robust: bool = True):

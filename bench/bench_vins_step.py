@@ -1,0 +1,87 @@
+"""Step-time benchmark on the simulated VINS (issue 3): our FEJ KEEP smoother against LOCK.
+
+On one simulated VINS data set (the UDel Gore trajectory
+``/work/shared/data/udel_gore.txt``, ``sims.vins.build_vins_sim`` with the given
+duration and seeds), runs in one process, one after the other,
+
+- our back end: ``sims.vins_run.SmootherVinsBackend`` (FEJ, KEEP policy by default),
+  a ``SlidingWindowSmoother`` with batched vision kernels and native IMU factors;
+- LOCK: GTSAM's ``BatchFixedLagSmoother`` (LM, GTSAM's default parameters) with the
+  matching lag (``sims.vins_backends_gtsam.LockBatchVinsBackend``; ``--lock incremental``
+  for ``IncrementalFixedLagSmoother``),
+
+both with the same ``WindowSchedule(window, clones)`` and each behind the shared VINS
+front end (``sims.vins_run.run_vins``). Printed: the median step time (optimization +
+marginalization, no covariance recovery: what ``backend.step`` returns) over the steps
+with a full window, and the ratio ours / LOCK (target <= 1.0). Both run in the same
+process on the same machine, so the ratio holds under load; the absolute times do not.
+
+    python bench/bench_vins_step.py --duration 30 --seed 0
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from sims.trajectory import SplineTrajectory
+from sims.vins import VinsSimConfig, build_vins_sim
+from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
+from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+
+GORE = "/work/shared/data/udel_gore.txt"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
+    ap.add_argument("--seed", type=int, default=0, help="noise seed (the map seed is --map-seed)")
+    ap.add_argument("--map-seed", type=int, default=1)
+    ap.add_argument("--trajectory", default=GORE, help="TUM trajectory file (default: UDel Gore)")
+    ap.add_argument("--window", type=int, default=10, help="clones kept after each marginalization")
+    ap.add_argument("--clones", type=int, default=3, help="clones marginalized together")
+    ap.add_argument("--policies", default="keep", help="our policies to time, comma-separated (keep, marg, drop)")
+    ap.add_argument("--variant", default="fej", choices=["fej", "standard"])
+    ap.add_argument("--lock", default="batch", choices=["batch", "incremental"])
+    args = ap.parse_args(argv)
+
+    traj = SplineTrajectory.from_tum(args.trajectory)
+    ds = build_vins_sim(traj, VinsSimConfig(duration_s=args.duration), map_seed=args.map_seed, noise_seed=args.seed)
+    cam = VinsCamera.from_dataset(ds)
+    sched = WindowSchedule(args.window, args.clones)
+    n = ds.num_frames
+    full = slice(args.window + args.clones, None)
+    print(f"# VINS sim, {os.path.basename(args.trajectory)}, {args.duration:.0f} s, {n} frames, "
+          f"WindowSchedule({args.window}, {args.clones}), seeds map {args.map_seed} noise {args.seed}; "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")
+
+    runs = {}
+    for pol in args.policies.split(","):
+        be = SmootherVinsBackend(args.variant == "fej", pol, cam, sched)
+        t0 = time.perf_counter()
+        rec = run_vins(ds, be)
+        wall = time.perf_counter() - t0
+        name = f"{args.variant.upper()} {pol.upper()}"
+        runs[name] = rec.step_ms
+        print(f"{name:22s} median {np.median(rec.step_ms[full]):8.2f} ms   p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms"
+              f"   LM iterations/step {be.stats.lm_iterations / n:.2f}   (run {wall:.1f} s incl. front end, covariance)")
+    lock = LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched)
+    lock_name = f"LOCK ({args.lock})"
+    t0 = time.perf_counter()
+    rec = run_vins(ds, lock)
+    wall = time.perf_counter() - t0
+    s_lock = rec.step_ms
+    print(f"{lock_name:22s} median {np.median(s_lock[full]):8.2f} ms   p95 {np.percentile(s_lock[full], 95):8.2f} ms"
+          f"   (run {wall:.1f} s incl. front end, covariance)")
+
+    print(f"\nratio of median step time (optimization + marginalization, steps >= {full.start}):")
+    for name, s in runs.items():
+        print(f"  {name} / {lock_name} = {np.median(s[full]) / np.median(s_lock[full]):.3f}   (target <= 1.0)")
+
+
+if __name__ == "__main__":
+    main()

@@ -185,3 +185,49 @@ def test_vo_command_saves_a_live_recording(tmp_path):
     got = read_rrd(path)
     assert sorted(got["/metrics/fej/nees"]["steps"]) == list(range(len(saved)))
     assert sorted(got["/world/estimate/fej/window"]["steps"]) == list(range(len(saved)))
+
+
+def test_vins_command_saves_a_live_recording_of_run_0(tmp_path):
+    """'fejgraph vins --save F' re-runs run 0 live: one row per frame, the same NEES as runs/<v>/run_0.npz."""
+    path, out = tmp_path / "vins.rrd", tmp_path / "out"
+    assert main(["vins", "--duration", "2", "--runs", "1", "--policies", "keep", "--clones", "1", "--fej", "on",
+                 "--references", "none", "--no-progress", "--out", str(out), "--save", str(path)]) == 0
+    v = "keep-fej-n1-px1"
+    saved = load_results_run(out / "runs" / v / "run_0.npz")
+    n = len(saved)
+    got = read_rrd(path)
+    for e in ("world/truth/trajectory", "world/truth/pose", f"world/estimate/{v}/trajectory",
+              f"world/estimate/{v}/covariance", f"world/estimate/{v}/window", f"world/estimate/{v}/landmarks",
+              f"world/estimate/{v}/marginalized/poses", f"world/estimate/{v}/first_estimates/poses",
+              f"metrics/{v}/nees", f"metrics/{v}/pos_err_m", f"metrics/{v}/step_ms"):
+        assert sorted(got["/" + e]["steps"]) == list(range(n)), e
+    assert got["/world/truth/landmarks"]["static_rows"] == 1
+    logged = np.array([x[0] for x in column(got[f"/metrics/{v}/nees"], "Scalars:scalars")])
+    np.testing.assert_allclose(logged, nees(pose_errors(saved.T_est, saved.T_true), saved.P), rtol=1e-6, atol=1e-9)
+    window = column(got[f"/world/estimate/{v}/window"], "Points3D:positions")
+    assert 1 <= max(len(w) for w in window) <= 11  # window 10 clones, plus the new one before marginalizing
+
+
+def test_euroc_command_saves_aligned_trajectories(tmp_path):
+    """'fejgraph euroc --save F' on a 6-s slice: ground truth and the aligned estimate, one step per scored pose."""
+    import json
+    from pathlib import Path
+
+    gt = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
+    if not gt.is_file():
+        pytest.skip(f"ground truth {gt} not present")
+    path, out = tmp_path / "euroc.rrd", tmp_path / "out"
+    assert main(["euroc", "--gt", str(gt), "--duration", "6", "--variants", "fej", "--policies", "keep",
+                 "--no-figures", "--out", str(out), "--save", str(path)]) == 0
+    res = json.loads((out / "summary.json").read_text())["results"]["fej/keep"]
+    n = res["n_pairs"]
+    assert n > 100  # 20 Hz frames over 6 s
+    got = read_rrd(path)
+    for e in ("world/truth/trajectory", "world/truth/position", "world/estimate/fej/keep/trajectory",
+              "world/estimate/fej/keep/position", "metrics/fej/keep/pos_err_m", "metrics/fej/keep/rot_err_deg"):
+        assert len(got["/" + e]["steps"]) == n, e
+    steps = sorted(got["/world/estimate/fej/keep/position"]["steps"])
+    assert steps == sorted(set(steps)) and steps[0] == 0
+    err = np.array([x[0] for x in column(got["/metrics/fej/keep/pos_err_m"], "Scalars:scalars")])
+    assert np.sqrt(np.mean(err ** 2)) == pytest.approx(res["ate_pos_m"], rel=1e-6)
+    assert not any("/nees" in e for e in got)  # no covariances on EuRoC

@@ -10,6 +10,12 @@ resting first second, zero-velocity updates until take-off, DLT feature initiali
 chi-square gate; window 10 clones, 1 marginalized per frame): fej and standard (our smoother,
 once per policy), lock-batch and lock-incremental (GTSAM's fixed-lag smoothers) and batch
 (iSAM2 over the whole history), all with no policy. 'fixed' is not available yet.
+
+'--rerun' streams each run to the rerun viewer as soon as it is scored (extra 'viz'), '--save
+FILE.rrd' writes that recording instead: per associated frame (time lines 'step', 't'), the
+ground truth and every variant's position after position+yaw alignment (world/truth/...,
+world/estimate/<variant>[/<policy>]/trajectory, position) and its position error
+(metrics/<key>/pos_err_m, rot_err_deg). The smoothers' window and landmarks are not logged here.
 """
 from __future__ import annotations
 
@@ -83,6 +89,11 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("results/euroc"), metavar="DIR",
                    help="results folder (default: results/euroc)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="skip the figures")
+    p.add_argument("--rerun", action="store_true",
+                   help="stream each scored run (aligned trajectory, ground truth, errors) to the rerun viewer "
+                        "(extra 'viz')")
+    p.add_argument("--save", type=Path, metavar="FILE.rrd",
+                   help="write that recording to FILE.rrd instead of opening a viewer (implies --rerun)")
     p.set_defaults(func=run)
     return p
 
@@ -122,8 +133,23 @@ def run(args: argparse.Namespace) -> int:
     data = read_eqvio_csv(args.data, max_duration=args.duration)
     print(f"fejgraph euroc: {len(data.imu)} IMU samples, {len(data.frames)} frames, variants {','.join(variants)}, "
           f"policies {','.join(policies)} -> {args.out}", file=sys.stderr)
-    summary = er.run_euroc(data, gt, variants, policies, args.out, figures=args.figures,
-                           log=lambda s: print(s, file=sys.stderr, flush=True))
+    rlog, on_result = None, None
+    if args.rerun or args.save:
+        from fejgraph.cli.view import _rerun_log
+
+        rl = _rerun_log()
+        rlog = rl.RerunLogger(rl.open_recording(args.save, spawn=args.save is None, recording_id="euroc"))
+        on_result = lambda key, res, ser: rl.log_aligned_run(rlog, key, ser, gt.stamps, data.t0)  # noqa: E731
+    try:
+        summary = er.run_euroc(data, gt, variants, policies, args.out, figures=args.figures,
+                               log=lambda s: print(s, file=sys.stderr, flush=True), on_result=on_result)
+    finally:
+        if rlog is not None:
+            rlog.close()
+    if rlog is not None:
+        steps = ", ".join(f"{k} {rlog.steps_logged(k)}" for k in summary["results"])
+        print(f"fejgraph euroc: --rerun: logged {steps} steps{f' to {args.save}' if args.save else ''}",
+              file=sys.stderr)
     print(er.format_euroc_table(summary), end="")
     print(f"\nwrote {args.out}/summary.json, trajectories/*.tum and figures ({time.perf_counter() - t0:.1f} s wall)")
     return 0

@@ -11,6 +11,12 @@ recorded as failed, the sweep goes on; '--resume' continues a sweep in --out.
 The paper's study: --trajectory ../shared/data/udel_gore.txt --runs 20 --noise-px 1,3
 --clones 1,3,6 (one run of all 8 + 2 LOCK variants per N plus BATCH takes tens of minutes
 per noise level on one core).
+
+'--rerun' first re-runs run 0 (the same seeds as runs/<variant>/run_0.npz) of every variant in
+this process, streaming each step live to the rerun viewer (extra 'viz'): true and estimated
+trajectories, the window with its first estimates, marginalized clones, landmarks, the latest
+pose's covariance ellipsoid, NEES and errors (entity paths world/estimate/<variant>/...,
+metrics/<variant>/...); '--save FILE.rrd' writes that recording instead of opening a viewer.
 """
 from __future__ import annotations
 
@@ -78,6 +84,11 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: on if stderr is a terminal)")
+    p.add_argument("--rerun", action="store_true",
+                   help="first re-run run 0 of every variant in this process, streaming it live to the rerun "
+                        "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
+    p.add_argument("--save", type=Path, metavar="FILE.rrd",
+                   help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")
     p.set_defaults(func=run)
     return p
 
@@ -94,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
           f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "
           f"noise {','.join(f'{x:g}' for x in cfg.noise_px)} px, references {','.join(refs) or 'none'} -> {args.out}",
           file=sys.stderr)
+    if args.rerun or args.save:
+        record_live_vins(cfg, args.seed, save=args.save)
     t0 = time.perf_counter()
     summary = run_vins_study(cfg, args.runs, args.seed, args.out, workers=args.workers, resume=args.resume,
                              overwrite=args.overwrite, progress=args.progress)
@@ -107,3 +120,44 @@ def run(args: argparse.Namespace) -> int:
             print(f"fejgraph vins: {r['variant']}: {r['runs_failed']} run(s) failed, first run {f['run_index']}: "
                   f"{' '.join(str(f['error']).split())}", file=sys.stderr)
     return 0 if any(r["runs_ok"] for r in summary["rows"]) else 1
+
+
+def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 0) -> dict:
+    """The hook behind 'fejgraph vins --rerun [--save FILE.rrd]': run ``run_index`` of the study
+    (seeds :func:`sims.montecarlo.run_seeds`, so the same run as ``runs/<variant>/run_<k>.npz``)
+    once more in this process, every variant of ``cfg`` (a ``VinsStudyConfig``) on the same
+    measurements, logging each step live (:func:`fejgraph.viz.rerun_log.log_live`) to a spawned
+    viewer, or to ``save``. Returns ``{variant: steps logged}``; a failing variant is reported on
+    stderr and skipped.
+    """
+    import numpy as np
+
+    from fejgraph.cli.view import _rerun_log
+    from sims.montecarlo import run_seeds
+    from sims.vins import VinsSimConfig, build_vins_sim
+    from sims.vins_experiment import _trajectory, make_backend, variant_specs
+    from sims.vins_run import run_vins
+
+    rl = _rerun_log()
+    map_seed, noise_seed = run_seeds(int(seed), run_index)
+    traj = _trajectory(cfg.trajectory, cfg.builtin_duration_s)
+    specs = variant_specs(cfg)
+    log = rl.RerunLogger(rl.open_recording(save, spawn=save is None, recording_id=f"vins-run{run_index}"))
+    out = {}
+    try:
+        for px in cfg.noise_px:
+            ds = build_vins_sim(traj, VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s), map_seed, noise_seed)
+            T_true = np.stack([ds.pose3(k).matrix() for k in range(ds.num_frames)])
+            for s in (s for s in specs if s.noise_px == px):
+                live = rl.log_live(ds, make_backend(s, ds, cfg.window), log, s.name, T_true=T_true,
+                                   times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
+                try:
+                    run_vins(ds, live)
+                except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others
+                    print(f"fejgraph vins: --rerun: {s.name} failed: {' '.join(str(exc).split())}", file=sys.stderr)
+                out[s.name] = log.steps_logged(s.name)
+    finally:
+        log.close()
+    print(f"fejgraph vins: --rerun: run {run_index} logged ({', '.join(f'{k} {n}' for k, n in out.items())} steps)"
+          f"{f' to {save}' if save else ''}", file=sys.stderr)
+    return out

@@ -150,13 +150,18 @@ def _key(variant: str, policy: str | None) -> str:
 
 def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequence[str] = ("keep",),
               out_dir: str | Path | None = None, options: Mapping | None = None, figures: bool = True,
-              log: Callable[[str], None] | None = None) -> dict:
+              log: Callable[[str], None] | None = None,
+              on_result: Callable[[str, dict, dict], None] | None = None) -> dict:
     """Run the ``variants`` (each policy for those that use one) on ``dataset``, score them against ``gt``.
 
     Writes, when ``out_dir`` is given: ``summary.json``, ``trajectories/<key>.tum`` (``/`` in a
     key becomes ``_``), ``trajectories.png`` (top and side views after position-plus-yaw
     alignment, against the ground truth) and ``errors.png`` (position error over time).
-    Returns the summary dict. Unavailable variants raise before anything runs.
+    Returns the summary dict. Unavailable variants raise before anything runs. ``on_result(key,
+    entry, series)``, if given, is called as soon as each run is scored (``series`` of
+    :func:`~fejgraph.realdata.report.evaluate_trajectory`: ``t``, ``aligned``, ``ref``, ``pos_err_m``,
+    ...), e.g. to stream it to the rerun viewer (``fejgraph euroc --rerun``). To run on the first
+    seconds only, slice the data when reading it: ``read_eqvio_csv(max_duration=SECONDS)``.
     """
     _check_available(variants)
     policies = list(policies) or ["keep"]
@@ -182,6 +187,8 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
                         "gated_fraction": out.gated_fraction, "orientation": out.has_orientation,
                         "n_poses": len(out.trajectory), **out.extras})
             results[key], series[key], outs[key] = res, ser, out
+            if on_result is not None:
+                on_result(key, res, ser)
             if log:
                 log(f"  {key}: ATE {res['ate_pos_m']:.4f} m (pos+yaw), {res['ate']['se3']['pos_m']:.4f} m (SE3), "
                     f"{out.wall_s:.2f} s wall")

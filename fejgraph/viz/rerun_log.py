@@ -9,6 +9,11 @@ need it; importing this module does not require it. Two entry points:
   the window, first estimates, marginalized clones and landmarks are logged as well;
 - :func:`log_results_dir` replays saved runs ``DIR/runs/<variant>/run_<k>.npz`` (trajectories,
   covariance ellipsoids, NEES and error series; the npz files hold no window state).
+- :func:`log_aligned_run` logs a finished run scored against a reference without covariances
+  (EuRoC, ``fejgraph euroc --rerun``): positions after alignment, the reference and the error series.
+
+The VINS back ends (``sims.vins_run``, ``fejgraph vins --rerun``) go through :func:`log_live` too:
+their ``step`` takes the clone's ``ImuKeys`` where the VO back ends take the pose key.
 
 Time lines: ``step`` (sequence, the frame index ``k``) and ``t`` (duration, seconds).
 Entity paths (``<v>`` the variant's name, e.g. ``fej``)::
@@ -26,6 +31,8 @@ Entity paths (``<v>`` the variant's name, e.g. ``fej``)::
     world/estimate/<v>/first_estimates/offsets    first estimate -> current estimate segments
     world/estimate/<v>/marginalized/poses   clones already marginalized, at their last estimate
     world/estimate/<v>/landmarks            landmarks coloured by state: active, first-estimated, marginalized
+    world/estimate/<v>/position             latest aligned position (log_aligned_run; no orientation, no covariance)
+    world/truth/position                    reference position of the step (log_aligned_run)
     metrics/<v>/nees, nees_rot, nees_pos    NEES of the latest pose (6, 3, 3 dof; fejgraph.metrics)
     metrics/<v>/pos_err_m, rot_err_deg      position error [m], rotation error [deg]
     metrics/<v>/step_ms                     optimization + marginalization time [ms]
@@ -60,6 +67,7 @@ __all__ = [
     "ReplayResult",
     "open_recording",
     "log_live",
+    "log_aligned_run",
     "log_results_dir",
     "load_results_run",
 ]
@@ -176,13 +184,15 @@ class RerunLogger:
             recording.log(f"metrics/chi2_95/{name}", rr.SeriesLines(colors=[col], names=[f"chi2 95% {name}"]), static=True)
 
     # ------------------------------------------------------------------ pieces
-    def _track(self, variant: str) -> _VariantTrack:
+    def _track(self, variant: str,
+               metrics: Sequence[str] = ("nees", "nees_rot", "nees_pos", "pos_err_m", "rot_err_deg", "step_ms")
+               ) -> _VariantTrack:
         if variant not in self._tracks:
             from fejgraph.viz.plots import variant_style
 
             color = _rgb(variant_style(variant, len(self._tracks))["color"])
             self._tracks[variant] = _VariantTrack(color)
-            for m in ("nees", "nees_rot", "nees_pos", "pos_err_m", "rot_err_deg", "step_ms"):
+            for m in metrics:
                 self.rec.log(f"metrics/{variant}/{m}", self.rr.SeriesLines(colors=[color], names=[f"{variant} {m}"]),
                              static=True)
         return self._tracks[variant]
@@ -214,6 +224,19 @@ class RerunLogger:
         lo, hi = self._chi2
         self.rec.log("metrics/chi2_95/lower", rr.Scalars(lo))
         self.rec.log("metrics/chi2_95/upper", rr.Scalars(hi))
+
+    def log_truth_position(self, k: int, t: float, p_true: np.ndarray) -> None:
+        """The reference position of step ``k`` and the reference trajectory up to it (once per step; no pose,
+        no chi-square band: for references without orientation or covariance, see :func:`log_aligned_run`)."""
+        if k in self._truth_steps:
+            return
+        rr = self.rr
+        self._truth_steps.add(k)
+        self._truth_positions[k] = np.asarray(p_true, dtype=float).reshape(3).copy()
+        self.set_time(k, t)
+        pts = np.array([self._truth_positions[i] for i in sorted(self._truth_positions) if i <= k])
+        self.rec.log("world/truth/trajectory", rr.LineStrips3D([pts], colors=[_TRUTH_COLOR], radii=0.01))
+        self.rec.log("world/truth/position", rr.Points3D([self._truth_positions[k]], colors=[_TRUTH_COLOR], radii=0.03))
 
     def log_step(self, variant: str, k: int, t: float, T_true: np.ndarray, T_est: np.ndarray, P: np.ndarray,
                  step_ms: float | None = None) -> dict[str, float]:
@@ -340,6 +363,7 @@ class LiveLoggingBackend:
 
     def step(self, k, pose_key, pose_guess, new_landmarks, measurements) -> float:
         ms = self.backend.step(k, pose_key, pose_guess, new_landmarks, measurements)
+        pose_key = getattr(pose_key, "pose", pose_key)  # VINS back ends take the clone's ImuKeys
         b, t = self.backend, float(self.times[k])
         T_est = b.pose(pose_key).matrix()
         self.logger.log_step(self.variant, k, t, self.T_true[k], T_est, b.covariance(pose_key), ms)
@@ -361,15 +385,20 @@ class LiveLoggingBackend:
         return getattr(self.backend, name)
 
 
-def log_live(dataset, backend, logger: RerunLogger, variant: str | None = None) -> LiveLoggingBackend:
-    """Wrap ``backend`` so that a driver such as :func:`sims.vo_run.run_vo` logs every step live.
+def log_live(dataset, backend, logger: RerunLogger, variant: str | None = None, *, T_true=None, times=None,
+             points_world=None) -> LiveLoggingBackend:
+    """Wrap ``backend`` so that a driver such as :func:`sims.vo_run.run_vo` (or :func:`sims.vins_run.run_vins`)
+    logs every step live.
 
     Args:
         dataset: the simulated run (``T_world_cam`` (n, 4, 4) and ``times`` (n,); ``points_world``
             (m, 3), if present, is logged as the true map).
-        backend: the VO back end; with a ``smoother`` attribute its state is logged after each step.
+        backend: the VO / VINS back end; with a ``smoother`` attribute its state is logged after each step.
         logger: where to log.
         variant: entity name (default ``backend.variant.value`` or ``"estimate"``).
+        T_true, times, points_world: the truth (n, 4, 4) of what ``backend.pose`` estimates, the time
+            line's seconds (n,) and the true map, instead of the dataset's attributes (e.g. a VINS
+            dataset: body poses, ``t_cam - t_cam[0]``, ``features_world``).
 
     Example::
 
@@ -380,9 +409,46 @@ def log_live(dataset, backend, logger: RerunLogger, variant: str | None = None) 
     if variant is None:
         v = getattr(backend, "variant", None)
         variant = getattr(v, "value", None) or (str(v) if v is not None else "estimate")
-    if getattr(dataset, "points_world", None) is not None:
-        logger.log_truth_map(dataset.points_world)
-    return LiveLoggingBackend(backend, logger, variant, dataset.T_world_cam, dataset.times)
+    points_world = getattr(dataset, "points_world", None) if points_world is None else points_world
+    if points_world is not None:
+        logger.log_truth_map(points_world)
+    return LiveLoggingBackend(backend, logger, variant, dataset.T_world_cam if T_true is None else T_true,
+                              dataset.times if times is None else times)
+
+
+def log_aligned_run(logger: RerunLogger, variant: str, series: Mapping, ref_stamps: np.ndarray,
+                    t0: float = 0.0, max_dt: float = 0.01) -> int:
+    """Log a finished run scored against a reference, one step per associated pose; returns the steps logged.
+
+    ``series``: :func:`fejgraph.realdata.report.evaluate_trajectory`'s (``t`` reference stamps of
+    the pairs, ``aligned`` (m, 3) estimated positions after the alignment, ``ref`` (m, 3),
+    ``pos_err_m``, ``rot_err_deg`` or ``None``). Time lines: ``step`` = index of the pair's stamp
+    in ``ref_stamps`` counted from the first stamp at or after ``t0 - max_dt`` (so runs of several
+    variants share steps), ``t`` = stamp ``- t0``. Entities: ``world/truth/trajectory`` and
+    ``world/truth/position`` (once per step), ``world/estimate/<v>/trajectory`` and ``/position``,
+    ``metrics/<v>/pos_err_m`` (and ``rot_err_deg`` with orientation).
+    """
+    rr = logger.rr
+    stamps = np.asarray(ref_stamps, dtype=float)
+    t = np.asarray(series["t"], dtype=float)
+    steps = np.searchsorted(stamps, t - 1e-9) - int(np.searchsorted(stamps, t0 - max_dt))
+    aligned, ref = np.asarray(series["aligned"], float), np.asarray(series["ref"], float)
+    errs = {"pos_err_m": series["pos_err_m"]}
+    if series.get("rot_err_deg") is not None:
+        errs["rot_err_deg"] = series["rot_err_deg"]
+    tr = logger._track(variant, tuple(errs))
+    base = f"world/estimate/{variant}"
+    for i, k in enumerate(steps.tolist()):
+        logger.log_truth_position(k, t[i] - t0, ref[i])
+        logger.set_time(k, t[i] - t0)
+        tr.steps += 1
+        tr.positions.append(aligned[i])
+        logger.rec.log(f"{base}/trajectory", rr.LineStrips3D([np.array(tr.positions)], colors=[tr.color], radii=0.01))
+        logger.rec.log(f"{base}/position", rr.Points3D([aligned[i]], colors=[tr.color], radii=0.03))
+        for name, v in errs.items():
+            logger.rec.log(f"metrics/{variant}/{name}", rr.Scalars(float(v[i])))
+    logger.rec.flush()
+    return len(steps)
 
 
 # ---------------------------------------------------------------------------- replay

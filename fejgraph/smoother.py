@@ -31,7 +31,7 @@ from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, Unknow
 from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
 from fejgraph.prior import LinearPrior, eliminate
 from fejgraph.robust import robust_kernel
-from fejgraph.state import KIND_DIM, POINT, State, local, retract, to_gtsam
+from fejgraph.state import KIND_DIM, POINT, POSE, State, local, retract, to_gtsam
 from fejgraph.variants import Variant
 
 FEJ_KINDS = ("Pose3", "Point3")  # biases are never frozen (Chen et al., Alg. 1)
@@ -164,6 +164,7 @@ class SlidingWindowSmoother:
         self._group_offsets: dict[int, np.ndarray] = {}
         self._kind_steps = None
         self._prior_cache: dict[int, _PriorLayout] = {}
+        self._native_lay = None
 
     # ------------------------------------------------------------------ queries
     def keys(self) -> list[int]:
@@ -218,8 +219,10 @@ class SlidingWindowSmoother:
                 cand.difference_update(int(k) for k in np.unique(g.keys[:, cols]))
         return cand
 
-    def _linearize(self) -> BlockSystem:
-        """Linearize every factor (one kernel call per factor type) into a finalized :class:`BlockSystem`."""
+    def _linearize(self, native: tuple | None = None) -> BlockSystem:
+        """Linearize every factor (one kernel call per factor type) into a finalized :class:`BlockSystem`.
+
+        ``native``: the native factors' values at the current estimate (:meth:`_native_now`) if the caller has them."""
         offs, dim = self._free_offsets()
         n_e = len(self._elim_blocks)
         sysm = BlockSystem(dim - 3 * n_e, n_e)
@@ -230,7 +233,7 @@ class SlidingWindowSmoother:
         if self.native:
             # one gtsam.Values for all native factors (current and mixed point), and one add_blocks per
             # factor signature (residual and key dims) instead of one per factor
-            cur, lin = self._native_values()
+            cur, lin = self._native_values(None if native is None else native[1])
             batches: dict[tuple, tuple[list, list, list]] = {}
             for factor, keys in self.native:
                 e, H = self._linearize_native(factor, keys, cur, lin)
@@ -315,10 +318,11 @@ class SlidingWindowSmoother:
         """The keys of all native factors, each once (in first-seen order)."""
         return list(dict.fromkeys(k for _, keys in self.native for k in keys))
 
-    def _native_values(self) -> tuple[gtsam.Values, gtsam.Values]:
-        """One gtsam.Values over every native factor's keys at the current estimate, and one at the mixed point."""
+    def _native_values(self, cur: gtsam.Values | None = None) -> tuple[gtsam.Values, gtsam.Values]:
+        """One gtsam.Values over every native factor's keys at the current estimate (``cur`` if given), and one at the mixed point."""
         keys = self._native_keys()
-        cur = self.state.gtsam_values(keys)
+        if cur is None:
+            cur = self.state.gtsam_values(keys)
         if not self.fej:
             return cur, cur
         fe = [k for k in keys if self.state.first_estimate_exists(k)]
@@ -328,6 +332,48 @@ class SlidingWindowSmoother:
         for k in fe:
             lin.update(k, self.state.gtsam_value(k, mixed=True))
         return cur, lin
+
+    def _native_layout(self) -> tuple:
+        """(pose keys with their slots, other keys, (key, offset, dim) of the free other keys) of the native factors."""
+        if self._native_lay is None:
+            st = self.state
+            offs, _ = self._free_offsets()
+            keys = self._native_keys()
+            poses = [(k, st.slot[k][1]) for k in keys if st.kind(k) == POSE]
+            others = [k for k in keys if st.kind(k) != POSE]
+            steps = [(k, offs[k], KIND_DIM[st.kind(k)]) for k in others if k in offs]
+            self._native_lay = (poses, others, steps)
+        return self._native_lay
+
+    def _native_now(self) -> tuple[gtsam.Values, gtsam.Values]:
+        """The native factors' values at the current estimate: (non-pose keys only, all keys)."""
+        poses, others, _ = self._native_layout()
+        rest = self.state.gtsam_values(others)
+        full = gtsam.Values(rest)
+        full.insert(self.state.gtsam_values([k for k, _ in poses]))
+        return rest, full
+
+    def _native_candidate(self, now: tuple, dx: np.ndarray, cand: dict) -> tuple[gtsam.Values, gtsam.Values]:
+        """:meth:`_native_now` at the candidate ``cand`` = current (+) ``dx``, from the current ``now``.
+
+        Velocities, points and biases retract by addition both here (``x + d``) and in GTSAM
+        (``Values.retract``: ``Vector`` and ``ConstantBias`` add the same doubles), so their
+        candidate values come from one ``retract`` in C++ instead of key-by-key inserts (a
+        ``ConstantBias`` insert costs ~25 us in pybind's overload resolution); poses are inserted
+        from the candidate arrays (GTSAM's Pose3 retraction is not our ``T Exp(d)`` to the bit).
+        """
+        poses, _, steps = self._native_layout()
+        vv = gtsam.VectorValues()
+        for k, off, d in steps:
+            vv.insert(k, dx[off:off + d])
+        rest = now[0].retract(vv)
+        full = gtsam.Values(rest)
+        arr = cand.get(POSE, self.state._arr[POSE].value)
+        pv = gtsam.Values()
+        for k, s in poses:
+            pv.insert(k, gtsam.Pose3(arr[s]))
+        full.insert(pv)
+        return rest, full
 
     def _linearize_native(self, factor, keys, cur: gtsam.Values | None = None, lin_vals: gtsam.Values | None = None):
         """Whitened error at ``cur`` and Jacobian blocks at the mixed point; ``cur`` / ``lin_vals`` may hold more keys."""
@@ -347,8 +393,10 @@ class SlidingWindowSmoother:
         cuts = np.cumsum([0] + dims)
         return e, [A[:, cuts[i]:cuts[i + 1]] for i in range(len(keys))]
 
-    def _cost(self, cand: dict | None = None) -> float:
-        """Total cost sum ||e_w||^2 at the current values, or at a candidate; inf if geometry is invalid."""
+    def _cost(self, cand: dict | None = None, native: tuple | None = None) -> float:
+        """Total cost sum ||e_w||^2 at the current values, or at a candidate; inf if geometry is invalid.
+
+        ``native``: the native factors' values at that point (:meth:`_native_now` / :meth:`_native_candidate`)."""
         total = 0.0
         for grp in self.groups.values():
             if not len(grp):
@@ -358,8 +406,11 @@ class SlidingWindowSmoother:
                 return np.inf
             total += grp.cost(self.state, cur)
         if self.native:
-            keys = self._native_keys()
-            vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
+            if native is not None:
+                vals = native[1]
+            else:
+                keys = self._native_keys()
+                vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
             for factor, _ in self.native:
                 total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
         for prior in self.priors:
@@ -412,10 +463,11 @@ class SlidingWindowSmoother:
         p = self.params
         snap = self.state.snapshot()
         try:
-            cost0 = cost = self._cost()
+            nv = self._native_now() if self.native else None  # native factors' values at the current estimate
+            cost0 = cost = self._cost() if nv is None else self._cost(native=nv)
             lam, it = p.lambda_initial, 0
             for it in range(1, p.max_iterations + 1):
-                sysm = self._linearize()
+                sysm = self._linearize(nv)
                 if sysm.n_r + sysm.n_e == 0:
                     break
                 accepted = False
@@ -429,10 +481,12 @@ class SlidingWindowSmoother:
                         lam *= p.lambda_factor
                         continue
                     cand = self._candidate(dx)
-                    new_cost = self._cost(cand)
+                    cnv = None if nv is None else self._native_candidate(nv, dx, cand)
+                    new_cost = self._cost(cand) if cnv is None else self._cost(cand, native=cnv)
                     if new_cost <= cost:
                         for kind, arr in cand.items():
                             self.state._arr[kind].value[:] = arr
+                        nv = cnv
                         accepted = True
                         lam = max(lam / p.lambda_factor, 1e-12)
                         break

@@ -28,6 +28,7 @@ SMALL: dict[str, dict] = {
     "rerun_viewer.ipynb": {"DURATION_S": 2.0, "WINDOW": 4, "VARIANTS": ["fej", "standard"], "SHOW": False},
     "vins_policies.ipynb": {"POLICIES": ["keep", "cklam"], "CLONES": [1], "DURATION_S": 2.0, "REFERENCES": [],
                             "RUNS": 1, "WORKERS": 1},
+    "euroc_real_data.ipynb": {"VARIANTS": ["fej", "eqvio"], "POLICIES": ["keep"], "DURATION_S": 7.0},
 }
 
 

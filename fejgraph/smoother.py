@@ -164,6 +164,8 @@ class SlidingWindowSmoother:
         self._group_offsets: dict[int, np.ndarray] = {}
         self._kind_steps = None
         self._prior_cache: dict[int, _PriorLayout] = {}
+        live = {id(p) for p in getattr(self, "priors", ())}
+        self._prior_static = {i: v for i, v in getattr(self, "_prior_static", {}).items() if i in live}
         self._native_lay = None
 
     # ------------------------------------------------------------------ queries
@@ -255,32 +257,44 @@ class SlidingWindowSmoother:
         return sysm
 
     def _prior_layout(self, prior: LinearPrior) -> "_PriorLayout":
-        """Per prior, cached until the structure changes: the slots and linearization points of its keys
-        per kind, its free columns in the system and the constant information ``A_f^T A_f`` of those columns."""
+        """Per prior: the slots and linearization points of its keys per kind, its free columns in the
+        system and the constant information ``A_f^T A_f`` of those columns.
+
+        Cached until the structure changes (column offsets); the per-kind gather and ``A_f^T A_f``
+        are kept for the prior's lifetime (while its keys keep their slots and the same keys are free).
+        """
         lay = self._prior_cache.get(id(prior))
         if lay is not None and lay.prior is prior:
             return lay
-        offs, _ = self._free_offsets()
         st = self.state
-        kinds = [st.kind(k) for k in prior.keys]
-        slices = prior.column_slices()
-        per_kind = []
-        for kind in dict.fromkeys(kinds):
-            sel = [i for i, kd in enumerate(kinds) if kd == kind]
-            per_kind.append((kind, st.slots([prior.keys[i] for i in sel]),
-                             np.stack([prior.lin_point[prior.keys[i]] for i in sel]),
-                             np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in sel])))
+        static = self._prior_static.get(id(prior))
+        if static is None or static[0] is not prior or any(st.slot.get(k) != ks for k, ks in static[2]):
+            kinds = [st.kind(k) for k in prior.keys]
+            slices = prior.column_slices()
+            per_kind = []
+            for kind in dict.fromkeys(kinds):
+                sel = [i for i, kd in enumerate(kinds) if kd == kind]
+                per_kind.append((kind, st.slots([prior.keys[i] for i in sel]),
+                                 np.stack([prior.lin_point[prior.keys[i]] for i in sel]),
+                                 np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in sel])))
+            static = (prior, per_kind, [(k, st.slot[k]) for k in prior.keys], {})
+            self._prior_static[id(prior)] = static
+        offs, _ = self._free_offsets()
         cols, idx = [], []
-        for key, sl in zip(prior.keys, slices):
+        for key, sl in zip(prior.keys, prior.column_slices()):
             off = offs.get(key, -1)
             if off >= 0:
                 cols.append(np.arange(sl.start, sl.stop))
                 idx.append(off + np.arange(sl.stop - sl.start))
         if cols:
-            A_free = np.ascontiguousarray(prior.A[:, np.concatenate(cols)])
-            lay = _PriorLayout(prior, per_kind, np.concatenate(idx), A_free, A_free.T @ A_free)
+            free = tuple(k in offs for k in prior.keys)
+            info = static[3].get(free)
+            if info is None:
+                A_free = np.ascontiguousarray(prior.A[:, np.concatenate(cols)])
+                info = static[3][free] = (A_free, A_free.T @ A_free)
+            lay = _PriorLayout(prior, static[1], np.concatenate(idx), *info)
         else:
-            lay = _PriorLayout(prior, per_kind, None, None, None)
+            lay = _PriorLayout(prior, static[1], None, None, None)
         self._prior_cache[id(prior)] = lay
         return lay
 

@@ -188,12 +188,19 @@ class SlidingWindowSmoother:
 
     # ------------------------------------------------------------------ linearization
     def _free_offsets(self) -> tuple[dict, int]:
-        """Column offset of every free key; eliminable landmarks last (see :mod:`fejgraph.solve`)."""
+        """Column offset of every free key: keys of marginal priors first, eliminable landmarks last (see :mod:`fejgraph.solve`)."""
         if self._offsets is None:
             elim = self._eliminable()
             offs, d = {}, 0
+            # the marginal priors' keys first, in the prior's column order: a prior's free columns are
+            # then one contiguous block of the reduced system (added by slicing, see BlockSystem.add_dense)
+            for prior in self.priors:
+                for k in prior.keys:
+                    if k not in offs and k not in self.state.frozen:
+                        offs[k] = d
+                        d += KIND_DIM[self.state.kind(k)]
             for k, (kind, _) in self.state.slot.items():
-                if k in self.state.frozen or k in elim:
+                if k in self.state.frozen or k in elim or k in offs:
                     continue
                 offs[k] = d
                 d += KIND_DIM[kind]

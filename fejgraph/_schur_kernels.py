@@ -159,3 +159,29 @@ def accumulate_pose_point(S, g_r, C, g_e, off_p, off_l, e, Hp, Hl, n_r, w_e, w_r
                         S[op + i, ol + j] += HpHl[i, j]
                         S[ol + j, op + i] += HpHl[i, j]
     return cnt
+
+
+@njit(cache=True)
+def accumulate_dense(S, g_r, cols, J, e):  # pragma: no cover - compiled
+    """Normal-equation terms of factors on reduced columns only: ``S[c_i, c_j] += sum_r J[n, r, i] J[n, r, j]``
+    and ``g_r[c_i] += sum_r J[n, r, i] e[n, r]`` with ``c = cols[n]`` (``< 0``: frozen, skipped)."""
+    N, m, D = J.shape
+    for n in range(N):
+        for i in range(D):
+            ci = cols[n, i]
+            if ci < 0:
+                continue
+            acc = 0.0
+            for r in range(m):
+                acc += J[n, r, i] * e[n, r]
+            g_r[ci] += acc
+            for j in range(i, D):
+                cj = cols[n, j]
+                if cj < 0:
+                    continue
+                acc = 0.0
+                for r in range(m):
+                    acc += J[n, r, i] * J[n, r, j]
+                S[ci, cj] += acc
+                if j != i:
+                    S[cj, ci] += acc

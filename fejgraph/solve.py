@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from fejgraph._schur_kernels import accumulate_pose_point, back_substitute, schur_subtract, scatter_blocks
+from fejgraph._schur_kernels import (accumulate_dense, accumulate_pose_point, back_substitute, schur_subtract,
+                                     scatter_blocks)
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -58,6 +59,12 @@ class BlockSystem:
                 self._w_e.append(w_e[:cnt])
                 self._w_rows.append(w_rows[:cnt])
                 self._w_blk.append(w_blk[:cnt])
+            return
+        if len(e) and not (offsets >= n_r).any():  # reduced (or frozen) columns only: compiled, one pass per factor
+            cols = np.concatenate([np.where(offsets[:, a:a + 1] >= 0, offsets[:, a:a + 1] + np.arange(h.shape[2]), -1)
+                                   for a, h in enumerate(H)], axis=1)
+            accumulate_dense(self.S, self.g_r, np.ascontiguousarray(cols, np.int64),
+                             np.ascontiguousarray(np.concatenate(H, axis=2)), np.ascontiguousarray(e))
             return
         HT = [np.swapaxes(h, 1, 2) for h in H]
         for a, Ha in enumerate(H):

@@ -166,7 +166,10 @@ class BlockSystem:
             if len(self.w_e):
                 schur_subtract(S, g_r, Cinv, self.g_e, self.w_rows, self.w_blk, self.starts, self.counts)
         try:
-            cho = sla.cho_factor(S, lower=False, check_finite=False) if n_r else (np.zeros((0, 0)), False)
+            # S is symmetric and ours: hand LAPACK its Fortran-ordered view (the lower triangle of S.T
+            # is the upper triangle of S) to factor in place; a C-ordered S costs a transposed copy
+            # and twice the time of the factorization itself
+            cho = sla.cho_factor(S.T, lower=True, overwrite_a=True, check_finite=False) if n_r else (np.zeros((0, 0)), False)
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise NotPositiveDefinite(str(exc)) from exc
         if n_r and not np.all(np.isfinite(cho[0])):
@@ -185,7 +188,7 @@ class ReducedSystem:
         """The step ``dx`` over all columns (reduced first, then landmarks in order)."""
         sysm = self.system
         n_r = sysm.n_r
-        dx_r = -sla.cho_solve(self.cho, self.g_r_reduced) if n_r else np.zeros(0)
+        dx_r = -sla.cho_solve(self.cho, self.g_r_reduced, check_finite=False) if n_r else np.zeros(0)
         if not sysm.n_e:
             return dx_r
         dx_e = np.empty((sysm.n_e, 3))
@@ -196,7 +199,7 @@ class ReducedSystem:
         """Columns of the inverse reduced system (marginal covariance of reduced keys)."""
         E = np.zeros((self.system.n_r, len(local_idx)))
         E[local_idx, np.arange(len(local_idx))] = 1.0
-        return sla.cho_solve(self.cho, E)
+        return sla.cho_solve(self.cho, E, check_finite=False)
 
     def landmark_covariance(self, e: int) -> np.ndarray:
         """``C_e^-1 + C_e^-1 W_e^T Sred^-1 W_e C_e^-1`` for eliminated landmark ``e``."""

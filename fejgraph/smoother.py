@@ -167,6 +167,8 @@ class SlidingWindowSmoother:
         live = {id(p) for p in getattr(self, "priors", ())}
         self._prior_static = {i: v for i, v in getattr(self, "_prior_static", {}).items() if i in live}
         self._native_lay = None
+        live = {id(f) for f, _ in getattr(self, "native", ())}
+        self._native_cuts = {i: v for i, v in getattr(self, "_native_cuts", {}).items() if i in live}
 
     # ------------------------------------------------------------------ queries
     def keys(self) -> list[int]:
@@ -242,10 +244,10 @@ class SlidingWindowSmoother:
         if self.native:
             # one gtsam.Values for all native factors (current and mixed point), and one add_blocks per
             # factor signature (residual and key dims) instead of one per factor
-            cur, lin = self._native_values(None if native is None else native[1])
+            cur, lin, fe = self._native_values(None if native is None else native[1])
             batches: dict[tuple, tuple[list, list, list]] = {}
             for factor, keys in self.native:
-                e, H = self._linearize_native(factor, keys, cur, lin)
+                e, H = self._linearize_native(factor, keys, cur, lin, at_cur=not fe.intersection(keys))
                 b = batches.setdefault((len(e),) + tuple(h.shape[1] for h in H), ([], [], []))
                 b[0].append([offs.get(k, -1) for k in keys])
                 b[1].append(e)
@@ -339,20 +341,21 @@ class SlidingWindowSmoother:
         """The keys of all native factors, each once (in first-seen order)."""
         return list(dict.fromkeys(k for _, keys in self.native for k in keys))
 
-    def _native_values(self, cur: gtsam.Values | None = None) -> tuple[gtsam.Values, gtsam.Values]:
-        """One gtsam.Values over every native factor's keys at the current estimate (``cur`` if given), and one at the mixed point."""
+    def _native_values(self, cur: gtsam.Values | None = None) -> tuple[gtsam.Values, gtsam.Values, set]:
+        """One gtsam.Values over every native factor's keys at the current estimate (``cur`` if given), one at
+        the mixed point, and the keys where the two differ (those with a first estimate)."""
         keys = self._native_keys()
         if cur is None:
             cur = self.state.gtsam_values(keys)
         if not self.fej:
-            return cur, cur
+            return cur, cur, set()
         fe = [k for k in keys if self.state.first_estimate_exists(k)]
         if not fe:
-            return cur, cur
+            return cur, cur, set()
         lin = gtsam.Values(cur)
         for k in fe:
             lin.update(k, self.state.gtsam_value(k, mixed=True))
-        return cur, lin
+        return cur, lin, set(fe)
 
     def _native_layout(self) -> tuple:
         """(pose keys with their slots, other keys, (key, offset, dim) of the free other keys) of the native factors."""
@@ -396,23 +399,38 @@ class SlidingWindowSmoother:
         full.insert(pv)
         return rest, full
 
-    def _linearize_native(self, factor, keys, cur: gtsam.Values | None = None, lin_vals: gtsam.Values | None = None):
-        """Whitened error at ``cur`` and Jacobian blocks at the mixed point; ``cur`` / ``lin_vals`` may hold more keys."""
+    def _linearize_native(self, factor, keys, cur: gtsam.Values | None = None, lin_vals: gtsam.Values | None = None,
+                          at_cur: bool = False):
+        """Whitened error at ``cur`` and Jacobian blocks at the mixed point; ``cur`` / ``lin_vals`` may hold more keys.
+
+        ``at_cur``: the mixed point of this factor's keys is ``cur`` (no key has a first estimate); then
+        with a Gaussian noise model the whitened error is ``-b`` of the same linearization (GTSAM whitens
+        ``b = -h(x)`` with the same operations as ``whitenedError``; checked bitwise on the VINS factors)."""
         if cur is None:
             cur = self.state.gtsam_values(keys)
             lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
+        model = factor.noiseModel()
+        if at_cur and not isinstance(model, (gtsam.noiseModel.Robust, gtsam.noiseModel.Constrained)):
+            A, b = factor.linearize(cur).jacobian()
+            return -np.asarray(b, dtype=float).ravel(), self._native_split(factor, keys, A)
         e = np.asarray(factor.whitenedError(cur), dtype=float).ravel()
         A, _ = factor.linearize(lin_vals).jacobian()
-        model = factor.noiseModel()
         if self.fej and isinstance(model, gtsam.noiseModel.Robust):
             # whitenedError and linearize carry sqrt(w) of the residual at their own values; IRLS with FEJ
             # takes the weight at the current estimate for the mixed-point Jacobian too (fejgraph.robust)
             w_cur, w_lin = (model.robust().weight(float(np.linalg.norm(model.noise().whiten(factor.unwhitenedError(v)))))
                             for v in (cur, lin_vals))
             A = A * np.sqrt(w_cur / w_lin) if w_lin > 0 else A
-        dims = [KIND_DIM[self.state.kind(k)] for k in keys]
-        cuts = np.cumsum([0] + dims)
-        return e, [A[:, cuts[i]:cuts[i + 1]] for i in range(len(keys))]
+        return e, self._native_split(factor, keys, A)
+
+    def _native_split(self, factor, keys, A: np.ndarray) -> list[np.ndarray]:
+        """A native factor's Jacobian ``A`` split into its keys' column blocks (cuts cached per factor)."""
+        hit = self._native_cuts.get(id(factor))
+        if hit is None or hit[0] is not factor:
+            dims = [KIND_DIM[self.state.kind(k)] for k in keys]
+            hit = self._native_cuts[id(factor)] = (factor, np.cumsum([0] + dims).tolist())
+        cuts = hit[1]
+        return [A[:, cuts[i]:cuts[i + 1]] for i in range(len(keys))]
 
     def _cost(self, cand: dict | None = None, native: tuple | None = None) -> float:
         """Total cost sum ||e_w||^2 at the current values, or at a candidate; inf if geometry is invalid.

@@ -150,7 +150,10 @@ def _weak(smoother, landmarks, max_sigma: float, poses=None) -> set[int]:
     """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``."""
     info = landmark_information(smoother, landmarks, poses)
     thr = 1.0 / max_sigma**2
-    return {lm for lm, I in info.items() if np.linalg.eigvalsh(I)[0] < thr}
+    if not info:
+        return set()
+    low = np.linalg.eigvalsh(np.stack(list(info.values())))[:, 0]  # one batched call (same LAPACK routine per matrix)
+    return {lm for lm, w in zip(info, low) if w < thr}
 
 
 def _prior_keys(smoother: SlidingWindowSmoother) -> set[int]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 
 from fejgraph.errors import UnderconstrainedError, key_name
 
@@ -50,10 +51,14 @@ def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_t
     (``A_MM`` singular: a marginalized state is not determined by its factors).
     """
     dm, dr = J_M.shape[1], J_R.shape[1]
-    Ab = np.hstack([J_M, J_R, e.reshape(-1, 1)])
-    if Ab.shape[0] < dm + dr + 1:  # pad so QR yields a full square triangle
-        Ab = np.vstack([Ab, np.zeros((dm + dr + 1 - Ab.shape[0], Ab.shape[1]))])
-    R = np.linalg.qr(Ab, mode="r")
+    n = dm + dr + 1
+    # [J_M J_R e] in Fortran order (padded with zero rows so QR yields a full square triangle), factored
+    # in place by LAPACK's geqrf: numpy's qr would copy it to Fortran order first
+    Ab = np.zeros((max(len(e), n), n), order="F")
+    Ab[:len(e), :dm] = J_M
+    Ab[:len(e), dm:dm + dr] = J_R
+    Ab[:len(e), dm + dr] = e.reshape(-1)
+    R = sla.qr(Ab, mode="r", overwrite_a=True, check_finite=False)[0][:n]
     diag = np.abs(np.diag(R[:dm, :dm]))
     scale = max(1.0, float(np.abs(R).max()))
     if dm and diag.min() < rank_tol * scale:

@@ -82,9 +82,13 @@ class MonoProjection(_CameraKernel):
     key_dims: tuple = (6, 3)
     residual_dim: int = 2
 
+    def residual_from_camera(self, meas, p_c):
+        """``e = h(p_c) - z`` from points already in the camera frame (:meth:`camera_points`)."""
+        return p_c[:, :2] / p_c[:, 2:3] - meas["z"]
+
     def evaluate(self, meas, cur, lin=None, jacobians=True):
         p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
-        e = p_c[:, :2] / p_c[:, 2:3] - meas["z"]
+        e = self.residual_from_camera(meas, p_c)
         if not jacobians:
             return e, None
         p_c, H_pose, H_point = at_lin
@@ -114,12 +118,16 @@ class StereoProjection(_CameraKernel):
     key_dims: tuple = (6, 3)
     residual_dim: int = 3
 
-    def evaluate(self, meas, cur, lin=None, jacobians=True):
-        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
+    def residual_from_camera(self, meas, p_c):
+        """``e = h(p_c) - z`` from points already in the camera frame (:meth:`camera_points`)."""
         X, Y, Z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
         h = np.stack([self.fx * X / Z + self.cx, self.fx * (X - self.baseline) / Z + self.cx,
                       self.fy * Y / Z + self.cy], axis=1)
-        e = h - meas["z"]
+        return h - meas["z"]
+
+    def evaluate(self, meas, cur, lin=None, jacobians=True):
+        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
+        e = self.residual_from_camera(meas, p_c)
         if not jacobians:
             return e, None
         p_c, H_pose, H_point = at_lin

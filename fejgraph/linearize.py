@@ -101,6 +101,19 @@ class FactorGroup:
         e_w, _ = self.evaluate(state, False, jacobians=False, cur=cur, apply_robust=False)
         return robust_cost(self.robust, e_w)
 
+    def checked_cost(self, state: State, cur: tuple | None = None) -> float:
+        """:meth:`cost`, or ``inf`` if a point is not in front of its camera (:meth:`check_geometry`);
+        camera kernels transform the points once for both."""
+        k = self.kernel
+        if not (hasattr(k, "camera_points") and hasattr(k, "residual_from_camera")) or not len(self):
+            return robust_cost(self.robust, self.evaluate(state, False, jacobians=False, cur=cur, apply_robust=False)[0]) \
+                if self.check_geometry(state, cur).all() else np.inf
+        p_c = k.camera_points(self.values(state) if cur is None else cur)
+        if not (p_c[:, 2] > 1e-6).all():
+            return np.inf
+        e = k.residual_from_camera(self.meas, p_c)
+        return robust_cost(self.robust, (self.sqrt_info @ e[:, :, None])[:, :, 0])
+
     def check_geometry(self, state: State, cur: tuple | None = None) -> np.ndarray:
         """Mask of factors whose point lies in front of the camera (depth > 1e-6); all True for non-camera kernels."""
         if not hasattr(self.kernel, "camera_points") or not len(self):

@@ -440,10 +440,10 @@ class SlidingWindowSmoother:
         for grp in self.groups.values():
             if not len(grp):
                 continue
-            cur = None if cand is None else self._gather_candidate(grp, cand)
-            if not grp.check_geometry(self.state, cur).all():
+            c = grp.checked_cost(self.state, None if cand is None else self._gather_candidate(grp, cand))
+            if c == np.inf:
                 return np.inf
-            total += grp.cost(self.state, cur)
+            total += c
         if self.native:
             if native is not None:
                 vals = native[1]

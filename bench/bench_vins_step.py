@@ -15,6 +15,9 @@ front end (``sims.vins_run.run_vins``). Printed: the median step time (optimizat
 marginalization, no covariance recovery: what ``backend.step`` returns) over the steps
 with a full window, and the ratio ours / LOCK (target <= 1.0). Both run in the same
 process on the same machine, so the ratio holds under load; the absolute times do not.
+The same medians in process CPU time (``time.process_time`` around each ``step``) are
+printed too: on a machine shared with other jobs they are less disturbed by waiting for
+a core than the wall times.
 
     python bench/bench_vins_step.py --duration 30 --seed 0
 """
@@ -33,6 +36,23 @@ from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBa
 from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 
 GORE = "/work/shared/data/udel_gore.txt"
+
+
+class CpuTimed:
+    """Wraps a back end; records the process CPU time [ms] of each ``step`` (the wall time is what step returns)."""
+
+    def __init__(self, backend):
+        self.backend = backend
+        self.cpu_ms: list[float] = []
+
+    def step(self, *args, **kwargs):
+        c0 = time.process_time()
+        ms = self.backend.step(*args, **kwargs)
+        self.cpu_ms.append((time.process_time() - c0) * 1e3)
+        return ms
+
+    def __getattr__(self, name):
+        return getattr(self.backend, name)
 
 
 def main(argv=None) -> None:
@@ -61,26 +81,28 @@ def main(argv=None) -> None:
 
     runs = {}
     for pol in args.policies.split(","):
-        be = SmootherVinsBackend(args.variant == "fej", pol, cam, sched)
+        be = CpuTimed(SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
         t0 = time.perf_counter()
         rec = run_vins(ds, be)
         wall = time.perf_counter() - t0
         name = f"{args.variant.upper()} {pol.upper()}"
-        runs[name] = rec.step_ms
+        runs[name] = (rec.step_ms, np.asarray(be.cpu_ms))
         print(f"{name:22s} median {np.median(rec.step_ms[full]):8.2f} ms   p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms"
-              f"   LM iterations/step {be.stats.lm_iterations / n:.2f}   (run {wall:.1f} s incl. front end, covariance)")
-    lock = LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched)
+              f"   CPU median {np.median(runs[name][1][full]):8.2f} ms   LM iterations/step {be.stats.lm_iterations / n:.2f}"
+              f"   (run {wall:.1f} s incl. front end, covariance)")
+    lock = CpuTimed(LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched))
     lock_name = f"LOCK ({args.lock})"
     t0 = time.perf_counter()
     rec = run_vins(ds, lock)
     wall = time.perf_counter() - t0
-    s_lock = rec.step_ms
+    s_lock, c_lock = rec.step_ms, np.asarray(lock.cpu_ms)
     print(f"{lock_name:22s} median {np.median(s_lock[full]):8.2f} ms   p95 {np.percentile(s_lock[full], 95):8.2f} ms"
-          f"   (run {wall:.1f} s incl. front end, covariance)")
+          f"   CPU median {np.median(c_lock[full]):8.2f} ms   (run {wall:.1f} s incl. front end, covariance)")
 
     print(f"\nratio of median step time (optimization + marginalization, steps >= {full.start}):")
-    for name, s in runs.items():
-        print(f"  {name} / {lock_name} = {np.median(s[full]) / np.median(s_lock[full]):.3f}   (target <= 1.0)")
+    for name, (s, c) in runs.items():
+        print(f"  {name} / {lock_name} = {np.median(s[full]) / np.median(s_lock[full]):.3f}   (target <= 1.0)"
+              f"   CPU time: {np.median(c[full]) / np.median(c_lock[full]):.3f}")
 
 
 if __name__ == "__main__":

@@ -58,6 +58,13 @@ class _CameraKernel:
     def camera_points(self, cur):
         return _camera_point_only(cur[0], cur[1], np.asarray(self.T_body_cam))
 
+    def point_jacobian(self, cur):
+        """The point Jacobian of :meth:`evaluate` at ``cur`` (the same operations) without the pose Jacobian."""
+        T_bc = np.asarray(self.T_body_cam)
+        p_c = _camera_point_only(cur[0], cur[1], T_bc)
+        H_point = T_bc[:3, :3].T @ np.swapaxes(cur[0][:, :3, :3], 1, 2)
+        return self.projection_jacobian(p_c) @ H_point
+
     def _cur_and_lin(self, cur, lin, jacobians):
         """``p_c`` at ``cur``, and ``(p_c, H_pose, H_point)`` at the Jacobian point (``None`` without Jacobians)."""
         T_bc = np.asarray(self.T_body_cam)
@@ -92,12 +99,17 @@ class MonoProjection(_CameraKernel):
         if not jacobians:
             return e, None
         p_c, H_pose, H_point = at_lin
+        D = self.projection_jacobian(p_c)
+        return e, [D @ H_pose, D @ H_point]
+
+    def projection_jacobian(self, p_c):
+        """``dh/dp_c`` (N, 2, 3)."""
         iz = 1.0 / p_c[:, 2]
         D = np.zeros((len(p_c), 2, 3))
         D[:, 0, 0] = D[:, 1, 1] = iz
         D[:, 0, 2] = -p_c[:, 0] * iz * iz
         D[:, 1, 2] = -p_c[:, 1] * iz * iz
-        return e, [D @ H_pose, D @ H_point]
+        return D
 
 
 @dataclass(frozen=True)
@@ -131,6 +143,11 @@ class StereoProjection(_CameraKernel):
         if not jacobians:
             return e, None
         p_c, H_pose, H_point = at_lin
+        D = self.projection_jacobian(p_c)
+        return e, [D @ H_pose, D @ H_point]
+
+    def projection_jacobian(self, p_c):
+        """``dh/dp_c`` (N, 3, 3)."""
         X, Y, Z = p_c[:, 0], p_c[:, 1], p_c[:, 2]
         iz = 1.0 / Z
         D = np.zeros((len(p_c), 3, 3))
@@ -139,7 +156,7 @@ class StereoProjection(_CameraKernel):
         D[:, 1, 2] = -self.fx * (X - self.baseline) * iz * iz
         D[:, 2, 1] = self.fy * iz
         D[:, 2, 2] = -self.fy * Y * iz * iz
-        return e, [D @ H_pose, D @ H_point]
+        return D
 
 
 @dataclass(frozen=True)

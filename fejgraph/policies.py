@@ -135,8 +135,11 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
         if not mask.any():
             continue
         sub = g.select(mask)
-        _, H = sub.evaluate(smoother.state, False)
-        Hp = H[lc]
+        if sub.robust is None and lc == 1 and hasattr(sub.kernel, "point_jacobian"):  # camera kernel: point Jacobian only
+            Hp = sub.sqrt_info @ sub.kernel.point_jacobian(sub.values(smoother.state))
+        else:
+            _, H = sub.evaluate(smoother.state, False)
+            Hp = H[lc]
         info = np.swapaxes(Hp, 1, 2) @ Hp
         idx = np.searchsorted(larr, sub.keys[:, lc])
         acc = np.zeros((len(lms), 3, 3))

@@ -25,13 +25,14 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from custom_factors.lie import se3_inv, se3_log
 from fejgraph.solve import BlockSystem, NotPositiveDefinite
 
 from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
 from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
 from fejgraph.prior import LinearPrior, eliminate
 from fejgraph.robust import robust_kernel
-from fejgraph.state import KIND_DIM, POINT, POSE, State, local, retract, to_gtsam
+from fejgraph.state import KIND_DIM, POINT, POSE, State, retract, to_gtsam
 from fejgraph.variants import Variant
 
 FEJ_KINDS = ("Pose3", "Point3")  # biases are never frozen (Chen et al., Alg. 1)
@@ -52,7 +53,7 @@ class SmootherParams:
 @dataclass
 class _PriorLayout:
     prior: LinearPrior
-    per_kind: list            #: (kind, slots, x_hat stacked, positions in the prior's columns)
+    per_kind: list            #: (kind, slots, x_hat stacked (its inverse for poses), positions in the prior's columns)
     idx: np.ndarray | None    #: system columns of the prior's free keys (None: all frozen)
     A_free: np.ndarray | None  #: the prior's columns of those keys
     AtA: np.ndarray | None     #: A_free^T A_free
@@ -283,8 +284,9 @@ class SlidingWindowSmoother:
             per_kind = []
             for kind in dict.fromkeys(kinds):
                 sel = [i for i, kd in enumerate(kinds) if kd == kind]
+                x0 = np.stack([prior.lin_point[prior.keys[i]] for i in sel])
                 per_kind.append((kind, st.slots([prior.keys[i] for i in sel]),
-                                 np.stack([prior.lin_point[prior.keys[i]] for i in sel]),
+                                 se3_inv(x0) if kind == POSE else x0,  # local(POSE) = Log(x0^-1 x)
                                  np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in sel])))
             static = (prior, per_kind, [(k, st.slot[k]) for k in prior.keys], {})
             self._prior_static[id(prior)] = static
@@ -315,7 +317,8 @@ class SlidingWindowSmoother:
         dx = np.empty(prior.A.shape[1])
         for kind, slots, x0, pos in lay.per_kind:
             src = self.state._arr[kind].value if cand is None else cand.get(kind, self.state._arr[kind].value)
-            dx[pos] = local(kind, x0, src[slots]).reshape(-1)
+            # as state.local: Log(x0^-1 x) for poses (x0^-1 cached), x - x0 otherwise
+            dx[pos] = (se3_log(x0 @ src[slots]) if kind == POSE else src[slots] - x0).reshape(-1)
         return prior.b + prior.A @ dx
 
     def _offsets_of(self, gid: int, grp: FactorGroup) -> np.ndarray:

@@ -168,6 +168,7 @@ class SlidingWindowSmoother:
         live = {id(p) for p in getattr(self, "priors", ())}
         self._prior_static = {i: v for i, v in getattr(self, "_prior_static", {}).items() if i in live}
         self._native_lay = None
+        self._cost_prior_errors = None
         live = {id(f) for f, _ in getattr(self, "native", ())}
         self._native_cuts = {i: v for i, v in getattr(self, "_native_cuts", {}).items() if i in live}
 
@@ -231,10 +232,11 @@ class SlidingWindowSmoother:
                 cand.difference_update(int(k) for k in np.unique(g.keys[:, cols]))
         return cand
 
-    def _linearize(self, native: tuple | None = None) -> BlockSystem:
+    def _linearize(self, native: tuple | None = None, prior_errors: list | None = None) -> BlockSystem:
         """Linearize every factor (one kernel call per factor type) into a finalized :class:`BlockSystem`.
 
-        ``native``: the native factors' values at the current estimate (:meth:`_native_now`) if the caller has them."""
+        ``native``: the native factors' values at the current estimate (:meth:`_native_now`) if the caller
+        has them; ``prior_errors``: the priors' errors there (recorded by :meth:`_cost` at this point)."""
         offs, dim = self._free_offsets()
         n_e = len(self._elim_blocks)
         sysm = BlockSystem(dim - 3 * n_e, n_e)
@@ -256,9 +258,11 @@ class SlidingWindowSmoother:
             for o, es, Hs in batches.values():
                 sysm.add_blocks(np.asarray(o, np.int64), np.stack(es),
                                 [np.stack([H[a] for H in Hs]) for a in range(len(Hs[0]))])
-        for prior in self.priors:
+        if prior_errors is not None and len(prior_errors) != len(self.priors):
+            prior_errors = None
+        for i, prior in enumerate(self.priors):
             lay = self._prior_layout(prior)
-            e = self._prior_error(lay)
+            e = self._prior_error(lay) if prior_errors is None else prior_errors[i]
             if lay.idx is not None:
                 sysm.add_dense(lay.idx, lay.A_free, e, lay.AtA)
             else:
@@ -438,8 +442,11 @@ class SlidingWindowSmoother:
     def _cost(self, cand: dict | None = None, native: tuple | None = None) -> float:
         """Total cost sum ||e_w||^2 at the current values, or at a candidate; inf if geometry is invalid.
 
-        ``native``: the native factors' values at that point (:meth:`_native_now` / :meth:`_native_candidate`)."""
+        ``native``: the native factors' values at that point (:meth:`_native_now` / :meth:`_native_candidate`).
+        The priors' errors are left in ``self._cost_prior_errors`` (``None`` if not all were computed) for
+        the linearization at that point (:meth:`optimize`)."""
         total = 0.0
+        self._cost_prior_errors = None
         for grp in self.groups.values():
             if not len(grp):
                 continue
@@ -455,9 +462,12 @@ class SlidingWindowSmoother:
                 vals = self.state.gtsam_values(keys) if cand is None else self._candidate_values(keys, cand)
             for factor, _ in self.native:
                 total += 2.0 * float(factor.error(vals))  # ||e_w||^2, or 2 rho(||e_w||) for a robust noise model
+        errors = []
         for prior in self.priors:
             e = self._prior_error(self._prior_layout(prior), cand)
+            errors.append(e)
             total += float(e @ e)
+        self._cost_prior_errors = errors
         return total
 
     # candidate values: per kind, a full copy of the value array with the step applied
@@ -507,9 +517,10 @@ class SlidingWindowSmoother:
         try:
             nv = self._native_now() if self.native else None  # native factors' values at the current estimate
             cost0 = cost = self._cost() if nv is None else self._cost(native=nv)
+            pe = self._cost_prior_errors  # the priors' errors at the current estimate
             lam, it = p.lambda_initial, 0
             for it in range(1, p.max_iterations + 1):
-                sysm = self._linearize(nv)
+                sysm = self._linearize(nv, pe)
                 if sysm.n_r + sysm.n_e == 0:
                     break
                 accepted = False
@@ -528,7 +539,7 @@ class SlidingWindowSmoother:
                     if new_cost <= cost:
                         for kind, arr in cand.items():
                             self.state._arr[kind].value[:] = arr
-                        nv = cnv
+                        nv, pe = cnv, self._cost_prior_errors
                         accepted = True
                         lam = max(lam / p.lambda_factor, 1e-12)
                         break

@@ -292,22 +292,23 @@ class SlidingWindowSmoother:
                 per_kind.append((kind, st.slots([prior.keys[i] for i in sel]),
                                  se3_inv(x0) if kind == POSE else x0,  # local(POSE) = Log(x0^-1 x)
                                  np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in sel])))
-            static = (prior, per_kind, [(k, st.slot[k]) for k in prior.keys], {})
+            dims = np.asarray(prior.dims, np.int64)
+            static = (prior, per_kind, [(k, st.slot[k]) for k in prior.keys], {}, dims, np.cumsum(dims) - dims)
             self._prior_static[id(prior)] = static
         offs, _ = self._free_offsets()
-        cols, idx = [], []
-        for key, sl in zip(prior.keys, prior.column_slices()):
-            off = offs.get(key, -1)
-            if off >= 0:
-                cols.append(np.arange(sl.start, sl.stop))
-                idx.append(off + np.arange(sl.stop - sl.start))
-        if cols:
-            free = tuple(k in offs for k in prior.keys)
-            info = static[3].get(free)
+        dims, starts = static[4], static[5]
+        off = np.fromiter((offs.get(k, -1) for k in prior.keys), np.int64, count=len(prior.keys))
+        free = off >= 0
+        if free.any():
+            d = dims[free]
+            within = np.arange(int(d.sum())) - np.repeat(np.cumsum(d) - d, d)  # 0 .. dim-1 within each free key
+            idx = np.repeat(off[free], d) + within
+            key = free.tobytes()
+            info = static[3].get(key)
             if info is None:
-                A_free = np.ascontiguousarray(prior.A[:, np.concatenate(cols)])
-                info = static[3][free] = (A_free, A_free.T @ A_free)
-            lay = _PriorLayout(prior, static[1], np.concatenate(idx), *info)
+                A_free = np.ascontiguousarray(prior.A[:, np.repeat(starts[free], d) + within])
+                info = static[3][key] = (A_free, A_free.T @ A_free)
+            lay = _PriorLayout(prior, static[1], idx, *info)
         else:
             lay = _PriorLayout(prior, static[1], None, None, None)
         self._prior_cache[id(prior)] = lay

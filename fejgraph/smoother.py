@@ -168,6 +168,8 @@ class SlidingWindowSmoother:
         live = {id(p) for p in getattr(self, "priors", ())}
         self._prior_static = {i: v for i, v in getattr(self, "_prior_static", {}).items() if i in live}
         self._native_lay = None
+        self._native_key_list = None
+        self._native_fe = None
         self._cost_prior_errors = None
         live = {id(f) for f, _ in getattr(self, "native", ())}
         self._native_cuts = {i: v for i, v in getattr(self, "_native_cuts", {}).items() if i in live}
@@ -346,8 +348,10 @@ class SlidingWindowSmoother:
         return out
 
     def _native_keys(self) -> list[int]:
-        """The keys of all native factors, each once (in first-seen order)."""
-        return list(dict.fromkeys(k for _, keys in self.native for k in keys))
+        """The keys of all native factors, each once (in first-seen order; cached per structure)."""
+        if self._native_key_list is None:
+            self._native_key_list = list(dict.fromkeys(k for _, keys in self.native for k in keys))
+        return self._native_key_list
 
     def _native_values(self, cur: gtsam.Values | None = None) -> tuple[gtsam.Values, gtsam.Values, set]:
         """One gtsam.Values over every native factor's keys at the current estimate (``cur`` if given), one at
@@ -357,13 +361,15 @@ class SlidingWindowSmoother:
             cur = self.state.gtsam_values(keys)
         if not self.fej:
             return cur, cur, set()
-        fe = [k for k in keys if self.state.first_estimate_exists(k)]
+        if self._native_fe is None:  # first estimates change only with the structure (marginalization)
+            fe = [k for k in keys if self.state.first_estimate_exists(k)]
+            self._native_fe = (set(fe), self.state.gtsam_values(fe, mixed=True))
+        fe, fe_vals = self._native_fe
         if not fe:
             return cur, cur, set()
         lin = gtsam.Values(cur)
-        for k in fe:
-            lin.update(k, self.state.gtsam_value(k, mixed=True))
-        return cur, lin, set(fe)
+        lin.update(fe_vals)
+        return cur, lin, fe
 
     def _native_layout(self) -> tuple:
         """(pose keys with their slots, other keys, (key, offset, dim) of the free other keys) of the native factors."""

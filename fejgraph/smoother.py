@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from custom_factors.lie import se3_inv, se3_log
+from custom_factors.lie import se3_inv
+from fejgraph._lie_kernels import se3_exp_batch, se3_log_batch
 from fejgraph.solve import BlockSystem, NotPositiveDefinite
 
 from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
@@ -325,7 +326,7 @@ class SlidingWindowSmoother:
         for kind, slots, x0, pos in lay.per_kind:
             src = self.state._arr[kind].value if cand is None else cand.get(kind, self.state._arr[kind].value)
             # as state.local: Log(x0^-1 x) for poses (x0^-1 cached), x - x0 otherwise
-            dx[pos] = (se3_log(x0 @ src[slots]) if kind == POSE else src[slots] - x0).reshape(-1)
+            dx[pos] = (se3_log_batch(x0 @ src[slots]) if kind == POSE else src[slots] - x0).reshape(-1)
         return prior.b + prior.A @ dx
 
     def _offsets_of(self, gid: int, grp: FactorGroup) -> np.ndarray:
@@ -493,7 +494,8 @@ class SlidingWindowSmoother:
         for kind, (slots, idx) in self._kind_steps.items():
             arr = self.state._arr[kind].value.copy()
             step = dx[idx]
-            arr[slots] = retract(kind, arr[slots], step)
+            # state.retract, with the compiled Exp for poses (a few per candidate: numpy's overhead dominated)
+            arr[slots] = arr[slots] @ se3_exp_batch(step) if kind == POSE else retract(kind, arr[slots], step)
             cand[kind] = arr
         return cand
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from custom_factors._camera_jit import camera_jacobians
 from custom_factors.lie import se3_adjoint, se3_inv, se3_log, se3_right_jacobian_inv, skew
 
 POSE, POINT = "Pose3", "Point3"
@@ -65,6 +66,14 @@ class _CameraKernel:
         H_point = T_bc[:3, :3].T @ np.swapaxes(cur[0][:, :3, :3], 1, 2)
         return self.projection_jacobian(p_c) @ H_point
 
+    def _compiled(self, meas, cur, lin, mode, fx, fy, baseline):
+        """Residual at ``cur`` and Jacobians at ``lin`` (``cur`` if None) by :func:`camera_jacobians`."""
+        lin = cur if lin is None else lin
+        c = [np.ascontiguousarray(a, dtype=float) for a in (cur[0], cur[1], lin[0], lin[1])]
+        p_c, Hp, Hl = camera_jacobians(*c, np.ascontiguousarray(self.T_body_cam, dtype=float), mode,
+                                       float(fx), float(fy), float(baseline))
+        return self.residual_from_camera(meas, p_c), [Hp, Hl]
+
     def _cur_and_lin(self, cur, lin, jacobians):
         """``p_c`` at ``cur``, and ``(p_c, H_pose, H_point)`` at the Jacobian point (``None`` without Jacobians)."""
         T_bc = np.asarray(self.T_body_cam)
@@ -94,13 +103,9 @@ class MonoProjection(_CameraKernel):
         return p_c[:, :2] / p_c[:, 2:3] - meas["z"]
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
-        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
-        e = self.residual_from_camera(meas, p_c)
-        if not jacobians:
-            return e, None
-        p_c, H_pose, H_point = at_lin
-        D = self.projection_jacobian(p_c)
-        return e, [D @ H_pose, D @ H_point]
+        if jacobians:
+            return self._compiled(meas, cur, lin, 0, 0.0, 0.0, 0.0)
+        return self.residual_from_camera(meas, self.camera_points(cur)), None
 
     def projection_jacobian(self, p_c):
         """``dh/dp_c`` (N, 2, 3)."""
@@ -138,13 +143,9 @@ class StereoProjection(_CameraKernel):
         return h - meas["z"]
 
     def evaluate(self, meas, cur, lin=None, jacobians=True):
-        p_c, at_lin = self._cur_and_lin(cur, lin, jacobians)
-        e = self.residual_from_camera(meas, p_c)
-        if not jacobians:
-            return e, None
-        p_c, H_pose, H_point = at_lin
-        D = self.projection_jacobian(p_c)
-        return e, [D @ H_pose, D @ H_point]
+        if jacobians:
+            return self._compiled(meas, cur, lin, 1, self.fx, self.fy, self.baseline)
+        return self.residual_from_camera(meas, self.camera_points(cur)), None
 
     def projection_jacobian(self, p_c):
         """``dh/dp_c`` (N, 3, 3)."""

@@ -115,6 +115,25 @@ def test_cli_writes_summary_tables_and_figure(tmp_path):
         assert (out / name).stat().st_size > 0
     z = np.load(out / "runs" / "cklam-fej-n2-px1" / "run_0.npz")
     assert z["T_est"].shape[1:] == (4, 4) and z["P"].shape[1:] == (6, 6) and len(z["t"]) == len(z["step_ms"])
+    # 'fejgraph report DIR' regenerates the same summary and tables from the saved runs
+    for name in ("summary.json", "table1.md", "fig7_px1.png"):
+        (out / name).unlink()
+    assert cli_main(["report", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["rows"] == rows
+    assert (out / "table1.md").stat().st_size > 0 and (out / "fig7_px1.png").stat().st_size > 0
+
+
+def test_cli_runs_the_references_alone(tmp_path):
+    out = tmp_path / "refs"
+    assert cli_main(["vins", "--duration", "1.5", "--policies", "none", "--references", "lock-batch",
+                     "--clones", "2", "--window", "4", "--runs", "1", "--out", str(out)]) == 0
+    rows = json.loads((out / "summary.json").read_text())["rows"]
+    assert [(r["policy"], r["runs_ok"]) for r in rows] == [("lock-batch", 1)]
+
+
+def test_cli_with_nothing_to_run_names_the_cause(tmp_path, capsys):
+    assert cli_main(["vins", "--policies", "none", "--references", "none", "--out", str(tmp_path / "x")]) == 2
+    assert "nothing to run" in capsys.readouterr().err
 
 
 def test_covariance_by_elimination_equals_the_smoothers(short_ds):

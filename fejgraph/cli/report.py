@@ -10,9 +10,11 @@ from pathlib import Path
 #: experiment name ('config["experiment"]' in 'sweep.json') -> "module:function(out_dir) -> summary".
 REPORTERS = {
     "vo-room": "sims.vo_experiment:write_vo_report",
+    "vins-marginalization": "sims.vins_experiment:write_vins_report",
 }
 _TABLES = {
     "vo-room": "sims.vo_experiment:format_table",
+    "vins-marginalization": "sims.vins_experiment:format_table",
 }
 
 

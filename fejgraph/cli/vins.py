@@ -62,7 +62,7 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--trajectory", default="builtin", metavar="{builtin,PATH}",
                    help="built-in 3-D path or a TUM trajectory file (default: builtin)")
     p.add_argument("--policies", type=_csv(str), default=("keep", "drop", "marg", "cklam"), metavar="P1,P2",
-                   help="policies out of keep, drop, marg, cklam (default: all four)")
+                   help="policies out of keep, drop, marg, cklam, or 'none' (only the references; default: all four)")
     p.add_argument("--fej", type=_csv(_on_off), default=(True, False), metavar="on,off",
                    help="FEJ settings to run (default: on,off)")
     p.add_argument("--clones", type=_csv(int), default=(1, 3, 6), metavar="N1,N2",
@@ -95,13 +95,17 @@ def register(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from sims.vins_experiment import VinsStudyConfig, format_table1, run_vins_study
+    from fejgraph.cli.main import CliError
 
     refs = tuple(r for r in args.references if r != "none")
-    cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=tuple(args.policies), fej=tuple(args.fej),
+    policies = tuple(p for p in args.policies if p != "none")
+    if not policies and not refs:
+        raise CliError("nothing to run: --policies none needs at least one --references entry")
+    cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=policies, fej=tuple(args.fej),
                           clones=tuple(args.clones), noise_px=tuple(args.noise_px), duration_s=args.duration_s,
                           window=args.window, references=refs)
     print(f"fejgraph vins: {args.runs} run(s) on {cfg.trajectory}"
-          f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies)}, "
+          f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies) or 'none'}, "
           f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "
           f"noise {','.join(f'{x:g}' for x in cfg.noise_px)} px, references {','.join(refs) or 'none'} -> {args.out}",
           file=sys.stderr)

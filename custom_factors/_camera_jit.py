@@ -75,3 +75,22 @@ def camera_jacobians(Tc, pc, Tl, pl, Tbc, mode, fx, fy, baseline):  # pragma: no
             for j in range(3):
                 Hl[n, r, j] = D[r, 0] * HLc[0, j] + D[r, 1] * HLc[1, j] + D[r, 2] * HLc[2, j]
     return p_cur, Hp, Hl
+
+
+@njit(cache=True)
+def camera_points(Tc, pc, Tbc):  # pragma: no cover - compiled
+    """``p_c = R_cb (R_wb^T (p_w - t_wb) - t_bc)`` (N, 3): the ``p_c`` of :func:`camera_jacobians`."""
+    N = Tc.shape[0]
+    p_cur = np.empty((N, 3))
+    Rcb = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Rcb[i, j] = Tbc[j, i]
+    pb = np.empty(3)
+    for n in range(N):
+        for i in range(3):
+            pb[i] = Tc[n, 0, i] * (pc[n, 0] - Tc[n, 0, 3]) + Tc[n, 1, i] * (pc[n, 1] - Tc[n, 1, 3]) \
+                + Tc[n, 2, i] * (pc[n, 2] - Tc[n, 2, 3])
+        for i in range(3):
+            p_cur[n, i] = (pb[0] - Tbc[0, 3]) * Rcb[i, 0] + (pb[1] - Tbc[1, 3]) * Rcb[i, 1] + (pb[2] - Tbc[2, 3]) * Rcb[i, 2]
+    return p_cur

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from custom_factors._camera_jit import camera_jacobians
+from custom_factors._camera_jit import camera_points as _jit_camera_points
 from custom_factors.lie import se3_adjoint, se3_inv, se3_log, se3_right_jacobian_inv, skew
 
 POSE, POINT = "Pose3", "Point3"
@@ -57,21 +58,20 @@ class _CameraKernel:
     """Shared by the camera kernels: points in the camera frame (cheirality checks use it)."""
 
     def camera_points(self, cur):
-        return _camera_point_only(cur[0], cur[1], np.asarray(self.T_body_cam))
+        """Points in the camera frame (N, 3) (compiled; the ``p_c`` of the Jacobian path)."""
+        return _jit_camera_points(np.ascontiguousarray(cur[0], dtype=float), np.ascontiguousarray(cur[1], dtype=float),
+                                  np.ascontiguousarray(self.T_body_cam, dtype=float))
 
     def point_jacobian(self, cur):
-        """The point Jacobian of :meth:`evaluate` at ``cur`` (the same operations) without the pose Jacobian."""
-        T_bc = np.asarray(self.T_body_cam)
-        p_c = _camera_point_only(cur[0], cur[1], T_bc)
-        H_point = T_bc[:3, :3].T @ np.swapaxes(cur[0][:, :3, :3], 1, 2)
-        return self.projection_jacobian(p_c) @ H_point
+        """The point Jacobian of :meth:`evaluate` at ``cur`` (the same compiled computation)."""
+        c = [np.ascontiguousarray(a, dtype=float) for a in (cur[0], cur[1])]
+        return camera_jacobians(*c, *c, np.ascontiguousarray(self.T_body_cam, dtype=float), *self._jit_params())[2]
 
-    def _compiled(self, meas, cur, lin, mode, fx, fy, baseline):
+    def _compiled(self, meas, cur, lin):
         """Residual at ``cur`` and Jacobians at ``lin`` (``cur`` if None) by :func:`camera_jacobians`."""
         lin = cur if lin is None else lin
         c = [np.ascontiguousarray(a, dtype=float) for a in (cur[0], cur[1], lin[0], lin[1])]
-        p_c, Hp, Hl = camera_jacobians(*c, np.ascontiguousarray(self.T_body_cam, dtype=float), mode,
-                                       float(fx), float(fy), float(baseline))
+        p_c, Hp, Hl = camera_jacobians(*c, np.ascontiguousarray(self.T_body_cam, dtype=float), *self._jit_params())
         return self.residual_from_camera(meas, p_c), [Hp, Hl]
 
     def _cur_and_lin(self, cur, lin, jacobians):
@@ -102,9 +102,12 @@ class MonoProjection(_CameraKernel):
         """``e = h(p_c) - z`` from points already in the camera frame (:meth:`camera_points`)."""
         return p_c[:, :2] / p_c[:, 2:3] - meas["z"]
 
+    def _jit_params(self):
+        return 0, 0.0, 0.0, 0.0
+
     def evaluate(self, meas, cur, lin=None, jacobians=True):
         if jacobians:
-            return self._compiled(meas, cur, lin, 0, 0.0, 0.0, 0.0)
+            return self._compiled(meas, cur, lin)
         return self.residual_from_camera(meas, self.camera_points(cur)), None
 
     def projection_jacobian(self, p_c):
@@ -142,9 +145,12 @@ class StereoProjection(_CameraKernel):
                       self.fy * Y / Z + self.cy], axis=1)
         return h - meas["z"]
 
+    def _jit_params(self):
+        return 1, float(self.fx), float(self.fy), float(self.baseline)
+
     def evaluate(self, meas, cur, lin=None, jacobians=True):
         if jacobians:
-            return self._compiled(meas, cur, lin, 1, self.fx, self.fy, self.baseline)
+            return self._compiled(meas, cur, lin)
         return self.residual_from_camera(meas, self.camera_points(cur)), None
 
     def projection_jacobian(self, p_c):

@@ -16,10 +16,10 @@ marginalization, no covariance recovery: what ``backend.step`` returns) over the
 with a full window, and the ratio ours / LOCK (target <= 1.0). Both run in the same
 process on the same machine, so the ratio holds under load; the absolute times do not.
 The same medians in process CPU time (``time.process_time`` around each ``step``) are
-printed too: on a machine shared with other jobs they are less disturbed by waiting for
-a core than the wall times.
+printed too. With ``--repeats R`` the back ends run R times each, alternating, and the
+medians pool all runs (on a shared machine the load drifts between runs).
 
-    python bench/bench_vins_step.py --duration 30 --seed 0
+    python bench/bench_vins_step.py --duration 30 --seed 0 [--repeats 3]
 """
 from __future__ import annotations
 
@@ -66,6 +66,7 @@ def main(argv=None) -> None:
     ap.add_argument("--policies", default="keep", help="our policies to time, comma-separated (keep, marg, drop)")
     ap.add_argument("--variant", default="fej", choices=["fej", "standard"])
     ap.add_argument("--lock", default="batch", choices=["batch", "incremental"])
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each back end, alternating (medians pooled)")
     args = ap.parse_args(argv)
 
     traj = SplineTrajectory.from_tum(args.trajectory)
@@ -79,31 +80,41 @@ def main(argv=None) -> None:
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")
 
-    runs = {}
-    for pol in args.policies.split(","):
-        be = CpuTimed(SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
-        t0 = time.perf_counter()
-        rec = run_vins(ds, be)
-        wall = time.perf_counter() - t0
-        name = f"{args.variant.upper()} {pol.upper()}"
-        runs[name] = (rec.step_ms, np.asarray(be.cpu_ms))
-        print(f"{name:22s} median {np.median(rec.step_ms[full]):8.2f} ms   p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms"
-              f"   CPU median {np.median(runs[name][1][full]):8.2f} ms   LM iterations/step {be.stats.lm_iterations / n:.2f}"
-              f"   (run {wall:.1f} s incl. front end, covariance)")
-    lock = CpuTimed(LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched))
     lock_name = f"LOCK ({args.lock})"
-    t0 = time.perf_counter()
-    rec = run_vins(ds, lock)
-    wall = time.perf_counter() - t0
-    s_lock, c_lock = rec.step_ms, np.asarray(lock.cpu_ms)
-    print(f"{lock_name:22s} median {np.median(s_lock[full]):8.2f} ms   p95 {np.percentile(s_lock[full], 95):8.2f} ms"
-          f"   CPU median {np.median(c_lock[full]):8.2f} ms   (run {wall:.1f} s incl. front end, covariance)")
+    names = [f"{args.variant.upper()} {pol.upper()}" for pol in args.policies.split(",")]
+    wall_ms: dict[str, list] = {k: [] for k in names + [lock_name]}
+    cpu_ms: dict[str, list] = {k: [] for k in names + [lock_name]}
+    for rep in range(args.repeats):  # ours and LOCK alternate, so that a change in the machine's load hits both
+        for pol, name in zip(args.policies.split(","), names):
+            be = CpuTimed(SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
+            t0 = time.perf_counter()
+            rec = run_vins(ds, be)
+            wall = time.perf_counter() - t0
+            wall_ms[name].append(rec.step_ms[full])
+            cpu_ms[name].append(np.asarray(be.cpu_ms)[full])
+            print(f"[{rep + 1}/{args.repeats}] {name:16s} median {np.median(rec.step_ms[full]):8.2f} ms   "
+                  f"p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms   CPU median {np.median(cpu_ms[name][-1]):8.2f} ms   "
+                  f"LM iterations/step {be.stats.lm_iterations / n:.2f}   (run {wall:.1f} s incl. front end, covariance)")
+        lock = CpuTimed(LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched))
+        t0 = time.perf_counter()
+        rec = run_vins(ds, lock)
+        wall = time.perf_counter() - t0
+        wall_ms[lock_name].append(rec.step_ms[full])
+        cpu_ms[lock_name].append(np.asarray(lock.cpu_ms)[full])
+        print(f"[{rep + 1}/{args.repeats}] {lock_name:16s} median {np.median(rec.step_ms[full]):8.2f} ms   "
+              f"p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms   CPU median {np.median(cpu_ms[lock_name][-1]):8.2f} ms   "
+              f"(run {wall:.1f} s incl. front end, covariance)")
 
-    print(f"\nratio of median step time (optimization + marginalization, steps >= {full.start}):")
-    for name, (s, c) in runs.items():
-        print(f"  {name} / {lock_name} = {np.median(s[full]) / np.median(s_lock[full]):.3f}   (target <= 1.0)"
-              f"   CPU time: {np.median(c[full]) / np.median(c_lock[full]):.3f}")
-
+    med = {k: float(np.median(np.concatenate(v))) for k, v in wall_ms.items()}
+    cmed = {k: float(np.median(np.concatenate(v))) for k, v in cpu_ms.items()}
+    print(f"\nmedian step time (optimization + marginalization, steps >= {full.start}, {args.repeats} run(s) each):")
+    for k in names + [lock_name]:
+        print(f"  {k:16s} {med[k]:8.2f} ms   CPU {cmed[k]:8.2f} ms")
+    print("ratio of median step time:")
+    for name in names:
+        per_rep = " ".join(f"{np.median(a) / np.median(b):.3f}" for a, b in zip(wall_ms[name], wall_ms[lock_name]))
+        print(f"  {name} / {lock_name} = {med[name] / med[lock_name]:.3f}   (target <= 1.0)   "
+              f"CPU time: {cmed[name] / cmed[lock_name]:.3f}" + (f"   per run: {per_rep}" if args.repeats > 1 else ""))
 
 if __name__ == "__main__":
     main()

@@ -95,6 +95,7 @@ class SlidingWindowSmoother:
         self.marginalized: set[int] = set()
         #: cost that marginalization left unexplained (sum over eliminations); added to reported errors only
         self.marginal_constant = 0.0
+        self._zero, self._zero_kinds = gtsam.Values(), {}  # see _zero_values
         self._changed()
 
     # ------------------------------------------------------------------ building
@@ -387,10 +388,35 @@ class SlidingWindowSmoother:
     def _native_now(self) -> tuple[gtsam.Values, gtsam.Values]:
         """The native factors' values at the current estimate: (non-pose keys only, all keys)."""
         poses, others, _ = self._native_layout()
-        rest = self.state.gtsam_values(others)
+        rest = self._zero_values(others).retract(self._vector_values(others))
         full = gtsam.Values(rest)
         full.insert(self.state.gtsam_values([k for k, _ in poses]))
         return rest, full
+
+    def _zero_values(self, keys) -> gtsam.Values:
+        """A gtsam.Values holding zero (``Vector`` / ``ConstantBias``) at ``keys``, kept in sync across steps.
+
+        ``zero.retract(v)`` is then the Values of the vectors/biases ``v``: both retractions add, and
+        ``0 + x`` is ``x`` exactly; one C++ retract replaces key-by-key inserts (a ``ConstantBias``
+        insert costs ~25 us in pybind's overload resolution)."""
+        z, zk = self._zero, self._zero_kinds
+        want = {k: self.state.kind(k) for k in keys}
+        for k in [k for k, kind in zk.items() if want.get(k) != kind]:
+            z.erase(k)
+            del zk[k]
+        for k, kind in want.items():
+            if k not in zk:
+                z.insert(k, to_gtsam(np.zeros(KIND_DIM[kind]), kind))
+                zk[k] = kind
+        return z
+
+    def _vector_values(self, keys) -> gtsam.VectorValues:
+        vv = gtsam.VectorValues()
+        st = self.state
+        for k in keys:
+            kind, s = st.slot[k]
+            vv.insert(k, st._arr[kind].value[s])
+        return vv
 
     def _native_candidate(self, now: tuple, dx: np.ndarray, cand: dict) -> tuple[gtsam.Values, gtsam.Values]:
         """:meth:`_native_now` at the candidate ``cand`` = current (+) ``dx``, from the current ``now``.

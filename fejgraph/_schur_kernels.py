@@ -185,3 +185,30 @@ def accumulate_dense(S, g_r, cols, J, e):  # pragma: no cover - compiled
                 S[ci, cj] += acc
                 if j != i:
                     S[cj, ci] += acc
+
+
+@njit(cache=True)
+def whiten_rows(W, e, H0, H1):  # pragma: no cover - compiled
+    """``W e``, ``W H0``, ``W H1`` per factor (W (N, m, m), e (N, m), H (N, m, d))."""
+    N, m = e.shape
+    d0, d1 = H0.shape[2], H1.shape[2]
+    e_w = np.empty((N, m))
+    G0 = np.empty((N, m, d0))
+    G1 = np.empty((N, m, d1))
+    for n in range(N):
+        for i in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += W[n, i, k] * e[n, k]
+            e_w[n, i] = acc
+            for j in range(d0):
+                acc = 0.0
+                for k in range(m):
+                    acc += W[n, i, k] * H0[n, k, j]
+                G0[n, i, j] = acc
+            for j in range(d1):
+                acc = 0.0
+                for k in range(m):
+                    acc += W[n, i, k] * H1[n, k, j]
+                G1[n, i, j] = acc
+    return e_w, G0, G1

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from custom_factors.kernels import StereoProjection
+from fejgraph._schur_kernels import whiten_rows
 from fejgraph.errors import CheiralityError, InvalidMeasurementError, key_name
 from fejgraph.prior import LinearPrior
 from fejgraph.robust import reweight, robust_cost
@@ -89,6 +90,10 @@ class FactorGroup:
         cur = self.values(state) if cur is None else cur
         e, H = self._kernel_at_mixed_point(state, cur, fej and jacobians, jacobians)
         W = self.sqrt_info
+        if H is not None and len(H) == 2 and (self.robust is None or not apply_robust) and len(e):
+            e_w, G0, G1 = whiten_rows(W, np.ascontiguousarray(e, dtype=float), np.ascontiguousarray(H[0], dtype=float),
+                                      np.ascontiguousarray(H[1], dtype=float))
+            return e_w, [G0, G1]
         e_w = (W @ e[:, :, None])[:, :, 0]
         if self.robust is not None and apply_robust:
             sw = reweight(self.robust, e_w)

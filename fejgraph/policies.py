@@ -123,9 +123,9 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
     """3x3 information ``sum H_p^T H_p`` of each landmark from its whitened vision factors at the
     current estimate (only factors whose pose is in ``poses``, if given)."""
     lms = sorted(int(k) for k in landmarks)
-    out = {lm: np.zeros((3, 3)) for lm in lms}
     if not lms:
-        return out
+        return {}
+    total = np.zeros((len(lms), 3, 3))
     larr = np.asarray(lms, np.int64)
     parr = None if poses is None else np.fromiter((int(p) for p in poses), np.int64)
     for g, pc, lc in _vision_groups(smoother):
@@ -142,11 +142,11 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
             Hp = H[lc]
         info = np.swapaxes(Hp, 1, 2) @ Hp
         idx = np.searchsorted(larr, sub.keys[:, lc])
-        acc = np.zeros((len(lms), 3, 3))
-        np.add.at(acc, idx, info)
-        for i, lm in enumerate(lms):
-            out[lm] += acc[i]
-    return out
+        # per landmark, the sum of its factors' blocks in factor order (as np.add.at, by one bincount)
+        acc = np.bincount((idx[:, None] * 9 + np.arange(9)).ravel(), info.reshape(-1),
+                          minlength=9 * len(lms)).reshape(-1, 3, 3)
+        total += acc
+    return dict(zip(lms, total))
 
 
 def _weak(smoother, landmarks, max_sigma: float, poses=None) -> set[int]:

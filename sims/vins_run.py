@@ -142,7 +142,11 @@ class BackendStats:
 
 
 class SmootherVinsBackend:
-    """Our :class:`SlidingWindowSmoother` (FEJ or STANDARD) with a marginalization policy.
+    """Our :class:`SlidingWindowSmoother` (FEJ, STANDARD or FIXED) with a marginalization policy.
+
+    ``fej`` picks FEJ (True) or STANDARD (False); ``variant`` (a :class:`~fejgraph.variants.Variant`
+    or its name), when given, overrides it: FEJ, STANDARD or FIXED (the Markov blanket of every
+    marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
 
     Vision factors go through the batched :class:`MonoProjection` kernel; IMU and prior
     factors are native GTSAM factors, linearized by the smoother at the mixed point. Each step:
@@ -152,8 +156,14 @@ class SmootherVinsBackend:
     """
 
     def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
-                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams()):
-        self.variant = Variant.FEJ if fej else Variant.STANDARD
+                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
+                 variant: Variant | str | None = None):
+        if variant is None:
+            self.variant = Variant.FEJ if fej else Variant.STANDARD
+        else:
+            self.variant = variant if isinstance(variant, Variant) else Variant.parse(variant)
+            if self.variant not in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
+                raise ValueError(f"SmootherVinsBackend runs fej, standard or fixed, not {self.variant.value!r}")
         self.policy = Policy.parse(policy)
         self.schedule = schedule
         self.smoother = SlidingWindowSmoother(self.variant, params)

@@ -98,14 +98,19 @@ def test_euroc_summary_and_evo_agreement(data5, gt, tmp_path):
     assert e["ate"]["se3"]["pos_m"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), abs=1e-6)
 
 
-def test_smoother_variants_not_yet_available(data5, gt, tmp_path):
-    with pytest.raises(euroc_run.VariantNotAvailable, match="not yet available"):
-        euroc_run.run_euroc(data5, gt, ["eqvio", "fixed"], ["keep"], tmp_path)
+def test_unknown_or_unregistered_variant_is_refused(data5, gt, tmp_path):
+    assert euroc_run.PLANNED_VARIANTS == ()  # every variant has a back end now
+    assert "fixed" in euroc_run.euroc_variant_names()
+    with pytest.raises(euroc_run.VariantNotAvailable, match="not available"):
+        euroc_run.run_euroc(data5, gt, ["eqvio", "no-such-variant"], ["keep"], tmp_path)
     assert not (tmp_path / "summary.json").exists()  # refused before running anything
+    with pytest.raises(euroc_run.VariantNotAvailable, match="unknown variant 'no-such-variant'"):
+        euroc_run.parse_names("eqvio,no-such-variant", euroc_run.euroc_variant_names(), "variant")
     from fejgraph.cli.main import main
 
-    rc = main(["euroc", "--gt", str(EUROC_GT), "--variants", "fixed", "--out", str(tmp_path / "cli")])
+    rc = main(["euroc", "--gt", str(EUROC_GT), "--variants", "no-such-variant", "--out", str(tmp_path / "cli")])
     assert rc == 2
+    assert not (tmp_path / "cli").exists()
 
 
 def test_registry_plugs_in_a_variant(data5, gt, tmp_path):

@@ -44,6 +44,31 @@ def test_fej_runs_on_a_slice_within_bound(data8, gt):
         assert r["imu_noise"] == "eqf" and r["window"] == 10 and r["clones"] == 1
 
 
+def test_fixed_runs_on_a_slice(data8, gt):
+    register_sims_vio_variants()
+    assert "fixed" in euroc_run.available_euroc_variants()
+    s = euroc_run.run_euroc(data8, gt, ["fixed"], ["drop", "marg"], None, figures=False)
+    for pol in ("drop", "marg"):
+        r = s["results"][f"fixed/{pol}"]
+        assert r["variant"] == "fixed" and r["n_poses"] == len(data8.frames)
+        assert np.isfinite(r["ate_pos_m"]) and r["ate_pos_m"] < 0.5, (pol, r["ate_pos_m"])
+        assert r["backend"]["marginalizations"] > 0 and r["cpu_s"] > 0
+
+
+def test_backend_variant_keyword():
+    from fejgraph.variants import Variant
+    from sims.vins_run import SmootherVinsBackend, VinsCamera
+
+    cam = VinsCamera(np.eye(4), np.array([1e-3, 1e-3]))
+    assert SmootherVinsBackend(True, "keep", cam).variant is Variant.FEJ
+    assert SmootherVinsBackend(False, "keep", cam).variant is Variant.STANDARD
+    be = SmootherVinsBackend(True, "marg", cam, variant="fixed")
+    assert be.variant is Variant.FIXED and be.smoother.variant is Variant.FIXED
+    assert SmootherVinsBackend(True, "keep", cam, variant=Variant.STANDARD).variant is Variant.STANDARD
+    with pytest.raises(ValueError, match="fej, standard or fixed"):
+        SmootherVinsBackend(True, "keep", cam, variant="batch")
+
+
 def test_online_poses_are_finite_and_deterministic(data8):
     kit = sims_vio_kit()
     p = EurocVioParams()

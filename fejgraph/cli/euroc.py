@@ -7,9 +7,10 @@ trajectories.png and errors.png, and prints the table. Variant 'eqvio' is GTSAM'
 filter replayed as GTSAM's EqVIOFilterExample does (no policy; positions only). The smoother
 variants run on the VIO front end of fejgraph.realdata.euroc_vio (initialization from the
 resting first second, zero-velocity updates until take-off, DLT feature initialization, a
-chi-square gate; window 10 clones, 1 marginalized per frame): fej and standard (our smoother,
-once per policy), lock-batch and lock-incremental (GTSAM's fixed-lag smoothers) and batch
-(iSAM2 over the whole history), all with no policy. 'fixed' is not available yet.
+chi-square gate; window 10 clones, 1 marginalized per frame): fej, standard and fixed (our
+smoother, once per policy; fixed holds each marginalization's Markov blanket at its value then),
+lock-batch and lock-incremental (GTSAM's fixed-lag smoothers) and batch (iSAM2 over the whole
+history), all with no policy.
 
 '--rerun' streams each run to the rerun viewer as soon as it is scored (extra 'viz'), '--save
 FILE.rrd' writes that recording instead: per associated frame (time lines 'step', 't'), the
@@ -32,7 +33,7 @@ VARIANT_PROVIDERS: tuple[str, ...] = ("fejgraph.cli.euroc:register_sims_vio_vari
 
 def sims_vio_kit():
     """The :class:`~fejgraph.realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends (``sims``):
-    our smoother (fej / standard, any policy), GTSAM's fixed-lag smoothers (lock-batch /
+    our smoother (fej / standard / fixed, any policy), GTSAM's fixed-lag smoothers (lock-batch /
     lock-incremental) and iSAM2 over the whole history (batch)."""
     import numpy as np
 
@@ -44,8 +45,8 @@ def sims_vio_kit():
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
-        if variant in ("fej", "standard"):
-            return SmootherVinsBackend(variant == "fej", policy, cam, sched)
+        if variant in ("fej", "standard", "fixed"):
+            return SmootherVinsBackend(variant == "fej", policy, cam, sched, variant=variant)
         if variant == "lock-batch":
             return LockBatchVinsBackend(cam, sched)
         if variant == "lock-incremental":
@@ -73,7 +74,7 @@ def _positive_float(s: str) -> float:
 
 
 def register(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, lock, batch smoothers; eqvio peer)",
+    p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, fixed, lock, batch smoothers; eqvio peer)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--gt", type=Path, required=True, metavar="PATH",
                    help="ground truth of the IMU body, TUM layout (e.g. ../shared/data/euroc_V1_01_easy_groundtruth.txt)")
@@ -124,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     missing = [v for v in variants if v not in er.available_euroc_variants()]
     if missing:
-        raise CliError(f"variant(s) {', '.join(missing)} not yet available on EuRoC (no VIO back end); "
+        raise CliError(f"variant(s) {', '.join(missing)} not available on EuRoC (not registered: the VIO back ends "
+                       f"of fejgraph.cli.euroc.register_sims_vio_variants did not load); "
                        f"available now: {', '.join(er.available_euroc_variants())}")
     if not args.gt.is_file():
         raise CliError(f"--gt {args.gt}: no such file")

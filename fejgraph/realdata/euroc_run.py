@@ -4,11 +4,10 @@ through one registry, one ``summary.json``.
 A variant is a function ``run(dataset, policy, options) -> VariantOutput`` registered under its
 name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
 :mod:`fejgraph.eqvio_peer`) is registered here; it has no marginalization policy and runs once
-whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``batch``, ``lock-batch``,
-``lock-incremental``) come from the VIO front end :mod:`fejgraph.realdata.euroc_vio`, registered
-by ``fejgraph.cli.euroc.register_sims_vio_variants`` (the VINS simulation's back ends); ``fixed``
-is still *planned*. Asking for a variant nobody registered raises :class:`VariantNotAvailable`
-naming it. A variant is registered like::
+whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
+``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`fejgraph.realdata.euroc_vio`,
+registered by ``fejgraph.cli.euroc.register_sims_vio_variants`` (the VINS simulation's back ends).
+Asking for a variant nobody registered raises :class:`VariantNotAvailable` naming it. A variant is registered like::
 
     from fejgraph.realdata.euroc_run import VariantOutput, register_euroc_variant
 
@@ -36,17 +35,20 @@ from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_ti
 from fejgraph.trajectory_metrics import Alignment
 
 __all__ = ["VariantOutput", "VariantNotAvailable", "register_euroc_variant", "euroc_variant_names",
-           "available_euroc_variants", "PLANNED_VARIANTS", "POLICIES", "parse_names", "run_euroc",
+           "available_euroc_variants", "VIO_VARIANT_NAMES", "PLANNED_VARIANTS", "POLICIES", "parse_names", "run_euroc",
            "format_euroc_table"]
 
-#: Variants the issue asks for that a VIO front end will provide (not registered here).
-PLANNED_VARIANTS: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
+#: The smoother variants a VIO front end provides (registered by it, not here); the command knows their
+#: names even when that front end did not load (then they are refused as not available, not unknown).
+VIO_VARIANT_NAMES: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
+#: Variants asked for that no front end provides yet: none any more (every one of the issue's has a back end).
+PLANNED_VARIANTS: tuple[str, ...] = ()
 POLICIES: tuple[str, ...] = ("keep", "drop", "marg", "cklam")
 RPE_DELTAS_M: tuple[float, ...] = (1.0, 5.0)
 
 
 class VariantNotAvailable(FejgraphError):
-    """A known variant whose estimator has not been plugged in yet (or an unknown name)."""
+    """A known variant whose estimator is not registered (or an unknown name)."""
 
 
 @dataclass
@@ -94,8 +96,8 @@ def available_euroc_variants() -> list[str]:
 
 
 def euroc_variant_names() -> list[str]:
-    """Every name the command accepts: registered ones and the planned ones."""
-    return sorted(set(_REGISTRY) | set(PLANNED_VARIANTS))
+    """Every name the command accepts: registered ones, the VIO front end's and any planned ones."""
+    return sorted(set(_REGISTRY) | set(VIO_VARIANT_NAMES) | set(PLANNED_VARIANTS))
 
 
 def parse_names(spec: str | Sequence[str], known: Sequence[str], what: str) -> list[str]:
@@ -119,9 +121,9 @@ def _check_available(variants: Sequence[str]) -> None:
     missing = [v for v in variants if v not in _REGISTRY]
     if missing:
         raise VariantNotAvailable(
-            f"variant(s) {', '.join(missing)} not yet available on EuRoC: not registered (the smoother variants "
-            f"come from fejgraph.realdata.euroc_vio via fejgraph.cli.euroc.register_sims_vio_variants; 'fixed' has "
-            f"no VIO back end yet); available now: {', '.join(available_euroc_variants())}")
+            f"variant(s) {', '.join(missing)} not available on EuRoC: not registered (the smoother variants "
+            f"come from fejgraph.realdata.euroc_vio via fejgraph.cli.euroc.register_sims_vio_variants); "
+            f"available now: {', '.join(available_euroc_variants())}")
 
 
 # ---------------------------------------------------------------------------- the eqvio peer

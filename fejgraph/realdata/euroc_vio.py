@@ -376,7 +376,7 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
 
 # ---------------------------------------------------------------------------- EuRoC variants
 #: variant -> uses a marginalization policy
-VIO_VARIANTS: dict[str, bool] = {"fej": True, "standard": True, "lock-batch": False, "lock-incremental": False,
+VIO_VARIANTS: dict[str, bool] = {"fej": True, "standard": True, "fixed": True, "lock-batch": False, "lock-incremental": False,
                                  "batch": False}
 
 

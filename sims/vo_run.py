@@ -43,6 +43,7 @@ from fejgraph.gating import gate_observations
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
+from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
 from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as PosePriorObs, StereoObs
 from sims.vo_room import VoDataset, backproject_stereo
@@ -131,19 +132,6 @@ class SmootherVoBackend:
         return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
 
 
-def _triangulate(Ts: list[np.ndarray], zs: list[np.ndarray]) -> np.ndarray:
-    """Linear DLT from normalized observations: rows ``x P3 - P1``, ``y P3 - P2`` with ``P = [R^T | -R^T t]``."""
-    rows = []
-    for T, z in zip(Ts, zs):
-        Rt = T[:3, :3].T
-        P = np.hstack([Rt, (-Rt @ T[:3, 3])[:, None]])
-        rows.append(z[0] * P[2] - P[0])
-        rows.append(z[1] * P[2] - P[1])
-    _, _, Vt = np.linalg.svd(np.asarray(rows))
-    h = Vt[-1]
-    return h[:3] / h[3]
-
-
 def triangulate(Ts: list[np.ndarray], zs: list[np.ndarray], min_parallax_deg: float = 0.0, min_depth_m: float = 0.0,
                 max_depth_m: float = np.inf, key: int | None = None) -> np.ndarray:
     """DLT triangulation (:func:`_triangulate`) of normalized observations ``zs`` from camera poses ``Ts``.
@@ -169,12 +157,6 @@ def triangulate(Ts: list[np.ndarray], zs: list[np.ndarray], min_parallax_deg: fl
         raise TriangulationError(f"{who}: triangulated depths {min(depths):.3g}..{max(depths):.3g} m outside "
                                  f"[{min_depth_m:g}, {max_depth_m:g}] m (behind a camera or too far)")
     return p
-
-
-def _ray_angle_deg(Ts, zs) -> float:
-    d = [T[:3, :3] @ np.array([z[0], z[1], 1.0]) for T, z in zip(Ts, zs)]
-    d = [v / np.linalg.norm(v) for v in d]
-    return float(np.degrees(np.arccos(np.clip(np.dot(d[0], d[-1]), -1, 1))))
 
 
 def _stereo_first_view(z: np.ndarray, T_world_cam: np.ndarray, cam: CameraModel, kernel, sigma: float):

@@ -65,6 +65,7 @@ from scipy.spatial.transform import Rotation
 from fejgraph.errors import FejgraphError
 from fejgraph.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
+from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 
 __all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
            "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
@@ -252,23 +253,6 @@ def _disparity_px(a, b, f: np.ndarray) -> float:
     if not len(ia):
         return float("inf")
     return float(np.median(np.linalg.norm((a.uv[ia] - b.uv[ib]) * f, axis=1)))
-
-
-def _ray_angle_deg(Ts, zs) -> float:
-    d0, d1 = (T[:3, :3] @ np.array([z[0], z[1], 1.0]) for T, z in ((Ts[0], zs[0]), (Ts[-1], zs[-1])))
-    c = d0 @ d1 / (np.linalg.norm(d0) * np.linalg.norm(d1))
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def _triangulate(Ts, zs) -> np.ndarray:
-    """Linear DLT: rows ``x P3 - P1``, ``y P3 - P2`` with ``P = [R^T | -R^T t]`` of each ``T_world_cam``."""
-    rows = []
-    for T, z in zip(Ts, zs):
-        Rt = T[:3, :3].T
-        P = np.hstack([Rt, (-Rt @ T[:3, 3])[:, None]])
-        rows += [z[0] * P[2] - P[0], z[1] * P[2] - P[1]]
-    h = np.linalg.svd(np.asarray(rows))[2][-1]
-    return h[:3] / h[3] if h[3] != 0 else np.full(3, np.nan)
 
 
 def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = EurocVioParams()) -> VioRun:

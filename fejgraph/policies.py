@@ -9,8 +9,10 @@ With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses obser
 
 - **KEEP** (Fig. 3): marginalize ``x_M`` and the landmarks of ``F`` no remaining clone
   observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
-- **DROP** (Fig. 4): drop every measurement between ``x_M`` and ``F``, then marginalize
-  ``x_M``; the prior reaches only the next clone (through the IMU factor).
+- **DROP** (Fig. 4): drop the measurements between ``x_M`` and the landmarks of ``F`` that
+  remain (some remaining clone observes them), then marginalize ``x_M`` with the landmarks
+  seen only by ``x_M`` (DESIGN.md); the prior reaches only the next clone (through the IMU
+  factor). With one clone such a landmark has one measurement and is discarded instead.
 - **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
   that observed ``F``. The marginalized landmark keys are returned: later observations of
   those features must start a new landmark.
@@ -267,6 +269,12 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
                     d = _new_duplicate_key(smoother)
                     moved += _duplicate(smoother, pset, lm, d)
                     dups.append((lm, d))
+        if policy is Policy.DROP:
+            # a feature seen only by the leaving clones does not remain: it is marginalized with
+            # them (DESIGN.md), unless its own measurements leave it under-constrained
+            only = [lm for lm in lms if obs[lm] <= pset and lm not in tied]
+            weak = _weak(smoother, only, max_landmark_sigma_m)
+            marg += [lm for lm in only if lm not in weak]
         mset = set(marg)
         rest = [lm for lm in lms if lm not in mset]
         dropped = _remove_pairs(smoother, poses, rest) - moved  # the duplicated ones were moved, not dropped

@@ -136,8 +136,8 @@ def _policy_factors(policy, clones_M, res, natives, vision):
         vis = [v for v in vision if v[0] in poses or v[1] in marg_lms]
     elif policy is Policy.MARG:
         vis = [v for v in vision if v[1] in marg_lms]
-    elif policy is Policy.DROP:
-        vis = []
+    elif policy is Policy.DROP:  # only the features seen by x_M alone go with it
+        vis = [v for v in vision if v[1] in marg_lms]
     else:
         dup = dict(res.duplicates)
         vis = [(p, dup[lm], z) for p, lm, z in copies if p in poses and lm in dup]
@@ -145,7 +145,8 @@ def _policy_factors(policy, clones_M, res, natives, vision):
     return nat, vis
 
 
-CASES = [(Policy.KEEP, 1), (Policy.DROP, 1), (Policy.MARG, 1), (Policy.CKLAM, 2), (Policy.MARG, 2)]
+CASES = [(Policy.KEEP, 1), (Policy.DROP, 1), (Policy.MARG, 1), (Policy.CKLAM, 2), (Policy.MARG, 2),
+         (Policy.DROP, 2)]
 
 
 @pytest.mark.parametrize("policy,n", CASES, ids=[f"{p.value}-n{n}" for p, n in CASES])
@@ -246,6 +247,20 @@ def test_drop_discards_underconstrained_landmarks(ds):
     assert not any(sm.exists(lm) for lm in single)
     sm.optimize()
     assert np.all(np.isfinite(sm.covariance(clones[1].pose)))
+
+
+def test_drop_marginalizes_features_seen_only_by_the_leaving_clones(ds):
+    sm, clones, *_ = build(ds)
+    pair = {clones[0].pose, clones[1].pose}
+    obs = landmark_observers(sm, sorted(pair))
+    only = {lm for lm, ps in obs.items() if ps <= pair and len(ps) == 2}
+    assert only
+    res = marginalize_clones(sm, Policy.DROP, [tuple(clones[0]), tuple(clones[1])])
+    marg = set(res.landmarks_marginalized)
+    assert marg and marg <= only and marg | (only & set(res.landmarks_discarded)) == only
+    assert set(sm.priors[-1].keys) == set(clones[2])  # the prior still reaches only the next clone
+    kept = set(obs) - only
+    assert not kept & marg
 
 
 def test_keep_leaves_landmarks_in_the_prior_and_marginalizes_finished_tracks(ds):

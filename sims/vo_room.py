@@ -72,7 +72,7 @@ class VoRoomConfig:
     window: int = 40
     duration_s: float = 60.0
     height_m: float = 2.5
-    camera_direction: str = "outward"  # "outward" | "forward"
+    camera_direction: str = "outward"  # "outward" | "forward" | "inward"
     min_depth_m: float = 0.5
     min_disparity_px: float = 1.0
     outlier_fraction: float = 0.0
@@ -80,8 +80,8 @@ class VoRoomConfig:
     def __post_init__(self):
         if self.camera not in ("mono", "stereo"):
             raise ValueError(f"VoRoomConfig.camera must be 'mono' or 'stereo', got {self.camera!r}")
-        if self.camera_direction not in ("outward", "forward"):
-            raise ValueError("VoRoomConfig.camera_direction must be 'outward' or 'forward', "
+        if self.camera_direction not in ("outward", "forward", "inward"):
+            raise ValueError("VoRoomConfig.camera_direction must be 'outward', 'forward' or 'inward', "
                              f"got {self.camera_direction!r}")
         if not np.isclose(self.speed_mps, self.yaw_rate_rps * self.radius_m, rtol=1e-9, atol=1e-12):
             raise ValueError(f"VoRoomConfig: speed_mps ({self.speed_mps}) must equal yaw_rate_rps * radius_m "
@@ -206,7 +206,8 @@ def camera_poses(config: VoRoomConfig, times: np.ndarray) -> np.ndarray:
     velocity (-sin, cos, 0); y_cam = -z_world; x_cam = y_cam x z_cam (horizontal)."""
     th = config.yaw_rate_rps * np.asarray(times, dtype=float)
     c, s = np.cos(th), np.sin(th)
-    zc = np.stack([c, s, 0 * c], -1) if config.camera_direction == "outward" else np.stack([-s, c, 0 * c], -1)
+    zc = {"outward": np.stack([c, s, 0 * c], -1), "inward": np.stack([-c, -s, 0 * c], -1),
+          "forward": np.stack([-s, c, 0 * c], -1)}[config.camera_direction]
     yc = np.broadcast_to([0.0, 0.0, -1.0], zc.shape)
     xc = np.cross(yc, zc)
     T = np.zeros((len(th), 4, 4))

@@ -2,8 +2,14 @@
 
 Front end (the same for all variants, so all see the same measurements):
 - frame 0 starts at the true pose with a tight gauge prior (sigma 1e-3 rad / 1e-3 m);
-  monocular VO also gets a scale constraint, the true distance between the first two
-  positions (sigma 1e-3 m) — the papers fix gauge and scale by a prior.
+  monocular VO also fixes scale: by default (``mono_scale="second-pose"``) with the same prior
+  on frame 1's true pose (the first two poses known, as DESIGN.md allows: "a scale constraint,
+  e.g. on the distance or position of the second pose"). The alternative ``"distance"``
+  (the true distance between the first two positions, sigma 1e-3 m) leaves the direction of
+  the first 0.2 m baseline to the images; with the room's far features (8-20 m, parallax
+  0.6-1.4 deg against 0.11 deg noise) that direction is nearly ambiguous with a rotation, the
+  bootstrap picks a wrong one (measured: frame 1 moved 0.2 m *up* instead of sideways with the
+  inward camera) and the map collapses or runs to infinity within seconds.
 - frame 1 is predicted from frame 0's estimate with the true relative motion perturbed by
   noise (0.01 rad, 0.05 m: a noisy odometry guess); later frames by constant velocity
   ``T_k = T_{k-1} T_{k-2}^-1 T_{k-1}`` from the back end's estimates. Never the truth itself.
@@ -63,7 +69,8 @@ class FrontEndParams:
     min_depth_m: float = 0.1             #: observations of landmarks closer/behind the predicted camera are rejected
     init_rot_sigma: float = 0.005        #: noise of the frame-1 relative-motion guess [rad]
     init_trans_sigma: float = 0.01       #: [m] (5 % of the 0.2 m frame-to-frame baseline)
-    scale_sigma_m: float = 1e-3          #: mono scale constraint
+    mono_scale: str = "second-pose"      #: mono gauge+scale: "second-pose" prior, or "distance" x0-x1 only
+    scale_sigma_m: float = 1e-3          #: sigma of the "distance" constraint
     gate_prob: float | None = None       #: chi-square gate level on observations of known landmarks (None: off)
 
 
@@ -221,8 +228,14 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             noise = np.concatenate([rng.normal(0, fe.init_rot_sigma, 3), rng.normal(0, fe.init_trans_sigma, 3)])
             guess = gtsam.Pose3(est[0]).compose(gtsam.Pose3(rel)).retract(noise)
             if mono:
-                d = float(np.linalg.norm(dataset.T_world_cam[1][:3, 3] - dataset.T_world_cam[0][:3, 3]))
-                meas.append(DistanceObs(X(0), X(1), d, fe.scale_sigma_m))
+                if fe.mono_scale == "second-pose":
+                    meas.append(PosePriorObs(X(1), gtsam.Pose3(dataset.T_world_cam[1]), GAUGE_SIGMAS))
+                elif fe.mono_scale == "distance":
+                    d = float(np.linalg.norm(dataset.T_world_cam[1][:3, 3] - dataset.T_world_cam[0][:3, 3]))
+                    meas.append(DistanceObs(X(0), X(1), d, fe.scale_sigma_m))
+                else:
+                    raise ValueError(f"FrontEndParams.mono_scale must be 'second-pose' or 'distance', "
+                                     f"got {fe.mono_scale!r}")
         else:
             T1, T2 = est[k - 1], est[k - 2]
             guess = gtsam.Pose3(T1 @ np.linalg.inv(T2) @ T1)

@@ -41,6 +41,16 @@ class VoRoomConfig:
     - ``room_m``: (x, y, z) extent; x, y centred on 0, floor z = 0.
     - ``n_features``: uniform over the perimeter of the four walls and over the
       height, moved inward (perpendicular to the wall) by U(0, ``wall_offset_m``).
+      "Near the walls" is the paper's only word. Default (None): 0.5 m for stereo, 3 m for
+      mono, each chosen so that BATCH, the reference, is consistent. With 0.5 m every feature
+      seen from the circle lies at nearly one depth and a monocular camera cannot tell a
+      sideways translation from a rotation: measured on 20 s mono runs (outward, second-pose
+      scale prior), BATCH ANEES 10.3 / 4.5 / 9.5 over three runs at 0.5 m and
+      8.9 / 5.6 / 4.8 / 6.9 / 3.8 (mean 6.0) over five at 3 m; the inward camera at 0.5 m
+      failed (singular, landmarks run to infinity) in 2 of 4 runs. Stereo BATCH is consistent
+      at 0.5 m (ANEES 6.04 over 10 runs of 60 s); at 3 m its closer features make STANDARD's
+      spurious information small (20 s, window 8: STANDARD 8.6 vs FEJ 5.8, against 5x and
+      more at 0.5 m).
     - ``radius_m``, ``speed_mps``, ``yaw_rate_rps``: must satisfy
       speed = yaw_rate * radius (checked), counter-clockwise seen from above.
     - ``rate_hz``: None -> 10 Hz mono, 5 Hz stereo (the paper's rates).
@@ -60,7 +70,7 @@ class VoRoomConfig:
     radius_m: float = 4.0
     room_m: tuple[float, float, float] = (24.0, 24.0, 5.0)
     n_features: int = 600
-    wall_offset_m: float = 0.5
+    wall_offset_m: float | None = None  # None: 0.5 m stereo, 3.0 m mono (docstring)
     speed_mps: float = 2.0
     yaw_rate_rps: float = 0.5
     rate_hz: float | None = None
@@ -88,6 +98,8 @@ class VoRoomConfig:
                              f"({self.yaw_rate_rps} * {self.radius_m}) on a circle")
         if not 0.0 < self.fov_deg < 180.0:
             raise ValueError(f"VoRoomConfig.fov_deg must be in (0, 180), got {self.fov_deg}")
+        if self.wall_offset_m is None:
+            object.__setattr__(self, "wall_offset_m", 3.0 if self.camera == "mono" else 0.5)
         if self.radius_m >= 0.5 * min(self.room_m[:2]) - self.wall_offset_m:
             raise ValueError(f"VoRoomConfig.radius_m ({self.radius_m}) does not fit inside the room {self.room_m}")
         if not 0.0 <= self.outlier_fraction <= 1.0:

@@ -212,3 +212,21 @@ def whiten_rows(W, e, H0, H1):  # pragma: no cover - compiled
                     acc += W[n, i, k] * H1[n, k, j]
                 G1[n, i, j] = acc
     return e_w, G0, G1
+
+
+@njit(cache=True)
+def whiten_errors(W, e):  # pragma: no cover - compiled
+    """``W e`` per factor (W (N, m, m), e (N, m)): the ``e_w`` of :func:`whiten_rows` without Jacobians.
+
+    The same sums in the same order as numpy's ``(W @ e[:, :, None])[:, :, 0]`` for these shapes
+    (checked bitwise over whole VINS runs), without its per-call overhead.
+    """
+    N, m = e.shape
+    e_w = np.empty((N, m))
+    for n in range(N):
+        for i in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += W[n, i, k] * e[n, k]
+            e_w[n, i] = acc
+    return e_w

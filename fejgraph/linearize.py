@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from custom_factors.kernels import StereoProjection
-from fejgraph._schur_kernels import whiten_rows
+from fejgraph._schur_kernels import whiten_errors, whiten_rows
 from fejgraph.errors import CheiralityError, InvalidMeasurementError, key_name
 from fejgraph.prior import LinearPrior
 from fejgraph.robust import reweight, robust_cost
@@ -117,7 +117,8 @@ class FactorGroup:
         if not (p_c[:, 2] > 1e-6).all():
             return np.inf
         e = k.residual_from_camera(self.meas, p_c)
-        return robust_cost(self.robust, (self.sqrt_info @ e[:, :, None])[:, :, 0])
+        return robust_cost(self.robust, whiten_errors(np.ascontiguousarray(self.sqrt_info, dtype=float),
+                                                      np.ascontiguousarray(e, dtype=float)))
 
     def check_geometry(self, state: State, cur: tuple | None = None) -> np.ndarray:
         """Mask of factors whose point lies in front of the camera (depth > 1e-6); all True for non-camera kernels."""

@@ -136,7 +136,7 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
             mask &= np.isin(g.keys[:, pc], parr)
         if not mask.any():
             continue
-        sub = g.select(mask)
+        sub = g if mask.all() else g.select(mask)  # the same rows, without a copy
         if sub.robust is None and lc == 1 and hasattr(sub.kernel, "point_jacobian"):  # camera kernel: point Jacobian only
             Hp = sub.sqrt_info @ sub.kernel.point_jacobian(sub.values(smoother.state))
         else:
@@ -169,6 +169,8 @@ _dup_counters: "weakref.WeakKeyDictionary[SlidingWindowSmoother, int]" = weakref
 
 
 def _new_duplicate_key(smoother: SlidingWindowSmoother) -> int:
+    """The next unused duplicate key (the per-smoother counter only moves on: a key handed out and
+    not yet inserted is never handed out again)."""
     n = _dup_counters.get(smoother, 0)
     while True:
         key = int(gtsam.Symbol(DUPLICATE_SYMBOL, n).key())
@@ -213,19 +215,35 @@ def discard_landmarks(smoother: SlidingWindowSmoother, landmarks) -> int:
     return n
 
 
-def _duplicate(smoother, poses, landmark: int, dup: int) -> int:
-    """Insert ``dup`` at ``landmark``'s estimate with copies of its vision factors from ``poses``; returns how many."""
-    smoother.insert(dup, smoother.estimate(landmark))
+def _duplicate_all(smoother, poses, pairs) -> int:
+    """For every ``(landmark, duplicate)`` of ``pairs``: insert the duplicate at the landmark's estimate
+    with copies of the landmark's vision factors from ``poses``; returns how many factors were copied.
+
+    One pass over the factors, and the same result as duplicating the pairs one after the other:
+    the duplicates are inserted in order (so they get the same slots), and each vision group
+    receives in one batch the copies of its rows landmark by landmark in ``pairs`` order (each
+    landmark's rows in the group's order), i.e. the rows one-by-one copies would append.
+    """
+    if not pairs:
+        return 0
+    for lm, dup in pairs:
+        smoother.insert(dup, smoother.estimate(lm))
     parr = np.fromiter((int(p) for p in poses), np.int64)
+    lms = np.asarray([lm for lm, _ in pairs], np.int64)
+    dups = np.asarray([d for _, d in pairs], np.int64)
+    index = {int(lm): i for i, lm in enumerate(lms)}
     n = 0
     for g, pc, lc in list(_vision_groups(smoother)):
-        mask = np.isin(g.keys[:, pc], parr) & (g.keys[:, lc] == landmark)
-        if mask.any():
-            sub = g.select(mask)
-            keys = sub.keys.copy()
-            keys[:, lc] = dup
-            smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info, robust=getattr(g, "robust", None))
-            n += len(keys)
+        rows = np.nonzero(np.isin(g.keys[:, pc], parr) & np.isin(g.keys[:, lc], lms))[0]
+        if not len(rows):
+            continue
+        pair = np.fromiter((index[k] for k in g.keys[rows, lc].tolist()), np.int64, count=len(rows))
+        order = np.argsort(pair, kind="stable")  # pair by pair, each pair's rows in the group's order
+        sub = g.select(rows[order])
+        keys = sub.keys.copy()
+        keys[:, lc] = dups[pair[order]]
+        smoother.add_factors(g.kernel, keys, sub.meas, sub.sqrt_info, robust=getattr(g, "robust", None))
+        n += len(keys)
     return n
 
 
@@ -266,9 +284,8 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
                 if obs[lm] <= pset and lm not in tied:
                     marg.append(lm)  # nothing remains: marginalize the landmark itself
                 else:
-                    d = _new_duplicate_key(smoother)
-                    moved += _duplicate(smoother, pset, lm, d)
-                    dups.append((lm, d))
+                    dups.append((lm, _new_duplicate_key(smoother)))
+            moved += _duplicate_all(smoother, pset, dups)
         if policy is Policy.DROP:
             # a feature seen only by the leaving clones does not remain: it is marginalized with
             # them (DESIGN.md), unless its own measurements leave it under-constrained

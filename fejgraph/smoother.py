@@ -27,7 +27,7 @@ import numpy as np
 
 from custom_factors.lie import se3_inv
 from fejgraph._lie_kernels import se3_exp_batch, se3_log_batch
-from fejgraph.solve import BlockSystem, NotPositiveDefinite
+from fejgraph.solve import BlockSystem, NotPositiveDefinite, dense_columns
 
 from fejgraph.errors import (MarginalizedKeyError, UnderconstrainedError, UnknownKeyError, key_name)
 from fejgraph.linearize import FactorGroup, prior_error, validate_new_factors
@@ -58,6 +58,18 @@ class _PriorLayout:
     idx: np.ndarray | None    #: system columns of the prior's free keys (None: all frozen)
     A_free: np.ndarray | None  #: the prior's columns of those keys
     AtA: np.ndarray | None     #: A_free^T A_free
+
+
+@dataclass
+class _NativeBatch:
+    """Native factors of one signature, linearized together (see ``SlidingWindowSmoother._native_batches``)."""
+
+    dims: tuple               #: key dimensions
+    factors: list             #: (factor, noise model, mixed point is the current estimate)
+    rows: list                #: column offsets of each factor's keys (-1: frozen)
+    offsets: np.ndarray | None = None
+    cuts: list | None = None  #: column ranges of the keys in a factor's Jacobian
+    cols: np.ndarray | None = None  #: system columns (BlockSystem.add_dense_rows), None: add_blocks
 
 
 @dataclass
@@ -167,14 +179,28 @@ class SlidingWindowSmoother:
         self._group_offsets: dict[int, np.ndarray] = {}
         self._kind_steps = None
         self._prior_cache: dict[int, _PriorLayout] = {}
-        live = {id(p) for p in getattr(self, "priors", ())}
-        self._prior_static = {i: v for i, v in getattr(self, "_prior_static", {}).items() if i in live}
+        self._prior_static = self._pruned(getattr(self, "_prior_static", {}), getattr(self, "priors", ()))
         self._native_lay = None
+        self._native_batch_list = None
+        self._coupling_cache: dict = {}  # see BlockSystem.finalize
         self._native_key_list = None
         self._native_fe = None
         self._cost_prior_errors = None
-        live = {id(f) for f, _ in getattr(self, "native", ())}
-        self._native_cuts = {i: v for i, v in getattr(self, "_native_cuts", {}).items() if i in live}
+        self._native_cuts = self._pruned(getattr(self, "_native_cuts", {}), getattr(self, "native", ()), native=True)
+
+    @staticmethod
+    def _pruned(cache: dict, objects, native: bool = False) -> dict:
+        """A cache keyed by ``id(obj)`` without the entries of objects no longer among ``objects`` (priors, or
+        native ``(factor, keys)`` pairs), once it holds a few more entries than there are objects.
+
+        Every entry holds its object and is checked by identity where it is used, so a stale entry
+        is never used and an id cannot be reused while it is kept: pruning only bounds the memory,
+        and is skipped on the many structure changes that remove nothing (inserts, added factors).
+        """
+        if len(cache) <= len(objects) + 4:
+            return cache
+        live = {id(o[0]) if native else id(o) for o in objects}
+        return {i: v for i, v in cache.items() if i in live}
 
     # ------------------------------------------------------------------ queries
     def keys(self) -> list[int]:
@@ -249,19 +275,7 @@ class SlidingWindowSmoother:
                 e, H = grp.evaluate(self.state, self.fej)
                 sysm.add_blocks(self._offsets_of(gid, grp), e, H)
         if self.native:
-            # one gtsam.Values for all native factors (current and mixed point), and one add_blocks per
-            # factor signature (residual and key dims) instead of one per factor
-            cur, lin, fe = self._native_values(None if native is None else native[1])
-            batches: dict[tuple, tuple[list, list, list]] = {}
-            for factor, keys in self.native:
-                e, H = self._linearize_native(factor, keys, cur, lin, at_cur=not fe.intersection(keys))
-                b = batches.setdefault((len(e),) + tuple(h.shape[1] for h in H), ([], [], []))
-                b[0].append([offs.get(k, -1) for k in keys])
-                b[1].append(e)
-                b[2].append(H)
-            for o, es, Hs in batches.values():
-                sysm.add_blocks(np.asarray(o, np.int64), np.stack(es),
-                                [np.stack([H[a] for H in Hs]) for a in range(len(Hs[0]))])
+            self._add_native(sysm, None if native is None else native[1])
         if prior_errors is not None and len(prior_errors) != len(self.priors):
             prior_errors = None
         for i, prior in enumerate(self.priors):
@@ -271,8 +285,54 @@ class SlidingWindowSmoother:
                 sysm.add_dense(lay.idx, lay.A_free, e, lay.AtA)
             else:
                 sysm.cost += float(e @ e)
-        sysm.finalize()
+        sysm.finalize(self._coupling_cache)
         return sysm
+
+    def _add_native(self, sysm: BlockSystem, cur: gtsam.Values | None) -> None:
+        """Linearize the native factors into ``sysm``: one gtsam.Values for all of them (current and mixed
+        point), and one accumulation per factor signature (residual and key dims) instead of one per factor
+        (batches of :meth:`_native_batches`)."""
+        cur, lin, _ = self._native_values(cur)
+        for batch in self._native_batches():
+            es, As = [], []
+            for factor, model, at_cur in batch.factors:
+                e, A = self._native_jacobian(factor, cur, lin, at_cur, model)
+                es.append(e)
+                As.append(A)
+            e, J = np.stack(es), np.stack(As)
+            if batch.cols is not None:
+                sysm.add_dense_rows(batch.cols, J, e)
+            else:
+                cuts = batch.cuts
+                sysm.add_blocks(batch.offsets, e, [np.ascontiguousarray(J[:, :, cuts[a]:cuts[a + 1]])
+                                                   for a in range(len(cuts) - 1)])
+
+    def _native_batches(self) -> list["_NativeBatch"]:
+        """The native factors grouped by signature (residual dim, key dims) in first-seen order (cached per
+        structure), with what their linearization needs: noise model, whether the mixed point of their keys
+        is the current estimate, column offsets, and the system columns of factors on reduced columns only
+        (they go to :meth:`BlockSystem.add_dense_rows`; the others, e.g. (pose, point) factors, to
+        :meth:`BlockSystem.add_blocks`, exactly as if their blocks had been added one key at a time)."""
+        if self._native_batch_list is None:
+            offs, dim = self._free_offsets()
+            n_r = dim - 3 * len(self._elim_blocks)
+            fe = self._native_fe_keys()
+            batches: dict[tuple, _NativeBatch] = {}
+            for factor, keys in self.native:
+                dims = tuple(KIND_DIM[self.state.kind(k)] for k in keys)
+                b = batches.get((int(factor.dim()),) + dims)
+                if b is None:
+                    b = batches[(int(factor.dim()),) + dims] = _NativeBatch(dims, [], [])
+                b.factors.append((factor, factor.noiseModel(), not fe.intersection(keys)))
+                b.rows.append([offs.get(k, -1) for k in keys])
+            for b in batches.values():
+                b.offsets = np.asarray(b.rows, np.int64)
+                b.cuts = np.cumsum((0,) + b.dims).tolist()
+                pose_point = b.dims == (6, 3)  # add_blocks' compiled (pose, point) path
+                if not pose_point and not (b.offsets >= n_r).any():
+                    b.cols = np.ascontiguousarray(dense_columns(b.offsets, b.dims), np.int64)
+            self._native_batch_list = list(batches.values())
+        return self._native_batch_list
 
     def _prior_layout(self, prior: LinearPrior) -> "_PriorLayout":
         """Per prior: the slots and linearization points of its keys per kind, its free columns in the
@@ -357,21 +417,30 @@ class SlidingWindowSmoother:
 
     def _native_values(self, cur: gtsam.Values | None = None) -> tuple[gtsam.Values, gtsam.Values, set]:
         """One gtsam.Values over every native factor's keys at the current estimate (``cur`` if given), one at
-        the mixed point, and the keys where the two differ (those with a first estimate)."""
-        keys = self._native_keys()
+        the mixed point, and the keys where the two differ (those with a first estimate).
+
+        Without ``cur`` the current values come from :meth:`_native_now` (the values the optimizer
+        uses; a ``ConstantBias`` inserted key by key costs ~20 us in pybind's overload resolution)."""
         if cur is None:
-            cur = self.state.gtsam_values(keys)
+            cur = self._native_now()[1]
         if not self.fej:
             return cur, cur, set()
-        if self._native_fe is None:  # first estimates change only with the structure (marginalization)
-            fe = [k for k in keys if self.state.first_estimate_exists(k)]
-            self._native_fe = (set(fe), self.state.gtsam_values(fe, mixed=True))
-        fe, fe_vals = self._native_fe
+        fe = self._native_fe_keys()
         if not fe:
             return cur, cur, set()
         lin = gtsam.Values(cur)
-        lin.update(fe_vals)
+        lin.update(self._native_fe[1])
         return cur, lin, fe
+
+    def _native_fe_keys(self) -> set:
+        """The native factors' keys that have a first estimate (FEJ; empty otherwise), with their values at
+        the mixed point in ``self._native_fe`` (cached: first estimates change only with the structure)."""
+        if not self.fej:
+            return set()
+        if self._native_fe is None:
+            fe = [k for k in self._native_keys() if self.state.first_estimate_exists(k)]
+            self._native_fe = (set(fe), self.state.gtsam_values(fe, mixed=True))
+        return self._native_fe[0]
 
     def _native_layout(self) -> tuple:
         """(pose keys with their slots, other keys, (key, offset, dim) of the free other keys) of the native factors."""
@@ -424,20 +493,20 @@ class SlidingWindowSmoother:
         Velocities, points and biases retract by addition both here (``x + d``) and in GTSAM
         (``Values.retract``: ``Vector`` and ``ConstantBias`` add the same doubles), so their
         candidate values come from one ``retract`` in C++ instead of key-by-key inserts (a
-        ``ConstantBias`` insert costs ~25 us in pybind's overload resolution); poses are inserted
-        from the candidate arrays (GTSAM's Pose3 retraction is not our ``T Exp(d)`` to the bit).
+        ``ConstantBias`` insert costs ~25 us in pybind's overload resolution); poses are set
+        from the candidate arrays (GTSAM's Pose3 retraction is not our ``T Exp(d)`` to the bit), by
+        ``update`` on a copy of the current values (half the cost of a Pose3 ``insert``).
         """
         poses, _, steps = self._native_layout()
         vv = gtsam.VectorValues()
         for k, off, d in steps:
             vv.insert(k, dx[off:off + d])
         rest = now[0].retract(vv)
-        full = gtsam.Values(rest)
+        full = gtsam.Values(now[1])
+        full.update(rest)
         arr = cand.get(POSE, self.state._arr[POSE].value)
-        pv = gtsam.Values()
         for k, s in poses:
-            pv.insert(k, gtsam.Pose3(arr[s]))
-        full.insert(pv)
+            full.update(k, gtsam.Pose3(arr[s]))
         return rest, full
 
     def _linearize_native(self, factor, keys, cur: gtsam.Values | None = None, lin_vals: gtsam.Values | None = None,
@@ -450,10 +519,16 @@ class SlidingWindowSmoother:
         if cur is None:
             cur = self.state.gtsam_values(keys)
             lin_vals = self.state.gtsam_values(keys, mixed=True) if self.fej else cur
-        model = factor.noiseModel()
+        e, A = self._native_jacobian(factor, cur, lin_vals, at_cur)
+        return e, self._native_split(factor, keys, A)
+
+    def _native_jacobian(self, factor, cur: gtsam.Values, lin_vals: gtsam.Values, at_cur: bool, model=None):
+        """Whitened error at ``cur`` and the whole whitened Jacobian (its keys' blocks side by side) at the
+        mixed point ``lin_vals``: see :meth:`_linearize_native`. ``model``: ``factor.noiseModel()`` if known."""
+        model = factor.noiseModel() if model is None else model
         if at_cur and not isinstance(model, (gtsam.noiseModel.Robust, gtsam.noiseModel.Constrained)):
             A, b = factor.linearize(cur).jacobian()
-            return -np.asarray(b, dtype=float).ravel(), self._native_split(factor, keys, A)
+            return -np.asarray(b, dtype=float).ravel(), A
         e = np.asarray(factor.whitenedError(cur), dtype=float).ravel()
         A, _ = factor.linearize(lin_vals).jacobian()
         if self.fej and isinstance(model, gtsam.noiseModel.Robust):
@@ -462,7 +537,7 @@ class SlidingWindowSmoother:
             w_cur, w_lin = (model.robust().weight(float(np.linalg.norm(model.noise().whiten(factor.unwhitenedError(v)))))
                             for v in (cur, lin_vals))
             A = A * np.sqrt(w_cur / w_lin) if w_lin > 0 else A
-        return e, self._native_split(factor, keys, A)
+        return e, A
 
     def _native_split(self, factor, keys, A: np.ndarray) -> list[np.ndarray]:
         """A native factor's Jacobian ``A`` split into its keys' column blocks (cuts cached per factor)."""
@@ -507,15 +582,7 @@ class SlidingWindowSmoother:
     # candidate values: per kind, a full copy of the value array with the step applied
     def _candidate(self, dx: np.ndarray) -> dict:
         if self._kind_steps is None:
-            offs, _ = self._free_offsets()
-            by_kind: dict[str, tuple[list, list]] = {}
-            for k, off in offs.items():
-                kind, s = self.state.slot[k]
-                by_kind.setdefault(kind, ([], []))
-                by_kind[kind][0].append(s)
-                by_kind[kind][1].append(off)
-            self._kind_steps = {kind: (np.asarray(sl), np.asarray(o)[:, None] + np.arange(KIND_DIM[kind])[None, :])
-                                for kind, (sl, o) in by_kind.items()}
+            self._kind_steps = self._candidate_layout()
         cand = {}
         for kind, (slots, idx) in self._kind_steps.items():
             arr = self.state._arr[kind].value.copy()
@@ -524,6 +591,20 @@ class SlidingWindowSmoother:
             arr[slots] = arr[slots] @ se3_exp_batch(step) if kind == POSE else retract(kind, arr[slots], step)
             cand[kind] = arr
         return cand
+
+    def _candidate_layout(self) -> dict:
+        """Per kind with free keys: their slots and, row by row, their columns of the step ``dx`` (free keys
+        in column-offset order, the order of :meth:`_free_offsets`)."""
+        offs, _ = self._free_offsets()
+        slot = self.state.slot
+        kinds = [slot[k][0] for k in offs]
+        slots = np.fromiter((slot[k][1] for k in offs), np.int64, count=len(offs))
+        off = np.fromiter(offs.values(), np.int64, count=len(offs))
+        out = {}
+        for kind in dict.fromkeys(kinds):
+            sel = np.fromiter((kd == kind for kd in kinds), bool, count=len(kinds))
+            out[kind] = (slots[sel], off[sel][:, None] + np.arange(KIND_DIM[kind])[None, :])
+        return out
 
     def _gather_candidate(self, grp: FactorGroup, cand: dict) -> tuple:
         sl = grp.slots(self.state)

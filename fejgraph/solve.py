@@ -26,6 +26,13 @@ class NotPositiveDefinite(RuntimeError):
     pass
 
 
+def dense_columns(offsets: np.ndarray, dims) -> np.ndarray:
+    """System column of every Jacobian column of factors with key offsets ``offsets`` (N, k) and key
+    dimensions ``dims`` (k): ``offset + 0 .. dim - 1`` per key, side by side, ``-1`` for a frozen key."""
+    return np.concatenate([np.where(offsets[:, a:a + 1] >= 0, offsets[:, a:a + 1] + np.arange(d), -1)
+                           for a, d in enumerate(dims)], axis=1)
+
+
 class BlockSystem:
     """Accumulates ``H = J^T J`` and ``g = J^T e`` over ``n_r`` reduced columns and ``n_e`` landmarks.
 
@@ -61,10 +68,7 @@ class BlockSystem:
                 self._w_blk.append(w_blk[:cnt])
             return
         if len(e) and not (offsets >= n_r).any():  # reduced (or frozen) columns only: compiled, one pass per factor
-            cols = np.concatenate([np.where(offsets[:, a:a + 1] >= 0, offsets[:, a:a + 1] + np.arange(h.shape[2]), -1)
-                                   for a, h in enumerate(H)], axis=1)
-            accumulate_dense(self.S, self.g_r, np.ascontiguousarray(cols, np.int64),
-                             np.ascontiguousarray(np.concatenate(H, axis=2)), np.ascontiguousarray(e))
+            self._accumulate_dense(dense_columns(offsets, [h.shape[2] for h in H]), np.concatenate(H, axis=2), e)
             return
         HT = [np.swapaxes(h, 1, 2) for h in H]
         for a, Ha in enumerate(H):
@@ -103,6 +107,21 @@ class BlockSystem:
                     self._w_rows.append(rows)
                     self._w_blk.append(W)
 
+    def add_dense_rows(self, cols: np.ndarray, J: np.ndarray, e: np.ndarray) -> None:
+        """Factors on reduced (or frozen) columns only: system columns ``cols`` (N, D) (``-1``: frozen, see
+        :func:`dense_columns`), whitened Jacobians ``J`` (N, m, D) and errors ``e`` (N, m).
+
+        What :meth:`add_blocks` does with such factors, for a caller that has the Jacobians of each
+        factor in one piece (the blocks of its keys side by side) and its columns already.
+        """
+        self.cost += float(np.einsum("ij,ij->", e, e))
+        if len(e):
+            self._accumulate_dense(cols, J, e)
+
+    def _accumulate_dense(self, cols: np.ndarray, J: np.ndarray, e: np.ndarray) -> None:
+        accumulate_dense(self.S, self.g_r, np.ascontiguousarray(cols, np.int64), np.ascontiguousarray(J),
+                         np.ascontiguousarray(e))
+
     def _scatter_g(self, off: np.ndarray, g: np.ndarray) -> None:
         d = g.shape[1]
         self.g_r += np.bincount((off[:, None] + np.arange(d)).ravel(), g.ravel(), minlength=self.n_r)
@@ -124,19 +143,31 @@ class BlockSystem:
             self.S[np.ix_(idx, idx)] += AtA
             self.g_r[idx] += A.T @ e
 
-    def finalize(self) -> None:
+    def finalize(self, coupling_cache: dict | None = None) -> None:
+        """Sort the landmark couplings by landmark (stable) for the Schur loops.
+
+        ``coupling_cache``: a dict the caller keeps while the structure (column offsets) is
+        unchanged; the sort order and per-landmark counts are stored there and reused when the
+        same couplings (landmarks and rows) come again, as in every iteration on one structure.
+        """
         if self._s_idx:
             self.S += np.bincount(np.concatenate(self._s_idx), np.concatenate(self._s_val),
                                   minlength=self.n_r * self.n_r).reshape(self.n_r, self.n_r)
             self._s_idx, self._s_val = [], []
         if self._w_e:
-            e = np.concatenate(self._w_e)
-            order = np.argsort(e, kind="stable")
-            self.w_e = e[order]
-            self.w_rows = np.concatenate(self._w_rows)[order]
-            self.w_blk = np.concatenate(self._w_blk)[order]
-            self.counts = np.bincount(self.w_e, minlength=self.n_e).astype(np.int64)
-            self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64)
+            e = np.concatenate(self._w_e) if len(self._w_e) > 1 else self._w_e[0]
+            rows = np.concatenate(self._w_rows) if len(self._w_rows) > 1 else self._w_rows[0]
+            hit = None if coupling_cache is None else coupling_cache.get("couplings")
+            if hit is None or not (np.array_equal(hit[0], e) and np.array_equal(hit[1], rows)):
+                order = np.argsort(e, kind="stable")
+                w_e = e[order]
+                counts = np.bincount(w_e, minlength=self.n_e).astype(np.int64)
+                starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+                hit = (e, rows, order, w_e, rows[order], counts, starts)
+                if coupling_cache is not None:
+                    coupling_cache["couplings"] = hit
+            order, self.w_e, self.w_rows, self.counts, self.starts = hit[2:]
+            self.w_blk = (np.concatenate(self._w_blk) if len(self._w_blk) > 1 else self._w_blk[0])[order]
         else:
             self.w_e = np.zeros(0, np.int64)
             self.w_rows = np.zeros((0, 6), np.int64)
@@ -151,11 +182,11 @@ class BlockSystem:
         n_r = self.n_r
         S = self.S.copy()
         C = self.C.copy()
-        if damping:
-            di = np.arange(n_r)
-            S[di, di] += damping * np.maximum(S[di, di], 1e-9)
-            d3 = np.arange(3)
-            C[:, d3, d3] += damping * np.maximum(C[:, d3, d3], 1e-9)
+        if damping:  # on views of the diagonals of the fresh copies (no fancy-indexed gather and scatter)
+            dS = S.reshape(-1)[::n_r + 1]
+            dS += damping * np.maximum(dS, 1e-9)
+            dC = C.reshape(-1, 9)[:, ::4]
+            dC += damping * np.maximum(dC, 1e-9)
         Cinv = None
         g_r = self.g_r.copy()
         if self.n_e:

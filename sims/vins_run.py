@@ -10,7 +10,8 @@ Front end (the same for all back ends, so all see the same measurements):
   current bias estimate of clone ``k-1``; the new clone's guess is that clone's estimate
   propagated through them (``pim.predict``); its bias guess is the previous bias. A
   ``CombinedImuFactor`` joins the two clones.
-- **features**: a feature waits until it has ``min_obs`` observations from active clones
+- **features** (:class:`fejgraph.mono_tracker.MonoFeatureTracker`, shared with the EuRoC front
+  door): a feature waits until it has ``min_obs`` observations from active clones
   and a ray angle of at least ``min_parallax_deg`` between its first and last; it is then
   triangulated (linear DLT) from the back end's current clone estimates (the new clone at
   its prediction) and enters with all those observations. Gates, each counted:
@@ -36,23 +37,22 @@ marginalization (no covariance recovery).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L
 from scipy.stats import chi2
 
 from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors, predict
 from custom_factors.kernels import MonoProjection
 from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
+from fejgraph.mono_tracker import MonoFeatureTracker
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
 from sims.measurements import MonoObs
 from sims.vins import VinsDataset
-from sims.vo_run import _ray_angle_deg, _triangulate
 
 DEFAULT_WINDOW = 10
 
@@ -299,16 +299,13 @@ class VinsFrontEndParams:
 
 @dataclass
 class FrontEndStats:
+    tested: int = 0
     landmarks: int = 0
     measurements: int = 0
     rejected_depth: int = 0
     rejected_chi2: int = 0
     rejected_triangulation: int = 0
     restarted: int = 0
-
-
-def _camera_point(T_world_cam: np.ndarray, p_world: np.ndarray) -> np.ndarray:
-    return T_world_cam[:3, :3].T @ (p_world - T_world_cam[:3, 3])
 
 
 def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndParams()) -> RunRecord:
@@ -322,18 +319,10 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
     T_est, P, step_ms = np.zeros((n, 4, 4)), np.zeros((n, 6, 6)), np.zeros(n)
     T_true = np.stack([ds.pose3(k).matrix() for k in range(n)])
     st = FrontEndStats()
-    lm_of: dict[int, int] = {}        # feature id -> landmark key
-    fid_of: dict[int, int] = {}       # landmark key -> feature id
-    pending: dict[int, list[tuple[int, np.ndarray]]] = {}
-    next_lm = 0
+    tracker = MonoFeatureTracker(min_obs=fe.min_obs, min_parallax_deg=fe.min_parallax_deg,
+                                 min_depth_m=fe.min_depth_m, max_depth_m=fe.max_depth_m,
+                                 gate_sigma=gate_sigma, gate_chi2=gate, counts=st)
     cam_est: dict[int, np.ndarray] = {}   # T_world_cam of active clones, refreshed each frame
-
-    def passes(T_wc: np.ndarray, p: np.ndarray, z: np.ndarray) -> str | None:
-        p_c = _camera_point(T_wc, p)
-        if not (fe.min_depth_m <= p_c[2] <= fe.max_depth_m):
-            return "depth"
-        r = (p_c[:2] / p_c[2] - z) / gate_sigma
-        return "chi2" if float(r @ r) > gate else None
 
     for k in range(n):
         keys = ImuKeys.at(k)
@@ -346,53 +335,16 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
             pim = ds.preintegrate(k - 1, bias)
             pose, vel = predict(pim, backend.pose(prev.pose), backend.velocity(prev.vel), bias)
             meas = [ImuObs(prev, keys, pim)]
-        T_wc_k = pose.matrix() @ T_bc
-        cam_est = {i: T for i, T in cam_est.items() if backend.is_active(ImuKeys.at(i).pose)}
-        cam_est = {i: backend.pose(ImuKeys.at(i).pose).matrix() @ T_bc for i in cam_est}
-        cam_est[k] = T_wc_k
-        new_lms: dict[int, np.ndarray] = {}
+        cam_est = {i: backend.pose(ImuKeys.at(i).pose).matrix() @ T_bc for i in cam_est
+                   if backend.is_active(ImuKeys.at(i).pose)}
+        cam_est[k] = pose.matrix() @ T_bc
         frame = ds.frames[k]
-        for fid, z in zip(frame.feature_ids.tolist(), frame.uv_norm):
-            lk = lm_of.get(fid)
-            if lk is not None:
-                why = passes(T_wc_k, backend.landmark(lk), z)
-                if why is None:
-                    meas.append(MonoObs(keys.pose, lk, z))
-                elif why == "depth":
-                    st.rejected_depth += 1
-                else:
-                    st.rejected_chi2 += 1
-                continue
-            obs = [o for o in pending.get(fid, ()) if o[0] in cam_est]
-            obs.append((k, z))
-            pending[fid] = obs
-            if len(obs) < fe.min_obs:
-                continue
-            Ts = [cam_est[i] for i, _ in obs]
-            zs = [o[1] for o in obs]
-            if _ray_angle_deg(Ts, zs) < fe.min_parallax_deg:
-                continue
-            p = _triangulate(Ts, zs)
-            whys = [passes(T, p, zz) for T, zz in zip(Ts, zs)] if np.all(np.isfinite(p)) else ["depth"]
-            if any(w is not None for w in whys):
-                st.rejected_triangulation += 1
-                pending[fid] = [(k, z)]
-                continue
-            lk = int(L(next_lm))
-            next_lm += 1
-            lm_of[fid], fid_of[lk] = lk, fid
-            new_lms[lk] = p
-            del pending[fid]
-            meas.extend(MonoObs(ImuKeys.at(i).pose, lk, zz) for i, zz in obs)
-        st.landmarks += len(new_lms)
+        obs, new_lms = tracker.observe(k, cam_est, frame.feature_ids.tolist(), frame.uv_norm, backend.landmark)
+        meas.extend(MonoObs(ImuKeys.at(i).pose, lk, z) for i, lk, z in obs)
         st.measurements += sum(isinstance(m, MonoObs) for m in meas)
         try:
             step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
-            for lk in backend.pop_removed():
-                fid = fid_of.pop(lk, None)
-                if fid is not None and lm_of.get(fid) == lk:
-                    del lm_of[fid]
-                    st.restarted += 1
+            tracker.forget(backend.pop_removed())
             T_est[k] = backend.pose(keys.pose).matrix()
             P[k] = backend.covariance(keys.pose)
         except Exception as exc:

@@ -24,7 +24,8 @@ One clone per camera frame (20 Hz), keys ``X(k), V(k), B(k)``; the world frame i
   variances (sigma = sqrt: 2.4e-4 rad/s/sqrt(Hz), 1.2e-2 m/s^2/sqrt(Hz), 1.3e-4, 4.5e-3 here), the
   values GTSAM's EqVIO example tuned for this sequence; ``"datasheet"``: EuRoC's ADIS16448
   values (gyro 1.6968e-4, accel 2.0e-3, bias walks 1.9393e-5, 3.0e-3).
-- **features** (ids tracked by the file's front end): a feature waits until it has ``min_obs`` = 3
+- **features** (ids tracked by the file's front end; :class:`fejgraph.mono_tracker.MonoFeatureTracker`,
+  shared with the VINS simulation): a feature waits until it has ``min_obs`` = 3
   observations from active clones and a ray angle of ``min_parallax_deg`` = 1 deg between its
   first and last; it is then triangulated by linear DLT from the back end's current clone
   estimates (the new clone at its prediction) and enters with all those observations, if every
@@ -59,13 +60,12 @@ from typing import Callable, Mapping
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L
 from scipy.spatial.transform import Rotation
 
 from fejgraph.errors import FejgraphError
 from fejgraph.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
-from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
+from fejgraph.mono_tracker import MonoFeatureTracker
 
 __all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
            "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
@@ -243,10 +243,6 @@ class VioRun:
         return Trajectory(self.t, self.T[:, :3, 3], q)
 
 
-def _camera_point(T_world_cam: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return T_world_cam[:3, :3].T @ (p - T_world_cam[:3, 3])
-
-
 def _disparity_px(a, b, f: np.ndarray) -> float:
     """Median pixel displacement of the features in both frames ``a`` and ``b`` (``inf`` if none)."""
     _, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
@@ -272,20 +268,12 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
     n = len(frames)
     T_out, step_ms = np.zeros((n, 4, 4)), np.zeros(n)
     st = VioStats(frames=n)
-    lm_of: dict[int, int] = {}
-    fid_of: dict[int, int] = {}
-    pending: dict[int, list] = {}
     cam_est: dict[int, np.ndarray] = {}
-    next_lm = 0
     still = bool(fe.zupt and kit.zero_velocity is not None)
 
-    def passes(T_wc, p, z) -> str | None:
-        p_c = _camera_point(T_wc, p)
-        if not (fe.min_depth_m <= p_c[2] <= fe.max_depth_m):
-            return "depth"
-        r = (p_c[:2] / p_c[2] - z) / gate_sigma
-        return "chi2" if float(r @ r) > gate else None
-
+    tracker = MonoFeatureTracker(min_obs=fe.min_obs, min_parallax_deg=fe.min_parallax_deg,
+                                 min_depth_m=fe.min_depth_m, max_depth_m=fe.max_depth_m,
+                                 gate_sigma=gate_sigma, gate_chi2=gate, counts=st)
     w0, c0 = time.perf_counter(), time.process_time()
     for k, fr in enumerate(frames):
         keys = kit.keys(k)
@@ -307,50 +295,14 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
         if still:
             meas.append(kit.zero_velocity(keys.vel, fe.sigma_vel))
             st.standstill_frames += 1
-        T_wc_k = pose.matrix() @ T_bc
         cam_est = {i: backend.pose(kit.keys(i).pose).matrix() @ T_bc for i in cam_est
                    if backend.is_active(kit.keys(i).pose)}
-        cam_est[k] = T_wc_k
-        new_lms: dict[int, np.ndarray] = {}
-        for fid, z in zip(fr.ids.tolist(), fr.uv):
-            lk = lm_of.get(fid)
-            if lk is not None:
-                st.tested += 1
-                why = passes(T_wc_k, backend.landmark(lk), z)
-                if why is None:
-                    meas.append(kit.mono_obs(keys.pose, lk, z))
-                elif why == "depth":
-                    st.rejected_depth += 1
-                else:
-                    st.rejected_chi2 += 1
-                continue
-            obs = [o for o in pending.get(fid, ()) if o[0] in cam_est]
-            obs.append((k, z))
-            pending[fid] = obs
-            if len(obs) < fe.min_obs:
-                continue
-            Ts, zs = [cam_est[i] for i, _ in obs], [o[1] for o in obs]
-            if _ray_angle_deg(Ts, zs) < fe.min_parallax_deg:
-                continue
-            p = _triangulate(Ts, zs)
-            if not np.all(np.isfinite(p)) or any(passes(T, p, zz) is not None for T, zz in zip(Ts, zs)):
-                st.rejected_triangulation += 1
-                pending[fid] = [(k, z)]
-                continue
-            lk = int(L(next_lm))
-            next_lm += 1
-            lm_of[fid], fid_of[lk] = lk, fid
-            new_lms[lk] = p
-            del pending[fid]
-            meas.extend(kit.mono_obs(kit.keys(i).pose, lk, zz) for i, zz in obs)
-        st.landmarks += len(new_lms)
+        cam_est[k] = pose.matrix() @ T_bc
+        obs, new_lms = tracker.observe(k, cam_est, fr.ids.tolist(), fr.uv, backend.landmark)
+        meas.extend(kit.mono_obs(kit.keys(i).pose, lk, z) for i, lk, z in obs)
         st.measurements += sum(1 for m in meas if hasattr(m, "landmark_key"))
         step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
-        for lk in backend.pop_removed():
-            fid = fid_of.pop(lk, None)
-            if fid is not None and lm_of.get(fid) == lk:
-                del lm_of[fid]
-                st.restarted += 1
+        tracker.forget(backend.pop_removed())
         T_out[k] = backend.pose(keys.pose).matrix()
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     diag = getattr(backend, "diagnostics", None)

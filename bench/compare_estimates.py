@@ -74,6 +74,9 @@ def compare(ref: dict, new: dict) -> None:
 
 
 def main(argv=None) -> None:
+    from sims.vins_experiment import limit_blas_threads
+
+    limit_blas_threads(1)  # OpenBLAS's own threads make the small solves erratic on a shared machine
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mode", choices=["save", "cmp"])
     ap.add_argument("path")

@@ -84,26 +84,24 @@ def main(argv=None) -> None:
     names = [f"{args.variant.upper()} {pol.upper()}" for pol in args.policies.split(",")]
     wall_ms: dict[str, list] = {k: [] for k in names + [lock_name]}
     cpu_ms: dict[str, list] = {k: [] for k in names + [lock_name]}
+    def timed(rep: int, name: str, backend) -> None:
+        be = CpuTimed(backend)
+        t0 = time.perf_counter()
+        rec = run_vins(ds, be)
+        wall = time.perf_counter() - t0
+        wall_ms[name].append(rec.step_ms[full])
+        cpu_ms[name].append(np.asarray(be.cpu_ms)[full])
+        lm = getattr(getattr(be, "stats", None), "lm_iterations", None)  # ours only
+        iters = f"LM iterations/step {lm / n:.2f}   " if lm is not None else ""
+        print(f"[{rep + 1}/{args.repeats}] {name:16s} median {np.median(rec.step_ms[full]):8.2f} ms   "
+              f"p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms   CPU median {np.median(cpu_ms[name][-1]):8.2f} ms   "
+              f"{iters}(run {wall:.1f} s incl. front end, covariance)")
+
     for rep in range(args.repeats):  # ours and LOCK alternate, so that a change in the machine's load hits both
         for pol, name in zip(args.policies.split(","), names):
-            be = CpuTimed(SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
-            t0 = time.perf_counter()
-            rec = run_vins(ds, be)
-            wall = time.perf_counter() - t0
-            wall_ms[name].append(rec.step_ms[full])
-            cpu_ms[name].append(np.asarray(be.cpu_ms)[full])
-            print(f"[{rep + 1}/{args.repeats}] {name:16s} median {np.median(rec.step_ms[full]):8.2f} ms   "
-                  f"p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms   CPU median {np.median(cpu_ms[name][-1]):8.2f} ms   "
-                  f"LM iterations/step {be.stats.lm_iterations / n:.2f}   (run {wall:.1f} s incl. front end, covariance)")
-        lock = CpuTimed(LockBatchVinsBackend(cam, sched) if args.lock == "batch" else LockIncrementalVinsBackend(cam, sched))
-        t0 = time.perf_counter()
-        rec = run_vins(ds, lock)
-        wall = time.perf_counter() - t0
-        wall_ms[lock_name].append(rec.step_ms[full])
-        cpu_ms[lock_name].append(np.asarray(lock.cpu_ms)[full])
-        print(f"[{rep + 1}/{args.repeats}] {lock_name:16s} median {np.median(rec.step_ms[full]):8.2f} ms   "
-              f"p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms   CPU median {np.median(cpu_ms[lock_name][-1]):8.2f} ms   "
-              f"(run {wall:.1f} s incl. front end, covariance)")
+            timed(rep, name, SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
+        timed(rep, lock_name, LockBatchVinsBackend(cam, sched) if args.lock == "batch"
+              else LockIncrementalVinsBackend(cam, sched))
 
     med = {k: float(np.median(np.concatenate(v))) for k, v in wall_ms.items()}
     cmed = {k: float(np.median(np.concatenate(v))) for k, v in cpu_ms.items()}

@@ -9,6 +9,26 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _camera_from_body(Tbc):  # pragma: no cover - compiled
+    """``R_cb = R_bc^T`` (3, 3)."""
+    Rcb = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Rcb[i, j] = Tbc[j, i]
+    return Rcb
+
+
+@njit(cache=True, inline="always")
+def _to_camera(T, p, n, Rcb, Tbc, pb, out):  # pragma: no cover - compiled
+    """Row ``n``: ``pb = R_wb^T (p_w - t_wb)`` and ``out = R_cb (pb - t_bc)`` (both written in place)."""
+    for i in range(3):
+        pb[i] = T[n, 0, i] * (p[n, 0] - T[n, 0, 3]) + T[n, 1, i] * (p[n, 1] - T[n, 1, 3]) \
+            + T[n, 2, i] * (p[n, 2] - T[n, 2, 3])
+    for i in range(3):
+        out[i] = (pb[0] - Tbc[0, 3]) * Rcb[i, 0] + (pb[1] - Tbc[1, 3]) * Rcb[i, 1] + (pb[2] - Tbc[2, 3]) * Rcb[i, 2]
+
+
 @njit(cache=True)
 def camera_jacobians(Tc, pc, Tl, pl, Tbc, mode, fx, fy, baseline):  # pragma: no cover - compiled
     """``p_c`` at the current values (N, 3) and the whitening-free Jacobians at the linearization
@@ -19,26 +39,15 @@ def camera_jacobians(Tc, pc, Tl, pl, Tbc, mode, fx, fy, baseline):  # pragma: no
     p_cur = np.empty((N, 3))
     Hp = np.empty((N, m, 6))
     Hl = np.empty((N, m, 3))
-    Rcb = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            Rcb[i, j] = Tbc[j, i]
+    Rcb = _camera_from_body(Tbc)
     pb = np.empty(3)
     pcl = np.empty(3)
     HPc = np.empty((3, 6))
     HLc = np.empty((3, 3))
     D = np.zeros((3, 3))
     for n in range(N):
-        for i in range(3):
-            pb[i] = Tc[n, 0, i] * (pc[n, 0] - Tc[n, 0, 3]) + Tc[n, 1, i] * (pc[n, 1] - Tc[n, 1, 3]) \
-                + Tc[n, 2, i] * (pc[n, 2] - Tc[n, 2, 3])
-        for i in range(3):
-            p_cur[n, i] = (pb[0] - Tbc[0, 3]) * Rcb[i, 0] + (pb[1] - Tbc[1, 3]) * Rcb[i, 1] + (pb[2] - Tbc[2, 3]) * Rcb[i, 2]
-        for i in range(3):
-            pb[i] = Tl[n, 0, i] * (pl[n, 0] - Tl[n, 0, 3]) + Tl[n, 1, i] * (pl[n, 1] - Tl[n, 1, 3]) \
-                + Tl[n, 2, i] * (pl[n, 2] - Tl[n, 2, 3])
-        for i in range(3):
-            pcl[i] = (pb[0] - Tbc[0, 3]) * Rcb[i, 0] + (pb[1] - Tbc[1, 3]) * Rcb[i, 1] + (pb[2] - Tbc[2, 3]) * Rcb[i, 2]
+        _to_camera(Tc, pc, n, Rcb, Tbc, pb, p_cur[n])
+        _to_camera(Tl, pl, n, Rcb, Tbc, pb, pcl)  # pb stays p_b at the linearization point
         # R_cb [[p_b]x, -I] and R_cb R_wb^T
         for i in range(3):
             r0, r1, r2 = Rcb[i, 0], Rcb[i, 1], Rcb[i, 2]
@@ -82,15 +91,8 @@ def camera_points(Tc, pc, Tbc):  # pragma: no cover - compiled
     """``p_c = R_cb (R_wb^T (p_w - t_wb) - t_bc)`` (N, 3): the ``p_c`` of :func:`camera_jacobians`."""
     N = Tc.shape[0]
     p_cur = np.empty((N, 3))
-    Rcb = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            Rcb[i, j] = Tbc[j, i]
+    Rcb = _camera_from_body(Tbc)
     pb = np.empty(3)
     for n in range(N):
-        for i in range(3):
-            pb[i] = Tc[n, 0, i] * (pc[n, 0] - Tc[n, 0, 3]) + Tc[n, 1, i] * (pc[n, 1] - Tc[n, 1, 3]) \
-                + Tc[n, 2, i] * (pc[n, 2] - Tc[n, 2, 3])
-        for i in range(3):
-            p_cur[n, i] = (pb[0] - Tbc[0, 3]) * Rcb[i, 0] + (pb[1] - Tbc[1, 3]) * Rcb[i, 1] + (pb[2] - Tbc[2, 3]) * Rcb[i, 2]
+        _to_camera(Tc, pc, n, Rcb, Tbc, pb, p_cur[n])
     return p_cur

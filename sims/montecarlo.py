@@ -42,7 +42,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from fejgraph.errors import DataFormatError
+from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 
 __all__ = [
@@ -64,14 +64,26 @@ _NPZ_REQUIRED = ("t", "T_true", "T_est", "P", "step_ms")
 
 @dataclass(frozen=True)
 class RunFailure:
-    """A variant (or a whole task) that raised in a run: ``error`` = ``"Type: message"``."""
+    """A variant (or a whole task) that raised in a run: ``error`` = ``"Type: message"``;
+    ``partial``: the steps completed before it raised, when the run loop kept them
+    (:class:`RunAborted`), saved as ``run_<k>.partial.npz`` beside ``run_<k>.failed.json``."""
 
     error: str
     traceback: str
+    partial: RunRecord | None = None
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> "RunFailure":
-        return cls(f"{type(exc).__name__}: {exc}", "".join(tb.format_exception(exc)))
+        return cls(f"{type(exc).__name__}: {exc}", "".join(tb.format_exception(exc)), getattr(exc, "partial", None))
+
+
+class RunAborted(FejgraphError, RuntimeError):
+    """A back end raised at a frame; names the frame, the time into the run and the cause, and
+    carries the steps before it (``partial``, a :class:`RunRecord` of ``frame`` steps, or None)."""
+
+    def __init__(self, frame: int, frames: int, t_s: float, cause: BaseException, partial: RunRecord | None = None):
+        super().__init__(f"frame {frame} of {frames} (t = {t_s:.1f} s): {type(cause).__name__}: {cause}")
+        self.frame, self.frames, self.t_s, self.partial = frame, frames, t_s, partial
 
 
 @dataclass
@@ -156,21 +168,37 @@ def _run_paths(out_dir: Path, variant: str, k: int) -> tuple[Path, Path]:
     return d / f"run_{k}.npz", d / f"run_{k}.failed.json"
 
 
+def _partial_path(out_dir: Path, variant: str, k: int) -> Path:
+    return out_dir / "runs" / variant / f"run_{k}.partial.npz"
+
+
+def _write_npz(path: Path, rec: RunRecord, k: int) -> None:
+    arrays = {"t": rec.t, "T_true": rec.T_true, "T_est": rec.T_est, "P": rec.P, "step_ms": rec.step_ms,
+              "run_index": np.int64(k), "map_seed": np.int64(rec.map_seed), "noise_seed": np.int64(rec.noise_seed)}
+    arrays.update({f"extra_{name}": np.asarray(v) for name, v in rec.extras.items()})
+    _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
+
+
 def _save_record(out_dir: Path, variant: str, rec: RunRecord) -> None:
     ok, failed = _run_paths(out_dir, variant, rec.run_index)
-    arrays = {"t": rec.t, "T_true": rec.T_true, "T_est": rec.T_est, "P": rec.P, "step_ms": rec.step_ms,
-              "run_index": np.int64(rec.run_index), "map_seed": np.int64(rec.map_seed),
-              "noise_seed": np.int64(rec.noise_seed)}
-    arrays.update({f"extra_{k}": np.asarray(v) for k, v in rec.extras.items()})
-    _atomic_write(ok, lambda f: np.savez(f, **arrays), binary=True)
+    _write_npz(ok, rec, rec.run_index)
     failed.unlink(missing_ok=True)
+    _partial_path(out_dir, variant, rec.run_index).unlink(missing_ok=True)
 
 
 def _save_failure(out_dir: Path, variant: str, k: int, seeds: tuple[int, int], fail: RunFailure,
                   scope: str) -> None:
     ok, failed = _run_paths(out_dir, variant, k)
+    part = _partial_path(out_dir, variant, k)
+    steps = len(fail.partial) if fail.partial is not None else 0
+    if steps:
+        fail.partial.run_index, fail.partial.map_seed, fail.partial.noise_seed = k, seeds[0], seeds[1]
+        _write_npz(part, fail.partial, k)
+    else:
+        part.unlink(missing_ok=True)
     _write_json(failed, {"variant": variant, "run_index": k, "map_seed": seeds[0], "noise_seed": seeds[1],
-                         "scope": scope, "error": fail.error, "traceback": fail.traceback})
+                         "scope": scope, "error": fail.error, "completed_steps": steps,
+                         "traceback": fail.traceback})
     ok.unlink(missing_ok=True)
 
 
@@ -238,6 +266,30 @@ def load_failures(out_dir: str | Path, variants: Iterable[str] | None = None,
     return out
 
 
+def load_partials(out_dir: str | Path, variants: Iterable[str] | None = None,
+                  runs: Iterable[int] | None = None) -> dict[str, list[RunRecord]]:
+    """The completed steps of every failed run that kept them (``run_<k>.partial.npz``)."""
+    return {v: [_load_npz(p) for _, p in found]
+            for v, found in _scan(Path(out_dir), ".partial.npz", variants, runs).items()}
+
+
+def until_failure(partials: list[RunRecord]) -> dict | None:
+    """Pooled over every completed step of the failed runs: ``anees``, ``anees_rot``, ``anees_pos``
+    (means of the per-step NEES, as :func:`fejgraph.metrics.summarize_runs` but without truncating
+    to the shortest run), ``runs`` and ``steps``; None without partial runs."""
+    from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
+
+    recs = [r for r in partials if len(r)]
+    if not recs:
+        return None
+    xi = [pose_errors(r.T_est, r.T_true) for r in recs]
+    e = np.concatenate([nees(x, r.P) for x, r in zip(xi, recs)])
+    e_rot = np.concatenate([nees_rot(x, r.P) for x, r in zip(xi, recs)])
+    e_pos = np.concatenate([nees_pos_world(r.T_est, r.T_true, r.P) for r in recs])
+    return {"runs": len(recs), "steps": int(e.size), "anees": float(e.mean()), "anees_rot": float(e_rot.mean()),
+            "anees_pos": float(e_pos.mean())}
+
+
 def summarize_dir(out_dir: str | Path, variants: Iterable[str] | None = None,
                   runs: Iterable[int] | None = None) -> dict[str, dict | None]:
     """:func:`fejgraph.metrics.summarize_runs` for every variant on disk (None if no run succeeded)."""
@@ -255,7 +307,11 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
         {"config": {...},
          "variants": {NAME: {"anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
                              "step_ms_median", "step_ms_p95", "runs_ok", "runs_failed"}},
-         "details": {NAME: {"n_steps", "truncated", "note", "nees_band_95", "failures": [...]}}}
+         "details": {NAME: {"n_steps", "truncated", "note", "nees_band_95", "failures": [...],
+                            "until_failure": {"runs", "steps", "anees", ...} | null}}}
+
+    ``until_failure`` pools the steps that failed runs completed before they raised (see
+    :func:`until_failure`); the main metrics are over successful runs only.
 
     Metrics of a variant without a successful run, and non-finite values, are ``null``.
     """
@@ -269,6 +325,7 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
             config = {}
     sums = summarize_dir(out_dir, variants, runs)
     fails = load_failures(out_dir, variants, runs)
+    partials = load_partials(out_dir, variants, runs)
     result: dict = {"config": config, "variants": {}, "details": {}}
     for v in sorted(set(sums) | set(fails)):
         s, f = sums.get(v), fails.get(v, [])
@@ -281,8 +338,9 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
             "truncated": s["truncated"] if s else False,
             "note": s["note"] if s else "no successful run",
             "nees_band_95": list(s["band"]["nees"]) if s else None,
-            "failures": [{"run_index": x.get("run_index"), "scope": x.get("scope"), "error": x.get("error")}
-                         for x in f],
+            "failures": [{"run_index": x.get("run_index"), "scope": x.get("scope"), "error": x.get("error"),
+                          "completed_steps": x.get("completed_steps")} for x in f],
+            "until_failure": until_failure(partials.get(v, [])),
         }
     result = _jsonable(result)
     _write_json(out_dir / "summary.json", result)

@@ -51,6 +51,7 @@ from fejgraph.mono_tracker import MonoFeatureTracker
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
+from sims.montecarlo import RunAborted
 from sims.measurements import MonoObs
 from sims.vins import VinsDataset
 
@@ -277,14 +278,6 @@ def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.n
 
 # ---------------------------------------------------------------------------- front end
 
-class RunAborted(FejgraphError, RuntimeError):
-    """A back end raised at a frame; names the frame, the time into the run and the cause."""
-
-    def __init__(self, frame: int, frames: int, t_s: float, cause: BaseException):
-        super().__init__(f"frame {frame} of {frames} (t = {t_s:.1f} s): {type(cause).__name__}: {cause}")
-        self.frame, self.frames, self.t_s = frame, frames, t_s
-
-
 @dataclass(frozen=True)
 class VinsFrontEndParams:
     """Front-end settings (see the module docstring)."""
@@ -324,6 +317,9 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
                                  gate_sigma=gate_sigma, gate_chi2=gate, counts=st)
     cam_est: dict[int, np.ndarray] = {}   # T_world_cam of active clones, refreshed each frame
 
+    def record(k: int) -> RunRecord:
+        return _vins_record(ds, T_true, T_est, P, step_ms, st, backend, k)
+
     for k in range(n):
         keys = ImuKeys.at(k)
         if k == 0:
@@ -348,10 +344,15 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
             T_est[k] = backend.pose(keys.pose).matrix()
             P[k] = backend.covariance(keys.pose)
         except Exception as exc:
-            raise RunAborted(k, n, float(ds.t_cam[k] - ds.t_cam[0]), exc) from exc
+            raise RunAborted(k, n, float(ds.t_cam[k] - ds.t_cam[0]), exc, partial=record(k)) from exc
+    return record(n)
+
+
+def _vins_record(ds: VinsDataset, T_true, T_est, P, step_ms, st: FrontEndStats, backend, k: int) -> RunRecord:
+    """The first ``k`` steps of a run as a :class:`RunRecord` (front-end and back-end counts as extras)."""
     extras = {name: np.array(v) for name, v in vars(st).items()}
     diag = getattr(backend, "diagnostics", None)
     if callable(diag):
         extras.update({f"backend_{name}": np.array(v) for name, v in diag().items()})
-    return RunRecord(t=ds.t_cam.copy(), T_true=T_true, T_est=T_est, P=P, step_ms=step_ms,
+    return RunRecord(t=ds.t_cam[:k].copy(), T_true=T_true[:k], T_est=T_est[:k], P=P[:k], step_ms=step_ms[:k],
                      map_seed=ds.map_seed, noise_seed=ds.noise_seed, extras=extras)

@@ -351,6 +351,10 @@ def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
             notes.append(f"- {v}: {d.get('note')}")
         for f in d.get("failures", []):
             notes.append(f"- {v}, run {f.get('run_index')} failed ({f.get('scope')}): {f.get('error')}")
+        uf = d.get("until_failure")
+        if uf:
+            notes.append(f"- {v}: over the {uf['steps']} steps its {uf['runs']} failed run(s) completed before "
+                         f"failing, ANEES {uf['anees']:.3g} (rot {uf['anees_rot']:.3g} / pos {uf['anees_pos']:.3g})")
     if notes:
         out += ["Notes:", ""] + notes + [""]
     out += ["Figures: " + (", ".join(f"[{f}]({f})" for f in figures) or "none (no successful run)"), ""]

@@ -52,6 +52,7 @@ from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
 from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as PosePriorObs, StereoObs
+from sims.montecarlo import RunAborted
 from sims.vo_room import VoDataset, backproject_stereo
 
 GAUGE_SIGMAS = np.array([1e-3] * 3 + [1e-3] * 3)
@@ -308,12 +309,21 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
                 del pending[t]
         stats.landmarks += len(new_lms)
         stats.measurements += sum(isinstance(m, (MonoObs, StereoObs)) for m in meas)
-        step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)
-        T_est[k] = backend.pose(X(k)).matrix()
-        P[k] = backend.covariance(X(k))
+        try:
+            step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)
+            T_est[k] = backend.pose(X(k)).matrix()
+            P[k] = backend.covariance(X(k))
+        except Exception as exc:
+            raise RunAborted(k, n, float(dataset.times[k] - dataset.times[0]), exc,
+                             partial=_vo_record(dataset, T_est, P, step_ms, stats, k)) from exc
         est.append(T_est[k])
-    return RunRecord(t=dataset.times.copy(), T_true=dataset.T_world_cam.copy(), T_est=T_est, P=P, step_ms=step_ms,
-                     map_seed=dataset.map_seed, noise_seed=dataset.noise_seed,
+    return _vo_record(dataset, T_est, P, step_ms, stats, n)
+
+
+def _vo_record(dataset: VoDataset, T_est, P, step_ms, stats: FrontEndStats, k: int) -> RunRecord:
+    """The first ``k`` steps of a run as a :class:`RunRecord` (front-end counts as extras)."""
+    return RunRecord(t=dataset.times[:k].copy(), T_true=dataset.T_world_cam[:k].copy(), T_est=T_est[:k], P=P[:k],
+                     step_ms=step_ms[:k], map_seed=dataset.map_seed, noise_seed=dataset.noise_seed,
                      extras={"rejected_disparity": np.array(stats.rejected_disparity),
                              "rejected_triangulation": np.array(stats.rejected_triangulation),
                              "rejected_depth": np.array(stats.rejected_depth),

@@ -9,8 +9,8 @@ import pytest
 
 from fejgraph.errors import DataFormatError
 from fejgraph.metrics import RunRecord, chi2_band
-from sims.montecarlo import (RunFailure, call_variant, load_failures, load_runs, run_seeds, run_sweep,
-                             write_summary)
+from sims.montecarlo import (RunAborted, RunFailure, call_variant, load_failures, load_partials, load_runs,
+                             run_seeds, run_sweep, write_summary)
 
 VARIANTS = ["consistent", "overconfident", "flaky"]
 K_OVER = 4.0
@@ -173,6 +173,37 @@ def test_load_runs_names_malformed_file(tmp_path):
     np.savez(d / "run_0.npz", t=np.zeros(2))
     with pytest.raises(DataFormatError, match="run_0.npz"):
         load_runs(tmp_path)
+
+
+def _aborting(run_index: int, map_seed: int, noise_seed: int) -> dict:
+    """"consistent" from :func:`toy_task`, and "aborts" which raises at step 10 of run 1 keeping steps 0-9."""
+    rec = toy_task(run_index, map_seed, noise_seed)["consistent"]
+
+    def aborts():
+        if run_index == 1:
+            part = RunRecord(rec.t[:10], rec.T_true[:10], rec.T_est[:10], rec.P[:10] / K_OVER, rec.step_ms[:10])
+            raise RunAborted(10, 25, 1.0, ValueError("lost track"), partial=part)
+        return rec
+
+    return {"consistent": rec, "aborts": call_variant(aborts)}
+
+
+def test_a_failed_run_keeps_its_completed_steps(tmp_path):
+    run_sweep(_aborting, tmp_path, variants=["consistent", "aborts"], n_runs=3, seed=7, workers=1, progress=False)
+    f1 = json.loads((tmp_path / "runs" / "aborts" / "run_1.failed.json").read_text())
+    assert f1["error"].startswith("RunAborted: frame 10 of 25 (t = 1.0 s): ValueError: lost track")
+    assert f1["completed_steps"] == 10
+    (part,) = load_partials(tmp_path)["aborts"]
+    assert len(part) == 10 and part.run_index == 1
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ["variants"]["aborts"]["runs_ok"] == 2 and summ["variants"]["aborts"]["runs_failed"] == 1
+    uf = summ["details"]["aborts"]["until_failure"]
+    assert (uf["runs"], uf["steps"]) == (1, 10)
+    # the partial steps were made overconfident by K_OVER: their NEES is K_OVER times the true one's
+    ref = load_runs(tmp_path, ["consistent"], [1])["consistent"][0]
+    from fejgraph.metrics import nees, pose_errors
+    assert uf["anees"] == pytest.approx(K_OVER * nees(pose_errors(ref.T_est[:10], ref.T_true[:10]), ref.P[:10]).mean())
+    assert summ["details"]["consistent"]["until_failure"] is None
 
 
 def test_run_failure_from_exception():

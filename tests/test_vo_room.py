@@ -178,3 +178,23 @@ def test_stereo_model_matches_gtsam_and_mono_matches_pinhole():
     pin = gtsam.PinholeCameraCal3_S2(d.pose3(k), gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0))
     np.testing.assert_allclose(pin.project(d.points_world[f.feature_ids[0]]),
                                project_mono(d.T_world_cam[k], d.points_world[f.feature_ids[0]]), atol=1e-12)
+
+
+def test_run_vo_keeps_the_steps_before_a_back_end_failure():
+    from fejgraph.errors import UnderconstrainedError
+    from fejgraph.variants import Variant
+    from sims.montecarlo import RunAborted
+    from sims.vo_run import SmootherVoBackend, run_vo
+
+    ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=2.0), map_seed=1, noise_seed=2)
+
+    class Breaks(SmootherVoBackend):
+        def step(self, k, *args):
+            if k == 6:
+                raise UnderconstrainedError("synthetic")
+            return super().step(k, *args)
+
+    with pytest.raises(RunAborted, match=r"frame 6 of 11 \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
+        run_vo(ds, Breaks(Variant.FEJ, ds.camera_model, False))
+    part = e.value.partial
+    assert len(part) == 6 and np.all(np.isfinite(part.P)) and part.T_true.shape == (6, 4, 4)

@@ -47,7 +47,7 @@ from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_facto
 from custom_factors.kernels import MonoProjection
 from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
-from fejgraph.mono_tracker import MonoFeatureTracker
+from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
@@ -291,14 +291,10 @@ class VinsFrontEndParams:
 
 
 @dataclass
-class FrontEndStats:
-    tested: int = 0
-    landmarks: int = 0
+class FrontEndStats(TrackerCounts):
+    """The tracker's counts and the vision measurements given to the back end."""
+
     measurements: int = 0
-    rejected_depth: int = 0
-    rejected_chi2: int = 0
-    rejected_triangulation: int = 0
-    restarted: int = 0
 
 
 def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndParams()) -> RunRecord:

@@ -65,7 +65,7 @@ from scipy.spatial.transform import Rotation
 from fejgraph.errors import FejgraphError
 from fejgraph.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
-from fejgraph.mono_tracker import MonoFeatureTracker
+from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
 
 __all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
            "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
@@ -207,15 +207,11 @@ class VioBackendKit:
 
 
 @dataclass
-class VioStats:
+class VioStats(TrackerCounts):
+    """The tracker's counts, frames, vision measurements given to the back end, frames at rest (ZUPT)."""
+
     frames: int = 0
-    landmarks: int = 0
     measurements: int = 0
-    tested: int = 0
-    rejected_chi2: int = 0
-    rejected_depth: int = 0
-    rejected_triangulation: int = 0
-    restarted: int = 0
     standstill_frames: int = 0
 
     @property

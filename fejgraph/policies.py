@@ -11,8 +11,9 @@ With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses obser
   observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
 - **DROP** (Fig. 4): drop the measurements between ``x_M`` and the landmarks of ``F`` that
   remain (some remaining clone observes them), then marginalize ``x_M`` with the landmarks
-  seen only by ``x_M`` (DESIGN.md); the prior reaches only the next clone (through the IMU
-  factor). With one clone such a landmark has one measurement and is discarded instead.
+  seen only by two or more clones of ``x_M`` (DESIGN.md: they do not remain); the prior reaches
+  only the next clone (through the IMU factor). A landmark seen by one clone of ``x_M`` only is
+  discarded, so with one clone DROP equals CKLAM for any camera.
 - **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
   that observed ``F``. The marginalized landmark keys are returned: later observations of
   those features must start a new landmark.
@@ -289,7 +290,7 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
         if policy is Policy.DROP:
             # a feature seen only by the leaving clones does not remain: it is marginalized with
             # them (DESIGN.md), unless its own measurements leave it under-constrained
-            only = [lm for lm in lms if obs[lm] <= pset and lm not in tied]
+            only = [lm for lm in lms if obs[lm] <= pset and len(obs[lm]) >= 2 and lm not in tied]
             weak = _weak(smoother, only, max_landmark_sigma_m)
             marg += [lm for lm in only if lm not in weak]
         mset = set(marg)

@@ -19,7 +19,9 @@ Folder layout (self-describing, the ``report`` command rebuilds everything from 
     OUT/sweep.json                       config + seeds, written when the sweep starts
     OUT/runs/<variant>/run_<k>.npz       t, T_true, T_est, P, step_ms, run_index, map_seed,
                                          noise_seed, extra_<name>...
-    OUT/runs/<variant>/run_<k>.failed.json   error, traceback, seeds, scope ("variant"/"task")
+    OUT/runs/<variant>/run_<k>.failed.json   error, traceback, seeds, scope ("variant"/"task"),
+                                         completed_steps (null when unknown)
+    OUT/runs/<variant>/run_<k>.partial.npz   the steps a failed run completed (RunAborted.partial)
     OUT/summary.json                     {"config", "variants": {NAME: {anees, ...}}, "details"}
 
 Every file is written atomically (temporary file, then ``os.replace``), by the calling
@@ -53,6 +55,9 @@ __all__ = [
     "run_sweep",
     "load_runs",
     "load_failures",
+    "load_partials",
+    "until_failure",
+    "RunAborted",
     "summarize_dir",
     "write_summary",
 ]
@@ -83,7 +88,10 @@ class RunAborted(FejgraphError, RuntimeError):
 
     def __init__(self, frame: int, frames: int, t_s: float, cause: BaseException, partial: RunRecord | None = None):
         super().__init__(f"frame {frame} of {frames} (t = {t_s:.1f} s): {type(cause).__name__}: {cause}")
-        self.frame, self.frames, self.t_s, self.partial = frame, frames, t_s, partial
+        self.frame, self.frames, self.t_s, self.cause, self.partial = frame, frames, t_s, cause, partial
+
+    def __reduce__(self):  # picklable across processes, with its fields
+        return (type(self), (self.frame, self.frames, self.t_s, self.cause, self.partial))
 
 
 @dataclass
@@ -190,7 +198,9 @@ def _save_failure(out_dir: Path, variant: str, k: int, seeds: tuple[int, int], f
                   scope: str) -> None:
     ok, failed = _run_paths(out_dir, variant, k)
     part = _partial_path(out_dir, variant, k)
-    steps = len(fail.partial) if fail.partial is not None else 0
+    if scope == "task":  # a task-wide failure: a partial record could belong to any one variant
+        fail = RunFailure(fail.error, fail.traceback)
+    steps = len(fail.partial) if fail.partial is not None else None
     if steps:
         fail.partial.run_index, fail.partial.map_seed, fail.partial.noise_seed = k, seeds[0], seeds[1]
         _write_npz(part, fail.partial, k)
@@ -274,9 +284,11 @@ def load_partials(out_dir: str | Path, variants: Iterable[str] | None = None,
 
 
 def until_failure(partials: list[RunRecord]) -> dict | None:
-    """Pooled over every completed step of the failed runs: ``anees``, ``anees_rot``, ``anees_pos``
-    (means of the per-step NEES, as :func:`fejgraph.metrics.summarize_runs` but without truncating
-    to the shortest run), ``runs`` and ``steps``; None without partial runs."""
+    """Pooled over every completed (run, step) of the failed runs: ``anees``, ``anees_rot``,
+    ``anees_pos`` (means of the per-step NEES; unlike :func:`fejgraph.metrics.summarize_runs`,
+    which averages over runs then time, longer runs weigh more), ``runs``, ``steps`` and
+    ``nonfinite`` (steps whose NEES is not finite, e.g. a singular covariance just before the
+    failure; left out of the means); None without partial runs."""
     from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 
     recs = [r for r in partials if len(r)]
@@ -286,8 +298,10 @@ def until_failure(partials: list[RunRecord]) -> dict | None:
     e = np.concatenate([nees(x, r.P) for x, r in zip(xi, recs)])
     e_rot = np.concatenate([nees_rot(x, r.P) for x, r in zip(xi, recs)])
     e_pos = np.concatenate([nees_pos_world(r.T_est, r.T_true, r.P) for r in recs])
-    return {"runs": len(recs), "steps": int(e.size), "anees": float(e.mean()), "anees_rot": float(e_rot.mean()),
-            "anees_pos": float(e_pos.mean())}
+    ok = np.isfinite(e) & np.isfinite(e_rot) & np.isfinite(e_pos)
+    mean = (lambda x: float(x[ok].mean())) if ok.any() else (lambda x: None)
+    return {"runs": len(recs), "steps": int(e.size), "nonfinite": int((~ok).sum()), "anees": mean(e),
+            "anees_rot": mean(e_rot), "anees_pos": mean(e_pos)}
 
 
 def summarize_dir(out_dir: str | Path, variants: Iterable[str] | None = None,

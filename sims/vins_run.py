@@ -253,7 +253,7 @@ def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.n
 
     The smoother's :meth:`~SlidingWindowSmoother.covariance` factorizes the normal equations
     (Cholesky of the landmark-reduced ``J^T J``), which squares the condition number. Under DROP
-    the marginal prior carries IMU information only, so the information on global position and
+    with one clone (= CKLAM) the marginal prior carries IMU information only, so the information on global position and
     yaw decays like dead reckoning (measured on Gore: 1.4e-8 m^-2 after 134 s, i.e. 8 km of
     sigma, beside 1e10 on the gyro-bias random walk): beyond ~1e16 the reduced normal equations
     are not positive definite in double precision although the problem is well posed. Here the

@@ -353,8 +353,9 @@ def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
             notes.append(f"- {v}, run {f.get('run_index')} failed ({f.get('scope')}): {f.get('error')}")
         uf = d.get("until_failure")
         if uf:
+            g = lambda x: "n/a" if x is None else f"{x:.3g}"  # noqa: E731
             notes.append(f"- {v}: over the {uf['steps']} steps its {uf['runs']} failed run(s) completed before "
-                         f"failing, ANEES {uf['anees']:.3g} (rot {uf['anees_rot']:.3g} / pos {uf['anees_pos']:.3g})")
+                         f"failing, ANEES {g(uf['anees'])} (rot {g(uf['anees_rot'])} / pos {g(uf['anees_pos'])})")
     if notes:
         out += ["Notes:", ""] + notes + [""]
     out += ["Figures: " + (", ".join(f"[{f}]({f})" for f in figures) or "none (no successful run)"), ""]

@@ -8,8 +8,9 @@ inside a 24 x 24 x 5 m room (centred on the origin in x, y; floor z = 0), at
 Frames: world z up; camera z along the optical axis, x right, y down.
 The paper does not say where its camera looks. We default to *radially outward*
 (at the walls): looking along the velocity sees far, low-parallax points and made
-even BATCH inconsistent at 1 px (DESIGN.md). ``camera_direction="forward"`` is
-kept for comparison.
+even BATCH inconsistent at 1 px (DESIGN.md). ``camera_direction="forward"`` and
+``"inward"`` (across the room; longest tracks, but mono BATCH failed in 2 of 4 20 s runs)
+are kept for comparison.
 
 Feature tracks are what a sliding-window front end without loop closure sees:
 a *track* is a maximal run of consecutive frames in which a feature is visible,
@@ -70,7 +71,8 @@ class VoRoomConfig:
     radius_m: float = 4.0
     room_m: tuple[float, float, float] = (24.0, 24.0, 5.0)
     n_features: int = 600
-    wall_offset_m: float | None = None  # None: 0.5 m stereo, 3.0 m mono (docstring)
+    wall_offset_m: float | None = None  # None: 0.5 m stereo, 3.0 m mono, resolved at construction
+    # (so dataclasses.replace(cfg, camera=...) keeps the resolved value: pass wall_offset_m=None)
     speed_mps: float = 2.0
     yaw_rate_rps: float = 0.5
     rate_hz: float | None = None
@@ -214,8 +216,8 @@ def backproject_stereo(z: np.ndarray, camera_model: CameraModel) -> np.ndarray:
 
 
 def camera_poses(config: VoRoomConfig, times: np.ndarray) -> np.ndarray:
-    """T_world_cam (n,4,4): position (r cos wt, r sin wt, h); z_cam outward (cos, sin, 0) or along the
-    velocity (-sin, cos, 0); y_cam = -z_world; x_cam = y_cam x z_cam (horizontal)."""
+    """T_world_cam (n,4,4): position (r cos wt, r sin wt, h); z_cam outward (cos, sin, 0), inward
+    (-cos, -sin, 0) or along the velocity (-sin, cos, 0); y_cam = -z_world; x_cam = y_cam x z_cam."""
     th = config.yaw_rate_rps * np.asarray(times, dtype=float)
     c, s = np.cos(th), np.sin(th)
     zc = {"outward": np.stack([c, s, 0 * c], -1), "inward": np.stack([-c, -s, 0 * c], -1),

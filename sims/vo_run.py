@@ -3,8 +3,9 @@
 Front end (the same for all variants, so all see the same measurements):
 - frame 0 starts at the true pose with a tight gauge prior (sigma 1e-3 rad / 1e-3 m);
   monocular VO also fixes scale: by default (``mono_scale="second-pose"``) with the same prior
-  on frame 1's true pose (the first two poses known, as DESIGN.md allows: "a scale constraint,
-  e.g. on the distance or position of the second pose"). The alternative ``"distance"``
+  on frame 1's true pose (the first two poses known: DESIGN.md allows "a scale constraint, e.g.
+  on the distance or position of the second pose"; this full-pose prior also fixes frame 1's
+  rotation, exact information at the truth, so it does not bias consistency). The alternative ``"distance"``
   (the true distance between the first two positions, sigma 1e-3 m) leaves the direction of
   the first 0.2 m baseline to the images; with the room's far features (8-20 m, parallax
   0.6-1.4 deg against 0.11 deg noise) that direction is nearly ambiguous with a rotation, the
@@ -73,6 +74,10 @@ class FrontEndParams:
     mono_scale: str = "second-pose"      #: mono gauge+scale: "second-pose" prior, or "distance" x0-x1 only
     scale_sigma_m: float = 1e-3          #: sigma of the "distance" constraint
     gate_prob: float | None = None       #: chi-square gate level on observations of known landmarks (None: off)
+
+    def __post_init__(self):
+        if self.mono_scale not in ("second-pose", "distance"):
+            raise ValueError(f"FrontEndParams.mono_scale must be 'second-pose' or 'distance', got {self.mono_scale!r}")
 
 
 @dataclass
@@ -231,12 +236,9 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             if mono:
                 if fe.mono_scale == "second-pose":
                     meas.append(PosePriorObs(X(1), gtsam.Pose3(dataset.T_world_cam[1]), GAUGE_SIGMAS))
-                elif fe.mono_scale == "distance":
+                else:  # "distance" (checked by FrontEndParams)
                     d = float(np.linalg.norm(dataset.T_world_cam[1][:3, 3] - dataset.T_world_cam[0][:3, 3]))
                     meas.append(DistanceObs(X(0), X(1), d, fe.scale_sigma_m))
-                else:
-                    raise ValueError(f"FrontEndParams.mono_scale must be 'second-pose' or 'distance', "
-                                     f"got {fe.mono_scale!r}")
         else:
             T1, T2 = est[k - 1], est[k - 2]
             guess = gtsam.Pose3(T1 @ np.linalg.inv(T2) @ T1)

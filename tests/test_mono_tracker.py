@@ -45,7 +45,8 @@ def test_waits_for_views_and_parallax_then_triangulates_with_all_views():
     assert len(new) == 1 and [o[0] for o in obs] == [0, 1, 2]
     (key, p), = new.items()
     np.testing.assert_allclose(p, P, atol=1e-9)
-    assert out[3][0] == [(3, key, out[3][0][0][2])] and out[3][1] == {}  # tested, kept
+    ((k3, key3, z3),), new3 = out[3]
+    assert (k3, key3, new3) == (3, key, {}) and np.array_equal(z3, z_of(cam(0.6)))  # tested, kept
     assert tr.counts.landmarks == 1 and tr.counts.tested == 1
 
 

@@ -206,6 +206,34 @@ def test_a_failed_run_keeps_its_completed_steps(tmp_path):
     assert summ["details"]["consistent"]["until_failure"] is None
 
 
+def test_run_aborted_pickles_and_task_failures_keep_no_partial(tmp_path):
+    import pickle
+
+    part = toy_task(0, 1, 2)["consistent"]
+    exc = pickle.loads(pickle.dumps(RunAborted(3, 25, 0.3, ValueError("x"), partial=part)))
+    assert (exc.frame, exc.frames, str(exc)) == (3, 25, "frame 3 of 25 (t = 0.3 s): ValueError: x")
+    np.testing.assert_array_equal(exc.partial.T_est, part.T_est)
+
+    def whole_task_aborts(run_index, map_seed, noise_seed):
+        raise RunAborted(3, 25, 0.3, ValueError("x"), partial=part)
+
+    run_sweep(whole_task_aborts, tmp_path, variants=["a", "b"], n_runs=1, seed=0, workers=1, progress=False)
+    assert load_partials(tmp_path) == {"a": [], "b": []}
+    assert json.loads((tmp_path / "runs" / "a" / "run_0.failed.json").read_text())["completed_steps"] is None
+
+
+def test_until_failure_leaves_out_nonfinite_steps():
+    from sims.montecarlo import until_failure
+
+    rec = toy_task(0, 1, 2)["consistent"]
+    P = rec.P.copy()
+    P[-1] = 0.0  # a singular covariance on the last step before a failure
+    bad = RunRecord(rec.t, rec.T_true, rec.T_est, P, rec.step_ms)
+    good = RunRecord(rec.t[:-1], rec.T_true[:-1], rec.T_est[:-1], rec.P[:-1], rec.step_ms[:-1])
+    ub, ug = until_failure([bad]), until_failure([good])
+    assert ub["nonfinite"] == 1 and ub["steps"] == 25 and ub["anees"] == pytest.approx(ug["anees"])
+
+
 def test_run_failure_from_exception():
     try:
         raise ZeroDivisionError("boom")

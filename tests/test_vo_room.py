@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fejgraph.errors import CheiralityError, InvalidMeasurementError
-from sims.vo_room import (VoRoomConfig, backproject_stereo, build_vo_room, project_mono,
+from sims.vo_room import (VoRoomConfig, backproject_stereo, build_vo_room, camera_poses, project_mono,
                           project_stereo)
 
 SHORT = 8.0  # [s]
@@ -197,4 +197,23 @@ def test_run_vo_keeps_the_steps_before_a_back_end_failure():
     with pytest.raises(RunAborted, match=r"frame 6 of 11 \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
         run_vo(ds, Breaks(Variant.FEJ, ds.camera_model, False))
     part = e.value.partial
-    assert len(part) == 6 and np.all(np.isfinite(part.P)) and part.T_true.shape == (6, 4, 4)
+    assert len(part) == 6 and part.T_true.shape == (6, 4, 4)
+    whole = run_vo(ds, SmootherVoBackend(Variant.FEJ, ds.camera_model, False))  # the same steps, unbroken
+    np.testing.assert_array_equal(part.T_est, whole.T_est[:6])
+    np.testing.assert_array_equal(part.P, whole.P[:6])
+    np.testing.assert_array_equal(part.T_true, whole.T_true[:6])
+
+
+def test_per_camera_defaults_and_options():
+    from sims.vo_run import FrontEndParams
+
+    assert VoRoomConfig(camera="mono").wall_offset_m == 3.0 and VoRoomConfig(camera="stereo").wall_offset_m == 0.5
+    assert VoRoomConfig(camera="mono", wall_offset_m=1.0).wall_offset_m == 1.0
+    with pytest.raises(ValueError, match="mono_scale"):
+        FrontEndParams(mono_scale="metric")
+    with pytest.raises(ValueError, match="camera_direction"):
+        VoRoomConfig(camera_direction="up")
+    T = camera_poses(VoRoomConfig(camera_direction="inward"), np.array([0.0, 1.0]))
+    for Tk in T:  # looking at the circle's centre
+        to_centre = -Tk[:3, 3] * np.array([1.0, 1.0, 0.0])
+        np.testing.assert_allclose(Tk[:3, 2], to_centre / np.linalg.norm(to_centre), atol=1e-12)

@@ -52,6 +52,7 @@ __all__ = [
     "SweepResult",
     "call_variant",
     "run_seeds",
+    "source_fingerprint",
     "run_sweep",
     "load_runs",
     "load_failures",
@@ -114,6 +115,26 @@ def call_variant(fn: Callable[..., RunRecord], *args, **kwargs) -> RunRecord | R
         return fn(*args, **kwargs)
     except Exception as exc:  # noqa: BLE001 - recorded with traceback, by design
         return RunFailure.from_exception(exc)
+
+
+def source_fingerprint() -> dict:
+    """``{"source_sha256", "files"}``: a SHA-256 over the ``.py`` files of the packages that make
+    the results (``fejgraph``, ``custom_factors``, ``sims``; relative path and content, in path
+    order). Stored in ``sweep.json``; a resumed sweep warns when it differs (see :func:`run_sweep`)."""
+    import hashlib
+    import importlib.util
+
+    h, n = hashlib.sha256(), 0
+    for pkg in ("fejgraph", "custom_factors", "sims"):
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        root = Path(next(iter(spec.submodule_search_locations)))
+        for f in sorted(root.rglob("*.py")):
+            h.update(f"{pkg}/{f.relative_to(root).as_posix()}\0".encode())
+            h.update(f.read_bytes())
+            n += 1
+    return {"source_sha256": h.hexdigest(), "files": n}
 
 
 def run_seeds(seed: int, k: int, fixed_map: bool = False) -> tuple[int, int]:
@@ -464,12 +485,18 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         if old and old.get("params") != _jsonable(params):
             warnings.warn(f"{sweep_file}: resuming with params {_jsonable(params)} different from the "
                           f"sweep's {old.get('params')}; the summary mixes both", stacklevel=2)
+        code = source_fingerprint()
+        if old and old.get("code", {}).get("source_sha256") not in (None, code["source_sha256"]):
+            warnings.warn(f"{sweep_file}: resuming with source code different from the code that started the "
+                          f"sweep (fejgraph, custom_factors, sims: sha256 {code['source_sha256'][:12]} vs "
+                          f"{old['code']['source_sha256'][:12]}); runs made by either are mixed", stacklevel=2)
     seeds = {k: run_seeds(seed, k, fixed_map) for k in range(n_runs)}
     full_config = dict(config or {})
     full_config["montecarlo"] = {
         "seed": seed, "n_runs": n_runs, "fixed_map": fixed_map, "variants": variants, "params": params,
         "seeding": "map_seed, noise_seed = SeedSequence(seed, spawn_key=(k,)).generate_state(2)",
         "run_seeds": [{"run_index": k, "map_seed": m, "noise_seed": s} for k, (m, s) in seeds.items()],
+        "code": source_fingerprint(),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_json(sweep_file, {"config": full_config})

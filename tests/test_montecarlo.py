@@ -1,6 +1,7 @@
 """Monte-Carlo runner: files per run, resume after interrupt, failures, determinism, executors."""
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import gtsam
@@ -232,6 +233,19 @@ def test_until_failure_leaves_out_nonfinite_steps():
     good = RunRecord(rec.t[:-1], rec.T_true[:-1], rec.T_est[:-1], rec.P[:-1], rec.step_ms[:-1])
     ub, ug = until_failure([bad]), until_failure([good])
     assert ub["nonfinite"] == 1 and ub["steps"] == 25 and ub["anees"] == pytest.approx(ug["anees"])
+
+
+def test_resume_warns_when_the_code_changed(tmp_path):
+    _sweep(tmp_path, n_runs=2)
+    sweep = json.loads((tmp_path / "sweep.json").read_text())
+    assert len(sweep["config"]["montecarlo"]["code"]["source_sha256"]) == 64
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _sweep(tmp_path, n_runs=2, resume=True)  # same code: silent
+    sweep["config"]["montecarlo"]["code"]["source_sha256"] = "0" * 64
+    (tmp_path / "sweep.json").write_text(json.dumps(sweep))
+    with pytest.warns(UserWarning, match="source code different"):
+        _sweep(tmp_path, n_runs=2, resume=True)
 
 
 def test_run_failure_from_exception():

@@ -32,9 +32,10 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from fejgraph.errors import DataFormatError, FejgraphError
-from fejgraph.metrics import RunRecord, chi2_band
+from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.variants import Variant
-from sims.montecarlo import RunFailure, call_variant, load_runs, run_sweep, summarize_dir, write_summary
+from sims.montecarlo import (RunFailure, call_variant, load_partials, load_runs, run_sweep, summarize_dir,
+                             write_summary)
 from sims.measurements import CameraModel
 
 __all__ = [
@@ -391,8 +392,13 @@ def write_vo_report(out_dir: str | Path) -> dict:
         order = [v for v in _ordered(summary) if v in sums]
         sums = {v: sums[v] for v in order}
         title = _title(summary.get("config", {}), min(s["n_runs"] for s in sums.values()))
-        figure_consistency(out_dir / "consistency.png", sums, title)
-        figure_nees_components(out_dir / "nees_components.png", sums, title)
+        curves = dict(sums)
+        for v, parts in load_partials(out_dir, variants, runs).items():  # a variant that failed in every run
+            parts = [p for p in parts if len(p)]
+            if v not in sums and parts:  # is drawn up to its earliest failure
+                curves[f"{v} (until failure, {len(parts)} runs)"] = summarize_runs(parts)
+        figure_consistency(out_dir / "consistency.png", curves, title)
+        figure_nees_components(out_dir / "nees_components.png", curves, title)
         figures = ["consistency.png", "nees_components.png"]
         recs = {v: {r.run_index: r for r in rs} for v, rs in load_runs(out_dir, order, runs).items()}
         common = set.intersection(*(set(r) for r in recs.values())) if recs else set()

@@ -272,3 +272,29 @@ def test_dask_local_cluster_equals_local_pool(tmp_path):
     local = _sweep(tmp_path / "local", n_runs=4, workers=2)
     assert d.executed == [0, 1, 2, 3]
     assert d.summary["variants"] == local.summary["variants"]
+
+
+def _always_aborts(run_index: int, map_seed: int, noise_seed: int) -> dict:
+    rec = toy_task(run_index, map_seed, noise_seed)["consistent"]
+
+    def aborts():
+        part = RunRecord(rec.t[:8], rec.T_true[:8], rec.T_est[:8], rec.P[:8], rec.step_ms[:8])
+        raise RunAborted(8, 25, 0.8, ValueError("lost track"), partial=part)
+
+    return {"fej": rec, "standard": call_variant(aborts)}
+
+
+def test_report_draws_a_variant_that_failed_everywhere_until_its_failure(tmp_path, monkeypatch):
+    import fejgraph.viz as viz
+    from sims.vo_experiment import write_vo_report
+
+    drawn = {}
+    real = viz.figure_consistency
+    monkeypatch.setattr(viz, "figure_consistency", lambda path, sums, title=None: drawn.update(sums) or real(path, sums, title))
+    run_sweep(_always_aborts, tmp_path, variants=["fej", "standard"], n_runs=2, seed=3, workers=1, progress=False)
+    summary = write_vo_report(tmp_path)
+    assert summary["variants"]["standard"]["runs_ok"] == 0
+    assert set(drawn) == {"fej", "standard (until failure, 2 runs)"}
+    assert drawn["standard (until failure, 2 runs)"]["n_steps"] == 8
+    assert (tmp_path / "consistency.png").is_file()
+    assert "standard: over the 16 steps its 2 failed run(s) completed" in (tmp_path / "summary.md").read_text()

@@ -101,7 +101,8 @@ def plot_nees_on_axes(ax, t: Mapping[str, np.ndarray] | np.ndarray, nees_by_vari
         ax.set_yscale("log")
     ax.set_ylabel(ylabel or f"average NEES ({dof} dof)")
     if legend and legend_above:
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.02, 1.0, 0.1), mode="expand", ncol=4,
+        long_label = max((len(label) for label in ax.get_legend_handles_labels()[1]), default=0) > 14
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.02, 1.0, 0.1), mode="expand", ncol=3 if long_label else 4,
                   frameon=False, borderaxespad=0.0)
     elif legend:
         ax.legend(loc="best", ncol=2, framealpha=0.85)

@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from fejgraph.cli._args import positive_float
+
 #: Modules imported before a run, each registering EuRoC variants when it is importable
 #: (``module:function`` called with no arguments). The VIO front end adds itself here.
 VARIANT_PROVIDERS: tuple[str, ...] = ("fejgraph.cli.euroc:register_sims_vio_variants",)
@@ -66,13 +68,6 @@ def register_sims_vio_variants() -> None:
     register_euroc_vio_variants(sims_vio_kit())
 
 
-def _positive_float(s: str) -> float:
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
-    return v
-
-
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, fixed, lock, batch smoothers; eqvio peer)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -85,7 +80,7 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--variants", default="eqvio", metavar="V1,V2,...", help="comma-separated variants (default: eqvio)")
     p.add_argument("--policies", default="keep", metavar="P1,P2,...",
                    help="marginalization policies for the smoother variants, of keep, drop, marg, cklam (default: keep)")
-    p.add_argument("--duration", type=_positive_float, default=None, metavar="SECONDS",
+    p.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",
                    help="use only the first SECONDS of the data (default: all of it)")
     p.add_argument("--out", type=Path, default=Path("results/euroc"), metavar="DIR",
                    help="results folder (default: results/euroc)")

@@ -14,14 +14,9 @@ import sys
 import time
 from pathlib import Path
 
+from fejgraph.cli._args import positive_int
+
 DEFAULT_VARIANTS = "fej,standard,fixed,batch,lock-batch,lock-incremental"
-
-
-def _positive_int(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -33,7 +28,7 @@ def register(sub) -> argparse.ArgumentParser:
                    help="results folder (default: results/kitti)")
     p.add_argument("--max-pose", dest="max_pose", type=int, default=None, metavar="N",
                    help="use only poses with id <= N (default: all 135 poses, ids 0..153)")
-    p.add_argument("--window", type=_positive_int, default=40, metavar="POSES",
+    p.add_argument("--window", type=positive_int, default=40, metavar="POSES",
                    help="sliding-window size in poses (default: 40)")
     p.add_argument("--batch-backend", dest="batch_backend", choices=("smoother", "isam2"), default="smoother",
                    help="BATCH as our LM over all states (default) or GTSAM iSAM2 relinearizing everything")

@@ -25,6 +25,8 @@ import sys
 import time
 from pathlib import Path
 
+from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_int
+
 DEFAULT_OUT = Path("results/vins")
 
 
@@ -49,13 +51,6 @@ def _on_off(s: str) -> bool:
     raise ValueError(f"--fej takes on/off, got {s!r}")
 
 
-def _positive_int(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("vins", help="VINS marginalization-policy study with and without FEJ (Table 1, Fig. 7)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -72,23 +67,17 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--references", type=_csv(str), default=("lock-batch", "lock-incremental", "batch"),
                    metavar="R1,R2", help="GTSAM references out of lock-batch, lock-incremental, batch, or 'none' "
                                          "(default: all three)")
-    p.add_argument("--window", type=_positive_int, default=10, metavar="CLONES",
+    p.add_argument("--window", type=positive_int, default=10, metavar="CLONES",
                    help="clones kept after each marginalization (default: 10)")
-    p.add_argument("--runs", type=_positive_int, default=2, metavar="N", help="Monte-Carlo runs (default: 2)")
+    p.add_argument("--runs", type=positive_int, default=2, metavar="N", help="Monte-Carlo runs (default: 2)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed of map and noise (default: 0)")
     p.add_argument("--duration", dest="duration_s", type=float, default=None, metavar="SECONDS",
                    help="simulated seconds per run (default: the whole trajectory)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
-    p.add_argument("--workers", type=_positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
+    p.add_argument("--workers", type=positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping finished runs")
-    p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar on stderr (default: on if stderr is a terminal)")
-    p.add_argument("--rerun", action="store_true",
-                   help="first re-run run 0 of every variant in this process, streaming it live to the rerun "
-                        "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
-    p.add_argument("--save", type=Path, metavar="FILE.rrd",
-                   help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")
+    add_overwrite_progress(p)
+    add_live_viewer(p)
     p.set_defaults(func=run)
     return p
 

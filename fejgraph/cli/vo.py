@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_float, positive_int
+
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
             "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm"}
@@ -24,51 +26,31 @@ DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
 
 
-def _positive_int(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _positive_float(s: str) -> float:
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
-    return v
-
-
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("vo", help="VO room Monte-Carlo consistency study (mono / stereo)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     d = DEFAULTS
     p.add_argument("--camera", choices=("mono", "stereo"), help=f"camera (default: {d['camera']})")
-    p.add_argument("--runs", type=_positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
+    p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
     p.add_argument("--seed", type=int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
-    p.add_argument("--duration", dest="duration_s", type=_positive_float, metavar="SECONDS",
+    p.add_argument("--duration", dest="duration_s", type=positive_float, metavar="SECONDS",
                    help=f"simulated time per run, the same for every variant (default: {d['duration_s']:g})")
     p.add_argument("--variants", metavar="V1,V2,...",
                    help=f"comma-separated estimators out of {VARIANT_NAMES} (default: {d['variants']})")
-    p.add_argument("--window", type=_positive_int, metavar="POSES",
+    p.add_argument("--window", type=positive_int, metavar="POSES",
                    help=f"sliding-window size in poses (default: {d['window']}, the paper's)")
     p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
-    p.add_argument("--workers", type=_positive_int, metavar="N",
+    p.add_argument("--workers", type=positive_int, metavar="N",
                    help=f"local worker processes (default: the core count, {os.cpu_count()})")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="run on a Dask cluster instead of local processes (extra 'dist')")
     p.add_argument("--resume", nargs="?", const=True, default=False, metavar="DIR",
                    help="continue the sweep in DIR (default: --out), skipping finished runs")
-    p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar on stderr (default: on if stderr is a terminal)")
-    p.add_argument("--rerun", action="store_true",
-                   help="first re-run run 0 of every variant in this process, streaming it live to the rerun "
-                        "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
-    p.add_argument("--save", type=Path, metavar="FILE.rrd",
-                   help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")
+    add_overwrite_progress(p)
+    add_live_viewer(p)
     p.set_defaults(func=run)
     return p
 

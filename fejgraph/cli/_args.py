@@ -1,0 +1,37 @@
+"""Argument types and option groups shared by the ``fejgraph`` subcommands."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def positive_int(s: str) -> int:
+    """An integer >= 1 (argparse ``type=``)."""
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def positive_float(s: str) -> float:
+    """A float > 0 (argparse ``type=``)."""
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+def add_overwrite_progress(p: argparse.ArgumentParser) -> None:
+    """``--overwrite`` and ``--[no-]progress`` of a Monte-Carlo sweep."""
+    p.add_argument("--overwrite", action="store_true", help="delete the runs already in --out first")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on if stderr is a terminal)")
+
+
+def add_live_viewer(p: argparse.ArgumentParser) -> None:
+    """``--rerun`` and ``--save FILE.rrd``: re-run run 0 live in the rerun viewer (extra 'viz')."""
+    p.add_argument("--rerun", action="store_true",
+                   help="first re-run run 0 of every variant in this process, streaming it live to the rerun "
+                        "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
+    p.add_argument("--save", type=Path, metavar="FILE.rrd",
+                   help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")

@@ -151,3 +151,24 @@ def test_covariance_by_elimination_equals_the_smoothers(short_ds):
     np.testing.assert_allclose(C, sm.covariance(key), rtol=1e-6, atol=1e-12)
     assert len(sm.priors) == n_priors and sum(sm.first_estimate(k) is not None for k in sm.keys()) == n_fe
     assert all(np.array_equal(sm.state.value(k), v) for k, v in before.items())
+
+
+def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds):
+    from fejgraph.errors import UnderconstrainedError
+    from sims.montecarlo import RunAborted
+
+    cam, sched = VinsCamera.from_dataset(short_ds), WindowSchedule(4, 1)
+
+    class Breaks(SmootherVinsBackend):
+        def step(self, k, *args):
+            if k == 12:
+                raise UnderconstrainedError("synthetic")
+            return super().step(k, *args)
+
+    with pytest.raises(RunAborted, match=r"frame 12 of \d+ \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
+        run_vins(short_ds, Breaks(True, "keep", cam, sched))
+    part, whole = e.value.partial, run_vins(short_ds, SmootherVinsBackend(True, "keep", cam, sched))
+    assert len(part) == 12 and e.value.frame == 12
+    np.testing.assert_array_equal(part.T_est, whole.T_est[:12])
+    np.testing.assert_array_equal(part.P, whole.P[:12])
+    assert int(part.extras["landmarks"]) <= int(whole.extras["landmarks"])

@@ -163,9 +163,11 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 # ---------------------------------------------------------------------------- one run
 
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
-            variants: Sequence[str], window: int = 40, batch_backend: str = "lm") -> dict[str, RunRecord | RunFailure]:
+            variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
+            room: Mapping | None = None) -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
-    and every variant runs on the same measurements (and the same frame-1 guess).
+    and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
+    :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``).
 
     Returns ``{variant.value: RunRecord | RunFailure}``; a variant that raises becomes a
     :class:`sims.montecarlo.RunFailure` and the others still run.
@@ -173,7 +175,8 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
     from sims.vo_room import VoRoomConfig, build_vo_room
     from sims.vo_run import run_vo
 
-    ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s, window=window), map_seed, noise_seed)
+    ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **(room or {})),
+                       map_seed, noise_seed)
     mono = camera == "mono"
 
     def one(v: Variant) -> RunRecord:
@@ -200,14 +203,14 @@ def _machine() -> dict:
 
 
 def study_config(camera: str, duration_s: float, variants: Sequence[Variant], window: int,
-                 batch_backend: str) -> dict:
+                 batch_backend: str, room: Mapping | None = None) -> dict:
     """What ``sweep.json`` / ``summary.json`` record as ``config`` (besides the Monte-Carlo seeds)."""
     from sims.vo_room import VoRoomConfig
     from sims.vo_run import FrontEndParams
 
     return {"experiment": EXPERIMENT, "camera": camera, "duration_s": float(duration_s), "window": int(window),
             "variants": [v.value for v in variants], "batch_backend": batch_backend,
-            "vo_room": asdict(VoRoomConfig(camera=camera, duration_s=duration_s, window=window)),
+            "vo_room": asdict(VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **(room or {}))),
             "front_end": asdict(FrontEndParams()), "machine": _machine()}
 
 
@@ -224,7 +227,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
-                 overwrite: bool = False) -> dict:
+                 overwrite: bool = False, room: Mapping | None = None) -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -239,6 +242,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         window: sliding-window size in poses (the paper's 40).
         batch_backend: ``"lm"`` (GTSAM LM over all states, default), ``"isam2"`` or ``"smoother"``
             (our LM over all states), see :func:`make_vo_backend`.
+        room: other :class:`sims.vo_room.VoRoomConfig` fields than the paper's defaults, e.g.
+            ``{"camera_direction": "inward", "wall_offset_m": 3.0}`` (recorded in the config).
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -248,6 +253,13 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     if runs < 1 or duration_s <= 0 or window < 2:
         raise ExperimentError(f"need runs >= 1, duration > 0 and window >= 2 (got {runs}, {duration_s}, {window})")
     vs = parse_variants(variants)
+    room = dict(room or {})
+    try:
+        from sims.vo_room import VoRoomConfig
+
+        VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **room)
+    except (TypeError, ValueError) as exc:
+        raise ExperimentError(f"invalid VO room setting {room}: {exc}") from None
     check_out_dir(out_dir, resume, overwrite)
     if any(v.is_gtsam for v in vs):
         _gtsam_backends()  # fail now, not once per run
@@ -255,9 +267,11 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     names = [v.value for v in vs]
     params = {"camera": camera, "duration_s": float(duration_s), "variants": names, "window": int(window),
               "batch_backend": batch}
+    if room:  # only when set, so that sweeps started without it resume with the same params
+        params["room"] = room
     try:
         run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
-                  config=study_config(camera, duration_s, vs, window, batch), workers=workers,
+                  config=study_config(camera, duration_s, vs, window, batch, room), workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress)
     except FileExistsError as exc:
         raise ExperimentError(str(exc)) from None
@@ -270,7 +284,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
 
 def saved_study_settings(out_dir: str | Path) -> dict:
     """Settings of the sweep saved in ``out_dir/sweep.json`` (for resuming with the same ones):
-    ``camera, runs, seed, duration_s, variants, window, batch_backend``; ``{}`` if there is none."""
+    ``camera, runs, seed, duration_s, variants, window, batch_backend`` and ``room`` (the
+    room settings other than the defaults, if any); ``{}`` if there is none."""
     path = Path(out_dir) / "sweep.json"
     if not path.exists():
         return {}
@@ -278,7 +293,7 @@ def saved_study_settings(out_dir: str | Path) -> dict:
     mc = cfg.get("montecarlo", {})
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
-           "batch_backend": cfg.get("batch_backend")}
+           "batch_backend": cfg.get("batch_backend"), "room": mc.get("params", {}).get("room")}
     return {k: v for k, v in out.items() if v is not None}
 
 

@@ -83,6 +83,27 @@ def test_vo_refuses_a_used_folder_and_resumes(vo_dir, capsys):
     assert "standard" in capsys.readouterr().out
 
 
+def test_vo_room_options_reach_the_runs_and_survive_resume(vo_dir, tmp_path, capsys):
+    out = tmp_path / "inward"
+    assert main(["vo", *SMALL, "--camera-direction", "inward", "--wall-offset", "2", "--out", str(out)]) == 0
+    assert "camera_direction inward, wall_offset_m 2.0" in capsys.readouterr().err
+    cfg = json.loads((out / "summary.json").read_text())["config"]
+    assert cfg["vo_room"]["camera_direction"] == "inward" and cfg["vo_room"]["wall_offset_m"] == 2.0
+    assert cfg["montecarlo"]["params"]["room"] == {"camera_direction": "inward", "wall_offset_m": 2.0}
+    with np.load(out / "runs" / "fej" / "run_0.npz") as a, np.load(vo_dir / "runs" / "fej" / "run_0.npz") as b:
+        # same seeds and circle, camera turned by 180 degrees about its vertical axis
+        assert np.allclose(a["T_true"][:, :3, 3], b["T_true"][:, :3, 3])
+        assert np.allclose(a["T_true"][:, :3, 2], -b["T_true"][:, :3, 2])
+    before = (out / "runs" / "fej" / "run_0.npz").stat().st_mtime_ns
+    assert main(["vo", "--resume", str(out), "--runs", "1", "--workers", "1", "--no-progress"]) == 0
+    assert "camera_direction inward" in capsys.readouterr().err  # taken from sweep.json
+    assert (out / "runs" / "fej" / "run_0.npz").stat().st_mtime_ns == before
+    # a room the circle does not fit in is refused before anything is written
+    assert main(["vo", *SMALL, "--wall-offset", "9", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "does not fit" in err and "Traceback" not in err and not (tmp_path / "bad").exists()
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["vo", "--variants", "fej,nonsense", "--out", "never-written"], "nonsense"),
     (["report", "does/not/exist"], "does/not/exist"),

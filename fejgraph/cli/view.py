@@ -58,7 +58,8 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     (its seeds from :func:`sims.montecarlo.run_seeds`, so it is the same run as
     ``runs/<variant>/run_<k>.npz``) once more in this process, every variant on the same
     measurements, logging each step live (:func:`fejgraph.viz.rerun_log.log_live`): to a spawned
-    viewer, or to ``save``. ``settings`` holds ``camera, seed, duration_s, window, batch_backend``.
+    viewer, or to ``save``. ``settings`` holds ``camera, seed, duration_s, window, batch_backend``
+    and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields).
 
     Returns ``{variant: steps logged}``; a variant that fails is reported on stderr and skipped.
     """
@@ -70,8 +71,8 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     rl = _rerun_log()
     s = settings
     map_seed, noise_seed = run_seeds(int(s["seed"]), run_index)
-    ds = build_vo_room(VoRoomConfig(camera=s["camera"], duration_s=s["duration_s"], window=s["window"]),
-                       map_seed, noise_seed)
+    ds = build_vo_room(VoRoomConfig(camera=s["camera"], duration_s=s["duration_s"], window=s["window"],
+                                    **(s.get("room") or {})), map_seed, noise_seed)
     log = rl.RerunLogger(rl.open_recording(save, spawn=save is None, recording_id=f"vo-run{run_index}"))
     out = {}
     try:

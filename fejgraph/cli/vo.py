@@ -24,6 +24,8 @@ DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
             "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
+#: Options that set a field of sims.vo_room.VoRoomConfig (None: the config's default).
+ROOM_OPTIONS = ("camera_direction", "wall_offset_m")
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -39,6 +41,10 @@ def register(sub) -> argparse.ArgumentParser:
                    help=f"comma-separated estimators out of {VARIANT_NAMES} (default: {d['variants']})")
     p.add_argument("--window", type=positive_int, metavar="POSES",
                    help=f"sliding-window size in poses (default: {d['window']}, the paper's)")
+    p.add_argument("--camera-direction", dest="camera_direction", choices=("outward", "forward", "inward"),
+                   help="where the camera looks from the circle (default: outward; the paper does not say)")
+    p.add_argument("--wall-offset", dest="wall_offset_m", type=positive_float, metavar="M",
+                   help="features lie within M of the walls (default: 0.5 stereo, 3 mono)")
     p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
@@ -74,6 +80,11 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
     for key, default in DEFAULTS.items():
         given = getattr(args, key)
         settings[key] = given if given is not None else saved.get(key, default)
+    room = dict(saved.get("room") or {})
+    for key in ROOM_OPTIONS:
+        if getattr(args, key, None) is not None:
+            room[key] = getattr(args, key)
+    settings["room"] = room
     return settings, out, resume
 
 
@@ -89,13 +100,15 @@ def run(args: argparse.Namespace) -> int:
         record_live_vo(s, variants, save=args.save)
     workers = args.workers or os.cpu_count() or 1
     where = args.scheduler or f"{min(workers, s['runs'])} local worker(s)"
+    room = "".join(f", {k} {v}" for k, v in s["room"].items())
     print(f"fejgraph vo: {s['runs']} {s['camera']} run(s) of {s['duration_s']:g} s, variants "
-          f"{','.join(variants)}, window {s['window']}, seed {s['seed']}, on {where} -> {out}"
+          f"{','.join(variants)}, window {s['window']}{room}, seed {s['seed']}, on {where} -> {out}"
           f"{' (resume)' if resume else ''}", file=sys.stderr)
     t0 = time.perf_counter()
     summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
                            workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
-                           window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite)
+                           window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite,
+                           room=s["room"])
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")
     figures = [p.name for p in sorted(out.glob("*.png"))]

@@ -8,6 +8,13 @@ returning one entry per estimator variant. A variant that fails inside a run is 
 as a :class:`RunFailure` (see :func:`call_variant`); an exception escaping the task is
 recorded as a failure of every variant of that run, and the sweep goes on.
 
+Work units. By default one unit is one run (the task runs every variant). With
+``per_variant=True`` a unit is one (run, variant) pair: the task is called with the extra
+keyword ``only=(variant,)`` and must then return (at least) that variant, computed from the
+run's seeds alone exactly as in a whole run. A sweep interrupted in the middle of a run then
+keeps the variants that finished (resume runs the missing pairs only), and a pool balances
+long variants over its workers.
+
 Seeds. Run ``k`` of a sweep with base seed ``s`` gets
 ``map_seed, noise_seed = np.random.SeedSequence(s, spawn_key=(k,)).generate_state(2)``
 (two uint32 words), see :func:`run_seeds`: independent streams for every run and role,
@@ -384,9 +391,13 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
 
 # ---------------------------------------------------------------------------- execution
 
-def _execute(task: Callable, k: int, map_seed: int, noise_seed: int, params: dict) -> dict | RunFailure:
-    """Worker side: run the task; an exception escaping it becomes one RunFailure."""
+def _execute(task: Callable, k: int, map_seed: int, noise_seed: int, params: dict,
+             only: tuple[str, ...] | None = None) -> dict | RunFailure:
+    """Worker side: run the task (``only``: the variants of a per-variant unit); an exception
+    escaping it becomes one RunFailure."""
     try:
+        if only is not None:
+            return task(k, map_seed, noise_seed, only=only, **params)
         return task(k, map_seed, noise_seed, **params)
     except Exception as exc:  # noqa: BLE001 - recorded with traceback, by design
         return RunFailure.from_exception(exc)
@@ -424,11 +435,24 @@ def _is_done(out_dir: Path, k: int, variants: Sequence[str], retry_failed: bool)
     return True
 
 
-def _progress(total: int, enabled: bool | None):
+#: One unit of work: a run index and the variants it computes (None: every variant of the task).
+_Unit = tuple[int, "tuple[str, ...] | None"]
+
+
+def _work_units(out_dir: Path, n_runs: int, variants: Sequence[str], resume: bool, retry_failed: bool,
+                per_variant: bool) -> list[_Unit]:
+    """The units still to run (module docstring: work units), in run order."""
+    if not per_variant:
+        return [(k, None) for k in range(n_runs) if not (resume and _is_done(out_dir, k, variants, retry_failed))]
+    return [(k, (v,)) for k in range(n_runs) for v in variants
+            if not (resume and _is_done(out_dir, k, [v], retry_failed))]
+
+
+def _progress(total: int, enabled: bool | None, what: str = "runs"):
     from tqdm.auto import tqdm
 
     disable = (not sys.stderr.isatty()) if enabled is None else (not enabled)
-    return tqdm(total=total, desc="Monte-Carlo runs", unit="run", disable=disable, file=sys.stderr,
+    return tqdm(total=total, desc=f"Monte-Carlo {what}", unit=what[:-1], disable=disable, file=sys.stderr,
                 dynamic_ncols=True)
 
 
@@ -437,7 +461,7 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
               config: Mapping | None = None, workers: int | None = None,
               executor: cf.Executor | None = None, scheduler_address: str | None = None,
               resume: bool = False, retry_failed: bool = False, overwrite: bool = False,
-              fixed_map: bool = False, progress: bool | None = None) -> SweepResult:
+              fixed_map: bool = False, progress: bool | None = None, per_variant: bool = False) -> SweepResult:
     """Run ``n_runs`` Monte-Carlo runs of ``task`` and write runs and summary under ``out_dir``.
 
     Args:
@@ -456,7 +480,9 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
             unless ``retry_failed``). Without it an ``out_dir`` that holds runs is an error
             unless ``overwrite`` (which deletes ``out_dir/runs`` first).
         fixed_map: same map seed for every run.
-        progress: tqdm bar (runs done, failures, ETA); default on only if stderr is a TTY.
+        progress: tqdm bar (units done, failures, ETA); default on only if stderr is a TTY.
+        per_variant: one unit of work per (run, variant) instead of per run; the task must
+            accept ``only=(variant,)`` (module docstring: work units).
 
     Returns a :class:`SweepResult`; ``summary`` is what was written to ``summary.json``
     (all runs ``0..n_runs-1`` of ``variants`` on disk, so a resumed sweep summarizes all).
@@ -494,6 +520,7 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
     full_config = dict(config or {})
     full_config["montecarlo"] = {
         "seed": seed, "n_runs": n_runs, "fixed_map": fixed_map, "variants": variants, "params": params,
+        "unit": "variant" if per_variant else "run",
         "seeding": "map_seed, noise_seed = SeedSequence(seed, spawn_key=(k,)).generate_state(2)",
         "run_seeds": [{"run_index": k, "map_seed": m, "noise_seed": s} for k, (m, s) in seeds.items()],
         "code": source_fingerprint(),
@@ -501,34 +528,35 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_json(sweep_file, {"config": full_config})
 
-    todo = [k for k in range(n_runs) if not (resume and _is_done(out_dir, k, variants, retry_failed))]
-    todo_set = set(todo)
+    units = _work_units(out_dir, n_runs, variants, resume, retry_failed, per_variant)
+    todo_set = {k for k, _ in units}
     skipped = [k for k in range(n_runs) if k not in todo_set]
-    executed: list[int] = []
+    executed: set[int] = set()
     failures: dict[str, list[int]] = {v: [] for v in variants}
 
-    def finish(k: int, outcome: Any) -> None:
-        for v in _record(out_dir, k, seeds[k], outcome, variants):
+    def finish(unit: _Unit, outcome: Any) -> None:
+        k, only = unit
+        for v in _record(out_dir, k, seeds[k], outcome, list(only) if only else variants):
             failures.setdefault(v, []).append(k)
-        executed.append(k)
+        executed.add(k)
 
     own_executor, client, completed = None, None, False
-    bar = _progress(len(todo), progress)
+    bar = _progress(len(units), progress, "variant runs" if per_variant else "runs")
     try:
         if executor is None and scheduler_address is not None:
             from distributed import Client  # extra "dist"
 
             client = Client(scheduler_address)
             own_executor = executor = client.get_executor()
-        elif executor is None and (workers or os.cpu_count() or 1) > 1 and len(todo) > 1:
-            n_proc = min(workers or os.cpu_count() or 1, len(todo))
+        elif executor is None and (workers or os.cpu_count() or 1) > 1 and len(units) > 1:
+            n_proc = min(workers or os.cpu_count() or 1, len(units))
             own_executor = executor = cf.ProcessPoolExecutor(max_workers=n_proc)
         if executor is None:
-            for k in todo:
-                finish(k, _execute(task, k, *seeds[k], params))
+            for unit in units:
+                finish(unit, _execute(task, unit[0], *seeds[unit[0]], params, unit[1]))
                 _tick(bar, failures)
         else:
-            _run_pool(executor, task, todo, seeds, params, finish, lambda: _tick(bar, failures))
+            _run_pool(executor, task, units, seeds, params, finish, lambda: _tick(bar, failures))
         completed = True
     finally:
         bar.close()
@@ -547,33 +575,33 @@ def _tick(bar, failures: dict[str, list[int]]) -> None:
     bar.set_postfix(failed=len({k for ks in failures.values() for k in ks}), refresh=False)
 
 
-def _run_pool(executor: cf.Executor, task: Callable, todo: list[int], seeds: dict, params: dict,
-              finish: Callable[[int, Any], None], tick: Callable[[], None]) -> None:
-    futures = {executor.submit(_execute, task, k, *seeds[k], params): k for k in todo}
+def _run_pool(executor: cf.Executor, task: Callable, units: list[_Unit], seeds: dict, params: dict,
+              finish: Callable[[_Unit, Any], None], tick: Callable[[], None]) -> None:
+    futures = {executor.submit(_execute, task, u[0], *seeds[u[0]], params, u[1]): u for u in units}
     handled: set[cf.Future] = set()
     try:
         for fut in cf.as_completed(futures):
             handled.add(fut)
-            k = futures[fut]
+            unit = futures[fut]
             try:
                 outcome = fut.result()
             except cf.process.BrokenProcessPool as exc:
-                raise RuntimeError(f"the process pool broke while running run {k} (a worker died); finished "
+                raise RuntimeError(f"the process pool broke while running run {unit[0]} (a worker died); finished "
                                    "runs are on disk, resume the sweep with resume=True") from exc
             except Exception as exc:  # noqa: BLE001 - e.g. a pickling error or a lost Dask worker
                 outcome = RunFailure.from_exception(exc)
-            finish(k, outcome)
+            finish(unit, outcome)
             tick()
     except BaseException:
         for fut in futures:
             fut.cancel()
         # keep what already finished but was not written yet
-        for fut, k in futures.items():
+        for fut, unit in futures.items():
             if fut in handled or not fut.done() or fut.cancelled():
                 continue
             try:
                 outcome = fut.result(timeout=0)
             except BaseException:  # noqa: BLE001 - interrupted or broken: not a finished run
                 continue
-            finish(k, outcome)
+            finish(unit, outcome)
         raise

@@ -26,7 +26,6 @@ alignment (the prior fixes the gauge); ANEES as :func:`fejgraph.metrics.summariz
 from __future__ import annotations
 
 import csv
-import ctypes
 import functools
 import io
 import json
@@ -38,6 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
+from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.errors import FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
@@ -52,30 +52,6 @@ EXPERIMENT = "vins-marginalization"
 
 class ExperimentError(FejgraphError, ValueError):
     """The study cannot start as asked (unknown policy or reference, bad setting)."""
-
-
-def limit_blas_threads(n: int = 1) -> None:
-    """Cap the threads of every OpenBLAS loaded in this process (numpy's and scipy's).
-
-    On a shared 2-core machine OpenBLAS's own threads made a 300x300 Cholesky 1000x slower
-    (0.8 s against 0.65 ms with one thread); the smoother's solves are small and many.
-    Equivalent to ``OPENBLAS_NUM_THREADS=n`` set before numpy is imported.
-    """
-    try:
-        maps = Path("/proc/self/maps").read_text().splitlines()
-    except OSError:
-        return
-    libs = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and line.endswith(".so")})
-    for lib in libs:
-        try:
-            h = ctypes.CDLL(lib)
-        except OSError:
-            continue
-        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
-            fn = getattr(h, sym, None)
-            if fn is not None:
-                fn(int(n))
-                break
 
 
 @dataclass(frozen=True)
@@ -162,17 +138,20 @@ def make_backend(spec: VariantSpec, ds, window: int):
     return g.Isam2BatchVinsBackend(cam)
 
 
-def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict) -> dict[str, RunRecord | RunFailure]:
-    """One Monte-Carlo run: per noise level one dataset, every variant on it (a failing one is a RunFailure)."""
+def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
+              only: Sequence[str] | None = None) -> dict[str, RunRecord | RunFailure]:
+    """One Monte-Carlo run: per noise level one dataset, every variant on it (a failing one is a
+    RunFailure); ``only``: just these variants (a per-variant unit of :func:`sims.montecarlo.run_sweep`;
+    the dataset depends on the seeds and the noise level only, so the result is the same)."""
     from sims.vins import VinsSimConfig, build_vins_sim
     from sims.vins_run import run_vins
 
     limit_blas_threads(1)
     cfg = _config_from_dict(study)
     traj = _trajectory(cfg.trajectory, cfg.builtin_duration_s)
-    specs = variant_specs(cfg)
+    specs = [s for s in variant_specs(cfg) if only is None or s.name in only]
     out: dict[str, RunRecord | RunFailure] = {}
-    for px in cfg.noise_px:
+    for px in sorted({s.noise_px for s in specs}, key=list(cfg.noise_px).index):
         sim = VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s)
         ds = call_variant(build_vins_sim, traj, sim, map_seed, noise_seed)
         for s in (s for s in specs if s.noise_px == px):
@@ -202,14 +181,19 @@ def study_config(cfg: VinsStudyConfig) -> dict:
 
 
 def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Path, *, workers: int | None = 1,
-                   resume: bool = False, overwrite: bool = False, progress: bool | None = None) -> dict:
-    """Run the sweep (:func:`sims.montecarlo.run_sweep`) and write the report; returns ``summary.json``'s content."""
+                   resume: bool = False, overwrite: bool = False, progress: bool | None = None,
+                   per_variant: bool = True) -> dict:
+    """Run the sweep (:func:`sims.montecarlo.run_sweep`) and write the report; returns ``summary.json``'s content.
+
+    ``per_variant``: one work unit per (run, variant), so that an interrupted sweep keeps every
+    variant that finished and ``resume`` runs only the missing ones (a Gore run of 24 variants
+    is about 20 min of CPU)."""
     limit_blas_threads(1)
     specs = variant_specs(cfg)
     conf = study_config(cfg)
     run_sweep(vins_task, out_dir, variants=[s.name for s in specs], n_runs=runs, seed=seed,
               params={"study": asdict(cfg)}, config=conf, workers=workers, resume=resume,
-              overwrite=overwrite, progress=progress)
+              overwrite=overwrite, progress=progress, per_variant=per_variant)
     return write_vins_report(out_dir, cfg, conf)
 
 

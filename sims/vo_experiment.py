@@ -31,6 +31,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.variants import Variant
@@ -164,10 +165,11 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
-            room: Mapping | None = None) -> dict[str, RunRecord | RunFailure]:
+            room: Mapping | None = None, only: Sequence[str] | None = None) -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
-    :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``).
+    :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``);
+    ``only``: run just these of ``variants`` (a per-variant work unit of :func:`sims.montecarlo.run_sweep`).
 
     Returns ``{variant.value: RunRecord | RunFailure}``; a variant that raises becomes a
     :class:`sims.montecarlo.RunFailure` and the others still run.
@@ -175,6 +177,7 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
     from sims.vo_room import VoRoomConfig, build_vo_room
     from sims.vo_run import run_vo
 
+    limit_blas_threads(1)  # in every worker: OpenBLAS's threads cost 10x on a shared machine
     ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **(room or {})),
                        map_seed, noise_seed)
     mono = camera == "mono"
@@ -182,7 +185,7 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
     def one(v: Variant) -> RunRecord:
         return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend))
 
-    return {v.value: call_variant(one, v) for v in parse_variants(variants)}
+    return {v.value: call_variant(one, v) for v in parse_variants(variants) if only is None or v.value in only}
 
 
 # ---------------------------------------------------------------------------- the study
@@ -227,7 +230,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
-                 overwrite: bool = False, room: Mapping | None = None) -> dict:
+                 overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True) -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -244,6 +247,9 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
             (our LM over all states), see :func:`make_vo_backend`.
         room: other :class:`sims.vo_room.VoRoomConfig` fields than the paper's defaults, e.g.
             ``{"camera_direction": "inward", "wall_offset_m": 3.0}`` (recorded in the config).
+        per_variant: one work unit per (run, variant) (:func:`sims.montecarlo.run_sweep`): an
+            interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
+            from its seeds (identical measurements, about 0.1 s).
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -252,6 +258,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
     if runs < 1 or duration_s <= 0 or window < 2:
         raise ExperimentError(f"need runs >= 1, duration > 0 and window >= 2 (got {runs}, {duration_s}, {window})")
+    limit_blas_threads(1)
     vs = parse_variants(variants)
     room = dict(room or {})
     try:
@@ -272,7 +279,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     try:
         run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
                   config=study_config(camera, duration_s, vs, window, batch, room), workers=workers,
-                  scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress)
+                  scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
+                  per_variant=per_variant)
     except FileExistsError as exc:
         raise ExperimentError(str(exc)) from None
     except ValueError as exc:

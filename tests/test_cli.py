@@ -176,6 +176,16 @@ def test_variant_failure_is_recorded_and_others_run(monkeypatch):
     assert "standard blew up" in out["standard"].error
 
 
+def test_vo_task_only_one_variant_equals_it_in_the_whole_run():
+    from sims.vo_experiment import vo_task
+
+    whole = vo_task(0, 1, 2, camera="stereo", duration_s=1.5, variants=["fej", "standard"])
+    alone = vo_task(0, 1, 2, camera="stereo", duration_s=1.5, variants=["fej", "standard"], only=("standard",))
+    assert set(alone) == {"standard"}
+    for name in ("T_est", "P", "T_true"):
+        assert np.array_equal(getattr(alone["standard"], name), getattr(whole["standard"], name)), name
+
+
 def test_missing_gtsam_backends(monkeypatch, tmp_path):
     import sims.vo_experiment as ve
     from fejgraph.variants import Variant

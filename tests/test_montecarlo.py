@@ -24,14 +24,16 @@ def _flaky(run_index: int, rec: RunRecord) -> RunRecord:
 
 
 def toy_task(run_index: int, map_seed: int, noise_seed: int, n_steps: int = 25, task_fail_run: int = -1,
-             interrupt_run: int = -1, interrupt_flag: str = "") -> dict:
+             interrupt_run: int = -1, interrupt_flag: str = "", interrupt_variant: str = "", only=None) -> dict:
     """A toy estimator: T_est = T_true Exp(-xi), xi ~ N(0, P), so NEES ~ chi2(6).
 
     Variants: "consistent" reports P; "overconfident" reports P / 4 (NEES 4x larger);
     "flaky" is "consistent" but raises in run 1. The whole task raises in ``task_fail_run``
-    and raises KeyboardInterrupt in ``interrupt_run`` while the file ``interrupt_flag`` exists.
+    and raises KeyboardInterrupt in ``interrupt_run`` while the file ``interrupt_flag`` exists
+    (only when asked for ``interrupt_variant``, if given). ``only``: return just these variants.
     """
-    if run_index == interrupt_run and interrupt_flag and Path(interrupt_flag).exists():
+    hit = not interrupt_variant or (only is not None and interrupt_variant in only)
+    if run_index == interrupt_run and interrupt_flag and Path(interrupt_flag).exists() and hit:
         raise KeyboardInterrupt
     if run_index == task_fail_run:
         raise RuntimeError(f"simulator blew up in run {run_index}")
@@ -48,9 +50,10 @@ def toy_task(run_index: int, map_seed: int, noise_seed: int, n_steps: int = 25, 
         T_true[k], T_est[k], P[k] = Tt.matrix(), Tt.compose(gtsam.Pose3.Expmap(-xi)).matrix(), Pk
     step_ms = rng.uniform(1.0, 3.0, n_steps)       # deterministic "timings" so summaries compare exactly
     rec = RunRecord(t, T_true, T_est, P, step_ms, extras={"rejected": np.array(run_index)})
-    return {"consistent": rec,
-            "overconfident": RunRecord(t, T_true, T_est, P / K_OVER, step_ms),
-            "flaky": call_variant(_flaky, run_index, rec)}
+    out = {"consistent": rec,
+           "overconfident": RunRecord(t, T_true, T_est, P / K_OVER, step_ms),
+           "flaky": call_variant(_flaky, run_index, rec)}
+    return out if only is None else {v: out[v] for v in only}
 
 
 def _files(out: Path, variant: str) -> list[str]:
@@ -138,6 +141,33 @@ def test_interrupt_then_resume_finds_every_run_exactly_once(tmp_path, workers):
         assert sorted(idx) == list(range(8)), (v, names)       # each run exactly once
     ref = _sweep(tmp_path / "ref", n_runs=8, params=params)
     assert res.summary["variants"] == ref.summary["variants"]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_per_variant_units_equal_whole_runs_and_resume_only_the_missing_pairs(tmp_path, workers):
+    flag = tmp_path / "interrupt.flag"
+    flag.touch()
+    out = tmp_path / "out"
+    params = {"interrupt_run": 2, "interrupt_flag": str(flag), "interrupt_variant": "overconfident",
+              "task_fail_run": 4}
+    with pytest.raises(KeyboardInterrupt):
+        _sweep(out, n_runs=5, params=params, workers=workers, per_variant=True)
+    done = {v: {int(n.split("_")[1].split(".")[0]) for n in _files(out, v)} for v in VARIANTS}
+    assert 2 not in done["overconfident"]
+    if workers == 1:  # units run in order (run, variant): run 2's first variant finished before
+        assert done["consistent"] == {0, 1, 2} and done["overconfident"] == {0, 1} and done["flaky"] == {0, 1}
+    flag.unlink()
+    res = _sweep(out, n_runs=5, params=params, workers=workers, per_variant=True, resume=True)
+    for v in VARIANTS:
+        idx = sorted(int(n.split("_")[1].split(".")[0]) for n in _files(out, v))
+        assert idx == list(range(5)), v                       # each pair exactly once
+    assert sorted(res.executed) == sorted({k for v in VARIANTS for k in set(range(5)) - done[v]})
+    ref = _sweep(tmp_path / "ref", n_runs=5, params=params)   # whole runs, no interrupt
+    assert res.summary["variants"] == ref.summary["variants"]
+    assert res.summary["config"]["montecarlo"]["unit"] == "variant"
+    assert ref.summary["config"]["montecarlo"]["unit"] == "run"
+    f = json.loads((out / "runs" / "flaky" / "run_4.failed.json").read_text())
+    assert f["scope"] == "task" and "simulator blew up" in f["error"]  # a task failure fails only its unit
 
 
 def test_same_seeds_identical_summary_other_seed_differs(tmp_path):

@@ -123,6 +123,22 @@ def test_cli_writes_summary_tables_and_figure(tmp_path):
     assert (out / "table1.md").stat().st_size > 0 and (out / "fig7_px1.png").stat().st_size > 0
 
 
+def test_vins_task_only_one_variant_equals_it_in_the_whole_run():
+    from dataclasses import asdict
+
+    from sims.vins_experiment import VinsStudyConfig, variant_specs, vins_task
+
+    cfg = VinsStudyConfig(trajectory="builtin", policies=("keep", "marg"), fej=(True,), clones=(2,),
+                          noise_px=(1.0, 3.0), duration_s=1.5, window=4, references=(), builtin_duration_s=4.0)
+    names = [s.name for s in variant_specs(cfg)]
+    whole = vins_task(0, 5, 6, study=asdict(cfg))
+    pick = names[-1]  # a 3 px variant: its dataset is built without the 1 px one before it
+    alone = vins_task(0, 5, 6, study=asdict(cfg), only=(pick,))
+    assert set(whole) == set(names) and set(alone) == {pick}
+    for name in ("T_est", "P", "T_true"):
+        assert np.array_equal(getattr(alone[pick], name), getattr(whole[pick], name)), name
+
+
 def test_cli_runs_the_references_alone(tmp_path):
     out = tmp_path / "refs"
     assert cli_main(["vins", "--duration", "1.5", "--policies", "none", "--references", "lock-batch",

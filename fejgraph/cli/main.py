@@ -3,11 +3,15 @@
 Exit codes: 0 success; 2 usage or data errors (argparse's own, and every
 :class:`fejgraph.errors.FejgraphError`, printed as one line without a traceback);
 130 interrupted (Ctrl-C; finished Monte-Carlo runs stay on disk, continue with ``--resume``).
+
+Every command runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set
+(:mod:`fejgraph.blas_threads`); the Monte-Carlo studies cap their workers at one thread always.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from typing import Sequence
 
@@ -59,6 +63,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the command, return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if "OPENBLAS_NUM_THREADS" not in os.environ:  # the user's explicit setting wins
+        from fejgraph.blas_threads import limit_blas_threads
+
+        limit_blas_threads(1)  # small dense solves: BLAS threads only contend (fejgraph.blas_threads)
     try:
         return int(args.func(args) or 0)
     except FejgraphError as exc:

@@ -435,6 +435,12 @@ def _is_done(out_dir: Path, k: int, variants: Sequence[str], retry_failed: bool)
     return True
 
 
+def _without_variants(params: Any) -> Any:
+    """Params as compared on resume: a ``"variants"`` entry may differ (a resume may add variants:
+    each variant's runs depend on the seeds alone)."""
+    return {k: v for k, v in params.items() if k != "variants"} if isinstance(params, dict) else params
+
+
 #: One unit of work: a run index and the variants it computes (None: every variant of the task).
 _Unit = tuple[int, "tuple[str, ...] | None"]
 
@@ -508,7 +514,7 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         if old and (old.get("seed") != seed or old.get("fixed_map") != fixed_map):
             raise ValueError(f"{sweep_file}: resume with seed={seed}, fixed_map={fixed_map}, but the sweep "
                              f"there used seed={old.get('seed')}, fixed_map={old.get('fixed_map')}")
-        if old and old.get("params") != _jsonable(params):
+        if old and _without_variants(old.get("params")) != _without_variants(_jsonable(params)):
             warnings.warn(f"{sweep_file}: resuming with params {_jsonable(params)} different from the "
                           f"sweep's {old.get('params')}; the summary mixes both", stacklevel=2)
         code = source_fingerprint()

@@ -278,6 +278,24 @@ def test_resume_warns_when_the_code_changed(tmp_path):
         _sweep(tmp_path, n_runs=2, resume=True)
 
 
+def toy_task_of(run_index, map_seed, noise_seed, variants=(), **kw):
+    """``toy_task`` restricted to ``variants`` (a task whose params name its variants, like the VO study's)."""
+    return {v: r for v, r in toy_task(run_index, map_seed, noise_seed, **kw).items() if v in variants}
+
+
+def test_resume_that_adds_variants_is_silent_other_params_warn(tmp_path):
+    run_sweep(toy_task_of, tmp_path, variants=["consistent"], n_runs=1, seed=7, workers=1, progress=False,
+              params={"variants": ["consistent"], "n_steps": 5})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = run_sweep(toy_task_of, tmp_path, variants=["consistent", "flaky"], n_runs=1, seed=7, workers=1,
+                        progress=False, resume=True, params={"variants": ["consistent", "flaky"], "n_steps": 5})
+    assert res.summary["variants"]["flaky"]["runs_ok"] == 1
+    with pytest.warns(UserWarning, match="params"):
+        run_sweep(toy_task_of, tmp_path, variants=["consistent"], n_runs=1, seed=7, workers=1, progress=False,
+                  resume=True, params={"variants": ["consistent"], "n_steps": 6})
+
+
 def test_run_failure_from_exception():
     try:
         raise ZeroDivisionError("boom")

@@ -9,7 +9,17 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 
-__all__ = ["limit_blas_threads"]
+__all__ = ["limit_blas_threads", "loaded_openblas"]
+
+
+def loaded_openblas() -> list[str]:
+    """Paths of the OpenBLAS libraries mapped into this process (``[]`` where ``/proc/self/maps``
+    is unreadable, e.g. not Linux)."""
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return []
+    return sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and line.endswith(".so")})
 
 
 def limit_blas_threads(n: int = 1) -> int:
@@ -18,13 +28,8 @@ def limit_blas_threads(n: int = 1) -> int:
     Equivalent to ``OPENBLAS_NUM_THREADS=n`` set before numpy is imported. Returns how many
     OpenBLAS libraries were capped (0 where ``/proc/self/maps`` is unreadable, e.g. not Linux).
     """
-    try:
-        maps = Path("/proc/self/maps").read_text().splitlines()
-    except OSError:
-        return 0
-    libs = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and line.endswith(".so")})
     capped = 0
-    for lib in libs:
+    for lib in loaded_openblas():
         try:
             h = ctypes.CDLL(lib)
         except OSError:

@@ -258,7 +258,6 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
     if runs < 1 or duration_s <= 0 or window < 2:
         raise ExperimentError(f"need runs >= 1, duration > 0 and window >= 2 (got {runs}, {duration_s}, {window})")
-    limit_blas_threads(1)
     vs = parse_variants(variants)
     room = dict(room or {})
     try:

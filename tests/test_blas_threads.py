@@ -1,20 +1,17 @@
 """fejgraph.blas_threads: the cap reaches numpy's and scipy's OpenBLAS."""
 import ctypes
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS too
 
-from fejgraph.blas_threads import limit_blas_threads
+from fejgraph.blas_threads import limit_blas_threads, loaded_openblas
 
 
 def _openblas_thread_counts() -> list[int]:
-    maps = Path("/proc/self/maps").read_text().splitlines()
-    libs = sorted({ln.split()[-1] for ln in maps if "openblas" in ln.lower() and ln.endswith(".so")})
     out = []
-    for lib in libs:
+    for lib in loaded_openblas():
         h = ctypes.CDLL(lib)
         for sym in ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads"):
             fn = getattr(h, sym, None)

@@ -169,18 +169,11 @@ def test_covariance_by_elimination_equals_the_smoothers(short_ds):
     assert all(np.array_equal(sm.state.value(k), v) for k, v in before.items())
 
 
-def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds):
-    from fejgraph.errors import UnderconstrainedError
+def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at):
     from sims.montecarlo import RunAborted
 
     cam, sched = VinsCamera.from_dataset(short_ds), WindowSchedule(4, 1)
-
-    class Breaks(SmootherVinsBackend):
-        def step(self, k, *args):
-            if k == 12:
-                raise UnderconstrainedError("synthetic")
-            return super().step(k, *args)
-
+    Breaks = breaking_at(SmootherVinsBackend, 12)
     with pytest.raises(RunAborted, match=r"frame 12 of \d+ \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
         run_vins(short_ds, Breaks(True, "keep", cam, sched))
     part, whole = e.value.partial, run_vins(short_ds, SmootherVinsBackend(True, "keep", cam, sched))

@@ -180,19 +180,13 @@ def test_stereo_model_matches_gtsam_and_mono_matches_pinhole():
                                project_mono(d.T_world_cam[k], d.points_world[f.feature_ids[0]]), atol=1e-12)
 
 
-def test_run_vo_keeps_the_steps_before_a_back_end_failure():
-    from fejgraph.errors import UnderconstrainedError
+def test_run_vo_keeps_the_steps_before_a_back_end_failure(breaking_at):
     from fejgraph.variants import Variant
     from sims.montecarlo import RunAborted
     from sims.vo_run import SmootherVoBackend, run_vo
 
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=2.0), map_seed=1, noise_seed=2)
-
-    class Breaks(SmootherVoBackend):
-        def step(self, k, *args):
-            if k == 6:
-                raise UnderconstrainedError("synthetic")
-            return super().step(k, *args)
+    Breaks = breaking_at(SmootherVoBackend, 6)
 
     with pytest.raises(RunAborted, match=r"frame 6 of 11 \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
         run_vo(ds, Breaks(Variant.FEJ, ds.camera_model, False))

@@ -67,6 +67,11 @@ class VinsStudyConfig:
     window: int = 10                                  #: clones kept after each marginalization
     references: tuple[str, ...] = REFERENCES          #: LOCK and BATCH back ends to run as well
     builtin_duration_s: float = 120.0                 #: length of the built-in trajectory
+    #: Levenberg-Marquardt's initial damping of our smoothers (``SmootherParams.lambda_initial``;
+    #: None: its default 1e-5, GTSAM's). With Marquardt's ``lambda diag(H)`` damping, a direction
+    #: whose information is far below ``lambda diag(H)`` (DROP with N = 1: the prior is IMU dead
+    #: reckoning) hardly moves within one ``optimize``; see README "DROP with one clone".
+    lm_lambda_initial: float | None = None
 
     def __post_init__(self):
         for p in self.policies:
@@ -83,6 +88,8 @@ class VinsStudyConfig:
             raise ExperimentError(f"noise_px must be > 0, got {self.noise_px}")
         if self.duration_s is not None and self.duration_s <= 0:
             raise ExperimentError(f"duration must be > 0, got {self.duration_s}")
+        if self.lm_lambda_initial is not None and not (0 < self.lm_lambda_initial < float("inf")):
+            raise ExperimentError(f"lm_lambda_initial must be a finite number > 0, got {self.lm_lambda_initial}")
 
 
 @dataclass(frozen=True)
@@ -121,14 +128,17 @@ def _trajectory(spec: str, builtin_duration_s: float):
     return SplineTrajectory.from_tum(spec)
 
 
-def make_backend(spec: VariantSpec, ds, window: int):
-    """The back end of one variant for dataset ``ds``."""
+def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None):
+    """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
+    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own)."""
+    from fejgraph.smoother import SmootherParams
     from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule
 
     cam = VinsCamera.from_dataset(ds)
     sched = WindowSchedule(window, max(spec.clones, 1))
     if spec.kind == "smoother":
-        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched)
+        params = SmootherParams() if lm_lambda_initial is None else SmootherParams(lambda_initial=lm_lambda_initial)
+        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched, params)
     from sims import vins_backends_gtsam as g
 
     if spec.kind == "lock-batch":
@@ -156,7 +166,7 @@ def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
         ds = call_variant(build_vins_sim, traj, sim, map_seed, noise_seed)
         for s in (s for s in specs if s.noise_px == px):
             out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
-                lambda: run_vins(ds, make_backend(s, ds, cfg.window)))
+                lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial)))
     return out
 
 
@@ -180,6 +190,15 @@ def study_config(cfg: VinsStudyConfig) -> dict:
             "machine": _machine()}
 
 
+def sweep_params(cfg: VinsStudyConfig) -> dict:
+    """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` when it is the
+    default (so sweeps started before the option existed resume without a warning)."""
+    d = asdict(cfg)
+    if d["lm_lambda_initial"] is None:
+        del d["lm_lambda_initial"]
+    return d
+
+
 def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Path, *, workers: int | None = 1,
                    resume: bool = False, overwrite: bool = False, progress: bool | None = None,
                    per_variant: bool = True) -> dict:
@@ -192,7 +211,7 @@ def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Pa
     specs = variant_specs(cfg)
     conf = study_config(cfg)
     run_sweep(vins_task, out_dir, variants=[s.name for s in specs], n_runs=runs, seed=seed,
-              params={"study": asdict(cfg)}, config=conf, workers=workers, resume=resume,
+              params={"study": sweep_params(cfg)}, config=conf, workers=workers, resume=resume,
               overwrite=overwrite, progress=progress, per_variant=per_variant)
     return write_vins_report(out_dir, cfg, conf)
 

@@ -181,3 +181,23 @@ def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at
     np.testing.assert_array_equal(part.T_est, whole.T_est[:12])
     np.testing.assert_array_equal(part.P, whole.P[:12])
     assert int(part.extras["landmarks"]) <= int(whole.extras["landmarks"])
+
+
+def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the_sweep_params(short_ds):
+    from fejgraph.smoother import SmootherParams
+    from sims.vins_experiment import ExperimentError, VinsStudyConfig, make_backend, sweep_params, variant_specs
+
+    default = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",))
+    tuned = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",),
+                            lm_lambda_initial=1e-12)
+    smoother_spec, lock_spec = variant_specs(tuned)
+    assert make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial).smoother.params.lambda_initial == 1e-12
+    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial).smoother.params.lambda_initial
+            == SmootherParams().lambda_initial)
+    assert isinstance(make_backend(lock_spec, short_ds, 4, 1e-12), LockBatchVinsBackend)  # GTSAM's own LM
+    # sweeps begun before the option existed resume without a params warning; a set value is compared
+    assert "lm_lambda_initial" not in sweep_params(default)
+    assert sweep_params(tuned)["lm_lambda_initial"] == 1e-12
+    for bad in (0.0, -1e-5, float("inf"), float("nan")):
+        with pytest.raises(ExperimentError, match="lm_lambda_initial"):
+            VinsStudyConfig(lm_lambda_initial=bad)

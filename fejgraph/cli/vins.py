@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_int
+from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_float, positive_int
 
 DEFAULT_OUT = Path("results/vins")
 
@@ -69,6 +69,9 @@ def register(sub) -> argparse.ArgumentParser:
                                          "(default: all three)")
     p.add_argument("--window", type=positive_int, default=10, metavar="CLONES",
                    help="clones kept after each marginalization (default: 10)")
+    p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float, default=None,
+                   metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
+                   "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
     p.add_argument("--runs", type=positive_int, default=2, metavar="N", help="Monte-Carlo runs (default: 2)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed of map and noise (default: 0)")
     p.add_argument("--duration", dest="duration_s", type=float, default=None, metavar="SECONDS",
@@ -92,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("nothing to run: --policies none needs at least one --references entry")
     cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=policies, fej=tuple(args.fej),
                           clones=tuple(args.clones), noise_px=tuple(args.noise_px), duration_s=args.duration_s,
-                          window=args.window, references=refs)
+                          window=args.window, references=refs, lm_lambda_initial=args.lm_lambda_initial)
     print(f"fejgraph vins: {args.runs} run(s) on {cfg.trajectory}"
           f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies) or 'none'}, "
           f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "
@@ -142,7 +145,7 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
             ds = build_vins_sim(traj, VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s), map_seed, noise_seed)
             T_true = np.stack([ds.pose3(k).matrix() for k in range(ds.num_frames)])
             for s in (s for s in specs if s.noise_px == px):
-                live = rl.log_live(ds, make_backend(s, ds, cfg.window), log, s.name, T_true=T_true,
+                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial), log, s.name, T_true=T_true,
                                    times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
                 try:
                     run_vins(ds, live)

@@ -161,6 +161,31 @@ def ate(traj_est: PoseSequence, traj_ref: PoseSequence, alignment: Alignment = A
                      np.stack([ie, ir], 1), alignment, R, t)  # fmt: skip
 
 
+def aligned_pose_errors(T_est, T_ref, alignment: Alignment = Alignment.POS_YAW) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pose ``(rot_errors_deg, pos_errors_m)`` of (n, 4, 4) poses at common stamps after ``alignment``.
+
+    The alignment ``(R, t)`` is fitted on the positions as in :func:`ate`;
+    ``pos_errors_m[i] = ||R p_est,i + t - p_ref,i||``, ``rot_errors_deg[i] = angle(R_ref,i^T R R_est,i)``.
+    For simulated VINS, ``Alignment.POS_YAW`` removes the unobservable initial error in yaw and
+    position, which no estimator can reduce and which the unaligned error keeps for the whole run.
+    """
+    T_est, T_ref = np.asarray(T_est, float), np.asarray(T_ref, float)
+    if T_est.shape != T_ref.shape or T_est.shape[1:] != (4, 4):
+        raise ValueError(f"aligned_pose_errors: poses of shape {T_est.shape} and {T_ref.shape}, expected (n, 4, 4) both")
+    alignment = Alignment(alignment)
+    P_e, P_r = _check_points(T_est[:, :3, 3], T_ref[:, :3, 3], 1)
+    if alignment is Alignment.SE3:
+        R, t = align_se3(P_e, P_r)
+    elif alignment is Alignment.POS_YAW:
+        R, t = align_pos_yaw(P_e, P_r)
+    else:
+        R, t = np.eye(3), np.zeros(3)
+    pos_err = np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
+    dR = np.swapaxes(T_ref[:, :3, :3], 1, 2) @ R @ T_est[:, :3, :3]
+    rot_err = np.degrees(Rotation.from_matrix(dR).magnitude())
+    return rot_err, pos_err
+
+
 @dataclass(frozen=True)
 class RpeResult:
     """Relative pose error over path-length segments of ``delta_m`` (``pairs``: reference indices ``(i, j)``).

@@ -13,15 +13,21 @@ Results folder (see :mod:`sims.montecarlo` for ``sweep.json`` and ``runs/``)::
     DIR/runs/<variant>/run_<k>.failed.json  a run that stopped: frame, time and error
     DIR/summary.json                        {"config": {...}, "rows": [{"policy", "fej", "clones", "noise_px",
                                              "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
-                                             "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed", ...}]}
+                                             "ate_rot_deg_posyaw", "ate_pos_m_posyaw", "step_ms_mean", "step_ms_std",
+                                             "runs_ok", "runs_failed", ...}]}
     DIR/table1.md, table1.csv, table1.tex   Table 1's layout
     DIR/fig7_px<noise>.png                  Fig. 7: grouped bars per policy, FEJ (plain) / No-FEJ (hatched)
 
 Variant names: ``<policy>-<fej|nofej>-n<N>-px<noise>``, ``lock-batch-n<N>-px<noise>``,
 ``lock-incremental-n<N>-px<noise>``, ``batch-px<noise>``. Rows of LOCK and BATCH have
 ``policy`` ``"lock-batch"``, ``"lock-incremental"`` or ``"batch"``, ``fej`` false, and
-BATCH ``clones`` 0 (it never marginalizes). ATE is the RMSE over all runs and steps with no
-alignment (the prior fixes the gauge); ANEES as :func:`fejgraph.metrics.summarize_runs`.
+BATCH ``clones`` 0 (it never marginalizes). ATE (``ate_rot_deg``, ``ate_pos_m``) is the RMSE over
+all runs and steps with no alignment: the error the NEES measures, which keeps the initial error
+in yaw and position that the prior allows and no measurement can remove (0.017 rad of yaw is
+~1 deg). ``ate_rot_deg_posyaw``, ``ate_pos_m_posyaw``: the same after fitting each run's
+estimated positions to the truth by a rotation about gravity and a translation
+(:func:`fejgraph.trajectory_metrics.aligned_pose_errors`, the VIO gauge; OpenVINS's ``posyaw``),
+i.e. the drift the estimator adds. ANEES as :func:`fejgraph.metrics.summarize_runs`.
 """
 from __future__ import annotations
 
@@ -41,6 +47,7 @@ from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.errors import FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
+from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
 from sims.montecarlo import RunFailure, _write_json, call_variant, load_failures, load_runs, run_sweep
 
 __all__ = ["VinsStudyConfig", "VariantSpec", "variant_specs", "vins_task", "run_vins_study",
@@ -218,16 +225,27 @@ def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Pa
 
 # ---------------------------------------------------------------------------- report
 
+def _posyaw_ate(recs: list[RunRecord], n_steps: int) -> tuple[float, float]:
+    """RMSE over all runs and the first ``n_steps`` steps of the errors after each run's own
+    position+yaw alignment: ``sqrt(mean_jk e_jk^2)``."""
+    errs = [aligned_pose_errors(r.T_est[:n_steps], r.T_true[:n_steps], Alignment.POS_YAW) for r in recs]
+    rot, pos = (np.concatenate([e[i] for e in errs]) for i in (0, 1))
+    return float(np.sqrt(np.mean(rot**2))), float(np.sqrt(np.mean(pos**2)))
+
+
 def _row(spec: VariantSpec, recs: list[RunRecord], fails: list[dict]) -> dict:
     row = {"variant": spec.name, "policy": spec.policy, "fej": spec.fej, "clones": spec.clones,
            "noise_px": spec.noise_px, "ate_rot_deg": None, "ate_pos_m": None, "anees_rot": None, "anees_pos": None,
+           "ate_rot_deg_posyaw": None, "ate_pos_m_posyaw": None,
            "step_ms_mean": None, "step_ms_std": None, "step_ms_median": None, "runs_ok": len(recs),
            "runs_failed": len(fails), "n_steps": 0,
            "failures": [{"run_index": f.get("run_index"), "error": f.get("error")} for f in fails]}
     if recs:
         s = summarize_runs(recs)
         ms = np.concatenate([r.step_ms[:s["n_steps"]] for r in recs])
+        rot_a, pos_a = _posyaw_ate(recs, s["n_steps"])
         row.update(ate_rot_deg=s["rmse_rot_deg"], ate_pos_m=s["rmse_pos_m"], anees_rot=s["anees_rot"],
+                   ate_rot_deg_posyaw=rot_a, ate_pos_m_posyaw=pos_a,
                    anees_pos=s["anees_pos"], step_ms_mean=float(ms.mean()), step_ms_std=float(ms.std()),
                    step_ms_median=float(np.median(ms)), n_steps=s["n_steps"])
     return row
@@ -272,13 +290,15 @@ def _table_rows(rows: Sequence[dict]) -> list[list[str]]:
         total = r["runs_ok"] + r["runs_failed"]
         out.append([f"{r['noise_px']:g} px", str(r["clones"]) if r["clones"] else "-", fej, algo,
                     f"{_f(r['ate_rot_deg'], '.3f')} / {_f(r['ate_pos_m'], '.3f')}",
+                    f"{_f(r.get('ate_rot_deg_posyaw'), '.3f')} / {_f(r.get('ate_pos_m_posyaw'), '.3f')}",
                     f"{_f(r['anees_rot'], '.3g')} / {_f(r['anees_pos'], '.3g')}",
                     f"{_f(r['step_ms_mean'], '.1f')} ± {_f(r['step_ms_std'], '.1f')}",
                     f"{r['runs_ok']}/{total}"])
     return out
 
 
-_HEAD = ["σ", "N", "FEJ", "Algo.", "ATE (deg / m)", "NEES (3/3)", "Time (ms)", "runs ok"]
+_HEAD = ["σ", "N", "FEJ", "Algo.", "ATE (deg / m)", "ATE pos+yaw aligned (deg / m)", "NEES (3/3)", "Time (ms)",
+         "runs ok"]
 
 
 def format_table1(rows: Sequence[dict]) -> tuple[str, str, str]:
@@ -288,14 +308,13 @@ def format_table1(rows: Sequence[dict]) -> tuple[str, str, str]:
     md += "".join("| " + " | ".join(r) + " |\n" for r in body)
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["noise_px", "clones", "fej", "policy", "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
-                "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed"])
+    cols = ("ate_rot_deg", "ate_pos_m", "ate_rot_deg_posyaw", "ate_pos_m_posyaw", "anees_rot", "anees_pos",
+            "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed")
+    w.writerow(["noise_px", "clones", "fej", "policy", *cols])
     for r in rows:
-        w.writerow([r["noise_px"], r["clones"], r["fej"], r["policy"]] +
-                   [r[k] for k in ("ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos", "step_ms_mean", "step_ms_std",
-                                   "runs_ok", "runs_failed")])
+        w.writerow([r["noise_px"], r["clones"], r["fej"], r["policy"]] + [r.get(k) for k in cols])
     esc = lambda s: s.replace("±", r"$\pm$").replace("σ", r"$\sigma$").replace("_", r"\_")  # noqa: E731
-    tex = ("\\begin{tabular}{llllllll}\n\\hline\n" + " & ".join(esc(h) for h in _HEAD) + " \\\\\n\\hline\n"
+    tex = ("\\begin{tabular}{" + "l" * len(_HEAD) + "}\n\\hline\n" + " & ".join(esc(h) for h in _HEAD) + " \\\\\n\\hline\n"
            + "".join(" & ".join(esc(c) for c in r) + " \\\\\n" for r in body) + "\\hline\n\\end{tabular}\n")
     return md, buf.getvalue(), tex
 

@@ -8,7 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from fejgraph.errors import InvalidMeasurementError, TimestampError
 from fejgraph.io import Trajectory, read_tum, write_tum
-from fejgraph.trajectory_metrics import Alignment, align_pos_yaw, align_se3, associate, ate, rpe
+from fejgraph.trajectory_metrics import (Alignment, align_pos_yaw, align_se3, aligned_pose_errors, associate, ate,
+                                         rpe)
 
 EUROC_GT = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
 
@@ -127,3 +128,51 @@ def test_degenerate_alignment_raises():
         align_se3(P, P)
     with pytest.raises(InvalidMeasurementError, match="horizontal"):
         align_pos_yaw(P[:, [1, 2, 0]], P[:, [1, 2, 0]])
+
+
+def _helix_poses(n: int = 200) -> np.ndarray:
+    """(n, 4, 4) poses on a climbing helix, body x along the path, with a small roll wobble."""
+    s = np.linspace(0.0, 4.0 * np.pi, n)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, 3] = np.c_[3.0 * np.cos(s), 3.0 * np.sin(s), 0.2 * s]
+    T[:, :3, :3] = Rotation.from_euler("zx", np.c_[s + np.pi / 2, 0.1 * np.sin(3 * s)]).as_matrix()
+    return T
+
+
+@pytest.mark.parametrize("alignment", list(Alignment))
+def test_aligned_pose_errors_match_ate_on_the_same_poses(alignment):
+    T_ref = _helix_poses()
+    rng = np.random.default_rng(3)
+    T_est = T_ref.copy()
+    T_est[:, :3, 3] += np.cumsum(rng.normal(0, 0.01, (len(T_ref), 3)), 0)
+    T_est[:, :3, :3] = T_ref[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.01, (len(T_ref), 3))).as_matrix()
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = Rotation.from_euler("zyx", [0.4, 0.05, -0.03]).as_matrix(), [1.0, -2.0, 0.3]
+    T_est = G @ T_est
+
+    def seq(T):
+        return Trajectory(np.arange(len(T)) * 0.1, T[:, :3, 3], Rotation.from_matrix(T[:, :3, :3]).as_quat())
+
+    rot, pos = aligned_pose_errors(T_est, T_ref, alignment)
+    res = ate(seq(T_est), seq(T_ref), alignment)
+    np.testing.assert_allclose(pos, res.pos_errors_m, atol=1e-12)
+    np.testing.assert_allclose(rot, res.rot_errors_deg, atol=1e-7)
+
+
+def test_aligned_pose_errors_remove_exactly_a_yaw_and_translation_offset():
+    T_ref = _helix_poses()
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = Rotation.from_euler("z", 0.017).as_matrix(), [0.05, -0.05, 0.05]
+    rot, pos = aligned_pose_errors(G @ T_ref, T_ref, Alignment.POS_YAW)
+    assert rot.max() < 1e-6 and pos.max() < 1e-10
+    rot0, pos0 = aligned_pose_errors(G @ T_ref, T_ref, Alignment.NONE)
+    np.testing.assert_allclose(rot0, np.degrees(0.017), rtol=1e-9)
+    assert pos0.min() > 0.05
+
+
+def test_aligned_pose_errors_reject_mismatched_shapes():
+    T = _helix_poses(10)
+    with pytest.raises(ValueError, match="expected \\(n, 4, 4\\)"):
+        aligned_pose_errors(T, T[:9])
+    with pytest.raises(ValueError, match="expected \\(n, 4, 4\\)"):
+        aligned_pose_errors(T[:, :3, :3], T[:, :3, :3])

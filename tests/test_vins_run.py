@@ -105,8 +105,10 @@ def test_cli_writes_summary_tables_and_figure(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     rows = summary["rows"]
     keys = {"policy", "fej", "clones", "noise_px", "ate_rot_deg", "ate_pos_m", "anees_rot", "anees_pos",
-            "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed"}
+            "ate_rot_deg_posyaw", "ate_pos_m_posyaw", "step_ms_mean", "step_ms_std", "runs_ok", "runs_failed"}
     assert all(keys <= set(r) for r in rows)
+    # aligning position and yaw can only lower the position error (the identity is one candidate)
+    assert all(0.0 <= r["ate_pos_m_posyaw"] <= r["ate_pos_m"] + 1e-12 for r in rows)
     assert {(r["policy"], r["fej"], r["clones"]) for r in rows} == {("cklam", True, 2), ("cklam", False, 2),
                                                                     ("lock-incremental", False, 2), ("batch", False, 0)}
     assert all(r["runs_ok"] == 1 and r["runs_failed"] == 0 for r in rows)

@@ -109,6 +109,16 @@ def align_pos_yaw(P_est, P_ref) -> tuple[np.ndarray, np.ndarray]:
     return R, mu_r - R @ mu_e
 
 
+def fit_alignment(P_est, P_ref, alignment: Alignment) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` of ``alignment`` fitted on matched positions (identity for ``Alignment.NONE``)."""
+    alignment = Alignment(alignment)
+    if alignment is Alignment.SE3:
+        return align_se3(P_est, P_ref)
+    if alignment is Alignment.POS_YAW:
+        return align_pos_yaw(P_est, P_ref)
+    return np.eye(3), np.zeros(3)
+
+
 @dataclass(frozen=True)
 class AteResult:
     """Absolute trajectory error over the ``pairs`` (index into est, ref) after ``alignment``.
@@ -149,12 +159,7 @@ def ate(traj_est: PoseSequence, traj_ref: PoseSequence, alignment: Alignment = A
     alignment = Alignment(alignment)
     ie, ir = _associated(traj_est, traj_ref, max_dt)
     P_e, P_r = _check_points(np.asarray(traj_est.positions, float)[ie], np.asarray(traj_ref.positions, float)[ir], 1)
-    if alignment is Alignment.SE3:
-        R, t = align_se3(P_e, P_r)
-    elif alignment is Alignment.POS_YAW:
-        R, t = align_pos_yaw(P_e, P_r)
-    else:
-        R, t = np.eye(3), np.zeros(3)
+    R, t = fit_alignment(P_e, P_r, alignment)
     pos_err = np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
     rot_err = np.degrees((_rotations(traj_ref, ir).inv() * Rotation.from_matrix(R) * _rotations(traj_est, ie)).magnitude())
     return AteResult(_rmse(pos_err), _rmse(rot_err), pos_err, rot_err, np.asarray(traj_ref.stamps, float)[ir],
@@ -172,14 +177,8 @@ def aligned_pose_errors(T_est, T_ref, alignment: Alignment = Alignment.POS_YAW) 
     T_est, T_ref = np.asarray(T_est, float), np.asarray(T_ref, float)
     if T_est.shape != T_ref.shape or T_est.shape[1:] != (4, 4):
         raise ValueError(f"aligned_pose_errors: poses of shape {T_est.shape} and {T_ref.shape}, expected (n, 4, 4) both")
-    alignment = Alignment(alignment)
     P_e, P_r = _check_points(T_est[:, :3, 3], T_ref[:, :3, 3], 1)
-    if alignment is Alignment.SE3:
-        R, t = align_se3(P_e, P_r)
-    elif alignment is Alignment.POS_YAW:
-        R, t = align_pos_yaw(P_e, P_r)
-    else:
-        R, t = np.eye(3), np.zeros(3)
+    R, t = fit_alignment(P_e, P_r, alignment)
     pos_err = np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
     dR = np.swapaxes(T_ref[:, :3, :3], 1, 2) @ R @ T_est[:, :3, :3]
     rot_err = np.degrees(Rotation.from_matrix(dR).magnitude())

@@ -207,7 +207,8 @@ def sweep_params(cfg: VinsStudyConfig) -> dict:
 
 
 def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Path, *, workers: int | None = 1,
-                   resume: bool = False, overwrite: bool = False, progress: bool | None = None,
+                   resume: bool = False, retry_failed: bool = False, overwrite: bool = False,
+                   progress: bool | None = None,
                    per_variant: bool = True) -> dict:
     """Run the sweep (:func:`sims.montecarlo.run_sweep`) and write the report; returns ``summary.json``'s content.
 
@@ -219,7 +220,7 @@ def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Pa
     conf = study_config(cfg)
     run_sweep(vins_task, out_dir, variants=[s.name for s in specs], n_runs=runs, seed=seed,
               params={"study": sweep_params(cfg)}, config=conf, workers=workers, resume=resume,
-              overwrite=overwrite, progress=progress, per_variant=per_variant)
+              retry_failed=retry_failed, overwrite=overwrite, progress=progress, per_variant=per_variant)
     return write_vins_report(out_dir, cfg, conf)
 
 

@@ -346,3 +346,30 @@ def test_report_draws_a_variant_that_failed_everywhere_until_its_failure(tmp_pat
     assert drawn["standard (until failure, 2 runs)"]["n_steps"] == 8
     assert (tmp_path / "consistency.png").is_file()
     assert "standard: over the 16 steps its 2 failed run(s) completed" in (tmp_path / "summary.md").read_text()
+
+
+def _aborting_while(flag: str):
+    """:func:`_aborting` while the file ``flag`` exists, then every run succeeds (a fixed bug)."""
+    def task(run_index: int, map_seed: int, noise_seed: int, only=None) -> dict:
+        out = _aborting(run_index, map_seed, noise_seed) if Path(flag).exists() else \
+            {"consistent": (r := toy_task(run_index, map_seed, noise_seed)["consistent"]), "aborts": r}
+        return out if only is None else {v: out[v] for v in only}
+    return task
+
+
+@pytest.mark.parametrize("per_variant", [False, True])
+def test_resume_with_retry_failed_reruns_only_the_failed_runs_and_replaces_their_records(tmp_path, per_variant):
+    flag = tmp_path / "bug"
+    flag.touch()
+    out = tmp_path / "sweep"
+    kw = dict(variants=["consistent", "aborts"], n_runs=3, seed=7, workers=1, progress=False, per_variant=per_variant)
+    run_sweep(_aborting_while(str(flag)), out, **kw)
+    assert _files(out, "aborts") == ["run_0.npz", "run_1.failed.json", "run_1.partial.npz", "run_2.npz"]
+    flag.unlink()
+    # a plain resume counts the failure as finished; retry_failed runs it again
+    assert run_sweep(_aborting_while(str(flag)), out, resume=True, **kw).executed == []
+    res = run_sweep(_aborting_while(str(flag)), out, resume=True, retry_failed=True, **kw)
+    assert res.executed == [1] and not any(res.failures.values())
+    assert _files(out, "aborts") == ["run_0.npz", "run_1.npz", "run_2.npz"]
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["variants"]["aborts"]["runs_ok"] == 3 and summ["variants"]["aborts"]["runs_failed"] == 0

@@ -8,7 +8,8 @@ from gtsam.symbol_shorthand import L, X
 
 from custom_factors.kernels import PosePrior, StereoProjection
 from custom_factors.lie import se3_exp
-from fejgraph.errors import CheiralityError, DuplicateKeyError, MarginalizedKeyError, UnknownKeyError
+from fejgraph.errors import (CheiralityError, DuplicateKeyError, MarginalizedKeyError, UnderconstrainedError,
+                             UnknownKeyError)
 from fejgraph.linearize import prior_error
 from fejgraph.policies import keep_marginalize
 from fejgraph.prior import eliminate, schur_complement
@@ -118,6 +119,28 @@ def test_marginal_prior_equals_dense_schur_and_gtsam_elimination():
     A_g, b_g = rest.jacobian(ordR)
     np.testing.assert_allclose(A_ours.T @ A_ours, A_g.T @ A_g, atol=1e-9)
     np.testing.assert_allclose(A_ours.T @ b_ours, -(A_g.T @ b_g), atol=1e-9)
+
+
+def test_column_rank_test_accepts_a_well_determined_state_beside_huge_entries_and_rejects_a_singular_one():
+    rng = np.random.default_rng(7)
+    J_M = rng.normal(size=(40, 6))
+    J_M[:, 0] *= 4.5e9  # a stiff state, as the bias walk and IMU rows of a Gore window
+    J_M[:, 5] *= 1e-1  # a weak one: its pivot lies below 1e-9 * max|R|
+    J_R, e = rng.normal(size=(40, 3)), rng.normal(size=40)
+    with pytest.raises(UnderconstrainedError):
+        eliminate(J_M, J_R, e)
+    A_p, b_p = eliminate(J_M, J_R, e, column_rank_tol=1e-12)
+    S, g = schur_complement(J_M, J_R, e)
+    np.testing.assert_allclose(A_p.T @ A_p, S, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(A_p.T @ b_p, g, rtol=1e-7, atol=1e-9)
+    # a column in the span of the others, and a zero column, are still rejected
+    dep = J_M.copy()
+    dep[:, 3] = dep[:, 1] - 2.0 * dep[:, 2]
+    zero = J_M.copy()
+    zero[:, 4] = 0.0
+    for bad in (dep, zero):
+        with pytest.raises(UnderconstrainedError):
+            eliminate(bad, J_R, e, column_rank_tol=1e-12)
 
 
 def test_keep_marginalization_records_first_estimates_and_keeps_information():

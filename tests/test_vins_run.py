@@ -154,6 +154,11 @@ def test_cli_with_nothing_to_run_names_the_cause(tmp_path, capsys):
     assert "nothing to run" in capsys.readouterr().err
 
 
+def test_retry_failed_needs_resume(tmp_path, capsys):
+    assert cli_main(["vins", "--retry-failed", "--out", str(tmp_path / "x")]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+
+
 def test_covariance_by_elimination_equals_the_smoothers(short_ds):
     from gtsam.symbol_shorthand import X
 

@@ -79,6 +79,8 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping finished runs")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="with --resume, run the variant runs recorded as failed again (a success replaces the record)")
     add_overwrite_progress(p)
     add_live_viewer(p)
     p.set_defaults(func=run)
@@ -93,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     policies = tuple(p for p in args.policies if p != "none")
     if not policies and not refs:
         raise CliError("nothing to run: --policies none needs at least one --references entry")
+    if args.retry_failed and not args.resume:
+        raise CliError("--retry-failed retries the failed runs of a sweep being resumed: pass --resume as well")
     cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=policies, fej=tuple(args.fej),
                           clones=tuple(args.clones), noise_px=tuple(args.noise_px), duration_s=args.duration_s,
                           window=args.window, references=refs, lm_lambda_initial=args.lm_lambda_initial)
@@ -105,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         record_live_vins(cfg, args.seed, save=args.save)
     t0 = time.perf_counter()
     summary = run_vins_study(cfg, args.runs, args.seed, args.out, workers=args.workers, resume=args.resume,
-                             overwrite=args.overwrite, progress=args.progress)
+                             retry_failed=args.retry_failed, overwrite=args.overwrite, progress=args.progress)
     md, _, _ = format_table1(summary["rows"])
     print(md, end="")
     print(f"\nwrote {args.out}/summary.json, table1.md/.csv/.tex, fig7_px*.png and runs/ "

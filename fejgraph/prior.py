@@ -42,21 +42,22 @@ class LinearPrior:
         return [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(self.dims))]
 
 
-def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_tol: float = 1e-9,
-              return_constant: bool = False, column_rank_tol: float | None = None):
+def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_tol: float = 1e-12,
+              return_constant: bool = False):
     """Eliminate ``x_M`` from ``|| J_M dM + J_R dR + e ||^2``; return ``(A_p, b_p)`` (and the constant
     residual ``c`` with ``return_constant``: the eliminated cost is ``||A_p dR + b_p||^2 + c`` at its minimum over dM).
 
     Raises :class:`UnderconstrainedError` naming ``keys_M`` when ``J_M`` is rank deficient
-    (``A_MM`` singular: a marginalized state is not determined by its factors). The test on the
-    triangle's diagonal is ``|R_jj| < rank_tol * max(1, max|R|)`` (a bound on the condition
-    number), or with ``column_rank_tol`` ``|R_jj| < column_rank_tol * ||J_M[:, j]||``: ``|R_jj| /
-    ||a_j||`` is the sine of the angle between column ``j`` and the span of the columns before it,
-    independent of the units of every other variable. Since ``||a_j|| <= sqrt(n) max|R|``, every
-    ``J_M`` that passes the first test passes the second for ``column_rank_tol <= rank_tol / sqrt(n)``.
+    (``A_MM`` singular: a marginalized state is not determined by its factors): when a pivot of
+    the triangle has ``|R_jj| <= rank_tol * ||J_M[:, j]||``. ``|R_jj| / ||a_j||`` is the sine of the
+    angle between column ``j`` and the span of the columns before it, so the test does not depend
+    on the units or the stiffness of the other variables. (An earlier test, ``|R_jj| < 1e-9
+    max(1, max|R|)``, rejected a Gore window whose IMU and vision rows reached 4.5e9 beside a
+    well-determined column of norm 55 with pivot 2.4: smallest singular value of ``J_M`` 0.93.
+    Since ``||a_j|| <= sqrt(n) max|R|``, every ``J_M`` it accepted passes this one for n < 1e6.)
     """
     dm, dr = J_M.shape[1], J_R.shape[1]
-    col_norms = np.linalg.norm(J_M, axis=0) if column_rank_tol is not None else None
+    col_norms = np.linalg.norm(J_M, axis=0)
     n = dm + dr + 1
     # [J_M J_R e] in Fortran order (padded with zero rows so QR yields a full square triangle), factored
     # in place by LAPACK's geqrf: numpy's qr would copy it to Fortran order first
@@ -66,11 +67,7 @@ def eliminate(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray, keys_M=(), rank_t
     Ab[:len(e), dm + dr] = e.reshape(-1)
     R = sla.qr(Ab, mode="r", overwrite_a=True, check_finite=False)[0][:n]
     diag = np.abs(np.diag(R[:dm, :dm]))
-    if col_norms is not None:
-        deficient = dm > 0 and bool(np.any(diag <= column_rank_tol * col_norms))  # '<=': a zero column fails
-    else:
-        deficient = dm > 0 and diag.min() < rank_tol * max(1.0, float(np.abs(R).max()))
-    if deficient:
+    if dm and np.any(diag <= rank_tol * col_norms):  # '<=': a zero column fails
         names = ", ".join(key_name(k) for k in keys_M)
         raise UnderconstrainedError(f"marginalized states are under-constrained (A_MM singular) among: {names}", tuple(keys_M))
     A_p = R[dm:dm + dr, dm:dm + dr]

@@ -740,16 +740,15 @@ class SlidingWindowSmoother:
         out["priors"] = [i for i, p in enumerate(self.priors) if kset.intersection(p.keys)]
         return out
 
-    def marginalize(self, keys_M, *, column_rank_tol: float | None = None) -> MarginalizationResult:
+    def marginalize(self, keys_M) -> MarginalizationResult:
         """Marginalize ``keys_M`` into a prior on their Markov blanket (see the module docstring).
 
         Atomic: if it raises (e.g. :class:`UnderconstrainedError` naming the keys of ``x_M``), the
         smoother is left exactly as before the call (values, first estimates, frozen set,
-        factors, priors, marginalized keys); see :meth:`transaction`. ``column_rank_tol``: the
-        per-column rank test of :func:`fejgraph.prior.eliminate` instead of its default.
+        factors, priors, marginalized keys); see :meth:`transaction`.
         """
         with self.transaction():
-            return self._marginalize(keys_M, column_rank_tol)
+            return self._marginalize(keys_M)
 
     # ------------------------------------------------------------------ transactions
     def snapshot(self) -> dict:
@@ -784,7 +783,7 @@ class SlidingWindowSmoother:
             self.restore(snap)
             raise
 
-    def _marginalize(self, keys_M, column_rank_tol: float | None = None) -> MarginalizationResult:
+    def _marginalize(self, keys_M) -> MarginalizationResult:
         t0 = time.perf_counter()
         keys_M = [int(k) for k in keys_M]
         for k in keys_M:
@@ -862,14 +861,13 @@ class SlidingWindowSmoother:
         if self.variant is Variant.FIXED:
             frozen.update(keys_R)
         elif cols_R:
-            A_p, b_p, const = eliminate(J[:, :dM], J[:, dM:], e, cols_M, return_constant=True,
-                                        column_rank_tol=column_rank_tol)
+            A_p, b_p, const = eliminate(J[:, :dM], J[:, dM:], e, cols_M, return_constant=True)
             self.marginal_constant += const
             if len(b_p):
                 prior = LinearPrior(tuple(cols_R), tuple(KIND_DIM[self.state.kind(k)] for k in cols_R), A_p, b_p,
                                     {k: self.state.value(k) for k in cols_R})
         elif dM:
-            eliminate(J[:, :dM], J[:, dM:], e, cols_M, column_rank_tol=column_rank_tol)  # still reject under-constrained x_M
+            eliminate(J[:, :dM], J[:, dM:], e, cols_M)  # still reject under-constrained x_M
 
         # drop marginalized factors and states
         for gid, mask in touch["groups"].items():

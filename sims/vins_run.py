@@ -248,9 +248,6 @@ class SmootherVinsBackend:
         return dict(vars(self.stats))
 
 
-COVARIANCE_COLUMN_RANK_TOL = 1e-12  #: per-column rank test of :func:`covariance_by_elimination`
-
-
 def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.ndarray:
     """Marginal covariance of ``key`` from a square-root elimination of every other key.
 
@@ -266,15 +263,13 @@ def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.n
     ``V diag(1 / s^2) V^T`` from the SVD ``A_p = U diag(s) V^T``. Same linearization (the mixed
     FEJ point) as the smoother's; about 0.1 s for a full window, so only a fallback.
 
-    Its rank test is per column (``COVARIANCE_COLUMN_RANK_TOL``, see :func:`fejgraph.prior.eliminate`),
-    not the marginalization's bound on ``max|R|``: on Gore at 3 px the window's triangle held
-    entries of 4.5e9 beside a well-determined column of norm 22 whose pivot was 0.42 (smallest
-    singular value of the eliminated block 0.21), and the global test (0.42 < 1e-9 * 4.5e9) had
-    stopped the run although the elimination is accurate there.
+    The rank test is :func:`fejgraph.prior.eliminate`'s, per column: on Gore at 3 px a window held
+    rows of 4.5e9 beside a well-determined column of norm 22 with pivot 0.42 (smallest singular
+    value of the eliminated block 0.21), which the former test on ``max|R|`` rejected.
     """
     snap = smoother.snapshot()
     try:
-        smoother.marginalize([k for k in smoother.keys() if k != key], column_rank_tol=COVARIANCE_COLUMN_RANK_TOL)
+        smoother.marginalize([k for k in smoother.keys() if k != key])
         A = np.vstack([p.A for p in smoother.priors if p.keys == (key,)])
     finally:
         smoother.restore(snap)

@@ -125,11 +125,11 @@ def test_column_rank_test_accepts_a_well_determined_state_beside_huge_entries_an
     rng = np.random.default_rng(7)
     J_M = rng.normal(size=(40, 6))
     J_M[:, 0] *= 4.5e9  # a stiff state, as the bias walk and IMU rows of a Gore window
-    J_M[:, 5] *= 1e-1  # a weak one: its pivot lies below 1e-9 * max|R|
+    J_M[:, 5] *= 1e-1  # a weak one: its pivot lies below 1e-9 * max|R|, the former test's bound
     J_R, e = rng.normal(size=(40, 3)), rng.normal(size=40)
-    with pytest.raises(UnderconstrainedError):
-        eliminate(J_M, J_R, e)
-    A_p, b_p = eliminate(J_M, J_R, e, column_rank_tol=1e-12)
+    R = np.linalg.qr(J_M, mode="r")
+    assert np.abs(np.diag(R)).min() < 1e-9 * np.abs(R).max()  # the former test rejected this J_M
+    A_p, b_p = eliminate(J_M, J_R, e)
     S, g = schur_complement(J_M, J_R, e)
     np.testing.assert_allclose(A_p.T @ A_p, S, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(A_p.T @ b_p, g, rtol=1e-7, atol=1e-9)
@@ -140,7 +140,7 @@ def test_column_rank_test_accepts_a_well_determined_state_beside_huge_entries_an
     zero[:, 4] = 0.0
     for bad in (dep, zero):
         with pytest.raises(UnderconstrainedError):
-            eliminate(bad, J_R, e, column_rank_tol=1e-12)
+            eliminate(bad, J_R, e)
 
 
 def test_keep_marginalization_records_first_estimates_and_keeps_information():

@@ -152,14 +152,15 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
     return dict(zip(lms, total))
 
 
-def _weak(smoother, landmarks, max_sigma: float, poses=None) -> set[int]:
-    """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``."""
+def _weak(smoother, landmarks, max_sigma: float, poses=None, rank_rtol: float = 0.0) -> set[int]:
+    """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``
+    (or below ``rank_rtol`` times its largest: numerically rank deficient)."""
     info = landmark_information(smoother, landmarks, poses)
     thr = 1.0 / max_sigma**2
     if not info:
         return set()
-    low = np.linalg.eigvalsh(np.stack(list(info.values())))[:, 0]  # one batched call (same LAPACK routine per matrix)
-    return {lm for lm, w in zip(info, low) if w < thr}
+    w = np.linalg.eigvalsh(np.stack(list(info.values())))  # one batched call (same LAPACK routine per matrix)
+    return {lm for lm, lo, hi in zip(info, w[:, 0], w[:, -1]) if lo < thr or lo < rank_rtol * hi}
 
 
 def _prior_keys(smoother: SlidingWindowSmoother) -> set[int]:
@@ -321,9 +322,12 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
                                  dropped_measurements=int(dropped), fallback=fallback)
 
 
-def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M) -> tuple:
+def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M,
+                         rank_rtol: float = 0.0) -> tuple:
     """Discard every landmark (not tied to a prior) whose position is under-constrained by its
-    vision factors (the test of the module docstring); returns the discarded keys.
+    vision factors (the test of the module docstring; with ``rank_rtol`` > 0 also those whose
+    information is numerically rank deficient, ``lambda_min < rank_rtol lambda_max``); returns the
+    discarded keys.
 
     :func:`marginalize_clones` checks the landmarks it touches; this checks all of them, e.g.
     once per step, so that no degenerate landmark reaches a solve (one whose parallax came
@@ -332,7 +336,7 @@ def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: 
     lms: set[int] = set()
     for g, _, lc in _vision_groups(smoother):
         lms.update(np.unique(g.keys[:, lc]).tolist())
-    weak = _weak(smoother, sorted(lms - _prior_keys(smoother)), max_landmark_sigma_m)
+    weak = _weak(smoother, sorted(lms - _prior_keys(smoother)), max_landmark_sigma_m, rank_rtol=rank_rtol)
     discard_landmarks(smoother, weak)
     return tuple(sorted(weak))
 

@@ -140,6 +140,7 @@ class BackendStats:
     landmarks_pruned: int = 0
     lm_iterations: int = 0
     covariance_fallbacks: int = 0
+    covariance_landmarks_ignored: int = 0
 
 
 class SmootherVinsBackend:
@@ -237,12 +238,29 @@ class SmootherVinsBackend:
 
     def covariance(self, key: int) -> np.ndarray:
         """The smoother's marginal covariance; where its normal equations are numerically singular,
-        :func:`covariance_by_elimination` (counted in ``stats.covariance_fallbacks``)."""
+        :func:`covariance_by_elimination` (counted in ``stats.covariance_fallbacks``). Where that
+        finds an under-constrained landmark, it is repeated on a copy without the landmarks whose
+        vision information is numerically rank deficient (``lambda_min < 1e-12 lambda_max``; seen
+        on Gore at 3 px in the final rest under DROP: one measurement left, eigenvalues 2.9 and
+        2.7e16, i.e. the estimate within about 1e-6 m of the camera): a point seen once tells
+        nothing about the poses. Counted in ``stats.covariance_landmarks_ignored``; the estimator keeps them."""
         try:
             return self.smoother.covariance(key)
         except UnderconstrainedError:
             self.stats.covariance_fallbacks += 1
+        try:
             return covariance_by_elimination(self.smoother, key)
+        except UnderconstrainedError:
+            snap = self.smoother.snapshot()
+            try:
+                ignored = prune_weak_landmarks(self.smoother, rank_rtol=1e-12)
+                if not ignored:
+                    raise
+                C = covariance_by_elimination(self.smoother, key)
+            finally:
+                self.smoother.restore(snap)
+            self.stats.covariance_landmarks_ignored += len(ignored)
+            return C
 
     def diagnostics(self) -> dict:
         return dict(vars(self.stats))

@@ -221,3 +221,21 @@ def test_states_leaving_the_window_are_pruned():
     assert sum(int(a.has_fe.sum()) for a in st._arr.values()) == sum(st.first_estimate(k) is not None for k in st.keys())
     for g in sm.groups.values():                                     # no factor refers to a departed key
         assert not np.isin(g.keys, np.fromiter(gone[ds.n_frames - 1], np.int64)).any()
+
+
+def test_rank_rtol_flags_a_landmark_seen_once_whose_huge_information_hides_its_null_direction():
+    """A single measurement of a point 1e-4 m in front of the camera: information rank 2 of 3, but
+    eigenvalues ~1e14, so the smallest computed one can exceed 1 / max_sigma^2; ``rank_rtol``
+    tests it against the largest."""
+    from fejgraph.policies import _weak, landmark_information
+
+    sm, poses, pts = windowed_smoother()
+    near = L(98)
+    pose1 = poses[1] if isinstance(poses[1], gtsam.Pose3) else gtsam.Pose3(poses[1])
+    sm.insert(near, np.asarray(pose1.transformFrom(np.array([1e-5, 2e-5, 1e-4]))))
+    sm.add_factors(MonoProjection(), [[X(1), near]], {"z": np.array([[0.1, 0.2]])}, 1e-3)
+    w = np.linalg.eigvalsh(landmark_information(sm, [near])[near])
+    assert w[-1] > 1e12 and w[0] < 1e-12 * w[-1]
+    assert near in _weak(sm, [near], 100.0, rank_rtol=1e-12)
+    well = [k for k in sm.keys() if gtsam.Symbol(k).chr() == ord("l") and k != near][:5]
+    assert not _weak(sm, well, 100.0, rank_rtol=1e-12)

@@ -109,6 +109,12 @@ def align_pos_yaw(P_est, P_ref) -> tuple[np.ndarray, np.ndarray]:
     return R, mu_r - R @ mu_e
 
 
+def _errors_after(R, t, P_e, P_r, R_e: Rotation, R_r: Rotation) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pose ``(angle(R_ref^T R R_est) [deg], ||R p_est + t - p_ref|| [m])`` after the alignment ``(R, t)``."""
+    rot_err = np.degrees((R_r.inv() * Rotation.from_matrix(R) * R_e).magnitude())
+    return rot_err, np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
+
+
 def fit_alignment(P_est, P_ref, alignment: Alignment) -> tuple[np.ndarray, np.ndarray]:
     """``(R, t)`` of ``alignment`` fitted on matched positions (identity for ``Alignment.NONE``)."""
     alignment = Alignment(alignment)
@@ -160,8 +166,7 @@ def ate(traj_est: PoseSequence, traj_ref: PoseSequence, alignment: Alignment = A
     ie, ir = _associated(traj_est, traj_ref, max_dt)
     P_e, P_r = _check_points(np.asarray(traj_est.positions, float)[ie], np.asarray(traj_ref.positions, float)[ir], 1)
     R, t = fit_alignment(P_e, P_r, alignment)
-    pos_err = np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
-    rot_err = np.degrees((_rotations(traj_ref, ir).inv() * Rotation.from_matrix(R) * _rotations(traj_est, ie)).magnitude())
+    rot_err, pos_err = _errors_after(R, t, P_e, P_r, _rotations(traj_est, ie), _rotations(traj_ref, ir))
     return AteResult(_rmse(pos_err), _rmse(rot_err), pos_err, rot_err, np.asarray(traj_ref.stamps, float)[ir],
                      np.stack([ie, ir], 1), alignment, R, t)  # fmt: skip
 
@@ -179,10 +184,7 @@ def aligned_pose_errors(T_est, T_ref, alignment: Alignment = Alignment.POS_YAW) 
         raise ValueError(f"aligned_pose_errors: poses of shape {T_est.shape} and {T_ref.shape}, expected (n, 4, 4) both")
     P_e, P_r = _check_points(T_est[:, :3, 3], T_ref[:, :3, 3], 1)
     R, t = fit_alignment(P_e, P_r, alignment)
-    pos_err = np.linalg.norm(P_e @ R.T + t - P_r, axis=1)
-    dR = np.swapaxes(T_ref[:, :3, :3], 1, 2) @ R @ T_est[:, :3, :3]
-    rot_err = np.degrees(Rotation.from_matrix(dR).magnitude())
-    return rot_err, pos_err
+    return _errors_after(R, t, P_e, P_r, Rotation.from_matrix(T_est[:, :3, :3]), Rotation.from_matrix(T_ref[:, :3, :3]))
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,9 @@ class BackendStats:
     covariance_landmarks_ignored: int = 0
 
 
+COVARIANCE_LANDMARK_RANK_RTOL = 1e-12  #: landmarks ignored by a failed covariance recovery: lambda_min < this * lambda_max
+
+
 class SmootherVinsBackend:
     """Our :class:`SlidingWindowSmoother` (FEJ, STANDARD or FIXED) with a marginalization policy.
 
@@ -253,7 +256,7 @@ class SmootherVinsBackend:
         except UnderconstrainedError:
             snap = self.smoother.snapshot()
             try:
-                ignored = prune_weak_landmarks(self.smoother, rank_rtol=1e-12)
+                ignored = prune_weak_landmarks(self.smoother, rank_rtol=COVARIANCE_LANDMARK_RANK_RTOL)
                 if not ignored:
                     raise
                 C = covariance_by_elimination(self.smoother, key)

@@ -1,7 +1,7 @@
 """Step-time benchmark on the simulated VINS (issue 3): our FEJ KEEP smoother against LOCK.
 
-On one simulated VINS data set (the UDel Gore trajectory
-``/work/shared/data/udel_gore.txt``, ``sims.vins.build_vins_sim`` with the given
+On one simulated VINS data set (the UDel Gore trajectory,
+packaged as ``fejgraph.data`` ``gore``, ``sims.vins.build_vins_sim`` with the given
 duration and seeds), runs in one process, one after the other,
 
 - our back end: ``sims.vins_run.SmootherVinsBackend`` (FEJ, KEEP policy by default),
@@ -30,12 +30,13 @@ import time
 
 import numpy as np
 
+from fejgraph import data
 from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
 from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 
-GORE = "/work/shared/data/udel_gore.txt"
+GORE = "gore"  # a packaged data set name (fejgraph.data) or a TUM file
 
 
 class CpuTimed:
@@ -60,7 +61,7 @@ def main(argv=None) -> None:
     ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
     ap.add_argument("--seed", type=int, default=0, help="noise seed (the map seed is --map-seed)")
     ap.add_argument("--map-seed", type=int, default=1)
-    ap.add_argument("--trajectory", default=GORE, help="TUM trajectory file (default: UDel Gore)")
+    ap.add_argument("--trajectory", default=GORE, help="TUM trajectory file or a packaged name (default: gore, UDel Gore)")
     ap.add_argument("--window", type=int, default=10, help="clones kept after each marginalization")
     ap.add_argument("--clones", type=int, default=3, help="clones marginalized together")
     ap.add_argument("--policies", default="keep", help="our policies to time, comma-separated (keep, marg, drop)")
@@ -69,7 +70,7 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=1, help="runs of each back end, alternating (medians pooled)")
     args = ap.parse_args(argv)
 
-    traj = SplineTrajectory.from_tum(args.trajectory)
+    traj = SplineTrajectory.from_tum(data.resolve(args.trajectory))
     ds = build_vins_sim(traj, VinsSimConfig(duration_s=args.duration), map_seed=args.map_seed, noise_seed=args.seed)
     cam = VinsCamera.from_dataset(ds)
     sched = WindowSchedule(args.window, args.clones)

@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from fejgraph.fixed_lag import FixedLagSmoother
+from fejgraph import data
 from fejgraph.gtsam_smoothers import make_lm_params
 from fejgraph.variants import Variant
 from sims.trajectory import SplineTrajectory
@@ -38,7 +39,7 @@ from sims.vo_run import SmootherVoBackend, run_vo
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_fixed_lag_api import FixedLagApiBackend  # noqa: E402
 
-GORE = "/work/shared/data/udel_gore.txt"
+GORE = data.path("gore")
 
 
 def runs(duration: float, policies=("keep", "marg", "drop"), vo: bool = True) -> dict:

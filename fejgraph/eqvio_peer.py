@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fejgraph.progress import frames as progress_frames
+
 __all__ = ["EqvioRun", "eqvio_params", "eqvio_initial_covariance", "eqvio_measurement_variance",
            "buffered_imu_propagation", "run_eqvio"]
 
@@ -197,7 +199,7 @@ def run_eqvio(dataset, params=None) -> EqvioRun:
     buf_lo = 0  # the buffer is inputs[buf_lo:buf_hi]
     buf_hi = 0
     t_start, c_start = time.perf_counter(), time.process_time()
-    for frame, nb in zip(frames, n_before):
+    for frame, nb in progress_frames(list(zip(frames, n_before))):
         n_features += len(frame.ids)
         while buf_hi < nb:  # IMU events before this frame
             if filt is None:

@@ -47,6 +47,7 @@ from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.errors import FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
+from fejgraph.progress import run_label
 from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
 from sims.montecarlo import RunFailure, _write_json, call_variant, load_failures, load_runs, run_sweep
 
@@ -65,7 +66,7 @@ class ExperimentError(FejgraphError, ValueError):
 class VinsStudyConfig:
     """One study: which estimators on which simulations (the defaults reproduce Table 1's 1 px block)."""
 
-    trajectory: str = "builtin"                       #: "builtin" or a TUM trajectory file
+    trajectory: str = "builtin"                       #: "builtin", a packaged data set ("gore") or a TUM file
     policies: tuple[str, ...] = ("keep", "drop", "marg", "cklam")
     fej: tuple[bool, ...] = (True, False)
     clones: tuple[int, ...] = (1, 3, 6)               #: shifting-window sizes N
@@ -128,11 +129,12 @@ def variant_specs(cfg: VinsStudyConfig) -> list[VariantSpec]:
 
 @functools.lru_cache(maxsize=4)
 def _trajectory(spec: str, builtin_duration_s: float):
+    from fejgraph.data import resolve
     from sims.trajectory import SplineTrajectory
 
     if spec == "builtin":
         return SplineTrajectory.builtin(duration_s=builtin_duration_s)
-    return SplineTrajectory.from_tum(spec)
+    return SplineTrajectory.from_tum(resolve(spec))
 
 
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None):
@@ -172,8 +174,9 @@ def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
         sim = VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s)
         ds = call_variant(build_vins_sim, traj, sim, map_seed, noise_seed)
         for s in (s for s in specs if s.noise_px == px):
-            out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
-                lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial)))
+            with run_label(f"run {run_index} {s.name}"):
+                out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
+                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial)))
     return out
 
 

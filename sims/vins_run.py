@@ -49,6 +49,7 @@ from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
 from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
+from fejgraph.progress import frames as progress_frames
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
 from sims.montecarlo import RunAborted
@@ -341,7 +342,7 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
     def record(k: int) -> RunRecord:
         return _vins_record(ds, T_true, T_est, P, step_ms, st, backend, k)
 
-    for k in range(n):
+    for k in progress_frames(range(n)):
         keys = ImuKeys.at(k)
         if k == 0:
             pose, vel, bias = init.pose3(), np.asarray(init.v_world, float), init.bias()

@@ -34,6 +34,7 @@ from typing import Iterable, Mapping, Sequence
 from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
+from fejgraph.progress import run_label
 from fejgraph.variants import Variant
 from sims.montecarlo import (RunFailure, call_variant, load_partials, load_runs, run_sweep, summarize_dir,
                              write_summary)
@@ -183,7 +184,8 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
     mono = camera == "mono"
 
     def one(v: Variant) -> RunRecord:
-        return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend))
+        with run_label(f"run {run_index} {v.value}"):
+            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend))
 
     return {v.value: call_variant(one, v) for v in parse_variants(variants) if only is None or v.value in only}
 

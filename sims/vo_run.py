@@ -49,6 +49,7 @@ from fejgraph.errors import FejgraphError, TriangulationError
 from fejgraph.gating import gate_observations
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
+from fejgraph.progress import frames as progress_frames
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
@@ -223,7 +224,7 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
     est: list[np.ndarray] = []
     gate_kernel = MonoProjection() if mono else StereoProjection(cam.fx, cam.fy, cam.cx, cam.cy, cam.baseline)
     gate_sigma = cam.sigma_px / cam.fx if mono else cam.sigma_px
-    for k in range(n):
+    for k in progress_frames(range(n)):
         frame = dataset.frames[k]
         meas = []
         if k == 0:

@@ -202,3 +202,12 @@ def test_missing_gtsam_backends(monkeypatch, tmp_path):
     with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
         ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", out_dir=tmp_path / "unused", workers=1)
     assert not (tmp_path / "unused").exists()
+
+
+def test_version_prints_the_installed_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"fejgraph {version('fejgraph')}"

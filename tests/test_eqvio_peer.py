@@ -1,13 +1,13 @@
 """The eqvio peer (GTSAM's EqVIOFilter replayed as its C++ example does) and the EuRoC evaluation plumbing."""
 import copy
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 gtsam_unstable = pytest.importorskip("gtsam_unstable")
 
+from fejgraph import data
 from fejgraph.eqvio_peer import (buffered_imu_propagation, eqvio_initial_covariance, eqvio_measurement_variance,
                                  eqvio_params, run_eqvio)
 from fejgraph.io import read_eqvio_csv, read_tum
@@ -15,13 +15,11 @@ from fejgraph.realdata import euroc_run
 from fejgraph.realdata.report import positions_trajectory
 from fejgraph.trajectory_metrics import Alignment, ate
 
-EUROC_GT = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
+EUROC_GT = data.path("euroc-v1_01-gt")
 
 
 @pytest.fixture(scope="module")
 def gt():
-    if not EUROC_GT.exists():
-        pytest.skip(f"reference file {EUROC_GT} absent (see ../shared/data/README.md)")
     return read_tum(EUROC_GT)
 
 

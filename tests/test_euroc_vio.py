@@ -1,11 +1,11 @@
 """EuRoC VIO front door (fejgraph.realdata.euroc_vio) on the first seconds of the wheel's replay CSV."""
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fejgraph import data
 from fejgraph.cli.euroc import register_sims_vio_variants, sims_vio_kit
 from fejgraph.io.eqvio_csv import read_eqvio_csv
 from fejgraph.io.trajectory import read_tum
@@ -13,7 +13,7 @@ from fejgraph.realdata import euroc_run
 from fejgraph.realdata.euroc_vio import (DATASHEET_NOISE, EurocVioParams, VioInputError, imu_noise, init_from_rest,
                                          run_vio)
 
-EUROC_GT = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
+EUROC_GT = data.path("euroc-v1_01-gt")
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +24,6 @@ def data8():
 
 @pytest.fixture(scope="module")
 def gt():
-    if not EUROC_GT.is_file():
-        pytest.skip(f"ground truth {EUROC_GT} not present")
     return read_tum(EUROC_GT)
 
 

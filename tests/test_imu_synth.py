@@ -1,22 +1,21 @@
 """IMU synthesis: GTSAM preintegration of noiseless readings reproduces the truth; noise statistics."""
-from pathlib import Path
 
 import gtsam
 import numpy as np
 import pytest
 
+from fejgraph import data
 from fejgraph.errors import TimestampError
 from sims.imu_synth import ImuNoise, imu_times, synthesize_imu
 from sims.trajectory import SplineTrajectory
 
-GORE = Path(__file__).parents[2] / "shared" / "data" / "udel_gore.txt"
+GORE = data.path("gore")
 RATE, SPF = 400.0, 40  # 400 Hz IMU, 10 Hz camera
 
 
 def _trajectories():
     out = [("builtin", SplineTrajectory.builtin(duration_s=12.0), 1.0)]
-    if GORE.exists():
-        out.append(("gore", SplineTrajectory.from_tum(GORE), 60.0))  # a turning stretch
+    out.append(("gore", SplineTrajectory.from_tum(GORE), 60.0))  # a turning stretch
     return out
 
 

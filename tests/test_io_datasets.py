@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fejgraph import data
 from fejgraph.errors import DataFormatError
 from fejgraph.io import (
     eqvio_example_path,
@@ -18,7 +19,7 @@ from fejgraph.io import (
     read_tum,
 )
 
-EUROC_GT = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
+EUROC_GT = data.path("euroc-v1_01-gt")
 # EuRoC cam0 sensor.yaml T_BS (camera to body)
 T_BS_CAM0 = np.array([
     [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975],
@@ -50,8 +51,7 @@ def test_eqvio_full_file(eqvio):
     np.testing.assert_allclose(d.T_imu_cam, T_BS_CAM0, atol=1e-9)
     assert len(d.eqf_params) == 35 and d.eqf_params["eqf.coordinate_choice"] == "InvDepth"
     assert d.eqf_params["eqf.measurement_noise_variance_norm"] == pytest.approx(1.7755656006412381e-05)
-    if EUROC_GT.exists():  # the ground truth starts at the same t0
-        assert read_tum(EUROC_GT).stamps[0] == pytest.approx(d.t0, abs=1e-4)
+    assert read_tum(EUROC_GT).stamps[0] == pytest.approx(d.t0, abs=1e-4)
 
 
 def test_eqvio_slice_is_fast():

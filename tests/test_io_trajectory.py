@@ -1,10 +1,10 @@
 """Trajectory file I/O: TUM / EuRoC CSV / KITTI round trips, the shipped reference files, malformed files."""
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fejgraph import data
 from fejgraph.errors import DataFormatError
 from fejgraph.io import (
     Trajectory,
@@ -16,14 +16,7 @@ from fejgraph.io import (
     write_tum,
 )
 
-DATA = Path(__file__).parents[2] / "shared" / "data"
-GORE, EUROC_GT = DATA / "udel_gore.txt", DATA / "euroc_V1_01_easy_groundtruth.txt"
-
-
-def need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference file {path} absent (see ../shared/data/README.md)")
-    return path
+GORE, EUROC_GT = data.path("gore"), data.path("euroc-v1_01-gt")
 
 
 def random_traj(n=50, seed=0, t0=1403715273.26214) -> Trajectory:
@@ -89,7 +82,7 @@ def test_kitti_roundtrip(tmp_path):
 
 
 def test_read_gore_with_extra_columns():
-    tr = read_tum(need(GORE))
+    tr = read_tum(GORE)
     assert len(tr) == 3445
     assert tr.stamps[-1] - tr.stamps[0] == pytest.approx(172.2, abs=0.05)
     path_len = np.linalg.norm(np.diff(tr.positions, axis=0), axis=1).sum()
@@ -98,7 +91,7 @@ def test_read_gore_with_extra_columns():
 
 
 def test_read_euroc_groundtruth():
-    tr = read_tum(need(EUROC_GT))
+    tr = read_tum(EUROC_GT)
     assert len(tr) == 2895 and tr.stamps[0] == pytest.approx(1403715273.26214)
     assert np.all(np.diff(tr.stamps) > 0)
 

@@ -213,9 +213,9 @@ def test_euroc_command_saves_aligned_trajectories(tmp_path):
     import json
     from pathlib import Path
 
-    gt = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
-    if not gt.is_file():
-        pytest.skip(f"ground truth {gt} not present")
+    from fejgraph import data
+
+    gt = data.path("euroc-v1_01-gt")
     path, out = tmp_path / "euroc.rrd", tmp_path / "out"
     assert main(["euroc", "--gt", str(gt), "--duration", "6", "--variants", "fej", "--policies", "keep",
                  "--no-figures", "--out", str(out), "--save", str(path)]) == 0

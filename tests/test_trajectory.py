@@ -1,13 +1,13 @@
 """SplineTrajectory: SO(3) helpers, interpolation, analytic derivatives, TUM reading."""
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fejgraph import data
 from fejgraph.errors import DataFormatError, TimestampError
 from sims.trajectory import SplineTrajectory, quat_to_rot, rot_to_quat, so3_exp, so3_log
 
-GORE = Path(__file__).parents[2] / "shared" / "data" / "udel_gore.txt"
+GORE = data.path("gore")
 
 
 @pytest.fixture(scope="module")
@@ -17,8 +17,6 @@ def builtin():
 
 @pytest.fixture(scope="module")
 def gore():
-    if not GORE.exists():
-        pytest.skip(f"{GORE} not present")
     return SplineTrajectory.from_tum(GORE)
 
 

@@ -1,23 +1,21 @@
 """ATE / RPE / alignment / association; SE(3) ATE checked against evo's APE on the same TUM files."""
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fejgraph import data
 from fejgraph.errors import InvalidMeasurementError, TimestampError
 from fejgraph.io import Trajectory, read_tum, write_tum
 from fejgraph.trajectory_metrics import (Alignment, align_pos_yaw, align_se3, aligned_pose_errors, associate, ate,
                                          rpe)
 
-EUROC_GT = Path(__file__).parents[2] / "shared" / "data" / "euroc_V1_01_easy_groundtruth.txt"
+EUROC_GT = data.path("euroc-v1_01-gt")
 
 
 @pytest.fixture(scope="module")
 def gt() -> Trajectory:
-    if not EUROC_GT.exists():
-        pytest.skip(f"reference file {EUROC_GT} absent (see ../shared/data/README.md)")
     return read_tum(EUROC_GT)
 
 

@@ -1,18 +1,18 @@
 """VINS simulator: truth/IMU bookkeeping, observations, seeds, initial state, IMU consistency."""
 from dataclasses import replace
-from pathlib import Path
 
 import gtsam
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import B, V, X
 
+from fejgraph import data
 from fejgraph.errors import TimestampError
 from sims.imu_synth import ImuNoise
 from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
 
-GORE = Path(__file__).parents[2] / "shared" / "data" / "udel_gore.txt"
+GORE = data.path("gore")
 CFG = VinsSimConfig(duration_s=20.0)
 
 
@@ -148,7 +148,6 @@ def test_config_errors(traj):
         build_vins_sim(traj, replace(CFG, duration_s=30.0))
 
 
-@pytest.mark.skipif(not GORE.exists(), reason="Gore trajectory not present")
 def test_gore_slice_runs():
     tr = SplineTrajectory.from_tum(GORE)
     d = build_vins_sim(tr, VinsSimConfig(start_s=100.0, duration_s=5.0), map_seed=0, noise_seed=0)

@@ -71,8 +71,9 @@ def register_sims_vio_variants() -> None:
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, fixed, lock, batch smoothers; eqvio peer)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--gt", type=Path, required=True, metavar="PATH",
-                   help="ground truth of the IMU body, TUM layout (e.g. ../shared/data/euroc_V1_01_easy_groundtruth.txt)")
+    p.add_argument("--gt", type=Path, default=None, metavar="PATH",
+                   help="ground truth of the IMU body, TUM layout (default: the packaged V1_01_easy ground truth, "
+                        "fejgraph.data 'euroc-v1_01-gt')")
     p.add_argument("--gt-format", dest="gt_format", choices=("tum", "euroc"), default="tum",
                    help="layout of --gt: TUM (default) or EuRoC's state_groundtruth_estimate0/data.csv")
     p.add_argument("--data", type=Path, default=None, metavar="CSV",
@@ -123,6 +124,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"variant(s) {', '.join(missing)} not available on EuRoC (not registered: the VIO back ends "
                        f"of fejgraph.cli.euroc.register_sims_vio_variants did not load); "
                        f"available now: {', '.join(er.available_euroc_variants())}")
+    if args.gt is None:
+        from fejgraph.data import path as data_path
+
+        args.gt = data_path("euroc-v1_01-gt")
     if not args.gt.is_file():
         raise CliError(f"--gt {args.gt}: no such file")
     t0 = time.perf_counter()

@@ -4,8 +4,10 @@ Exit codes: 0 success; 2 usage or data errors (argparse's own, and every
 :class:`fejgraph.errors.FejgraphError`, printed as one line without a traceback);
 130 interrupted (Ctrl-C; finished Monte-Carlo runs stay on disk, continue with ``--resume``).
 
-Every command runs OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set
-(:mod:`fejgraph.blas_threads`); the Monte-Carlo studies cap their workers at one thread always.
+Long runs show a progress bar per run on stderr (frames, ETA; :mod:`fejgraph.progress`) when
+stderr is a terminal (or with ``--progress`` where a command has it). Every command runs
+OpenBLAS on one thread unless ``OPENBLAS_NUM_THREADS`` is set (:mod:`fejgraph.blas_threads`);
+the Monte-Carlo studies cap their workers at one thread always.
 """
 from __future__ import annotations
 
@@ -67,8 +69,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from fejgraph.blas_threads import limit_blas_threads
 
         limit_blas_threads(1)  # small dense solves: BLAS threads only contend (fejgraph.blas_threads)
+    from fejgraph.progress import frame_progress
+
     try:
-        return int(args.func(args) or 0)
+        with frame_progress(getattr(args, "progress", None)):  # frame bars: on when stderr is a terminal
+            return int(args.func(args) or 0)
     except FejgraphError as exc:
         print(f"fejgraph {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2

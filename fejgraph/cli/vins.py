@@ -8,7 +8,7 @@ matching window (LOCK) and iSAM2 over the whole history (BATCH). Writes DIR/summ
 DIR/runs/<variant>/run_<k>.npz (failed runs as run_<k>.failed.json). A run that stops is
 recorded as failed, the sweep goes on; '--resume' continues a sweep in --out.
 
-The paper's study: --trajectory ../shared/data/udel_gore.txt --runs 20 --noise-px 1,3
+The paper's study: --trajectory gore --runs 20 --noise-px 1,3
 --clones 1,3,6 (one run of all 8 + 2 LOCK variants per N plus BATCH takes tens of minutes
 per noise level on one core).
 
@@ -54,8 +54,9 @@ def _on_off(s: str) -> bool:
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("vins", help="VINS marginalization-policy study with and without FEJ (Table 1, Fig. 7)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--trajectory", default="builtin", metavar="{builtin,PATH}",
-                   help="built-in 3-D path or a TUM trajectory file (default: builtin)")
+    p.add_argument("--trajectory", default="builtin", metavar="{builtin,gore,PATH}",
+                   help="built-in 3-D path, 'gore' (the paper's trajectory, packaged: fejgraph.data) "
+                        "or a TUM trajectory file (default: builtin)")
     p.add_argument("--policies", type=_csv(str), default=("keep", "drop", "marg", "cklam"), metavar="P1,P2",
                    help="policies out of keep, drop, marg, cklam, or 'none' (only the references; default: all four)")
     p.add_argument("--fej", type=_csv(_on_off), default=(True, False), metavar="on,off",

@@ -29,6 +29,7 @@ from typing import Callable, Mapping, Sequence
 
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
+from fejgraph.progress import run_label
 from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time,
                                       figure_trajectories_vs_reference, format_results_table, positions_trajectory,
                                       write_json)
@@ -179,7 +180,8 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
             if log:
                 log(f"running {key} ...")
             t0 = time.perf_counter()
-            out = entry.fn(dataset, pol, options)
+            with run_label(key):
+                out = entry.fn(dataset, pol, options)
             total = time.perf_counter() - t0
             res, ser = evaluate_trajectory(out.trajectory, gt, Alignment.POS_YAW, [Alignment.SE3], RPE_DELTAS_M,
                                            has_orientation=out.has_orientation)

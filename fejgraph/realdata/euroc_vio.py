@@ -66,6 +66,7 @@ from fejgraph.errors import FejgraphError
 from fejgraph.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
 from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
+from fejgraph.progress import frames as progress_frames
 
 __all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
            "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
@@ -271,7 +272,7 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
                                  min_depth_m=fe.min_depth_m, max_depth_m=fe.max_depth_m,
                                  gate_sigma=gate_sigma, gate_chi2=gate, counts=st)
     w0, c0 = time.perf_counter(), time.process_time()
-    for k, fr in enumerate(frames):
+    for k, fr in enumerate(progress_frames(frames)):
         keys = kit.keys(k)
         if k == 0:
             pose = gtsam.Pose3(gtsam.Rot3(init.R_world_body), np.zeros(3))

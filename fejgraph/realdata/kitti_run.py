@@ -66,6 +66,8 @@ from custom_factors.lie import se3_exp, se3_inv, se3_log
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
+from fejgraph.progress import frames as progress_frames
+from fejgraph.progress import run_label
 from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
 from fejgraph.trajectory_metrics import Alignment
@@ -306,7 +308,7 @@ def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, wi
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     cov_cpu = 0.0
     cov_wall = 0.0
-    for k, fr in enumerate(fe.frames):
+    for k, fr in enumerate(progress_frames(fe.frames)):
         meas = []
         if k == 0:
             guess = gtsam.Pose3(np.asarray(data.poses.get(fr.pose_id, np.eye(4)), float))
@@ -466,7 +468,8 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
     runs: dict[str, KittiVariantRun] = {}
     for v in variants:
         say(f"running {v} ...")
-        r = run_kitti_variant(fe, data, v, kit, window)
+        with run_label(v):
+            r = run_kitti_variant(fe, data, v, kit, window)
         runs[v] = r
         say(f"  {v}: {len(r.t)}/{len(t)} steps, {r.wall_s:.1f} s in steps ({r.wall_total_s:.1f} s with covariances)"
             + (f"; FAILED {r.error}" if r.error else ""))

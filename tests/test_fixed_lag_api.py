@@ -1,5 +1,5 @@
 """fejgraph.FixedLagSmoother: GTSAM's call pattern, equality with GTSAM's batch smoother before
-marginalization, FEJ after it, kernel conversion of native factors, value-type embedding, errors."""
+marginalization, FEJ after it, the user's factors kept as they are, value types, errors."""
 from __future__ import annotations
 
 import gtsam
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
-from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, MissingTimestampError, UnknownKeyError
-from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult, smoother_params_from_lm
+from fejgraph.engine import LMSettings
+from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, UnknownKeyError
+from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph
-from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
 
 K_STEREO = gtsam.Cal3_S2Stereo(500.0, 480.0, 0.0, 200.0, 190.0, 0.2)
@@ -86,25 +86,24 @@ def max_pose_diff(a: gtsam.Values, b: gtsam.Values, keys) -> float:
 
 
 # ---------------------------------------------------------------------------- conversion
-def test_native_factors_become_kernels_where_exact():
+def test_user_factors_are_kept_as_given():
+    """Every factor the user passes is the object in getFactors(), in GTSAM's slot order."""
+    steps = vo_steps(n_poses=3)
     sm = FixedLagSmoother(100.0, tight_lm())
-    run(sm, vo_steps(n_poses=3))
-    core = sm.smoother
-    sizes = {type(g.kernel).__name__: len(g) for g in core.groups.values()}
-    assert sizes["StereoProjection"] > 50 and sizes["MonoProjection"] > 10 and sizes["RelativePose"] == 2
-    assert [type(f).__name__ for f, _ in core.native] == ["PriorFactorPose3"]   # kept native on purpose
+    run(sm, steps)
+    given = [g.at(i) for g, _, _ in steps for i in range(g.size())]
+    kept = _slots(sm)
+    assert len(kept) == len(given)
+    assert all(a.equals(b, 1e-12) and type(a) is type(b) for a, b in zip(kept, given))
 
 
-def test_hidden_body_p_sensor_stays_native():
-    """body_P_sensor is not readable from Python: the residual check keeps such factors native."""
+def test_body_p_sensor_equals_gtsam():
+    """A factor's hidden settings (body_P_sensor) are GTSAM's own: the factor is linearized by GTSAM."""
     bPs = gtsam.Pose3(gtsam.Rot3.Rz(0.02), np.array([0.05, -0.03, 0.01]))
     steps = vo_steps(n_poses=3, mono=False, body_P_sensor=bPs)
     ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
     run(ours, steps)
     run(ref, steps)
-    core = ours.smoother
-    assert not any(type(g.kernel).__name__ == "StereoProjection" and len(g) for g in core.groups.values())
-    assert sum(type(f).__name__ == "GenericStereoFactor3D" for f, _ in core.native) > 20
     assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
 
 
@@ -113,7 +112,9 @@ def test_robust_native_factors_equal_gtsam():
     ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
     run(ours, steps)
     run(ref, steps)
-    assert sum(isinstance(f.noiseModel(), gtsam.noiseModel.Robust) for f, _ in ours.smoother.native) > 5
+    assert sum(isinstance(f, gtsam.NoiseModelFactor) and isinstance(f.noiseModel(), gtsam.noiseModel.Robust)
+               for f in _slots(ours)) > 5
+    assert ours.core.error() == pytest.approx(ref.smoother.getFactors().error(ours.calculateEstimate()), rel=1e-9)
     assert max_pose_diff(ours.calculateEstimate(), ref.calculateEstimate(), [X(i) for i in range(3)]) < 1e-7
 
 
@@ -159,7 +160,7 @@ def pose2_steps(n=8):
 
 
 def test_pose2_equals_gtsam_before_marginalization():
-    """Pose2 keys ride on planar Pose3 with pinned tilt and height: same estimates and covariances."""
+    """Pose2 keys in GTSAM's own chart: same errors, estimates and covariances."""
     ours, ref = FixedLagSmoother(100.0, tight_lm()), FixedLagSmoother(100.0, tight_lm(), variant="lock")
     for g, v, ts in pose2_steps():
         r1, r2 = ours.update(g, v, ts), ref.update(g, v, ts)
@@ -167,8 +168,6 @@ def test_pose2_equals_gtsam_before_marginalization():
     for i in range(8):
         assert ours.calculateEstimatePose2(i).equals(ref.calculateEstimatePose2(i), 1e-8)
     np.testing.assert_allclose(ours.marginalCovariance(7), batch_fixed_lag_covariance(ref.smoother, 7), rtol=1e-7)
-    T = ours.smoother.estimate(7).matrix()   # the embedding stays planar
-    assert abs(T[2, 3]) < 1e-12 and np.allclose(T[2, :3], [0, 0, 1], atol=1e-12)
 
 
 def test_other_embedded_types_equal_gtsam():
@@ -234,30 +233,40 @@ def test_fej_keeps_jacobians_at_first_estimates():
     est, lin = fej.calculateEstimate(), fej.getLinearizationPoint()
     assert lin.retract(fej.getDelta()).equals(est, 1e-9)
     newest = X(5)
-    core = fej.smoother
-    grp = next(g for g in core.groups.values() if type(g.kernel).__name__ == "StereoProjection")
+    graph = smoother_graph(fej)
     # a landmark whose first estimate is older than this step, still seen by the newest pose
-    old = [lk for lk, (k, _) in recorded.items() if k < 5 and lk in fej.timestamps()
-           and np.any((grp.keys[:, 0] == newest) & (grp.keys[:, 1] == lk))]
+    seen_by_newest = {f.keys()[1] for f in _slots(fej) if isinstance(f, gtsam.GenericStereoFactor3D)
+                      and f.keys()[0] == newest}
+    old = [lk for lk, (k, _) in recorded.items() if k < 5 and lk in fej.timestamps() and lk in seen_by_newest]
     assert old
     lk = max(old, key=lambda key: np.abs(est.atPoint3(key) - recorded[key][1]).max())
     fe = recorded[lk][1]
     np.testing.assert_array_equal(fej.first_estimate(lk), fe)                 # never changed
     np.testing.assert_array_equal(lin.atPoint3(lk), fe)
     assert np.abs(est.atPoint3(lk) - fe).max() > 1e-6                         # the estimate moved on
-    # the factor (newest pose, landmark): Jacobian at (estimate of X5, first estimate of l), residual at the estimate
-    sub = grp.select((grp.keys[:, 0] == newest) & (grp.keys[:, 1] == lk))
-    e_w, H_w = sub.evaluate(core.state, True)
-    native = next(f for f in _slots(fej) if isinstance(f, gtsam.GenericStereoFactor3D)
-                  and tuple(f.keys()) == (newest, lk))
-    A_lin, _ = native.linearize(_subset(lin, native.keys())).jacobian()
-    A_est, b_est = native.linearize(_subset(est, native.keys())).jacobian()
     assert lin.atPose3(newest).equals(est.atPose3(newest), 0.0)               # no first estimate: current
-    np.testing.assert_allclose(np.concatenate([h[0] for h in H_w], axis=1), A_lin, rtol=1e-9, atol=1e-9)
-    assert np.abs(A_lin - A_est).max() > 1e-7
-    np.testing.assert_allclose(e_w[0], -b_est, rtol=1e-9, atol=1e-9)
+    # the whole window's linear system: information of the Jacobians at the linearization point,
+    # linear term of those Jacobians with the residuals at the estimate
+    ours = fej.core.linearize()
+    order = gtsam.Ordering()
+    for k in sorted(fej.timestamps()):
+        order.push_back(k)
+    H = ours.augmentedHessian(order)
+    H_lin, H_est = graph.linearize(lin).augmentedHessian(order), graph.linearize(est).augmentedHessian(order)
+    n = H.shape[0] - 1
+    np.testing.assert_allclose(H[:n, :n], H_lin[:n, :n], rtol=1e-9, atol=1e-9)
+    assert np.abs(H_lin[:n, :n] - H_est[:n, :n]).max() > 1e-6
+    expected_g = np.zeros(n)
+    for f in (graph.at(i) for i in range(graph.size())):
+        A_lin, _ = f.linearize(_subset(lin, f.keys())).jacobian() if isinstance(f, gtsam.NoiseModelFactor) else (None, None)
+        if A_lin is None:      # a marginal prior: constant Jacobian, linearized at the estimate
+            expected_g += _embed_linear_term(f.linearize(est), order, fej.core.dims, n)
+            continue
+        _, b_est = f.linearize(_subset(est, f.keys())).jacobian()
+        cols = _columns(f.keys(), order, fej.core.dims)
+        expected_g[cols] += A_lin.T @ b_est
+    np.testing.assert_allclose(H[:n, n], expected_g, rtol=1e-8, atol=1e-8)
     # the information the smoother uses is the factors' at the linearization point
-    graph = smoother_graph(fej)
     C = fej.marginalCovariance(newest)
     np.testing.assert_allclose(C, gtsam.Marginals(graph, lin).marginalCovariance(newest), rtol=1e-7, atol=1e-14)
     assert np.abs(C - gtsam.Marginals(graph, est).marginalCovariance(newest)).max() > 1e-6 * np.abs(C).max()
@@ -266,6 +275,20 @@ def test_fej_keeps_jacobians_at_first_estimates():
     graph_s = smoother_graph(std)
     np.testing.assert_allclose(std.marginalCovariance(newest),
                                gtsam.Marginals(graph_s, std.calculateEstimate()).marginalCovariance(newest), rtol=1e-7)
+
+
+def _columns(keys, order: gtsam.Ordering, dims: dict) -> np.ndarray:
+    offs, o = {}, 0
+    for i in range(order.size()):
+        offs[order.at(i)] = o
+        o += dims[order.at(i)]
+    return np.concatenate([np.arange(offs[k], offs[k] + dims[k]) for k in keys])
+
+
+def _embed_linear_term(gf, order, dims, n) -> np.ndarray:
+    g = np.zeros(n)
+    g[_columns(gf.keys(), order, dims)] = np.asarray(gtsam.HessianFactor(gf).linearTerm()).ravel()
+    return g
 
 
 def _slots(sm: FixedLagSmoother):
@@ -290,7 +313,7 @@ def test_get_factors_layout_and_marginal_priors():
     # the prior's error equals the core's: total graph error at the estimate = core cost / 2
     est = sm.calculateEstimate()
     total = smoother_graph(sm).error(est)
-    assert total == pytest.approx(0.5 * sm.smoother._cost(), rel=1e-9)
+    assert total == pytest.approx(sm.core.error(), rel=1e-9)
 
 
 def test_factors_to_remove_matches_gtsam():
@@ -344,12 +367,17 @@ def test_params_mapping():
     lm.setRelativeErrorTol(1e-3)
     lm.setAbsoluteErrorTol(2e-4)
     lm.setlambdaInitial(1e-3)
-    p = smoother_params_from_lm(lm)
-    assert (p.max_iterations, p.relative_tol, p.absolute_tol, p.lambda_initial) == (7, 1e-3, 4e-4, 1e-3)
-    sm = FixedLagSmoother(1.0, SmootherParams(max_iterations=3))
-    assert sm.smoother_params.max_iterations == 3 and sm.params().getMaxIterations() == 3
+    p = LMSettings.from_gtsam(lm)
+    assert (p.max_iterations, p.relative_error_tol, p.absolute_error_tol, p.lambda_initial) == (7, 1e-3, 2e-4, 1e-3)
+    sm = FixedLagSmoother(1.0, LMSettings(max_iterations=3))
+    assert sm.core.lm.max_iterations == 3 and sm.params().getMaxIterations() == 3
+    sm = FixedLagSmoother(1.0, gtsam.ISAM2Params())             # IncrementalFixedLagSmoother's signature
+    assert isinstance(sm.params(), gtsam.ISAM2Params) and sm.core.lm == LMSettings()
     with pytest.raises(TypeError):
         FixedLagSmoother(1.0, params="fast")
+    for bad in (float("nan"), -1.0):
+        with pytest.raises(ValueError, match="smootherLag"):
+            FixedLagSmoother(bad)
 
 
 # ---------------------------------------------------------------------------- errors
@@ -381,14 +409,22 @@ def test_error_factor_on_key_without_value(started):
     _unchanged(sm, before)
 
 
-def test_error_missing_timestamp(started):
+def test_key_without_timestamp_is_kept(started):
+    """GTSAM's rule: a key with no timestamp is kept and never marginalized."""
     sm, steps = started
-    before = (sm.timestamps(), sm.calculateEstimate())
     g, v, ts = steps[2]
     ts = dict(ts)
     del ts[X(2)]
-    with pytest.raises(MissingTimestampError, match="x2"):
-        sm.update(g, v, ts)
+    sm.update(g, v, ts)
+    for i in range(3, 6):
+        v = gtsam.Values()
+        v.insert(X(i), gtsam.Pose3(sm.calculateEstimatePose3(X(2)).matrix()))
+        g = gtsam.NonlinearFactorGraph()
+        g.add(gtsam.BetweenFactorPose3(X(i - 1) if i > 3 else X(2), X(i), gtsam.Pose3(), NOISE_ODOM))
+        sm.update(g, v, {X(i): float(i)})
+    assert X(1) not in sm.timestamps() and X(2) not in sm.timestamps()
+    assert isinstance(sm.calculateEstimatePose3(X(2)), gtsam.Pose3)    # still there
+    before = (sm.timestamps(), sm.calculateEstimate())
     with pytest.raises(UnknownKeyError, match="x8"):       # a stamp for a key that is nowhere
         sm.update(timestamps={X(8): 3.0})
     _unchanged(sm, before)
@@ -408,10 +444,19 @@ def test_error_key_reinserted(started):
     _unchanged(sm, before)
 
 
-def test_error_unsupported_value_type():
-    sm = FixedLagSmoother(1.0)
+def test_unit3_and_navstate_values_equal_gtsam():
+    """Any GTSAM value type, in GTSAM's own chart."""
+    ours, ref = FixedLagSmoother(10.0, tight_lm()), FixedLagSmoother(10.0, tight_lm(), variant="lock")
     v = gtsam.Values()
-    v.insert(X(0), gtsam.Unit3(np.array([0.0, 0.0, 1.0])))
-    with pytest.raises(TypeError, match="x0.*Unit3"):
-        sm.update(gtsam.NonlinearFactorGraph(), v, {X(0): 0.0})
-    assert sm.timestamps() == {}
+    v.insert(X(0), gtsam.Unit3(np.array([0.1, 0.0, 1.0])))
+    v.insert(X(1), gtsam.NavState(gtsam.Rot3.Rz(0.1), np.array([1.0, 2.0, 0.0]), np.array([0.5, 0.0, 0.0])))
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.PriorFactorUnit3(X(0), gtsam.Unit3(np.array([0.0, 0.0, 1.0])), gtsam.noiseModel.Isotropic.Sigma(2, 0.1)))
+    g.add(gtsam.PriorFactorNavState(X(1), gtsam.NavState(), gtsam.noiseModel.Isotropic.Sigma(9, 0.1))
+          if hasattr(gtsam, "PriorFactorNavState") else
+          gtsam.PriorFactorPose3(X(1), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    for sm in (ours, ref):
+        sm.update(g, v, {X(0): 0.0, X(1): 0.0})
+    assert ours.calculateEstimateUnit3(X(0)).equals(ref.calculateEstimateUnit3(X(0)), 1e-9)
+    assert ours.calculateEstimate(X(0)).equals(ref.calculateEstimateUnit3(X(0)), 1e-9)
+    np.testing.assert_allclose(ours.marginalCovariance(X(0)), ref.marginalCovariance(X(0)), rtol=1e-6)

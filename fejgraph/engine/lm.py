@@ -1,0 +1,139 @@
+"""Levenberg-Marquardt over the window, the loop of GTSAM's ``BatchFixedLagSmoother::optimize``.
+
+Per iteration: linearize once (:func:`~fejgraph.engine.linearize.linearize_window`), then try
+``lambda``: add to every key the damping factor ``|| sqrt(lambda) dx_k ||^2`` (GTSAM's
+``lambda I``), solve with GTSAM's multifrontal elimination (``EliminatePreferCholesky``), and
+accept the step if the nonlinear error ``0.5 sum ||e(x (+) dx)||^2`` (GTSAM's ``graph.error``:
+the robust loss for robust models) decreases; on acceptance ``lambda /= lambdaFactor``, on
+rejection ``lambda *= lambdaFactor`` up to ``lambdaUpperBound``. Stop after
+``maxIterations`` or when GTSAM's ``checkConvergence`` holds (relative decrease
+``<= relativeErrorTol``, absolute decrease ``<= absoluteErrorTol``, or error ``<= errorTol``).
+Keys in ``frozen`` (the FIXED variant) get the hard constraint ``dx_k = 0``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fejgraph.gtsam_smoothers import gtsam_errors
+
+__all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping"]
+
+
+
+@dataclass(frozen=True)
+class LMSettings:
+    """GTSAM's ``LevenbergMarquardtParams`` fields the loop uses (defaults: GTSAM's)."""
+
+    max_iterations: int = 100
+    relative_error_tol: float = 1e-5
+    absolute_error_tol: float = 1e-5
+    error_tol: float = 0.0
+    lambda_initial: float = 1e-5
+    lambda_factor: float = 10.0
+    lambda_upper_bound: float = 1e5
+
+    @classmethod
+    def from_gtsam(cls, p: gtsam.LevenbergMarquardtParams) -> "LMSettings":
+        return cls(int(p.getMaxIterations()), float(p.getRelativeErrorTol()), float(p.getAbsoluteErrorTol()),
+                   float(p.getErrorTol()), float(p.getlambdaInitial()), float(p.getlambdaFactor()),
+                   float(p.getlambdaUpperBound()))
+
+    def to_gtsam(self) -> gtsam.LevenbergMarquardtParams:
+        p = gtsam.LevenbergMarquardtParams()
+        p.setMaxIterations(self.max_iterations)
+        p.setRelativeErrorTol(self.relative_error_tol)
+        p.setAbsoluteErrorTol(self.absolute_error_tol)
+        p.setErrorTol(self.error_tol)
+        p.setlambdaInitial(self.lambda_initial)
+        p.setlambdaFactor(self.lambda_factor)
+        p.setlambdaUpperBound(self.lambda_upper_bound)
+        return p
+
+
+@dataclass(frozen=True)
+class LMResult:
+    iterations: int
+    trials: int            #: linear solves, accepted or not (GTSAM's intermediateSteps)
+    error_before: float
+    error_after: float
+    values: gtsam.Values
+
+
+def converged(s: LMSettings, before: float, after: float) -> bool:
+    """GTSAM's ``checkConvergence``."""
+    if after <= s.error_tol:
+        return True
+    dec = before - after
+    rel = dec / before if before > 0 else 0.0
+    return (s.relative_error_tol > 0 and rel <= s.relative_error_tol) or dec <= s.absolute_error_tol
+
+
+class Damping:
+    """Damping factors ``sqrt(lambda) I dx_k = 0`` (frozen keys: ``dx_k = 0`` exactly), cached per key and lambda.
+
+    A key lives for a whole window, lambda takes few values (powers of ``lambdaFactor``), so the
+    factors are built once and reused across trials and updates.
+    """
+
+    def __init__(self):
+        self._cache: dict = {}
+
+    def graph(self, dims: dict, lam: float, frozen) -> gtsam.GaussianFactorGraph:
+        out = gtsam.GaussianFactorGraph()
+        cache = self._cache
+        for k, d in dims.items():
+            tag = (k, d, 0.0 if k in frozen else lam)
+            f = cache.get(tag)
+            if f is None:
+                m = (gtsam.noiseModel.Constrained.All(d) if k in frozen
+                     else gtsam.noiseModel.Isotropic.Sigma(d, 1.0 / np.sqrt(lam)))
+                f = cache[tag] = gtsam.JacobianFactor(k, np.eye(d), np.zeros(d), m)
+            out.push_back(f)
+        return out
+
+    def forget(self, keys) -> None:
+        """Drop the cached factors of ``keys`` (marginalized keys)."""
+        ks = set(keys)
+        for tag in [t for t in self._cache if t[0] in ks]:
+            del self._cache[tag]
+
+
+
+def levenberg_marquardt(linearize, error, values: gtsam.Values, dims: dict, s: LMSettings,
+                        frozen=frozenset(), damping: Damping | None = None) -> LMResult:
+    """Minimize ``error`` from ``values``; ``linearize(values) -> GaussianFactorGraph`` (module docstring)."""
+    err0 = err = float(error(values))
+    it = trials = 0
+    if err0 <= s.error_tol or not dims:
+        return LMResult(0, 0, err0, err0, values)
+    lam = s.lambda_initial
+    ordering = None
+    damping = damping if damping is not None else Damping()
+    while True:
+        before = err
+        lin = linearize(values)
+        if ordering is None:
+            ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+        while True:
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(lin)
+            damped.push_back(damping.graph(dims, lam, frozen))
+            with gtsam_errors():
+                delta = damped.optimize(ordering)
+            trials += 1
+            cand = values.retract(delta)
+            e = float(error(cand))
+            if e < err:
+                values, err = cand, e
+                lam /= s.lambda_factor
+                break
+            if lam >= s.lambda_upper_bound:
+                break
+            lam *= s.lambda_factor
+        it += 1
+        if it >= s.max_iterations or converged(s, before, err):
+            break
+    return LMResult(it, trials, err0, err, values)

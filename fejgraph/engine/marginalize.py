@@ -1,0 +1,78 @@
+"""Marginalization of ``x_M`` into priors on the Markov blanket ``x_R`` by GTSAM's partial elimination.
+
+The factors touching ``x_M`` are linearized by the FEJ rule (:mod:`fejgraph.engine.linearize`;
+the keys of ``x_R`` that have no first estimate get one just before, equal to their estimate)
+and ``x_M`` is eliminated with ``GaussianFactorGraph.eliminatePartialMultifrontal``. What
+remains is the Schur complement over ``x_R`` (Dong-Si & Mourikis eq. 11-12, Chen et al.
+eq. 39-40): information ``A_RR - A_RM A_MM^-1 A_MR``, linear term ``b_R - A_RM A_MM^-1 b_M``.
+
+Each remaining factor becomes a ``gtsam.LinearContainerFactor`` anchored at the current estimate
+``x_hat_R(k)``, where its linear term was evaluated. Its error at a later estimate is that of
+``A_p (x_R (-) x_hat_R(k)) - b_p`` (GTSAM's ``LinearContainerFactor::linearize``: ``b`` shifted by
+``A_p delta``), with ``A_p`` constant: evaluated at the first estimates (FEJ), or at the estimates
+of time ``k`` (STANDARD), which is the inconsistency FEJ removes.
+
+Before eliminating, ``x_M`` must be determined by its factors: the information block ``H_MM`` is
+tested with a diagonally scaled Cholesky (a pivot below ``rank_tol`` relative to its diagonal
+means a direction of ``x_M`` that no factor fixes); the error names the keys.
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fejgraph.errors import UnderconstrainedError, key_name
+from fejgraph.gtsam_smoothers import gtsam_errors
+
+__all__ = ["check_determined", "eliminate_to_priors", "RANK_TOL"]
+
+#: relative Cholesky pivot of the diagonally scaled ``H_MM`` below which ``x_M`` is under-constrained
+RANK_TOL = 1e-12
+
+
+def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_tol: float = RANK_TOL) -> None:
+    """Raise :class:`UnderconstrainedError` if the information of ``keys_M`` in ``lin`` is singular."""
+    mset = set(keys_M)
+    order = gtsam.Ordering()
+    for k in keys_M:
+        order.push_back(k)
+    for k in list(lin.keyVector()):
+        if int(k) not in mset:
+            order.push_back(int(k))
+    dm = sum(dims[k] for k in keys_M)
+    H_MM = lin.augmentedHessian(order)[:dm, :dm]
+    d = np.sqrt(np.maximum(np.diag(H_MM), 0.0))
+    bad = not np.all(d > 0.0)
+    if not bad:
+        bad = bool(np.any(_cholesky_pivots(H_MM / np.outer(d, d)) <= rank_tol))
+    if bad:
+        names = ", ".join(key_name(k) for k in keys_M)
+        raise UnderconstrainedError(f"marginalized states are under-constrained (information of x_M singular) "
+                                    f"among: {names}", tuple(keys_M))
+
+
+def _cholesky_pivots(S: np.ndarray) -> np.ndarray:
+    """Pivots ``L_jj^2`` of the Cholesky factorization of ``S`` (all zero when it fails)."""
+    try:
+        return np.diag(np.linalg.cholesky(S)) ** 2
+    except np.linalg.LinAlgError:
+        return np.zeros(S.shape[0])
+
+
+def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Values) -> list:
+    """``x_M`` eliminated from ``lin``: the remaining factors combined into one ``LinearContainerFactor`` on
+    ``x_R``, anchored at ``values`` (the linear-term corrections on ``x_R`` alone are folded in with it)."""
+    order = gtsam.Ordering()
+    for k in keys_M:
+        order.push_back(k)
+    with gtsam_errors():
+        _, rem = lin.eliminatePartialMultifrontal(order)
+    kept = gtsam.GaussianFactorGraph()
+    for i in range(rem.size()):
+        f = rem.at(i)
+        if f is not None and not f.empty():
+            kept.push_back(f)
+    if not kept.size():
+        return []
+    f = kept.at(0) if kept.size() == 1 else gtsam.HessianFactor(kept)
+    return [gtsam.LinearContainerFactor(f, values.extract([int(k) for k in f.keys()]))]

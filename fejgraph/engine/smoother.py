@@ -1,0 +1,343 @@
+"""The fixed-lag smoother core: a window of GTSAM values and factors with FEJ marginalization.
+
+Everything numerical is GTSAM's C++: values and charts (``gtsam.Values``), linearization
+(``NonlinearFactorGraph.linearize``), elimination, marginal factors
+(``LinearContainerFactor``), covariances (``gtsam.Marginals``). Python keeps the bookkeeping:
+factor slots (GTSAM's layout: a removed factor leaves a hole; holes are reused first-in
+first-out), the first estimates, and which factors touch a first-estimate key.
+
+Variants (:class:`~fejgraph.variants.Variant`), at each marginalization of ``x_M``:
+
+- FEJ: every key of ``x_R`` that has no first estimate and whose type gets one
+  (:func:`~fejgraph.engine.value_types.default_has_first_estimate`) records its current
+  estimate as its first estimate; from then on all Jacobians of factors on it are evaluated
+  there (:mod:`~fejgraph.engine.linearize`), its residuals at the current estimate.
+- STANDARD: no first estimates; the prior keeps the Jacobians of time ``k``, every other
+  factor is relinearized at the current estimate.
+- FIXED: the keys of ``x_R`` are frozen at their estimate (``dx = 0``) and the prior is dropped.
+- BATCH: the caller never marginalizes.
+
+Every public mutating call is all-or-nothing: on any exception the window is restored.
+"""
+from __future__ import annotations
+
+import contextlib
+from collections import deque
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fejgraph.engine.linearize import linearize_window
+from fejgraph.engine.lm import Damping, LMResult, LMSettings, levenberg_marquardt
+from fejgraph.engine.marginalize import check_determined, eliminate_to_priors
+from fejgraph.engine.value_types import default_has_first_estimate, value_type
+from fejgraph.errors import UnknownKeyError, key_name
+from fejgraph.gtsam_smoothers import gtsam_errors
+from fejgraph.variants import Variant
+
+__all__ = ["Smoother", "Marginalization"]
+
+
+@dataclass(frozen=True)
+class Marginalization:
+    """What :meth:`Smoother.marginalize` did."""
+
+    keys_M: tuple[int, ...]
+    keys_R: tuple[int, ...]
+    new_first_estimates: tuple[int, ...]
+    removed_slots: tuple[int, ...]      #: factor slots that were marginalized (now holes)
+    prior_slots: tuple[int, ...]        #: slots of the new marginal factors
+
+
+class Smoother:
+    """A window of values and factors; ``optimize``, ``marginalize``, ``covariance`` (module docstring)."""
+
+    def __init__(self, variant: Variant = Variant.FEJ, lm: LMSettings = LMSettings(),
+                 has_first_estimate=default_has_first_estimate):
+        if variant in (Variant.LOCK_BATCH, Variant.LOCK_INCREMENTAL):
+            raise ValueError(f"{variant.value} runs GTSAM's own smoothers, not this core")
+        self.variant = variant
+        self.lm = lm
+        self.has_first_estimate = has_first_estimate
+        self.values = gtsam.Values()
+        self.first = gtsam.Values()
+        self.types: dict[int, str] = {}
+        self.dims: dict[int, int] = {}
+        self.frozen: set[int] = set()
+        self.marginalized: set[int] = set()
+        self.factors: list = []                   # slot -> gtsam.NonlinearFactor | None
+        self.slot_keys: list = []                 # slot -> tuple of keys | None
+        self.key_slots: dict[int, set[int]] = {}
+        self.fe_slots: set[int] = set()
+        self.prior_slots: set[int] = set()
+        self._holes: deque = deque()
+        self._damping = Damping()
+        self._rebuild_graphs()
+
+    # ------------------------------------------------------------------ graphs
+    # Three graphs in GTSAM's slot layout (a hole is a null factor, as in GTSAM's own smoothers):
+    # every factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor) and
+    # in Hessian form (the rest: smart factors).
+    def _rebuild_graphs(self) -> None:
+        n = len(self.factors)
+        self._all, self._free_g, self._fe_j, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(4))
+        for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+            g.resize(n)
+        for i, f in enumerate(self.factors):
+            if f is not None:
+                self._all.replace(i, f)
+                self._graph_of(i).replace(i, f)
+        self._marginals = None
+
+    def _graph_of(self, i: int) -> gtsam.NonlinearFactorGraph:
+        if i not in self.fe_slots:
+            return self._free_g
+        return self._fe_j if isinstance(self.factors[i], gtsam.NoiseModelFactor) else self._fe_h
+
+    def _place(self, i: int, f) -> None:
+        if i >= self._all.size():
+            for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+                g.resize(i + 1)
+        if self._touches_first_estimate(i):
+            self.fe_slots.add(i)
+        self._all.replace(i, f)
+        self._graph_of(i).replace(i, f)
+
+    def _touches_first_estimate(self, i: int) -> bool:
+        """Factor ``i`` has a key with a first estimate (marginal priors never: their Jacobian is constant)."""
+        if not self.first.size() or isinstance(self.factors[i], gtsam.LinearContainerFactor):
+            return False
+        return any(self.first.exists(k) for k in self.slot_keys[i])
+
+    # ------------------------------------------------------------------ queries
+    def keys(self) -> list[int]:
+        return list(self.dims)
+
+    def exists(self, key: int) -> bool:
+        return key in self.dims
+
+    def num_factors(self) -> int:
+        return len(self.factors) - len(self._holes)
+
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        """All active factors (compact: no holes)."""
+        return self._all
+
+    def error(self, values: gtsam.Values | None = None) -> float:
+        """GTSAM's nonlinear error ``0.5 sum ||e||^2`` (robust: the loss) at ``values`` (default: the estimate)."""
+        return float(self._all.error(self.values if values is None else values))
+
+    def linearization_point(self) -> gtsam.Values:
+        """Where the Jacobians are evaluated: each key's first estimate if it has one, else its estimate."""
+        lp = gtsam.Values(self.values)
+        if self.first.size():
+            lp.update(self.first)
+        return lp
+
+    def neighbors(self, keys) -> set[int]:
+        out: set[int] = set()
+        for k in keys:
+            for i in self.key_slots.get(int(k), ()):
+                out.update(self.slot_keys[i])
+        return out - {int(k) for k in keys}
+
+    def slots_touching(self, keys) -> set[int]:
+        out: set[int] = set()
+        for k in keys:
+            out |= self.key_slots.get(int(k), set())
+        return out
+
+    def _check_key(self, key: int) -> None:
+        if key not in self.dims:
+            raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
+
+    # ------------------------------------------------------------------ mutations
+    def insert(self, values: gtsam.Values) -> None:
+        """Add new keys with their initial estimates (any GTSAM type)."""
+        keys = [int(k) for k in values.keys()]
+        dims = values.dims()
+        for k in keys:
+            if k in self.dims:
+                raise ValueError(f"key {key_name(k)} is already in the smoother")
+        self.values.insert(values)
+        for k in keys:
+            self.types[k] = value_type(values, k)
+            self.dims[k] = int(dims[k])
+            self.key_slots[k] = set()
+        self._marginals = None
+
+    def add_factors(self, factors) -> list[int]:
+        """Add factors (any ``gtsam.NonlinearFactor``) on keys in the window; returns their slots."""
+        slots = []
+        for f in factors:
+            keys = tuple(int(k) for k in f.keys())
+            for k in keys:
+                if k not in self.dims:
+                    raise UnknownKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which has no value")
+            if self._holes:
+                i = self._holes.popleft()
+                self.factors[i], self.slot_keys[i] = f, keys
+            else:
+                i = len(self.factors)
+                self.factors.append(f)
+                self.slot_keys.append(keys)
+            for k in keys:
+                self.key_slots[k].add(i)
+            self._place(i, f)
+            slots.append(i)
+        self._marginals = None
+        return slots
+
+    def remove_factors(self, slots) -> list[int]:
+        """Remove the factors at ``slots`` (holes ignored); returns the slots removed."""
+        done = []
+        for i in sorted({int(i) for i in slots}):
+            if i < 0 or i >= len(self.factors):
+                raise IndexError(f"factor slot {i} does not exist (0..{len(self.factors) - 1})")
+            if self.factors[i] is None:
+                continue
+            for k in self.slot_keys[i]:
+                self.key_slots[k].discard(i)
+            self.factors[i] = self.slot_keys[i] = None
+            self.fe_slots.discard(i)
+            self.prior_slots.discard(i)
+            for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+                g.remove(i)
+            self._holes.append(i)
+            done.append(i)
+        self._marginals = None
+        return done
+
+    # ------------------------------------------------------------------ linearization and optimization
+    def linearize(self, values: gtsam.Values | None = None, gradient: bool = True) -> gtsam.GaussianFactorGraph:
+        """The FEJ linear system at ``values`` (default: the estimate); see :mod:`fejgraph.engine.linearize`."""
+        return linearize_window(self._free_g, self._fe_j, self._fe_h, self.values if values is None else values,
+                                self.first, self.dims, gradient)
+
+    def optimize(self) -> LMResult:
+        """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated."""
+        if not self.num_factors():
+            return LMResult(0, 0, 0.0, 0.0, self.values)
+        res = levenberg_marquardt(self.linearize, self.error, self.values, self.dims, self.lm, self.frozen,
+                                  self._damping)
+        self.values = res.values
+        self._marginals = None
+        return res
+
+    # ------------------------------------------------------------------ marginalization
+    def record_first_estimates(self, keys) -> list[int]:
+        """Give each of ``keys`` that has none and whose type gets one its estimate as first estimate."""
+        new = [k for k in keys if not self.first.exists(k) and self.has_first_estimate(k, self.types[k])]
+        if not new:
+            return []
+        self.first.insert(self.values.extract(new))
+        for k in new:
+            for i in self.key_slots[k]:
+                if i not in self.fe_slots and self._touches_first_estimate(i):
+                    self._free_g.remove(i)
+                    self.fe_slots.add(i)
+                    self._graph_of(i).replace(i, self.factors[i])
+        return new
+
+    def marginalize(self, keys_M) -> Marginalization:
+        """Marginalize ``keys_M`` into marginal factors on their Markov blanket (module docstring). Atomic."""
+        with self.transaction():
+            return self._marginalize([int(k) for k in keys_M])
+
+    def _marginalize(self, keys_M: list[int]) -> Marginalization:
+        for k in keys_M:
+            self._check_key(k)
+        mset = set(keys_M)
+        slots = sorted(self.slots_touching(keys_M))
+        keys_R = sorted(self.neighbors(keys_M) - mset)
+        new_fe: list[int] = []
+        if self.variant is Variant.FEJ:
+            new_fe = self.record_first_estimates(keys_R)
+        priors: list = []
+        if slots:
+            subs = {id(g): gtsam.NonlinearFactorGraph() for g in (self._free_g, self._fe_j, self._fe_h)}
+            for i in slots:
+                subs[id(self._graph_of(i))].push_back(self.factors[i])
+            lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)], self.values,
+                                   self.first, self.dims)
+            check_determined(lin, [k for k in keys_M if k not in self.frozen], self.dims)
+            if self.variant is not Variant.FIXED and keys_R:
+                priors = eliminate_to_priors(lin, [k for k in keys_M if k not in self.frozen], self.values)
+        if self.variant is Variant.FIXED:
+            self.frozen.update(keys_R)
+        removed = self.remove_factors(slots)
+        self._drop_keys(keys_M)
+        prior_slots = self.add_factors(priors)
+        self.prior_slots.update(prior_slots)
+        return Marginalization(tuple(keys_M), tuple(keys_R), tuple(new_fe), tuple(removed), tuple(prior_slots))
+
+    def _drop_keys(self, keys) -> None:
+        for k in keys:
+            if self.key_slots.get(k):
+                raise RuntimeError(f"key {key_name(k)} still has factors")  # internal invariant
+            self.values.erase(k)
+            if self.first.exists(k):
+                self.first.erase(k)
+            self.frozen.discard(k)
+            del self.types[k], self.dims[k], self.key_slots[k]
+            self.marginalized.add(k)
+        self._damping.forget(keys)
+        self._marginals = None
+
+    # ------------------------------------------------------------------ covariance
+    def covariance(self, key: int) -> np.ndarray:
+        """Marginal covariance of ``key`` in its chart at the estimate, from the FEJ information matrix."""
+        key = int(key)
+        self._check_key(key)
+        if key in self.frozen:
+            return np.zeros((self.dims[key], self.dims[key]))
+        if self._marginals is None:
+            lin = self.linearize(gradient=False)
+            if self.frozen:
+                lin = _without_frozen(lin, self.frozen, self.dims)
+            with gtsam_errors(key):
+                self._marginals = gtsam.Marginals(lin, self.values)
+        with gtsam_errors(key):
+            C = np.asarray(self._marginals.marginalCovariance(key))
+        return 0.5 * (C + C.T)
+
+    # ------------------------------------------------------------------ transactions
+    def snapshot(self) -> dict:
+        return {"values": gtsam.Values(self.values), "first": gtsam.Values(self.first), "types": dict(self.types),
+                "dims": dict(self.dims), "frozen": set(self.frozen), "marginalized": set(self.marginalized),
+                "factors": list(self.factors), "slot_keys": list(self.slot_keys),
+                "key_slots": {k: set(v) for k, v in self.key_slots.items()}, "fe_slots": set(self.fe_slots),
+                "prior_slots": set(self.prior_slots), "holes": deque(self._holes)}
+
+    def restore(self, snap: dict) -> None:
+        self.values, self.first = gtsam.Values(snap["values"]), gtsam.Values(snap["first"])
+        self.types, self.dims = dict(snap["types"]), dict(snap["dims"])
+        self.frozen, self.marginalized = set(snap["frozen"]), set(snap["marginalized"])
+        self.factors, self.slot_keys = list(snap["factors"]), list(snap["slot_keys"])
+        self.key_slots = {k: set(v) for k, v in snap["key_slots"].items()}
+        self.fe_slots, self.prior_slots = set(snap["fe_slots"]), set(snap["prior_slots"])
+        self._holes = deque(snap["holes"])
+        self._rebuild_graphs()
+
+    @contextlib.contextmanager
+    def transaction(self):
+        """``with core.transaction(): ...``: on any exception inside, the window is restored, then it re-raises."""
+        snap = self.snapshot()
+        try:
+            yield self
+        except BaseException:
+            self.restore(snap)
+            raise
+
+
+def _without_frozen(lin: gtsam.GaussianFactorGraph, frozen, dims) -> gtsam.GaussianFactorGraph:
+    """``lin`` with the hard constraint ``dx_k = 0`` on every frozen key in it."""
+    out = gtsam.GaussianFactorGraph()
+    out.push_back(lin)
+    present = {int(k) for k in lin.keyVector()}
+    for k in frozen:
+        if k in present:
+            d = dims[k]
+            out.push_back(gtsam.JacobianFactor(k, np.eye(d), np.zeros(d), gtsam.noiseModel.Constrained.All(d)))
+    return out

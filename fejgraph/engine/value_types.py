@@ -1,0 +1,59 @@
+"""The GTSAM type of each value, read from ``gtsam.Values`` itself.
+
+``gtsam.Values`` holds any type GTSAM knows (Pose2/3, Rot2/3, Point2/3, Unit3, NavState,
+``imuBias.ConstantBias``, vectors of any size, calibrations, cameras, ...), and every chart
+(``retract``/``localCoordinates``) the engine uses is GTSAM's own. Python has no typed
+``Values.at``; the stored type is read once per key from GTSAM's own type-mismatch message
+(one failed ``atDouble``: about 7 us), then the typed accessor ``Values.at<Type>`` is used.
+
+Which types get a *first estimate* (DESIGN: states in the unobservable subspace, poses,
+velocities and landmarks; biases and calibrations never, Chen et al. Alg. 1) is
+:func:`default_has_first_estimate`.
+"""
+from __future__ import annotations
+
+import re
+
+import gtsam
+
+__all__ = ["value_type", "typed_value", "default_has_first_estimate", "NO_FIRST_ESTIMATE_TYPES"]
+
+_STORED = re.compile(r"type stored in Values is gtsam::GenericValue<(.+?)\s*> but requested")
+_EIGEN = re.compile(r"Eigen::Matrix<double, (-?\d+), (-?\d+)")
+
+#: Types that never get a first estimate: IMU biases and camera calibrations.
+NO_FIRST_ESTIMATE_TYPES = frozenset({"ConstantBias", "Cal3_S2", "Cal3DS2", "Cal3Bundler", "Cal3_S2Stereo",
+                                     "Cal3Fisheye", "Cal3Unified", "Cal3f"})
+
+
+def _name_of(cpp: str) -> str:
+    m = _EIGEN.match(cpp)
+    if m:
+        rows, cols = int(m.group(1)), int(m.group(2))
+        if cols == 1:
+            return {2: "Point2", 3: "Point3"}.get(rows, "Vector")
+        return "Matrix"
+    name = cpp.split("::")[-1]
+    return name
+
+
+def value_type(values: gtsam.Values, key: int) -> str:
+    """The accessor name of the type stored at ``key`` (``"Pose3"``, ``"Vector"``, ``"NavState"``, ...)."""
+    try:
+        values.atDouble(key)
+        return "Double"
+    except RuntimeError as e:
+        m = _STORED.search(str(e))
+        if m is None:
+            raise
+        return _name_of(m.group(1))
+
+
+def typed_value(values: gtsam.Values, key: int, type_name: str):
+    """``values.at<type_name>(key)`` (dynamic vectors as ``atVector``)."""
+    return getattr(values, f"at{type_name}")(key)
+
+
+def default_has_first_estimate(key: int, type_name: str) -> bool:
+    """DESIGN rule: every state gets a first estimate except biases and calibrations."""
+    return type_name not in NO_FIRST_ESTIMATE_TYPES

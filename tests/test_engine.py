@@ -1,0 +1,293 @@
+"""The core (fejgraph.engine.Smoother): FEJ semantics through the bulk linearization for every value
+type, Hessian-form (smart) factors, IMU/NavState windows, atomic marginalization, BLAS threads."""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import B, L, V, X
+
+import fejgraph.engine.linearize as lin_mod
+from fejgraph import FixedLagSmoother
+from fejgraph.engine import Smoother
+from fejgraph.errors import InvalidMeasurementError, UnderconstrainedError
+from fejgraph.variants import Variant
+
+RNG = np.random.default_rng(7)
+
+
+def _perturb(value, rng, scale=0.05):
+    """``value`` moved along its chart by a random tangent step (any GTSAM type, vectors as arrays)."""
+    if isinstance(value, (np.ndarray, float)):
+        return np.asarray(value, float) + rng.normal(0, scale, np.shape(value))
+    return value.retract(rng.normal(0, scale, value.localCoordinates(value).shape[0]))
+
+
+# value type -> (constructor of a value near i, prior factor, between factor or None)
+TYPES = {
+    "Pose2": (lambda i: gtsam.Pose2(0.5 * i, 0.1 * i, 0.2 * i), gtsam.PriorFactorPose2, gtsam.BetweenFactorPose2),
+    "Pose3": (lambda i: gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1 * i, 0.05, -0.1 * i), np.array([i, 0.2, 0.1])),
+              gtsam.PriorFactorPose3, gtsam.BetweenFactorPose3),
+    "Rot2": (lambda i: gtsam.Rot2(0.3 * i), gtsam.PriorFactorRot2, gtsam.BetweenFactorRot2),
+    "Rot3": (lambda i: gtsam.Rot3.RzRyRx(0.1, 0.2 * i, -0.1), gtsam.PriorFactorRot3, gtsam.BetweenFactorRot3),
+    "Point2": (lambda i: np.array([i, 2.0 - i]), gtsam.PriorFactorPoint2, gtsam.BetweenFactorPoint2),
+    "Point3": (lambda i: np.array([i, 1.0, -i]), gtsam.PriorFactorPoint3, gtsam.BetweenFactorPoint3),
+    "Unit3": (lambda i: gtsam.Unit3(np.array([0.1 * i, 0.2, 1.0])), gtsam.PriorFactorUnit3, None),
+    "NavState": (lambda i: gtsam.NavState(gtsam.Rot3.Rz(0.1 * i), np.array([i, 0.0, 1.0]), np.array([1.0, 0.1, 0.0])),
+                 gtsam.PriorFactorNavState, gtsam.BetweenFactorNavState),
+    "Vector": (lambda i: np.linspace(0, 1, 9) * (i + 1), gtsam.PriorFactorVector, gtsam.BetweenFactorVector),
+}
+
+
+#: types whose prior and between factors have point-independent Jacobians
+LINEAR_TYPES = {"Point2", "Point3", "Vector", "Rot2"}
+
+
+def _graph_for(type_name, rng):
+    make, prior, between = TYPES[type_name]
+    values, graph = gtsam.Values(), []
+    for i in range(4):
+        values.insert(X(i), make(i))
+    d = values.dims()[X(0)]
+    noise = gtsam.noiseModel.Diagonal.Sigmas(rng.uniform(0.05, 0.3, d))
+    for i in range(4):
+        graph.append(prior(X(i), _perturb(make(i), rng, 0.2), noise))
+        if between is not None and i:
+            a, b = make(i - 1), make(i)
+            rel = (b - a) if isinstance(a, np.ndarray) else a.between(b)
+            graph.append(between(X(i - 1), X(i), _perturb(rel, rng, 0.2), noise))
+    return values, graph
+
+
+def _expected_system(graph, current: gtsam.Values, lp: gtsam.Values, order: gtsam.Ordering, hessian_form=()):
+    """FEJ by definition, factor by factor: information of the Jacobians at ``lp``, linear term
+    ``A(lp)^T b(current)`` (Hessian-form factors: ``G(lp)``, ``g(current)``)."""
+    nfg_lp, nfg_cur = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+    for f in graph:
+        nfg_lp.push_back(f)
+    H_lp = nfg_lp.linearize(lp).augmentedHessian(order)
+    n = H_lp.shape[0] - 1
+    g = np.zeros(n)
+    offs, o = {}, 0
+    for i in range(order.size()):
+        offs[order.at(i)] = o
+        o += current.dims()[order.at(i)]
+    for f in graph:
+        cols = np.concatenate([np.arange(offs[k], offs[k] + current.dims()[k]) for k in f.keys()])
+        if isinstance(f, gtsam.NoiseModelFactor):
+            A_lp, _ = f.linearize(lp).jacobian()
+            _, b_cur = f.linearize(current).jacobian()
+            g[cols] += A_lp.T @ b_cur
+        else:
+            g[cols] += np.asarray(gtsam.HessianFactor(f.linearize(current)).linearTerm()).ravel()
+    return H_lp[:n, :n], g
+
+
+def _ordering(keys) -> gtsam.Ordering:
+    o = gtsam.Ordering()
+    for k in sorted(keys):
+        o.push_back(k)
+    return o
+
+
+@pytest.mark.parametrize("bulk", [False, True], ids=["per-factor", "bulk"])
+@pytest.mark.parametrize("type_name", sorted(TYPES))
+def test_fej_jacobian_at_first_estimate_residual_at_current(type_name, bulk, monkeypatch):
+    """The window's linear system has the Jacobians at the first estimates, the residuals at the estimate."""
+    monkeypatch.setattr(lin_mod, "SMALL_GRAPH", -1 if bulk else 10 ** 6)
+    rng = np.random.default_rng(sum(map(ord, type_name)))
+    values, graph = _graph_for(type_name, rng)
+    core = Smoother(Variant.FEJ)
+    core.insert(values)
+    core.add_factors(graph)
+    core.optimize()
+    core.record_first_estimates([X(1), X(2)])
+    # the estimate moves on; the first estimates stay
+    first_before = gtsam.Values(core.first)
+    core.values = core.values.retract(_random_delta(core, rng))
+    assert core.first.equals(first_before, 0.0)
+    lp = core.linearization_point()
+    assert not lp.equals(core.values, 1e-6)
+    order = _ordering(core.keys())
+    H = core.linearize().augmentedHessian(order)
+    n = H.shape[0] - 1
+    H_exp, g_exp = _expected_system(graph, core.values, lp, order)
+    np.testing.assert_allclose(H[:n, :n], H_exp, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(H[:n, n], g_exp, rtol=1e-9, atol=1e-9)
+    # on curved types it differs from the system at the estimate (the check can fail); on vector
+    # spaces and Rot2 the Jacobians of these factors are constant
+    if type_name not in LINEAR_TYPES:
+        nfg = gtsam.NonlinearFactorGraph()
+        for f in graph:
+            nfg.push_back(f)
+        assert np.abs(nfg.linearize(core.values).augmentedHessian(order)[:n, :n] - H_exp).max() > 1e-6
+
+
+def _random_delta(core, rng) -> gtsam.VectorValues:
+    d = gtsam.VectorValues()
+    for k in core.keys():
+        d.insert(k, rng.normal(0, 0.05, core.dims[k]))
+    return d
+
+
+def test_smart_factor_information_at_first_estimates_gradient_at_current():
+    K = gtsam.Cal3_S2(500.0, 500.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(3)
+    values = gtsam.Values()
+    poses = [gtsam.Pose3(gtsam.Rot3(), np.array([0.4 * i, 0.0, 0.0])) for i in range(3)]
+    for i, P in enumerate(poses):
+        values.insert(X(i), P)
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
+    graph = [gtsam.PriorFactorPose3(X(0), poses[0], gtsam.noiseModel.Isotropic.Sigma(6, 0.01))]
+    for i in range(1, 3):
+        graph.append(gtsam.BetweenFactorPose3(X(i - 1), X(i), poses[i - 1].between(poses[i]),
+                                              gtsam.noiseModel.Isotropic.Sigma(6, 0.05)))
+    for j in range(6):
+        p = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), 5.0])
+        sf = gtsam.SmartProjectionPoseFactorCal3_S2(noise, K)
+        for i, P in enumerate(poses):
+            sf.add(gtsam.PinholeCameraCal3_S2(P, K).project(p) + rng.normal(0, 1, 2), X(i))
+        graph.append(sf)
+    core = Smoother(Variant.FEJ)
+    core.insert(values)
+    core.add_factors(graph)
+    core.optimize()
+    core.record_first_estimates([X(1)])
+    assert sum(1 for i in core.fe_slots if not isinstance(core.factors[i], gtsam.NoiseModelFactor)) == 6
+    core.values = core.values.retract(_random_delta(core, rng))
+    order = _ordering(core.keys())
+    H = core.linearize().augmentedHessian(order)
+    n = H.shape[0] - 1
+    H_exp, _ = _expected_system(graph, core.values, core.linearization_point(), order)
+    np.testing.assert_allclose(H[:n, :n], H_exp, rtol=1e-8, atol=1e-8)
+    # The linear term is not compared: GTSAM's smart factors cache their triangulated point between
+    # calls (the retriangulation threshold is not settable from Python), so g at a point depends on
+    # the call history. The optimizer still converges on it:
+    res = core.optimize()
+    assert res.error_after < res.error_before
+
+
+def _imu_steps(n=8, dt=0.1):
+    """A NavState-free IMU window: Pose3, velocity (Vector3), bias, ImuFactor between frames."""
+    params = gtsam.PreintegrationParams.MakeSharedU(9.81)
+    params.setAccelerometerCovariance(np.eye(3) * 1e-3)
+    params.setGyroscopeCovariance(np.eye(3) * 1e-4)
+    params.setIntegrationCovariance(np.eye(3) * 1e-8)
+    bias = gtsam.imuBias.ConstantBias()
+    steps = []
+    for i in range(n):
+        g, v, ts = gtsam.NonlinearFactorGraph(), gtsam.Values(), {X(i): i * dt, V(i): i * dt, B(i): i * dt}
+        P = gtsam.Pose3(gtsam.Rot3.Rz(0.1 * i), np.array([0.5 * i * dt, 0, 0]))
+        v.insert(X(i), P.retract(RNG.normal(0, 0.01, 6)))
+        v.insert(V(i), np.array([0.5, 0.0, 0.0]))
+        v.insert(B(i), bias)
+        if i == 0:
+            g.add(gtsam.PriorFactorPose3(X(0), P, gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)))
+            g.add(gtsam.PriorFactorVector(V(0), np.array([0.5, 0, 0]), gtsam.noiseModel.Isotropic.Sigma(3, 1e-2)))
+            g.add(gtsam.PriorFactorConstantBias(B(0), bias, gtsam.noiseModel.Isotropic.Sigma(6, 1e-2)))
+        else:
+            pim = gtsam.PreintegratedImuMeasurements(params, bias)
+            for _ in range(10):
+                pim.integrateMeasurement(np.array([0.0, 0.0, 9.81]), np.array([0.0, 0.0, 1.0]), dt / 10)
+            g.add(gtsam.ImuFactor(X(i - 1), V(i - 1), X(i), V(i), B(i - 1), pim))
+            g.add(gtsam.BetweenFactorConstantBias(B(i - 1), B(i), bias, gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)))
+        steps.append((g, v, ts))
+    return steps
+
+
+def test_imu_window_equals_gtsam_before_marginalization_and_keeps_biases_free():
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setRelativeErrorTol(1e-12)
+    lm.setAbsoluteErrorTol(1e-12)
+    ours, ref = FixedLagSmoother(0.35, lm), FixedLagSmoother(0.35, lm, variant="lock")
+    marginalized = False
+    for g, v, ts in _imu_steps():
+        r = ours.update(g, v, ts)
+        ref.update(g, v, ts)
+        if not marginalized and not r.marginalizedKeys:
+            est, est_ref = ours.calculateEstimate(), ref.calculateEstimate()
+            for k in ts:
+                if gtsam.Symbol(k).chr() == ord("x"):
+                    assert est.atPose3(k).equals(est_ref.atPose3(k), 1e-6)
+        marginalized = marginalized or bool(r.marginalizedKeys)
+    assert marginalized
+    keys = ours.timestamps()
+    assert any(ours.first_estimate(k) is not None for k in keys if gtsam.Symbol(k).chr() == ord("v"))
+    assert all(ours.first_estimate(k) is None for k in keys if gtsam.Symbol(k).chr() == ord("b"))  # biases: never
+    C = ours.marginalCovariance(max(k for k in keys if gtsam.Symbol(k).chr() == ord("x")))
+    assert C.shape == (6, 6) and np.all(np.linalg.eigvalsh(C) > 0)
+
+
+def test_navstate_window_runs_and_marginalizes():
+    sm = FixedLagSmoother(1.5)
+    noise = gtsam.noiseModel.Isotropic.Sigma(9, 0.1)
+    prev = gtsam.NavState()
+    for i in range(6):
+        nav = gtsam.NavState(gtsam.Rot3.Rz(0.1 * i), np.array([float(i), 0, 0]), np.array([1.0, 0, 0]))
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        v.insert(X(i), nav.retract(RNG.normal(0, 0.01, 9)))
+        if i == 0:
+            g.add(gtsam.PriorFactorNavState(X(0), nav, noise))
+        else:
+            g.add(gtsam.BetweenFactorNavState(X(i - 1), X(i), prev.between(nav) if hasattr(prev, "between")
+                                              else nav, noise))
+        prev = nav
+        sm.update(g, v, {X(i): float(i)})
+    assert X(0) not in sm.timestamps() and isinstance(sm.calculateEstimateNavState(X(5)), gtsam.NavState)
+    assert sm.first_estimate(X(4)) is not None
+    assert sm.marginalCovariance(X(5)).shape == (9, 9)
+
+
+@pytest.mark.parametrize("bad", ["measurement", "sigma", "value"])
+def test_non_finite_input_is_refused_and_changes_nothing(bad):
+    sm = FixedLagSmoother(2.0)
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    v.insert(X(0), gtsam.Pose3())
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    sm.update(g, v, {X(0): 0.0})
+    before = sm.calculateEstimate()
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    t = np.array([np.nan, 0, 0]) if bad == "measurement" else np.zeros(3)
+    sig = np.array([0.1] * 5 + [np.inf if bad == "sigma" else 0.1])
+    v.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([np.nan, 0, 0]) if bad == "value" else np.zeros(3)))
+    g.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(gtsam.Rot3(), t), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    with pytest.raises(InvalidMeasurementError, match="BetweenFactorPose3.*x0, x1"):
+        sm.update(g, v, {X(1): 1.0})
+    assert sm.timestamps() == {X(0): 0.0} and sm.calculateEstimate().equals(before, 0.0)
+    assert sm.core.num_factors() == 1
+
+
+def test_underconstrained_marginalization_is_atomic():
+    core = Smoother(Variant.FEJ)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose2())
+    v.insert(X(1), gtsam.Pose2(1, 0, 0))
+    v.insert(L(0), np.array([1.0, 1.0]))
+    core.insert(v)
+    n = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
+    core.add_factors([gtsam.PriorFactorPose2(X(1), gtsam.Pose2(1, 0, 0), n),
+                      gtsam.PriorFactorPoint2(L(0), np.array([1.0, 1.0]), gtsam.noiseModel.Isotropic.Sigma(2, 0.1)),
+                      gtsam.BearingFactor2D(X(0), L(0), gtsam.Rot2(0.7), gtsam.noiseModel.Isotropic.Sigma(1, 0.1))])
+    snap = core.snapshot()
+    with pytest.raises(UnderconstrainedError, match="x0"):
+        core.marginalize([X(0)])          # x0 is seen by one bearing only: its information is singular
+    assert core.values.equals(snap["values"], 0.0) and core.first.size() == 0
+    assert core.factors == snap["factors"] and core.exists(X(0))
+
+
+def test_blas_limited_to_one_thread_inside_update():
+    from threadpoolctl import threadpool_info
+    seen = []
+
+    def err(this, values, H):
+        seen.append(max((i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"), default=1))
+        if H is not None:
+            H[0] = np.eye(3)
+        return gtsam.Pose2.Logmap(values.atPose2(this.keys()[0]))
+
+    sm = FixedLagSmoother(1.0)
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    v.insert(X(0), gtsam.Pose2(0.1, 0.2, 0.3))
+    g.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, 0.1), [X(0)], err))
+    sm.update(g, v, {X(0): 0.0})
+    assert seen and max(seen) == 1

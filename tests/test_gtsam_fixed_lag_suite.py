@@ -15,6 +15,9 @@ and the modules' ``unittest.TestCase`` classes run through ``unittest.TestLoader
   ``test_linearization_point_matches_isam2`` and ``test_delta_matches_isam2``, which compare
   against ``getISAM2()``, the iSAM2 object inside GTSAM's incremental smoother (there is none
   in ours).
+- ``test_TargetedEstimate.py``: the incremental and batch fixed-lag classes (scalar ``Double``,
+  ``NavState``, ``ConstantBias`` keys); skipped: ``test_matches_isam2_directly`` (``getISAM2()``).
+- ``test_Values.py``: ``TestCalculateEstimateForKeys`` on both fixed-lag smoothers.
 """
 from __future__ import annotations
 
@@ -32,7 +35,8 @@ from fejgraph.variants import Variant
 
 GTSAM_TESTS = Path(gtsam.__file__).parent / "tests"
 INTERNAL = {"test_linearization_point_matches_isam2": "compares with getISAM2(), the iSAM2 inside GTSAM's class",
-            "test_delta_matches_isam2": "compares with getISAM2(), the iSAM2 inside GTSAM's class"}
+            "test_delta_matches_isam2": "compares with getISAM2(), the iSAM2 inside GTSAM's class",
+            "test_matches_isam2_directly": "compares with getISAM2(), the iSAM2 inside GTSAM's class"}
 VARIANTS = [Variant.FEJ, Variant.STANDARD, Variant.FIXED, Variant.BATCH, Variant.LOCK_BATCH]
 
 
@@ -83,7 +87,7 @@ def test_fixed_lag_smoother_accessors(replaced):
     assert len(names) == 6, names   # 3 batch accessors, the result test, 2 public incremental accessors
     assert result.testsRun == 6 and result.wasSuccessful(), log
     skipped = {n for c in cases for n in unittest.TestLoader().getTestCaseNames(c)} & set(INTERNAL)
-    assert skipped == set(INTERNAL)   # the skipped tests still exist under these names
+    assert skipped == {"test_linearization_point_matches_isam2", "test_delta_matches_isam2"}  # they still exist
 
 
 def test_replacement_reaches_our_class(replaced, monkeypatch):
@@ -92,3 +96,25 @@ def test_replacement_reaches_our_class(replaced, monkeypatch):
     assert isinstance(smoother, FixedLagSmoother) and smoother.variant is replaced
     if replaced is Variant.LOCK_BATCH:   # delegates to GTSAM's own class, captured before the patch
         assert type(smoother.smoother).__name__ == "BatchFixedLagSmoother"
+
+
+def test_targeted_estimate(replaced):
+    """test_TargetedEstimate.py: the fixed-lag classes (scalar, NavState, ConstantBias), both smoothers swapped."""
+    module = load_installed("test_TargetedEstimate.py")
+    cases = [module.TestIncrementalFixedLagSmootherTargetedEstimate, module.TestBatchFixedLagSmootherTargetedEstimate]
+    result, log, names = run_cases(cases, skip=INTERNAL)
+    assert len(names) == 4, names
+    assert "test_matches_isam2_directly" in unittest.TestLoader().getTestCaseNames(cases[0])  # the one left out
+    assert result.testsRun == 4 and result.wasSuccessful(), log
+
+
+def test_values_fixed_lag_parts(replaced):
+    """test_Values.py: calculateEstimate(keys) on both fixed-lag smoothers, swapped."""
+    module = load_installed("test_Values.py")
+    case = module.TestCalculateEstimateForKeys
+    loader = unittest.TestLoader()
+    suite = unittest.TestSuite([case(n) for n in ("test_incremental_fixed_lag_smoother", "test_batch_fixed_lag_smoother")])
+    out = io.StringIO()
+    result = unittest.TextTestRunner(stream=out, verbosity=2).run(suite)
+    assert result.testsRun == 2 and result.wasSuccessful(), out.getvalue()
+    assert {"test_incremental_fixed_lag_smoother", "test_batch_fixed_lag_smoother"} <= set(loader.getTestCaseNames(case))

@@ -27,8 +27,9 @@ Where fejgraph follows GTSAM:
 
 Where fejgraph is stricter on purpose (each error names the key or factor; the smoother is unchanged):
 
-- a factor whose error at the values is not finite (NaN/inf measurement, value or noise sigma)
-  -> :class:`~fejgraph.errors.InvalidMeasurementError`;
+- a factor whose error at the values is not finite (NaN/inf measurement or value) or whose noise
+  sigmas are NaN or negative -> :class:`~fejgraph.errors.InvalidMeasurementError` (an infinite
+  sigma, a zero precision, is accepted as in GTSAM);
 - a marginalized key inserted again, or a factor on one -> :class:`~fejgraph.errors.MarginalizedKeyError`;
 - a key inserted twice -> :class:`~fejgraph.errors.DuplicateKeyError`; a factor or timestamp on a
   key with no value -> :class:`~fejgraph.errors.UnknownKeyError`;
@@ -161,7 +162,7 @@ def _check_lag(lag) -> float:
     return lag
 
 
-def _noise_sigmas_finite(f) -> bool:
+def _noise_sigmas_valid(f) -> bool:
     try:
         model = f.noiseModel()
     except AttributeError:
@@ -172,7 +173,7 @@ def _noise_sigmas_finite(f) -> bool:
         s = np.asarray(model.sigmas(), float)
     except (AttributeError, RuntimeError):
         return True
-    return bool(np.all(np.isfinite(s)) and np.all(s >= 0))
+    return bool(not np.any(np.isnan(s)) and np.all(s >= 0))   # inf: a zero precision, legitimate in GTSAM
 
 
 class FixedLagSmoother:
@@ -319,11 +320,11 @@ class FixedLagSmoother:
             except RuntimeError as exc:
                 raise InvalidMeasurementError(f"new factor {i} ({type(f).__name__}) on "
                                               f"{', '.join(key_name(int(k)) for k in f.keys())}: {exc}") from exc
-            if not math.isfinite(e) or not _noise_sigmas_finite(f):
-                what = "error" if not math.isfinite(e) else "noise sigmas"
+            if not math.isfinite(e) or not _noise_sigmas_valid(f):
+                what = "error is" if not math.isfinite(e) else "noise sigmas are"
                 raise InvalidMeasurementError(
                     f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
-                    f"{what} is not finite (a NaN/inf measurement, value or noise sigma)")
+                    f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
 
     def _due(self) -> list[int]:
         """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""

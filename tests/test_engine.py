@@ -248,13 +248,24 @@ def test_non_finite_input_is_refused_and_changes_nothing(bad):
     before = sm.calculateEstimate()
     g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
     t = np.array([np.nan, 0, 0]) if bad == "measurement" else np.zeros(3)
-    sig = np.array([0.1] * 5 + [np.inf if bad == "sigma" else 0.1])
+    sig = np.array([0.1] * 5 + [np.nan if bad == "sigma" else 0.1])
     v.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([np.nan, 0, 0]) if bad == "value" else np.zeros(3)))
     g.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(gtsam.Rot3(), t), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     with pytest.raises(InvalidMeasurementError, match="BetweenFactorPose3.*x0, x1"):
         sm.update(g, v, {X(1): 1.0})
     assert sm.timestamps() == {X(0): 0.0} and sm.calculateEstimate().equals(before, 0.0)
     assert sm.core.num_factors() == 1
+
+
+def test_infinite_sigma_is_a_zero_precision_and_accepted():
+    """GTSAM's examples use zero precisions (IMUKittiExampleGPS's pose prior): accepted, that direction free."""
+    sm = FixedLagSmoother(2.0)
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    v.insert(X(0), gtsam.Pose3())
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Precisions(np.array([0, 0, 0, 1, 1, 1.0]))))
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Precisions(np.array([1, 1, 1, 0, 0, 0.0]))))
+    sm.update(g, v, {X(0): 0.0})
+    assert sm.calculateEstimatePose3(X(0)).equals(gtsam.Pose3(), 1e-9)
 
 
 def test_underconstrained_marginalization_is_atomic():

@@ -65,6 +65,10 @@ class DataFormatError(FejgraphError, ValueError):
         self.path, self.line, self.field, self.reason = path, line, field, reason
 
 
+class OutputPathError(FejgraphError, OSError):
+    """An output folder or file cannot be created or written; the message names the path and the cause."""
+
+
 def key_name(key: int) -> str:
     """Human-readable name of a GTSAM key (``x12`` for symbols, the integer otherwise)."""
     try:

@@ -21,28 +21,19 @@ Seeds. Run ``k`` of a sweep with base seed ``s`` gets
 no collision between runs, and a run's seeds do not depend on the number of runs (a sweep
 can be extended). ``fixed_map=True`` gives every run the map seed of run 0.
 
-Folder layout (self-describing, the ``report`` command rebuilds everything from it)::
-
-    OUT/sweep.json                       config + seeds, written when the sweep starts
-    OUT/runs/<variant>/run_<k>.npz       t, T_true, T_est, P, step_ms, run_index, map_seed,
-                                         noise_seed, extra_<name>...
-    OUT/runs/<variant>/run_<k>.failed.json   error, traceback, seeds, scope ("variant"/"task"),
-                                         completed_steps (null when unknown)
-    OUT/runs/<variant>/run_<k>.partial.npz   the steps a failed run completed (RunAborted.partial)
-    OUT/summary.json                     {"config", "variants": {NAME: {anees, ...}}, "details"}
-
-Every file is written atomically (temporary file, then ``os.replace``), by the calling
-process as each run's future completes (workers need no shared file system). Exactly one of
-``run_<k>.npz`` / ``run_<k>.failed.json`` exists per variant and finished run.
+Folder layout: :mod:`fejgraph.io.results` (``sweep.json``, ``runs/<variant>/run_<k>.npz``,
+``run_<k>.failed.json``, ``run_<k>.partial.npz``, ``summary.json``); its atomic writers and
+validated readers are the only way files are written and read here. Files are written by the
+calling process as each unit's future completes (workers need no shared file system). Exactly
+one of ``run_<k>.npz`` / ``run_<k>.failed.json`` exists per variant and finished run; a resumed
+sweep runs again every unit whose file cannot be read, with a warning naming it.
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
-import json
 import os
 import shutil
 import sys
-import tempfile
 import traceback as tb
 import warnings
 from dataclasses import dataclass
@@ -52,11 +43,17 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from fejgraph.errors import DataFormatError, FejgraphError
+from fejgraph.io.results import (Unreadable, check_output_dir, jsonable, load_failures, load_partials, load_runs, read_failure, read_json,
+                                 read_run, run_path, write_json, write_run)
 from fejgraph.metrics import RunRecord, summarize_runs
 
 __all__ = [
+    "ResumeError",
     "RunFailure",
     "SweepResult",
+    "resumable_config",
+    "check_fresh_folder",
+    "check_sweep_folder",
     "call_variant",
     "run_seeds",
     "source_fingerprint",
@@ -67,12 +64,13 @@ __all__ = [
     "until_failure",
     "RunAborted",
     "summarize_dir",
+    "saved_config",
+    "warn_unreadable",
     "write_summary",
 ]
 
 SUMMARY_KEYS = ("anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
                 "step_ms_median", "step_ms_p95")
-_NPZ_REQUIRED = ("t", "T_true", "T_est", "P", "step_ms")
 
 
 @dataclass(frozen=True)
@@ -154,161 +152,27 @@ def run_seeds(seed: int, k: int, fixed_map: bool = False) -> tuple[int, int]:
 
 # ---------------------------------------------------------------------------- files
 
-def _jsonable(x: Any) -> Any:
-    """JSON-ready copy: dataclasses, Enums, numpy, Paths; non-finite floats become None."""
-    import dataclasses
-    import enum
-
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return _jsonable(dataclasses.asdict(x))
-    if isinstance(x, enum.Enum):
-        return x.name
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, set)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float):
-        return x if np.isfinite(x) else None
-    if isinstance(x, Path):
-        return str(x)
-    if x is None or isinstance(x, (bool, int, str)):
-        return x
-    return repr(x)
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None], binary: bool) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    _atomic_write(path, lambda f: json.dump(_jsonable(obj), f, indent=2, allow_nan=False), binary=False)
-
-
-def _run_paths(out_dir: Path, variant: str, k: int) -> tuple[Path, Path]:
-    d = out_dir / "runs" / variant
-    return d / f"run_{k}.npz", d / f"run_{k}.failed.json"
-
-
-def _partial_path(out_dir: Path, variant: str, k: int) -> Path:
-    return out_dir / "runs" / variant / f"run_{k}.partial.npz"
-
-
-def _write_npz(path: Path, rec: RunRecord, k: int) -> None:
-    arrays = {"t": rec.t, "T_true": rec.T_true, "T_est": rec.T_est, "P": rec.P, "step_ms": rec.step_ms,
-              "run_index": np.int64(k), "map_seed": np.int64(rec.map_seed), "noise_seed": np.int64(rec.noise_seed)}
-    arrays.update({f"extra_{name}": np.asarray(v) for name, v in rec.extras.items()})
-    _atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
-
-
 def _save_record(out_dir: Path, variant: str, rec: RunRecord) -> None:
-    ok, failed = _run_paths(out_dir, variant, rec.run_index)
-    _write_npz(ok, rec, rec.run_index)
-    failed.unlink(missing_ok=True)
-    _partial_path(out_dir, variant, rec.run_index).unlink(missing_ok=True)
+    write_run(run_path(out_dir, variant, rec.run_index), rec, rec.run_index)
+    run_path(out_dir, variant, rec.run_index, "failed").unlink(missing_ok=True)
+    run_path(out_dir, variant, rec.run_index, "partial").unlink(missing_ok=True)
 
 
 def _save_failure(out_dir: Path, variant: str, k: int, seeds: tuple[int, int], fail: RunFailure,
                   scope: str) -> None:
-    ok, failed = _run_paths(out_dir, variant, k)
-    part = _partial_path(out_dir, variant, k)
+    part = run_path(out_dir, variant, k, "partial")
     if scope == "task":  # a task-wide failure: a partial record could belong to any one variant
         fail = RunFailure(fail.error, fail.traceback)
     steps = len(fail.partial) if fail.partial is not None else None
     if steps:
         fail.partial.run_index, fail.partial.map_seed, fail.partial.noise_seed = k, seeds[0], seeds[1]
-        _write_npz(part, fail.partial, k)
+        write_run(part, fail.partial, k)
     else:
         part.unlink(missing_ok=True)
-    _write_json(failed, {"variant": variant, "run_index": k, "map_seed": seeds[0], "noise_seed": seeds[1],
-                         "scope": scope, "error": fail.error, "completed_steps": steps,
-                         "traceback": fail.traceback})
-    ok.unlink(missing_ok=True)
-
-
-def _run_index(path: Path) -> int | None:
-    stem = path.name.split(".")[0]
-    if not stem.startswith("run_"):
-        return None
-    try:
-        return int(stem[4:])
-    except ValueError:
-        return None
-
-
-def _scan(out_dir: Path, suffix: str, variants: Iterable[str] | None,
-          runs: Iterable[int] | None) -> dict[str, list[tuple[int, Path]]]:
-    root = Path(out_dir) / "runs"
-    wanted_runs = None if runs is None else set(runs)
-    names = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
-    if variants is not None:
-        names = list(variants)
-    out: dict[str, list[tuple[int, Path]]] = {}
-    for v in names:
-        found = []
-        d = root / v
-        for p in (d.glob(f"run_*{suffix}") if d.is_dir() else ()):
-            k = _run_index(p)
-            if p.name == f"run_{k}{suffix}" and (wanted_runs is None or k in wanted_runs):
-                found.append((k, p))
-        out[v] = sorted(found)
-    return out
-
-
-def _load_npz(path: Path) -> RunRecord:
-    try:
-        with np.load(path) as z:
-            missing = [k for k in _NPZ_REQUIRED if k not in z.files]
-            if missing:
-                raise DataFormatError(path, None, missing[0], f"missing array(s) {missing}")
-            extras = {k[len("extra_"):]: z[k] for k in z.files if k.startswith("extra_")}
-            meta = {k: (int(z[k]) if k in z.files else None) for k in ("run_index", "map_seed", "noise_seed")}
-            return RunRecord(z["t"], z["T_true"], z["T_est"], z["P"], z["step_ms"], extras=extras, **meta)
-    except DataFormatError:
-        raise
-    except (OSError, ValueError, KeyError) as exc:
-        raise DataFormatError(path, None, None, f"unreadable run file: {exc}") from exc
-
-
-def load_runs(out_dir: str | Path, variants: Iterable[str] | None = None,
-              runs: Iterable[int] | None = None) -> dict[str, list[RunRecord]]:
-    """Every successful run on disk, ``{variant: [RunRecord, ...]}`` in run order.
-
-    ``variants`` / ``runs`` restrict to those names / run indices (default: all found).
-    Raises :class:`fejgraph.errors.DataFormatError` naming a malformed file.
-    """
-    return {v: [_load_npz(p) for _, p in found]
-            for v, found in _scan(Path(out_dir), ".npz", variants, runs).items()}
-
-
-def load_failures(out_dir: str | Path, variants: Iterable[str] | None = None,
-                  runs: Iterable[int] | None = None) -> dict[str, list[dict]]:
-    """Every recorded failure, ``{variant: [{"run_index", "error", "traceback", ...}, ...]}``."""
-    out = {}
-    for v, found in _scan(Path(out_dir), ".failed.json", variants, runs).items():
-        out[v] = [json.loads(p.read_text()) for _, p in found]
-    return out
-
-
-def load_partials(out_dir: str | Path, variants: Iterable[str] | None = None,
-                  runs: Iterable[int] | None = None) -> dict[str, list[RunRecord]]:
-    """The completed steps of every failed run that kept them (``run_<k>.partial.npz``)."""
-    return {v: [_load_npz(p) for _, p in found]
-            for v, found in _scan(Path(out_dir), ".partial.npz", variants, runs).items()}
+    write_json(run_path(out_dir, variant, k, "failed"),
+               {"variant": variant, "run_index": k, "map_seed": seeds[0], "noise_seed": seeds[1], "scope": scope,
+                "error": fail.error, "completed_steps": steps, "traceback": fail.traceback})
+    run_path(out_dir, variant, k).unlink(missing_ok=True)
 
 
 def until_failure(partials: list[RunRecord]) -> dict | None:
@@ -333,10 +197,43 @@ def until_failure(partials: list[RunRecord]) -> dict | None:
 
 
 def summarize_dir(out_dir: str | Path, variants: Iterable[str] | None = None,
-                  runs: Iterable[int] | None = None) -> dict[str, dict | None]:
-    """:func:`fejgraph.metrics.summarize_runs` for every variant on disk (None if no run succeeded)."""
-    recs = load_runs(out_dir, variants, runs)
+                  runs: Iterable[int] | None = None, unreadable: list | None = None) -> dict[str, dict | None]:
+    """:func:`fejgraph.metrics.summarize_runs` for every variant on disk (None if no run succeeded);
+    ``unreadable``: see :func:`fejgraph.io.results.load_runs`."""
+    recs = load_runs(out_dir, variants, runs, unreadable)
     return {v: (summarize_runs(r) if r else None) for v, r in recs.items()}
+
+
+def saved_config(out_dir: str | Path, unreadable: list | None = None) -> dict:
+    """The ``config`` of ``OUT/sweep.json``, else of ``OUT/summary.json``, else ``{}``. A file that
+    cannot be read raises :class:`DataFormatError`, or with ``unreadable`` is recorded there and skipped."""
+    for name in ("sweep.json", "summary.json"):
+        path = Path(out_dir) / name
+        if path.exists():
+            try:
+                cfg = read_json(path).get("config", {})
+                if not isinstance(cfg, dict):
+                    raise DataFormatError(path, None, "config", "not a JSON object")
+                return cfg
+            except DataFormatError as exc:
+                if unreadable is None:
+                    raise
+                unreadable.append(Unreadable(path, exc.reason))
+    return {}
+
+
+def warn_unreadable(out_dir: str | Path, unreadable: Sequence[Unreadable]) -> list[dict]:
+    """Warn once per file that could not be read (it is left out); returns them as JSON entries
+    ``{"file": path relative to out_dir, "reason"}``."""
+    out = []
+    for u in unreadable:
+        try:
+            rel = Path(u.path).relative_to(out_dir).as_posix()
+        except ValueError:
+            rel = str(u.path)
+        warnings.warn(f"{u.path}: {u.reason}; left out", stacklevel=3)
+        out.append({"file": rel, "reason": u.reason})
+    return out
 
 
 def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: Iterable[str] | None = None,
@@ -350,24 +247,22 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
          "variants": {NAME: {"anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
                              "step_ms_median", "step_ms_p95", "runs_ok", "runs_failed"}},
          "details": {NAME: {"n_steps", "truncated", "note", "nees_band_95", "failures": [...],
-                            "until_failure": {"runs", "steps", "anees", ...} | null}}}
+                            "until_failure": {"runs", "steps", "anees", ...} | null}},
+         "unreadable": [{"file", "reason"}, ...]}
 
     ``until_failure`` pools the steps that failed runs completed before they raised (see
-    :func:`until_failure`); the main metrics are over successful runs only.
+    :func:`until_failure`); the main metrics are over successful runs only. A file that cannot
+    be read is left out with a warning naming it, and listed under ``unreadable``.
 
     Metrics of a variant without a successful run, and non-finite values, are ``null``.
     """
     out_dir = Path(out_dir)
+    bad: list[Unreadable] = []
     if config is None:
-        for name in ("sweep.json", "summary.json"):
-            if (out_dir / name).exists():
-                config = json.loads((out_dir / name).read_text()).get("config", {})
-                break
-        else:
-            config = {}
-    sums = summarize_dir(out_dir, variants, runs)
-    fails = load_failures(out_dir, variants, runs)
-    partials = load_partials(out_dir, variants, runs)
+        config = saved_config(out_dir, bad)
+    sums = summarize_dir(out_dir, variants, runs, bad)
+    fails = load_failures(out_dir, variants, runs, bad)
+    partials = load_partials(out_dir, variants, runs, bad)
     result: dict = {"config": config, "variants": {}, "details": {}}
     for v in sorted(set(sums) | set(fails)):
         s, f = sums.get(v), fails.get(v, [])
@@ -384,8 +279,9 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
                           "completed_steps": x.get("completed_steps")} for x in f],
             "until_failure": until_failure(partials.get(v, [])),
         }
-    result = _jsonable(result)
-    _write_json(out_dir / "summary.json", result)
+    result["unreadable"] = warn_unreadable(out_dir, bad)
+    result = jsonable(result)
+    write_json(out_dir / "summary.json", result)
     return result
 
 
@@ -427,18 +323,106 @@ def _record(out_dir: Path, k: int, seeds: tuple[int, int], outcome: Any, variant
     return failed
 
 
+def _readable(path: Path, read: Callable[[Path], Any]) -> bool:
+    """Whether ``path`` exists and reads back; a file that does not is reported, to be run again."""
+    if not path.exists():
+        return False
+    try:
+        read(path)
+        return True
+    except DataFormatError as exc:
+        warnings.warn(f"{path}: {exc.reason}; running it again", stacklevel=4)
+        return False
+
+
 def _is_done(out_dir: Path, k: int, variants: Sequence[str], retry_failed: bool) -> bool:
-    for v in variants:
-        ok, failed = _run_paths(out_dir, v, k)
-        if not (ok.exists() or (failed.exists() and not retry_failed)):
-            return False
-    return True
+    """Every variant of run ``k`` has a readable run file (or, unless ``retry_failed``, failure record)."""
+    done = True
+    for v in variants:  # no short cut: every unreadable file is reported
+        if not (_readable(run_path(out_dir, v, k), read_run)
+                or (not retry_failed and _readable(run_path(out_dir, v, k, "failed"), read_failure))):
+            done = False
+    return done
 
 
-def _without_variants(params: Any) -> Any:
-    """Params as compared on resume: a ``"variants"`` entry may differ (a resume may add variants:
-    each variant's runs depend on the seeds alone)."""
-    return {k: v for k, v in params.items() if k != "variants"} if isinstance(params, dict) else params
+class ResumeError(FejgraphError, ValueError):
+    """A folder cannot be resumed as asked: nothing to resume, another study's sweep, or other settings."""
+
+
+def resumable_config(out_dir: str | Path, experiment: str | None = None) -> dict:
+    """The ``config`` of the sweep saved in ``out_dir`` (its ``sweep.json``), checked to be one of
+    ``experiment`` (if given). Raises :class:`ResumeError` when there is nothing to resume (no folder,
+    no ``sweep.json``) or the folder holds another study; :class:`DataFormatError` if ``sweep.json``
+    cannot be read. Nothing is written."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise ResumeError(f"nothing to resume in {out_dir}: no such folder")
+    sweep_file = out_dir / "sweep.json"
+    if not sweep_file.is_file():
+        raise ResumeError(f"nothing to resume in {out_dir}: no sweep.json, so the sweep's settings are unknown "
+                          "(start a new folder, or replace this one with overwrite)")
+    cfg = read_json(sweep_file).get("config")
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("montecarlo"), dict):
+        raise DataFormatError(sweep_file, None, "config", "no Monte-Carlo sweep configuration")
+    held = cfg.get("experiment")
+    if experiment is not None and held != experiment:
+        raise ResumeError(f"{out_dir} holds a {held!r} sweep, not a {experiment!r} one ({sweep_file}); "
+                          "resume it with its own command, or choose another folder")
+    return cfg
+
+
+def check_fresh_folder(out_dir: str | Path, overwrite: bool = False) -> None:
+    """Refuse (:class:`ResumeError`) to start a sweep in a folder that already holds one (a
+    ``sweep.json`` or run files, of any study) unless ``overwrite``."""
+    out_dir = Path(out_dir)
+    runs = out_dir / "runs"
+    has_runs = runs.is_dir() and any(runs.rglob("run_*"))
+    if overwrite or not (has_runs or (out_dir / "sweep.json").exists()):
+        return
+    try:
+        held = read_json(out_dir / "sweep.json").get("config", {}).get("experiment")
+    except (DataFormatError, AttributeError):
+        held = None
+    what = f"a {held!r} sweep" if held else ("runs" if has_runs else "a sweep")
+    raise ResumeError(f"{out_dir} already holds {what}: continue it with resume (--resume) or replace it "
+                      "with overwrite (--overwrite)")
+
+
+def check_sweep_folder(out_dir: str | Path, experiment: str | None, resume: bool = False,
+                       overwrite: bool = False) -> None:
+    """Everything about ``out_dir`` a sweep checks before it runs, with nothing written: with
+    ``resume``, :func:`resumable_config`; else :func:`check_fresh_folder`; and that files can be
+    written there (:func:`fejgraph.io.results.check_output_dir`)."""
+    if resume:
+        resumable_config(out_dir, experiment)
+    else:
+        check_fresh_folder(out_dir, overwrite)
+    check_output_dir(out_dir)
+
+
+def _flat(d: Any, prefix: str = "") -> dict:
+    """``{"a.b": leaf}`` of nested dicts (lists and other values are leaves)."""
+    if not isinstance(d, dict):
+        return {prefix.rstrip("."): d}
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def _check_same_sweep(sweep_file: Path, old: dict, seed: int, fixed_map: bool, params: dict,
+                      may_change: Sequence[str]) -> None:
+    """Raise :class:`ResumeError` naming every setting that differs from the saved sweep's, except
+    the ``params`` entries ``may_change`` (dotted paths, e.g. ``"variants"``, ``"study.clones"``)."""
+    diffs = [f"{name}={old.get(name)!r} there, {new!r} now" for name, new in (("seed", seed), ("fixed_map", fixed_map))
+             if old.get(name, new) != new]
+    a, b = _flat(jsonable(old.get("params") or {})), _flat(jsonable(params))
+    for key in sorted(set(a) | set(b)):
+        if key not in may_change and a.get(key) != b.get(key):
+            diffs.append(f"{key}={a.get(key)!r} there, {b.get(key)!r} now")
+    if diffs:
+        raise ResumeError(f"{sweep_file}: the sweep there has other settings ({'; '.join(diffs)}); resume with "
+                          "the same settings, or start a new folder")
 
 
 #: One unit of work: a run index and the variants it computes (None: every variant of the task).
@@ -467,7 +451,8 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
               config: Mapping | None = None, workers: int | None = None,
               executor: cf.Executor | None = None, scheduler_address: str | None = None,
               resume: bool = False, retry_failed: bool = False, overwrite: bool = False,
-              fixed_map: bool = False, progress: bool | None = None, per_variant: bool = False) -> SweepResult:
+              fixed_map: bool = False, progress: bool | None = None, per_variant: bool = False,
+              resume_may_change: Sequence[str] = ("variants",)) -> SweepResult:
     """Run ``n_runs`` Monte-Carlo runs of ``task`` and write runs and summary under ``out_dir``.
 
     Args:
@@ -482,8 +467,13 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         executor: any ``concurrent.futures.Executor``; it is not shut down here.
         scheduler_address: ``tcp://HOST:PORT`` of a Dask scheduler (extra ``dist``); the
             sweep runs on ``distributed.Client(address).get_executor()``.
-        resume: skip runs whose files exist for every variant (failures count as finished
-            unless ``retry_failed``). Without it an ``out_dir`` that holds runs is an error
+        resume: continue the sweep in ``out_dir``: it must hold a ``sweep.json`` of the same
+            ``config["experiment"]``, seed and ``params`` (but those of ``resume_may_change``, dotted
+            paths into ``params``: variant lists, since each variant's runs depend on the seeds
+            alone; ``n_runs`` may grow), else :class:`ResumeError` before anything is written.
+            Units whose files read back for every variant are skipped (failures count as finished
+            unless ``retry_failed``); a file that cannot be read is run again, with a warning.
+            Without ``resume`` a folder that holds a sweep (``sweep.json`` or runs) is refused
             unless ``overwrite`` (which deletes ``out_dir/runs`` first).
         fixed_map: same map seed for every run.
         progress: tqdm bar (units done, failures, ETA); default on only if stderr is a TTY.
@@ -501,27 +491,21 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
     variants = list(variants)
     if not variants:
         raise ValueError("run_sweep needs at least one variant name")
-    runs_dir = out_dir / "runs"
-    if not resume and runs_dir.exists() and any(runs_dir.rglob("run_*")):
-        if not overwrite:
-            raise FileExistsError(f"{runs_dir} already holds runs; pass resume=True to continue that "
-                                  "sweep or overwrite=True to replace it")
-        shutil.rmtree(runs_dir)
-    sweep_file = out_dir / "sweep.json"
     params = dict(params or {})
-    if resume and sweep_file.exists():
-        old = json.loads(sweep_file.read_text()).get("config", {}).get("montecarlo", {})
-        if old and (old.get("seed") != seed or old.get("fixed_map") != fixed_map):
-            raise ValueError(f"{sweep_file}: resume with seed={seed}, fixed_map={fixed_map}, but the sweep "
-                             f"there used seed={old.get('seed')}, fixed_map={old.get('fixed_map')}")
-        if old and _without_variants(old.get("params")) != _without_variants(_jsonable(params)):
-            warnings.warn(f"{sweep_file}: resuming with params {_jsonable(params)} different from the "
-                          f"sweep's {old.get('params')}; the summary mixes both", stacklevel=2)
+    sweep_file = out_dir / "sweep.json"
+    experiment = (config or {}).get("experiment")
+    if resume:
+        old = resumable_config(out_dir, experiment).get("montecarlo", {})
+        _check_same_sweep(sweep_file, old, seed, fixed_map, params, resume_may_change)
         code = source_fingerprint()
-        if old and old.get("code", {}).get("source_sha256") not in (None, code["source_sha256"]):
+        if old.get("code", {}).get("source_sha256") not in (None, code["source_sha256"]):
             warnings.warn(f"{sweep_file}: resuming with source code different from the code that started the "
                           f"sweep (fejgraph, custom_factors, sims: sha256 {code['source_sha256'][:12]} vs "
                           f"{old['code']['source_sha256'][:12]}); runs made by either are mixed", stacklevel=2)
+    else:
+        check_fresh_folder(out_dir, overwrite)
+        if overwrite and (out_dir / "runs").exists():
+            shutil.rmtree(out_dir / "runs")
     seeds = {k: run_seeds(seed, k, fixed_map) for k in range(n_runs)}
     full_config = dict(config or {})
     full_config["montecarlo"] = {
@@ -532,7 +516,7 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         "code": source_fingerprint(),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(sweep_file, {"config": full_config})
+    write_json(sweep_file, {"config": full_config})
 
     units = _work_units(out_dir, n_runs, variants, resume, retry_failed, per_variant)
     todo_set = {k for k, _ in units}

@@ -34,7 +34,6 @@ from __future__ import annotations
 import csv
 import functools
 import io
-import json
 import os
 import platform
 from dataclasses import asdict, dataclass, field
@@ -44,18 +43,23 @@ from typing import Sequence
 import numpy as np
 
 from fejgraph.blas_threads import limit_blas_threads
-from fejgraph.errors import FejgraphError
+from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
 from fejgraph.progress import run_label
 from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
-from sims.montecarlo import RunFailure, _write_json, call_variant, load_failures, load_runs, run_sweep
+from fejgraph.io.results import write_json, write_text
+from sims.montecarlo import (RunFailure, call_variant, check_sweep_folder, load_failures, load_runs, resumable_config,
+                             run_sweep, saved_config, warn_unreadable)
 
 __all__ = ["VinsStudyConfig", "VariantSpec", "variant_specs", "vins_task", "run_vins_study",
            "write_vins_report", "format_table1", "format_table", "limit_blas_threads", "ExperimentError", "REFERENCES"]
 
 REFERENCES = ("lock-batch", "lock-incremental", "batch")
 EXPERIMENT = "vins-marginalization"
+#: The settings that choose variants: a resumed sweep may change them (each variant's runs depend
+#: on the seeds and the other settings alone).
+VARIANT_LISTS = ("policies", "fej", "clones", "noise_px", "references")
 
 
 class ExperimentError(FejgraphError, ValueError):
@@ -200,6 +204,17 @@ def study_config(cfg: VinsStudyConfig) -> dict:
             "machine": _machine()}
 
 
+def saved_study_settings(out_dir: str | Path) -> dict:
+    """The :class:`VinsStudyConfig` fields, ``runs`` and ``seed`` of the VINS sweep saved in
+    ``out_dir/sweep.json`` (for resuming with the same ones). Raises
+    :class:`sims.montecarlo.ResumeError` if ``out_dir`` holds no VINS sweep."""
+    cfg = resumable_config(out_dir, EXPERIMENT)
+    mc = cfg["montecarlo"]
+    out = {k: cfg[k] for k in VinsStudyConfig.__dataclass_fields__ if k in cfg}
+    out.update(runs=mc.get("n_runs"), seed=mc.get("seed"))
+    return {k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items() if k in ("duration_s", "lm_lambda_initial") or v is not None}
+
+
 def sweep_params(cfg: VinsStudyConfig) -> dict:
     """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` when it is the
     default (so sweeps started before the option existed resume without a warning)."""
@@ -219,11 +234,13 @@ def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Pa
     variant that finished and ``resume`` runs only the missing ones (a Gore run of 24 variants
     is about 20 min of CPU)."""
     limit_blas_threads(1)
+    check_sweep_folder(out_dir, EXPERIMENT, resume, overwrite)
     specs = variant_specs(cfg)
     conf = study_config(cfg)
     run_sweep(vins_task, out_dir, variants=[s.name for s in specs], n_runs=runs, seed=seed,
               params={"study": sweep_params(cfg)}, config=conf, workers=workers, resume=resume,
-              retry_failed=retry_failed, overwrite=overwrite, progress=progress, per_variant=per_variant)
+              retry_failed=retry_failed, overwrite=overwrite, progress=progress, per_variant=per_variant,
+              resume_may_change=tuple(f"study.{k}" for k in VARIANT_LISTS))
     return write_vins_report(out_dir, cfg, conf)
 
 
@@ -261,19 +278,26 @@ def write_vins_report(out_dir: str | Path, cfg: VinsStudyConfig | None = None, c
     Without ``cfg`` the study is read back from ``DIR/sweep.json`` (what ``fejgraph report DIR`` does).
     """
     out_dir = Path(out_dir)
+    bad: list = []
     if cfg is None:
-        config = json.loads((out_dir / "sweep.json").read_text())["config"]
+        config = saved_config(out_dir, bad)
+        if config.get("experiment") != EXPERIMENT:
+            warn_unreadable(out_dir, bad)
+            raise DataFormatError(out_dir, None, None, "no readable sweep.json or summary.json of a VINS study")
         cfg = _config_from_dict(config)
     specs = variant_specs(cfg)
     names = [s.name for s in specs]
-    recs, fails = load_runs(out_dir, names), load_failures(out_dir, names)
+    recs, fails = load_runs(out_dir, names, unreadable=bad), load_failures(out_dir, names, unreadable=bad)
     rows = [_row(s, recs.get(s.name, []), fails.get(s.name, [])) for s in specs]
-    summary = {"config": config if config is not None else study_config(cfg), "rows": rows}
-    _write_json(out_dir / "summary.json", summary)
+    summary = {"config": config if config is not None else study_config(cfg), "rows": rows,
+               "unreadable": warn_unreadable(out_dir, bad)}
+    write_json(out_dir / "summary.json", summary)
     md, csv_text, tex = format_table1(rows)
-    (out_dir / "table1.md").write_text(md)
-    (out_dir / "table1.csv").write_text(csv_text)
-    (out_dir / "table1.tex").write_text(tex)
+    for u in summary["unreadable"]:
+        md += f"\n{u['file']} could not be read and is left out: {u['reason']}\n"
+    write_text(out_dir / "table1.md", md)
+    write_text(out_dir / "table1.csv", csv_text)
+    write_text(out_dir / "table1.tex", tex)
     for px in cfg.noise_px:
         figure7(out_dir / f"fig7_px{px:g}.png", [r for r in rows if r["noise_px"] == px], cfg)
     return summary

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import platform
 import warnings
@@ -36,8 +35,9 @@ from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.progress import run_label
 from fejgraph.variants import Variant
-from sims.montecarlo import (RunFailure, call_variant, load_partials, load_runs, run_sweep, summarize_dir,
-                             write_summary)
+from fejgraph.io.results import write_text
+from sims.montecarlo import (RunFailure, call_variant, check_sweep_folder, load_partials, load_runs, resumable_config,
+                             run_sweep, saved_config, summarize_dir, write_summary)
 from sims.measurements import CameraModel
 
 __all__ = [
@@ -220,12 +220,11 @@ def study_config(camera: str, duration_s: float, variants: Sequence[Variant], wi
 
 
 def check_out_dir(out_dir: str | Path, resume: bool = False, overwrite: bool = False) -> None:
-    """Raise :class:`ExperimentError` if ``out_dir`` already holds runs and neither ``resume`` nor
-    ``overwrite`` says what to do with them."""
-    runs = Path(out_dir) / "runs"
-    if not (resume or overwrite) and runs.is_dir() and any(runs.rglob("run_*")):
-        raise ExperimentError(f"{runs} already holds runs: continue that sweep with --resume (resume=True) "
-                              "or replace it with --overwrite (overwrite=True)")
+    """Check ``out_dir`` before anything runs: with ``resume`` it must hold a VO room sweep
+    (:func:`sims.montecarlo.resumable_config`), else it must not hold a sweep unless ``overwrite``
+    (:func:`sims.montecarlo.check_fresh_folder`); and it must be writable. Raises a
+    :class:`fejgraph.errors.FejgraphError` naming the cause."""
+    check_sweep_folder(out_dir, EXPERIMENT, resume, overwrite)
 
 
 def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_s: float = 30.0,
@@ -282,8 +281,6 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                   config=study_config(camera, duration_s, vs, window, batch, room), workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
                   per_variant=per_variant)
-    except FileExistsError as exc:
-        raise ExperimentError(str(exc)) from None
     except ValueError as exc:
         if isinstance(exc, FejgraphError):
             raise
@@ -292,17 +289,15 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
 
 
 def saved_study_settings(out_dir: str | Path) -> dict:
-    """Settings of the sweep saved in ``out_dir/sweep.json`` (for resuming with the same ones):
-    ``camera, runs, seed, duration_s, variants, window, batch_backend`` and ``room`` (the
-    room settings other than the defaults, if any); ``{}`` if there is none."""
-    path = Path(out_dir) / "sweep.json"
-    if not path.exists():
-        return {}
-    cfg = json.loads(path.read_text()).get("config", {})
+    """Settings of the VO room sweep saved in ``out_dir/sweep.json`` (for resuming with the same
+    ones): ``camera, runs, seed, duration_s, variants, window, batch_backend`` and ``room`` (the
+    room settings other than the defaults, if any). Raises :class:`sims.montecarlo.ResumeError`
+    if ``out_dir`` holds no VO room sweep."""
+    cfg = resumable_config(out_dir, EXPERIMENT)
     mc = cfg.get("montecarlo", {})
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
-           "batch_backend": cfg.get("batch_backend"), "room": mc.get("params", {}).get("room")}
+           "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room")}
     return {k: v for k, v in out.items() if v is not None}
 
 
@@ -381,6 +376,8 @@ def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
             g = lambda x: "n/a" if x is None else f"{x:.3g}"  # noqa: E731
             notes.append(f"- {v}: over the {uf['steps']} steps its {uf['runs']} failed run(s) completed before "
                          f"failing, ANEES {g(uf['anees'])} (rot {g(uf['anees_rot'])} / pos {g(uf['anees_pos'])})")
+    for u in summary.get("unreadable", []):
+        notes.append(f"- {u['file']} could not be read and is left out: {u['reason']}")
     if notes:
         out += ["Notes:", ""] + notes + [""]
     out += ["Figures: " + (", ".join(f"[{f}]({f})" for f in figures) or "none (no successful run)"), ""]
@@ -404,27 +401,26 @@ def write_vo_report(out_dir: str | Path) -> dict:
     out_dir = Path(out_dir)
     if not (out_dir / "runs").is_dir() or not any((out_dir / "runs").rglob("run_*")):
         raise DataFormatError(out_dir, None, None, "no saved runs (expected runs/<variant>/run_<k>.npz)")
-    mc = {}
-    if (out_dir / "sweep.json").exists():
-        mc = json.loads((out_dir / "sweep.json").read_text()).get("config", {}).get("montecarlo", {})
+    mc = saved_config(out_dir, []).get("montecarlo", {})  # an unreadable sweep.json: write_summary warns
     variants = mc.get("variants")
-    runs = range(mc["n_runs"]) if "n_runs" in mc else None
+    runs = range(mc["n_runs"]) if isinstance(mc.get("n_runs"), int) else None
     summary = write_summary(out_dir, None, variants, runs)
-    sums = {v: s for v, s in summarize_dir(out_dir, variants, runs).items() if s is not None}
+    skip: list = []  # already reported by write_summary
+    sums = {v: s for v, s in summarize_dir(out_dir, variants, runs, skip).items() if s is not None}
     figures = []
     if sums:
         order = [v for v in _ordered(summary) if v in sums]
         sums = {v: sums[v] for v in order}
         title = _title(summary.get("config", {}), min(s["n_runs"] for s in sums.values()))
         curves = dict(sums)
-        for v, parts in load_partials(out_dir, variants, runs).items():  # a variant that failed in every run
+        for v, parts in load_partials(out_dir, variants, runs, skip).items():  # a variant that failed in every run
             parts = [p for p in parts if len(p)]
             if v not in sums and parts:  # is drawn up to its earliest failure
                 curves[f"{v} (until failure, {len(parts)} runs)"] = summarize_runs(parts)
         figure_consistency(out_dir / "consistency.png", curves, title)
         figure_nees_components(out_dir / "nees_components.png", curves, title)
         figures = ["consistency.png", "nees_components.png"]
-        recs = {v: {r.run_index: r for r in rs} for v, rs in load_runs(out_dir, order, runs).items()}
+        recs = {v: {r.run_index: r for r in rs} for v, rs in load_runs(out_dir, order, runs, skip).items()}
         common = set.intersection(*(set(r) for r in recs.values())) if recs else set()
         if common:  # the first run every variant finished
             k0 = min(common)
@@ -436,6 +432,6 @@ def write_vo_report(out_dir: str | Path) -> dict:
             figures.append("trajectories.png")
     for stale in set(FIGURES) - set(figures):  # from an earlier report, no longer backed by runs
         (out_dir / stale).unlink(missing_ok=True)
-    (out_dir / "summary.csv").write_text(format_table(summary, "csv"))
-    (out_dir / "summary.md").write_text(_markdown(summary, figures))
+    write_text(out_dir / "summary.csv", format_table(summary, "csv"))
+    write_text(out_dir / "summary.md", _markdown(summary, figures))
     return summary

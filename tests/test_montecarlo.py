@@ -113,7 +113,9 @@ def test_sweep_writes_runs_failures_and_summary(tmp_path):
 
 def test_existing_runs_need_resume_or_overwrite(tmp_path):
     _sweep(tmp_path, n_runs=2)
-    with pytest.raises(FileExistsError):
+    from sims.montecarlo import ResumeError
+
+    with pytest.raises(ResumeError, match="already holds runs"):
         _sweep(tmp_path, n_runs=2)
     res = _sweep(tmp_path, n_runs=2, overwrite=True)
     assert res.executed == [0, 1]
@@ -283,7 +285,9 @@ def toy_task_of(run_index, map_seed, noise_seed, variants=(), **kw):
     return {v: r for v, r in toy_task(run_index, map_seed, noise_seed, **kw).items() if v in variants}
 
 
-def test_resume_that_adds_variants_is_silent_other_params_warn(tmp_path):
+def test_resume_that_adds_variants_is_silent_other_params_are_refused(tmp_path):
+    from sims.montecarlo import ResumeError
+
     run_sweep(toy_task_of, tmp_path, variants=["consistent"], n_runs=1, seed=7, workers=1, progress=False,
               params={"variants": ["consistent"], "n_steps": 5})
     with warnings.catch_warnings():
@@ -291,7 +295,7 @@ def test_resume_that_adds_variants_is_silent_other_params_warn(tmp_path):
         res = run_sweep(toy_task_of, tmp_path, variants=["consistent", "flaky"], n_runs=1, seed=7, workers=1,
                         progress=False, resume=True, params={"variants": ["consistent", "flaky"], "n_steps": 5})
     assert res.summary["variants"]["flaky"]["runs_ok"] == 1
-    with pytest.warns(UserWarning, match="params"):
+    with pytest.raises(ResumeError, match="n_steps=5 there, 6 now"):
         run_sweep(toy_task_of, tmp_path, variants=["consistent"], n_runs=1, seed=7, workers=1, progress=False,
                   resume=True, params={"variants": ["consistent"], "n_steps": 6})
 

@@ -35,3 +35,17 @@ def add_live_viewer(p: argparse.ArgumentParser) -> None:
                         "viewer (window, first estimates, marginalized states, covariances, NEES; extra 'viz')")
     p.add_argument("--save", type=Path, metavar="FILE.rrd",
                    help="write that live recording to FILE.rrd instead of opening a viewer (implies --rerun)")
+
+
+def refuse_changed_settings(given: dict, saved: dict, options: dict, out_dir: Path) -> None:
+    """On ``--resume``: refuse (exit 2) every setting given on the command line whose value differs
+    from the one in ``out_dir/sweep.json``. ``given``/``saved``: ``{setting: value}`` (a setting
+    missing from ``saved`` had its default there); ``options``: ``{setting: option name}``."""
+    from sims.montecarlo import ResumeError
+
+    norm = lambda v: list(v) if isinstance(v, (list, tuple)) else v  # noqa: E731 - JSON keeps lists
+    diffs = [f"{options[k]} {given[k]!r} (the sweep there has {saved.get(k, 'the default')!r})"
+             for k in options if given.get(k) is not None and norm(given[k]) != norm(saved.get(k))]
+    if diffs:
+        raise ResumeError(f"--resume {out_dir}: {'; '.join(diffs)} differ from its {out_dir / 'sweep.json'}; "
+                          "leave them out to resume with the sweep's settings, or start a new --out")

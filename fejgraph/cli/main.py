@@ -15,6 +15,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from typing import Sequence
 
 from fejgraph.errors import FejgraphError
@@ -69,6 +70,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         from fejgraph.blas_threads import limit_blas_threads
 
         limit_blas_threads(1)  # small dense solves: BLAS threads only contend (fejgraph.blas_threads)
+    with warnings.catch_warnings():  # a warning is one line naming the command, as errors are
+        warnings.showwarning = lambda msg, *a, **k: print(f"fejgraph {args.command}: warning: {_one_line(msg)}",
+                                                          file=sys.stderr)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from fejgraph.progress import frame_progress
 
     try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 from pathlib import Path
 
 #: experiment name ('config["experiment"]' in 'sweep.json') -> "module:function(out_dir) -> summary".
@@ -32,17 +31,11 @@ def _load(spec: str):
 
 
 def experiment_of(out_dir: Path) -> str:
-    """The experiment that wrote 'out_dir' (from 'sweep.json' or 'summary.json'; default 'vo-room')."""
-    for name in ("sweep.json", "summary.json"):
-        path = out_dir / name
-        if path.exists():
-            try:
-                return json.loads(path.read_text()).get("config", {}).get("experiment", "vo-room")
-            except json.JSONDecodeError:
-                from fejgraph.errors import DataFormatError
+    """The experiment that wrote 'out_dir' (from 'sweep.json', else 'summary.json'; default 'vo-room').
+    A file that cannot be read is skipped here; the report names it."""
+    from sims.montecarlo import saved_config
 
-                raise DataFormatError(path, None, None, "not valid JSON") from None
-    return "vo-room"
+    return saved_config(out_dir, []).get("experiment", "vo-room")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -25,9 +25,17 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_float, positive_int
+from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, positive_float, positive_int,
+                                refuse_changed_settings)
 
 DEFAULT_OUT = Path("results/vins")
+#: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
+DEFAULTS = {"trajectory": "builtin", "policies": ("keep", "drop", "marg", "cklam"), "fej": (True, False),
+            "clones": (1, 3, 6), "noise_px": (1.0,), "references": ("lock-batch", "lock-incremental", "batch"),
+            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0}
+#: Settings a resumed sweep keeps; the variant lists and --runs may change (each run depends on its seeds alone).
+RESUME_FIXED = {"trajectory": "--trajectory", "window": "--window", "lm_lambda_initial": "--lm-lambda-initial",
+                "duration_s": "--duration", "seed": "--seed"}
 
 
 def _csv(cast):
@@ -54,32 +62,33 @@ def _on_off(s: str) -> bool:
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("vins", help="VINS marginalization-policy study with and without FEJ (Table 1, Fig. 7)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--trajectory", default="builtin", metavar="{builtin,gore,PATH}",
+    d = DEFAULTS
+    p.add_argument("--trajectory", metavar="{builtin,gore,PATH}",
                    help="built-in 3-D path, 'gore' (the paper's trajectory, packaged: fejgraph.data) "
                         "or a TUM trajectory file (default: builtin)")
-    p.add_argument("--policies", type=_csv(str), default=("keep", "drop", "marg", "cklam"), metavar="P1,P2",
+    p.add_argument("--policies", type=_csv(str), metavar="P1,P2",
                    help="policies out of keep, drop, marg, cklam, or 'none' (only the references; default: all four)")
-    p.add_argument("--fej", type=_csv(_on_off), default=(True, False), metavar="on,off",
-                   help="FEJ settings to run (default: on,off)")
-    p.add_argument("--clones", type=_csv(int), default=(1, 3, 6), metavar="N1,N2",
+    p.add_argument("--fej", type=_csv(_on_off), metavar="on,off", help="FEJ settings to run (default: on,off)")
+    p.add_argument("--clones", type=_csv(int), metavar="N1,N2",
                    help="shifting-window sizes: clones marginalized together (default: 1,3,6)")
-    p.add_argument("--noise-px", dest="noise_px", type=_csv(float), default=(1.0,), metavar="S1,S2",
+    p.add_argument("--noise-px", dest="noise_px", type=_csv(float), metavar="S1,S2",
                    help="pixel noise sigmas (default: 1)")
-    p.add_argument("--references", type=_csv(str), default=("lock-batch", "lock-incremental", "batch"),
-                   metavar="R1,R2", help="GTSAM references out of lock-batch, lock-incremental, batch, or 'none' "
-                                         "(default: all three)")
-    p.add_argument("--window", type=positive_int, default=10, metavar="CLONES",
-                   help="clones kept after each marginalization (default: 10)")
-    p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float, default=None,
+    p.add_argument("--references", type=_csv(str), metavar="R1,R2",
+                   help="GTSAM references out of lock-batch, lock-incremental, batch, or 'none' (default: all three)")
+    p.add_argument("--window", type=positive_int, metavar="CLONES",
+                   help=f"clones kept after each marginalization (default: {d['window']})")
+    p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float,
                    metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
                    "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
-    p.add_argument("--runs", type=positive_int, default=2, metavar="N", help="Monte-Carlo runs (default: 2)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed of map and noise (default: 0)")
-    p.add_argument("--duration", dest="duration_s", type=float, default=None, metavar="SECONDS",
+    p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
+    p.add_argument("--seed", type=int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
+    p.add_argument("--duration", dest="duration_s", type=float, metavar="SECONDS",
                    help="simulated seconds per run (default: the whole trajectory)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
-    p.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping finished runs")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep in --out, skipping finished runs; settings not given are taken from "
+                        "its sweep.json, settings given must equal them (but the variant lists and --runs)")
     p.add_argument("--retry-failed", action="store_true",
                    help="with --resume, run the variant runs recorded as failed again (a success replaces the record)")
     add_overwrite_progress(p)
@@ -88,28 +97,48 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-def run(args: argparse.Namespace) -> int:
-    from sims.vins_experiment import VinsStudyConfig, format_table1, run_vins_study
-    from fejgraph.cli.main import CliError
+def resolve_settings(args: argparse.Namespace) -> dict:
+    """The study's settings: command line, else (with --resume) --out's sweep.json, else DEFAULTS."""
+    from sims.vins_experiment import saved_study_settings
 
-    refs = tuple(r for r in args.references if r != "none")
-    policies = tuple(p for p in args.policies if p != "none")
-    if not policies and not refs:
-        raise CliError("nothing to run: --policies none needs at least one --references entry")
+    saved = saved_study_settings(args.out) if args.resume else {}
+    if args.resume:
+        refuse_changed_settings({k: getattr(args, k) for k in RESUME_FIXED}, saved, RESUME_FIXED, args.out)
+    s = {}
+    for key, default in DEFAULTS.items():
+        given = getattr(args, key)
+        s[key] = given if given is not None else saved.get(key, default)
+    for key in ("policies", "references"):
+        s[key] = tuple(x for x in s[key] if x != "none")
+    return s
+
+
+def run(args: argparse.Namespace) -> int:
+    from fejgraph.cli.main import CliError
+    from sims.montecarlo import check_sweep_folder
+    from sims.vins_experiment import EXPERIMENT, VinsStudyConfig, format_table1, run_vins_study
+
     if args.retry_failed and not args.resume:
         raise CliError("--retry-failed retries the failed runs of a sweep being resumed: pass --resume as well")
-    cfg = VinsStudyConfig(trajectory=str(args.trajectory), policies=policies, fej=tuple(args.fej),
-                          clones=tuple(args.clones), noise_px=tuple(args.noise_px), duration_s=args.duration_s,
-                          window=args.window, references=refs, lm_lambda_initial=args.lm_lambda_initial)
-    print(f"fejgraph vins: {args.runs} run(s) on {cfg.trajectory}"
+    if args.resume and args.overwrite:
+        raise CliError("--resume and --overwrite exclude each other")
+    s = resolve_settings(args)
+    refs, policies = s["references"], s["policies"]
+    if not policies and not refs:
+        raise CliError("nothing to run: --policies none needs at least one --references entry")
+    cfg = VinsStudyConfig(trajectory=str(s["trajectory"]), policies=policies, fej=tuple(s["fej"]),
+                          clones=tuple(s["clones"]), noise_px=tuple(s["noise_px"]), duration_s=s["duration_s"],
+                          window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"])
+    check_sweep_folder(args.out, EXPERIMENT, args.resume, args.overwrite)  # before anything runs
+    print(f"fejgraph vins: {s['runs']} run(s) on {cfg.trajectory}"
           f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies) or 'none'}, "
           f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "
           f"noise {','.join(f'{x:g}' for x in cfg.noise_px)} px, references {','.join(refs) or 'none'} -> {args.out}",
           file=sys.stderr)
     if args.rerun or args.save:
-        record_live_vins(cfg, args.seed, save=args.save)
+        record_live_vins(cfg, s["seed"], save=args.save)
     t0 = time.perf_counter()
-    summary = run_vins_study(cfg, args.runs, args.seed, args.out, workers=args.workers, resume=args.resume,
+    summary = run_vins_study(cfg, s["runs"], s["seed"], args.out, workers=args.workers, resume=args.resume,
                              retry_failed=args.retry_failed, overwrite=args.overwrite, progress=args.progress)
     md, _, _ = format_table1(summary["rows"])
     print(md, end="")

@@ -7,7 +7,8 @@ short stereo comparison (4 runs of 30 s, FEJ / STANDARD / BATCH), about 1.5 minu
 the paper's study is '--runs 50 --duration 60' (or longer) for mono and stereo.
 
 '--resume [DIR]' continues the sweep in DIR (or --out): finished runs are skipped, and every
-setting not given on the command line is taken from DIR/sweep.json.
+setting not given on the command line is taken from DIR/sweep.json; a setting given that differs
+from it is refused (--runs and --variants may change), as is a folder of another study.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import add_live_viewer, add_overwrite_progress, positive_float, positive_int
+from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, positive_float, positive_int,
+                                refuse_changed_settings)
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
@@ -26,6 +28,10 @@ DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
 #: Options that set a field of sims.vo_room.VoRoomConfig (None: the config's default).
 ROOM_OPTIONS = ("camera_direction", "wall_offset_m")
+ROOM_FLAGS = {"camera_direction": "--camera-direction", "wall_offset_m": "--wall-offset"}
+#: Settings a resumed sweep keeps (--runs and --variants may change: each run depends on its seeds alone).
+RESUME_FIXED = {"camera": "--camera", "seed": "--seed", "duration_s": "--duration", "window": "--window",
+                "batch_backend": "--batch-backend"}
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -76,6 +82,9 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
     if resume and args.overwrite:
         raise CliError("--resume and --overwrite exclude each other")
     saved = saved_study_settings(out) if resume else {}
+    if resume:
+        given = {k: getattr(args, k) for k in RESUME_FIXED} | {k: getattr(args, k) for k in ROOM_OPTIONS}
+        refuse_changed_settings(given, {**saved, **(saved.get("room") or {})}, RESUME_FIXED | ROOM_FLAGS, out)
     settings = {}
     for key, default in DEFAULTS.items():
         given = getattr(args, key)

@@ -1,4 +1,5 @@
-"""File I/O of fejgraph: trajectories (TUM, EuRoC CSV, KITTI) and the data sets shipped in the gtsam wheel.
+"""File I/O of fejgraph: trajectories (TUM, EuRoC CSV, KITTI), the data sets shipped in the gtsam wheel, and
+results folders (:mod:`fejgraph.io.results`: atomic writers, validated readers).
 
 Every reader raises :class:`fejgraph.errors.DataFormatError` naming file, line
 and field for a malformed file.

@@ -28,6 +28,7 @@ from fejgraph.io._parse import (
     read_text,
     split_fields,
 )
+from fejgraph.io.results import write_text
 
 TUM_FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 EUROC_FIELDS = ("#timestamp [ns]", "p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x", "q_RS_y", "q_RS_z")
@@ -99,10 +100,9 @@ def read_tum(path) -> Trajectory:
 
 def write_tum(path, traj: Trajectory) -> None:
     """Write TUM lines with shortest round-trip float formatting."""
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("# " + " ".join(TUM_FIELDS) + "\n")
-        for t, p, q in zip(traj.stamps, traj.positions, traj.quats_xyzw):
-            f.write(" ".join(repr(float(x)) for x in (t, *p, *q)) + "\n")
+    lines = ["# " + " ".join(TUM_FIELDS)]
+    lines += [" ".join(repr(float(x)) for x in (t, *p, *q)) for t, p, q in zip(traj.stamps, traj.positions, traj.quats_xyzw)]
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # ---------------------------------------------------------------- EuRoC CSV
@@ -136,11 +136,9 @@ def read_euroc_csv(path) -> Trajectory:
 def write_euroc_csv(path, traj: Trajectory) -> None:
     """Write the EuRoC ground-truth CSV layout (first eight columns; stamps in integer ns)."""
     header = "#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []"
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(header + "\n")
-        for t, p, q in zip(traj.stamps, traj.positions, traj.quats_xyzw):
-            vals = (*p, q[3], q[0], q[1], q[2])
-            f.write(",".join([str(_s_to_ns(t))] + [repr(float(x)) for x in vals]) + "\n")
+    lines = [header] + [",".join([str(_s_to_ns(t))] + [repr(float(x)) for x in (*p, q[3], q[0], q[1], q[2])])
+                        for t, p, q in zip(traj.stamps, traj.positions, traj.quats_xyzw)]
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # ---------------------------------------------------------------- KITTI
@@ -172,8 +170,6 @@ def read_kitti_poses(path, times_path=None) -> Trajectory:
 def write_kitti_poses(path, traj: Trajectory, times_path=None) -> None:
     """Write KITTI poses (12 numbers per line) and, with ``times_path``, the stamps one per line."""
     T = traj.poses()
-    with open(path, "w", encoding="utf-8") as f:
-        for Ti in T:
-            f.write(" ".join(repr(float(x)) for x in Ti[:3, :].reshape(-1)) + "\n")
+    write_text(path, "".join(" ".join(repr(float(x)) for x in Ti[:3, :].reshape(-1)) + "\n" for Ti in T))
     if times_path is not None:
-        Path(times_path).write_text("".join(repr(float(t)) + "\n" for t in traj.stamps), encoding="utf-8")
+        write_text(times_path, "".join(repr(float(t)) + "\n" for t in traj.stamps))

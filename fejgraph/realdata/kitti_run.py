@@ -64,6 +64,7 @@ from scipy import stats
 from custom_factors.kernels import StereoProjection
 from custom_factors.lie import se3_exp, se3_inv, se3_log
 from fejgraph.errors import FejgraphError
+from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 from fejgraph.progress import frames as progress_frames
@@ -495,20 +496,23 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
     if out_dir is not None:
         out = Path(out_dir)
         (out / "runs").mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out / "runs" / "reference.npz", t=t, T_ref=T_ref, T_front_end=fe.T_track)
+        write_npz(out / "runs" / "reference.npz", True, t=t, T_ref=T_ref, T_front_end=fe.T_track)
         for v, r in runs.items():
             _save_run(out / "runs" / f"{v}.npz", r)
     return _finish(summary, runs, t, T_ref, fe.T_track, out_dir, figures)
 
 
 def _save_run(path: Path, r: KittiVariantRun) -> None:
-    np.savez_compressed(path, variant=r.variant, t=r.t, T_est=r.T_est, P=r.P, T_lagged=r.T_lagged, step_ms=r.step_ms,
-                        wall_s=r.wall_s, cpu_s=r.cpu_s, wall_total_s=r.wall_total_s, error=r.error or "",
-                        T_final=r.T_final if r.T_final is not None else np.zeros((0, 4, 4)))
+    write_npz(path, True, variant=r.variant, t=r.t, T_est=r.T_est, P=r.P, T_lagged=r.T_lagged, step_ms=r.step_ms,
+              wall_s=r.wall_s, cpu_s=r.cpu_s, wall_total_s=r.wall_total_s, error=r.error or "",
+              T_final=r.T_final if r.T_final is not None else np.zeros((0, 4, 4)))
+
+
+_KITTI_RUN = {"t": ("n",), "T_est": ("n", 4, 4), "P": ("n", 6, 6), "T_lagged": ("n", 4, 4), "step_ms": ("n",)}
 
 
 def _load_run(path: Path) -> KittiVariantRun:
-    z = np.load(path, allow_pickle=False)
+    z = read_npz(path, _KITTI_RUN, ("t", "step_ms"), min_len=0)
     T_final = z["T_final"] if len(z["T_final"]) else None
     return KittiVariantRun(str(z["variant"]), z["t"], z["T_est"], z["P"], z["T_lagged"], z["step_ms"],
                            float(z["wall_s"]), float(z["cpu_s"]), float(z["wall_total_s"]), str(z["error"]) or None,
@@ -571,11 +575,10 @@ def _finish(summary: dict, runs: Mapping[str, KittiVariantRun], t, T_ref, T_fe, 
 def write_kitti_report(out_dir: str | Path, figures: bool = True) -> dict:
     """Recompute the metrics, TUM files and figures of a results folder from its ``runs/*.npz`` and the
     configuration, front-end and reference sections of its ``summary.json`` (nothing is rerun)."""
-    import json
-
     out = Path(out_dir)
-    old = json.loads((out / "summary.json").read_text())
-    ref = np.load(out / "runs" / "reference.npz")
+    old = read_json(out / "summary.json")
+    ref = read_npz(out / "runs" / "reference.npz", {"t": ("n",), "T_ref": ("n", 4, 4), "T_front_end": ("n", 4, 4)},
+                   ("t", "T_ref"))
     runs = {}
     for v in old["config"]["variants"]:
         path = out / "runs" / f"{v}.npz"

@@ -18,7 +18,6 @@ error accumulated before ``i``.
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -26,6 +25,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from fejgraph.errors import InvalidMeasurementError
+from fejgraph.io.results import jsonable, save_figure, write_json
 from fejgraph.io.trajectory import Trajectory
 from fejgraph.trajectory_metrics import Alignment, associate, ate, rpe
 
@@ -110,28 +110,7 @@ def evaluate_trajectory(est: Trajectory, ref: Trajectory, alignment: Alignment |
 
 
 # ---------------------------------------------------------------------------- JSON
-def jsonable(x):
-    """Numpy scalars/arrays to Python, NaN/inf to ``None``, recursively."""
-    if isinstance(x, Mapping):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
-def write_json(path: str | Path, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+# ``jsonable`` and the atomic ``write_json`` are fejgraph.io.results' (imported above).
 
 
 # ---------------------------------------------------------------------------- figures
@@ -172,7 +151,7 @@ def figure_trajectories_vs_reference(path: str | Path, ref_positions: np.ndarray
             fig.suptitle(title)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=150)
+        save_figure(fig, path, dpi=150)
 
 
 def figure_errors_over_time(path: str | Path, panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
@@ -193,7 +172,7 @@ def figure_errors_over_time(path: str | Path, panels: Mapping[str, Mapping[str, 
             fig.suptitle(title)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=150)
+        save_figure(fig, path, dpi=150)
 
 
 def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: Mapping[str, np.ndarray],
@@ -215,7 +194,7 @@ def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: M
             fig.suptitle(title)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=150)
+        save_figure(fig, path, dpi=150)
 
 
 # ---------------------------------------------------------------------------- table

@@ -65,9 +65,9 @@ def _new_figure(nrows: int, ncols: int, size: tuple[float, float], **kw) -> tupl
 
 
 def _save(fig: Figure, path: str | Path, dpi: int = 150) -> Figure:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    from fejgraph.io.results import save_figure
+
+    save_figure(fig, path, dpi=dpi)
     return fig
 
 

@@ -47,7 +47,6 @@ i.e. that of the step before it was marginalized.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
@@ -460,21 +459,14 @@ class ReplayResult:
     run: int
     steps: Mapping[str, int]
     save: Path | None
+    skipped: tuple[Path, ...] = ()   #: run files that could not be read
 
 
 def load_results_run(path: str | Path) -> RunRecord:
-    """One saved run ``run_<k>.npz`` (arrays ``t, T_true, T_est, P, step_ms``) as a :class:`RunRecord`."""
-    path = Path(path)
-    try:
-        with np.load(path) as z:
-            missing = [a for a in ("t", "T_true", "T_est", "P", "step_ms") if a not in z.files]
-            if missing:
-                raise DataFormatError(path, None, missing[0], f"missing array(s) {missing}")
-            return RunRecord(z["t"], z["T_true"], z["T_est"], z["P"], z["step_ms"])
-    except (OSError, ValueError, KeyError) as exc:
-        if isinstance(exc, DataFormatError):
-            raise
-        raise DataFormatError(path, None, None, f"unreadable run file: {exc}") from exc
+    """One saved run ``run_<k>.npz`` as a :class:`RunRecord`, validated (:func:`fejgraph.io.results.read_run`)."""
+    from fejgraph.io.results import read_run
+
+    return read_run(path)
 
 
 def _find_runs(out_dir: Path, variant: str | Sequence[str] | None, run: int) -> dict[str, Path]:
@@ -488,8 +480,10 @@ def _find_runs(out_dir: Path, variant: str | Sequence[str] | None, run: int) -> 
     else:  # the sweep's order when sweep.json says it, then the rest alphabetically
         names = sorted(p.name for p in root.iterdir() if p.is_dir())
         try:
-            order = json.loads((out_dir / "sweep.json").read_text())["config"]["montecarlo"]["variants"]
-        except (OSError, ValueError, KeyError, TypeError):
+            from fejgraph.io.results import read_json
+
+            order = list(read_json(out_dir / "sweep.json")["config"]["montecarlo"]["variants"])
+        except (DataFormatError, KeyError, TypeError):  # no order to keep: alphabetical
             order = []
         names = [v for v in order if v in names] + [v for v in names if v not in order]
     found = {v: root / v / f"run_{run}.npz" for v in names if (root / v / f"run_{run}.npz").is_file()}
@@ -507,12 +501,25 @@ def log_results_dir(out_dir: str | Path, variant: str | Sequence[str] | None = N
 
     Writes ``save`` (an ``.rrd`` file) if given, else logs to ``recording`` if given, else spawns a
     viewer. Per step: truth and estimated trajectories, the latest pose's position ellipsoid and
-    the NEES / error / step-time series. Raises :class:`fejgraph.errors.DataFormatError` if the
-    run is not there.
+    the NEES / error / step-time series. A run file that cannot be read is left out with a
+    warning naming it (``ReplayResult.skipped``). Raises :class:`fejgraph.errors.DataFormatError`
+    if the run is not there, or no file of it can be read.
     """
+    import warnings
+
     out_dir = Path(out_dir)
     files = _find_runs(out_dir, variant, int(run))
-    records = {v: load_results_run(p) for v, p in files.items()}
+    records, bad = {}, []
+    for v, p in files.items():
+        try:
+            records[v] = load_results_run(p)
+        except DataFormatError as exc:
+            bad.append(exc)
+    if not records:
+        raise DataFormatError(out_dir, None, None, f"no readable run_{run}.npz: " + "; ".join(map(str, bad)))
+    for exc in bad:
+        warnings.warn(f"{exc}; left out", stacklevel=2)
+    skipped = [exc.path for exc in bad]
     rec = recording if recording is not None else open_recording(save, spawn=save is None,
                                                                  recording_id=f"{out_dir.name}-run{run}")
     log = RerunLogger(rec, options)
@@ -525,4 +532,5 @@ def log_results_dir(out_dir: str | Path, variant: str | Sequence[str] | None = N
         log.close()
     else:
         rec.flush()
-    return ReplayResult(int(run), {v: log.steps_logged(v) for v in records}, Path(save) if save is not None else None)
+    return ReplayResult(int(run), {v: log.steps_logged(v) for v in records}, Path(save) if save is not None else None,
+                        tuple(skipped))

@@ -1,0 +1,218 @@
+"""GTSAM's own Python examples as fixed-lag smoothing: fejgraph against GTSAM's two smoothers.
+
+Each port (:mod:`sims.gtsam_ports`: ``Pose2ISAM2Example``, ``Pose3ISAM2Example``,
+``VisualISAM2Example``, ``ImuFactorISAM2Example``, ``IMUKittiExampleGPS``,
+``CombinedImuFactorExample``, with the example's own factors, values and noise models) is
+replayed, in this one process and on identical steps, into
+
+- ``BFLS``: ``gtsam.BatchFixedLagSmoother(lag, lm)``;
+- ``IFLS``: ``gtsam.IncrementalFixedLagSmoother(lag, <the example's own ISAM2Params>)``;
+- ``fejgraph FEJ`` (and with ``--standard`` ``fejgraph STANDARD``):
+  ``fejgraph.FixedLagSmoother(lag, lm, variant)``,
+
+with the same ``gtsam.LevenbergMarquardtParams`` ``lm`` for BFLS and fejgraph (GTSAM's
+defaults but ``relativeErrorTol = absoluteErrorTol = --lm-tol``, 1e-10: at GTSAM's 1e-5 two
+optimizers on different damping paths stop up to 0.2 apart on ``CombinedImuFactorExample``,
+which says nothing about the smoothers). When BFLS or IFLS raises, it is run again with
+multifrontal QR (``BFLS[QR]``, ``IFLS[QR]``). One BLAS thread: ``OPENBLAS_NUM_THREADS=1`` and
+the like are set below before numpy is imported (GTSAM's wheel links no BLAS and no TBB).
+
+Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a ``TypeError``,
+``failed at step k: ...`` otherwise), median and p95 ``update`` time (per step the minimum
+over ``--repeat`` runs, so the second run drops fejgraph's first-call numba compilation;
+``calculateEstimate`` not included), the mean LM iterations per update (``getIterations()``;
+IFLS reports 1: iSAM2 takes one Gauss-Newton step per update), fejgraph's median ratio against
+the reference BFLS (``BFLS`` if it completed, else ``BFLS[QR]``) and against IFLS, and the max
+estimate difference against the reference BFLS (inf-norm of the local coordinates over the
+keys both hold) up to and including the first update that marginalizes (target 1e-6) and
+after it (informative: FEJ and GTSAM's linearization of the marginal differ by design).
+
+    python bench/bench_gtsam_ports.py                 # all ports, 100 steps, lag 10 states, 2 runs each
+    python bench/bench_gtsam_ports.py --quick         # under a minute
+    python bench/bench_gtsam_ports.py --ports Pose2ISAM2Example --lag 6 --steps 300 --repeat 5
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+os.environ.setdefault("MPLBACKEND", "Agg")      # CombinedImuFactorExample's constructor opens a figure
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import gtsam  # noqa: E402
+import numpy as np  # noqa: E402
+
+from fejgraph.blas_threads import limit_blas_threads  # noqa: E402
+from fejgraph.fixed_lag import FixedLagSmoother  # noqa: E402
+from fejgraph.variants import Variant  # noqa: E402
+from sims.gtsam_ports import PORTS, build_port, first_marginalization  # noqa: E402
+from sims.gtsam_ports.replay import Replay, compare, replay  # noqa: E402
+
+TARGET_PRE = 1e-6
+
+
+def lm_params(tol: float, qr: bool = False) -> gtsam.LevenbergMarquardtParams:
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setRelativeErrorTol(tol)
+    lm.setAbsoluteErrorTol(tol)
+    if qr:
+        lm.setLinearSolverType("MULTIFRONTAL_QR")
+    return lm
+
+
+def isam2_qr(make_params) -> gtsam.ISAM2Params:
+    p = make_params()
+    p.setFactorization("QR")
+    return p
+
+
+def timed(make, steps, repeat: int) -> Replay:
+    """The first run's estimates and status; per step the minimum time over ``repeat`` runs."""
+    first = replay(make, steps)
+    times = [first.times_ms]
+    for _ in range(repeat - 1):
+        again = replay(make, steps, keep_estimates=False)
+        if len(again.times_ms) == len(first.times_ms):
+            times.append(again.times_ms)
+    first.times_ms = np.min(np.vstack(times), axis=0) if len(first.times_ms) else first.times_ms
+    return first
+
+
+def run_port(port, args) -> dict:
+    lm = lm_params(args.lm_tol)
+    runs: dict[str, Replay] = {}
+    runs["BFLS"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm), port.steps, args.repeat)
+    if not runs["BFLS"].completed:
+        lm_qr = lm_params(args.lm_tol, qr=True)
+        runs["BFLS[QR]"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_qr), port.steps, args.repeat)
+    runs["IFLS"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, port.isam2_params()), port.steps,
+                         args.repeat)
+    if not runs["IFLS"].completed:
+        qr = isam2_qr(port.isam2_params)
+        runs["IFLS[QR]"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, qr), port.steps, args.repeat)
+    variants = [Variant.FEJ] + ([Variant.STANDARD] if args.standard else [])
+    for v in variants:
+        runs[f"fejgraph {v.name}"] = timed(lambda v=v: FixedLagSmoother(port.lag, lm, variant=v), port.steps,
+                                           args.repeat)
+    return runs
+
+
+def reference(runs: dict, prefix: str) -> str | None:
+    """The first of ``prefix``, ``prefix[QR]`` that completed; else the one that got furthest."""
+    names = [n for n in (prefix, f"{prefix}[QR]") if n in runs]
+    done = [n for n in names if runs[n].completed]
+    if done:
+        return done[0]
+    got = [n for n in names if len(runs[n].times_ms)]
+    return max(got, key=lambda n: len(runs[n].times_ms)) if got else None
+
+
+def _ms(x) -> str:
+    return f"{x:9.3f}" if np.isfinite(x) else "        -"
+
+
+def _ratio(a: Replay, b: Replay | None) -> str:
+    if b is None or not len(a.times_ms) or not len(b.times_ms):
+        return "      -"
+    n = min(len(a.times_ms), len(b.times_ms))
+    return f"{np.median(a.times_ms[:n]) / np.median(b.times_ms[:n]):6.2f}x"
+
+
+def _diff(x: float) -> str:
+    return f"{x:10.2e}" if np.isfinite(x) else "         -"
+
+
+def report_port(port, runs: dict, build_s: float) -> list[dict]:
+    k_m = first_marginalization(port.steps, port.lag)
+    print(f"\n== {port.name}: {len(port.steps)} steps (example: {port.example_steps}), lag {port.lag_steps} states "
+          f"= {port.lag:.4g} s, first marginalization at step {k_m}; steps built in {build_s:.2f} s")
+    print(f"   port: {port.notes}")
+    b_ref, i_ref = reference(runs, "BFLS"), reference(runs, "IFLS")
+    print(f"   reference BFLS: {b_ref or 'none completed a step'}; reference IFLS: {i_ref or 'none completed a step'}")
+    print(f"   {'smoother':<18} {'median ms':>9} {'p95 ms':>9} {'iter':>5} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10} "
+          f"{'post-marg':>10}  status")
+    rows = []
+    for name, r in runs.items():
+        med = float(np.median(r.times_ms)) if len(r.times_ms) else float("nan")
+        p95 = float(np.percentile(r.times_ms, 95)) if len(r.times_ms) else float("nan")
+        pre, post = (compare(runs[b_ref], r, port.steps, port.lag) if b_ref and name != b_ref
+                     else (float("nan"), float("nan")))
+        is_fej = name.startswith("fejgraph")
+        rb = _ratio(r, runs[b_ref] if b_ref else None) if is_fej else "      -"
+        ri = _ratio(r, runs[i_ref] if i_ref else None) if is_fej else "      -"
+        status = r.status
+        it = f"{np.mean(r.iterations):5.1f}" if len(r.iterations) else "    -"
+        print(f"   {name:<18} {_ms(med)} {_ms(p95)} {it} {rb:>7} {ri:>7} {_diff(pre)} {_diff(post)}  {status}")
+        rows.append(dict(port=port.name, smoother=name, median=med, p95=p95, ratio_bfls=rb.strip(),
+                         ratio_ifls=ri.strip(), pre=pre, post=post, status=status))
+    return rows
+
+
+def summary(rows: list[dict]) -> None:
+    print("\n== summary (fejgraph rows; pre-marg target 1e-6 against the reference BFLS)")
+    print(f"   {'port':<34} {'smoother':<18} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10}  verdict")
+    for r in rows:
+        if not r["smoother"].startswith("fejgraph"):
+            continue
+        if not r["status"].startswith("ok"):
+            verdict = r["status"].split(":")[0]
+        elif not np.isfinite(r["pre"]):
+            verdict = "no BFLS to compare"
+        else:
+            verdict = "pre-marg OK" if r["pre"] <= TARGET_PRE else "pre-marg ABOVE 1e-6"
+        print(f"   {r['port']:<34} {r['smoother']:<18} {r['ratio_bfls']:>7} {r['ratio_ifls']:>7} "
+              f"{_diff(r['pre'])}  {verdict}")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--ports", default=",".join(PORTS), help="comma-separated subset of: " + ", ".join(PORTS))
+    ap.add_argument("--steps", type=int, default=100, help="updates per port (cap; IMUKittiExampleGPS has 448)")
+    ap.add_argument("--lag", type=int, default=10, help="states kept in the window (lag = (N - 0.5) periods)")
+    ap.add_argument("--repeat", type=int, default=2, help="runs per smoother; per step the fastest is kept")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the ports that draw noise")
+    ap.add_argument("--lm-tol", type=float, default=1e-10, help="LM relative and absolute error tolerance")
+    ap.add_argument("--standard", action="store_true", help="also run fejgraph's STANDARD variant")
+    ap.add_argument("--quick", action="store_true", help="25 steps, lag 6, one run: under a minute")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.steps, args.lag, args.repeat = 25, 6, 1
+    names = [n.strip() for n in args.ports.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PORTS]
+    if unknown or not names:
+        ap.error(f"unknown port(s) {', '.join(unknown) or '(none given)'}; known: {', '.join(PORTS)}")
+    if args.steps < 1 or args.lag < 1 or args.repeat < 1:
+        ap.error("--steps, --lag and --repeat must be >= 1")
+    if not args.lm_tol > 0:
+        ap.error("--lm-tol must be > 0")
+    args.ports = names
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    capped = limit_blas_threads(1)
+    print(f"bench_gtsam_ports: gtsam {gtsam.__version__ if hasattr(gtsam, '__version__') else '4.3'}, "
+          f"python {platform.python_version()}, {platform.machine()}; OPENBLAS_NUM_THREADS="
+          f"{os.environ['OPENBLAS_NUM_THREADS']} ({capped} OpenBLAS capped at 1 thread)")
+    print(f"steps {args.steps}, lag {args.lag} states, repeat {args.repeat}, seed {args.seed}, LM tol {args.lm_tol:g}"
+          f"; command: {' '.join(sys.argv)}")
+    rows = []
+    t_all = time.perf_counter()
+    for name in args.ports:
+        t0 = time.perf_counter()
+        port = build_port(name, n_steps=args.steps, lag_steps=args.lag, seed=args.seed)
+        build_s = time.perf_counter() - t0
+        rows += report_port(port, run_port(port, args), build_s)
+    summary(rows)
+    print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

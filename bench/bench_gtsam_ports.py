@@ -2,24 +2,28 @@
 
 Each port (:mod:`sims.gtsam_ports`: ``Pose2ISAM2Example``, ``Pose3ISAM2Example``,
 ``VisualISAM2Example``, ``ImuFactorISAM2Example``, ``IMUKittiExampleGPS``,
-``CombinedImuFactorExample``, with the example's own factors, values and noise models) is
-replayed, in this one process and on identical steps, into
+``CombinedImuFactorExample``, with the example's own factors, values and noise models; and
+``ImuFactorISAM2Example_X1deferred``, the one deviation: ``X(1)`` inserted with its first
+factor, since BFLS rejects a value no factor touches) is replayed, in this one process and on identical steps, into
 
 - ``BFLS``: ``gtsam.BatchFixedLagSmoother(lag, lm)``;
 - ``IFLS``: ``gtsam.IncrementalFixedLagSmoother(lag, <the example's own ISAM2Params>)``;
 - ``fejgraph FEJ`` (and with ``--standard`` ``fejgraph STANDARD``):
   ``fejgraph.FixedLagSmoother(lag, lm, variant)``,
 
-with the same ``gtsam.LevenbergMarquardtParams`` ``lm`` for BFLS and fejgraph (GTSAM's
-defaults but ``relativeErrorTol = absoluteErrorTol = --lm-tol``, 1e-10: at GTSAM's 1e-5 two
-optimizers on different damping paths stop up to 0.2 apart on ``CombinedImuFactorExample``,
-which says nothing about the smoothers). When BFLS or IFLS raises, it is run again with
-multifrontal QR (``BFLS[QR]``, ``IFLS[QR]``). One BLAS thread: ``OPENBLAS_NUM_THREADS=1`` and
+with the same ``gtsam.LevenbergMarquardtParams`` ``lm`` for BFLS and fejgraph: GTSAM's
+defaults, ``relativeErrorTol = absoluteErrorTol = --lm-tol`` (default 1e-5, GTSAM's). Use
+``--lm-tol 1e-10`` to compare optima rather than stopping points when the two LM loops differ
+(at 1e-5, an LM damping with ``lambda diag(H)`` stopped 0.2 from BFLS on
+``CombinedImuFactorExample``). When a smoother fails (an exception other than a
+``TypeError``), it is run again with multifrontal QR (``BFLS[QR]``, ``IFLS[QR]``,
+``fejgraph FEJ[QR]``: ``lm`` with ``linearSolverType = MULTIFRONTAL_QR``), and a fejgraph
+``[QR]`` row is compared with ``BFLS[QR]``. One BLAS thread: ``OPENBLAS_NUM_THREADS=1`` and
 the like are set below before numpy is imported (GTSAM's wheel links no BLAS and no TBB).
 
 Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a ``TypeError``,
 ``failed at step k: ...`` otherwise), median and p95 ``update`` time (per step the minimum
-over ``--repeat`` runs, so the second run drops fejgraph's first-call numba compilation;
+over ``--repeat`` runs, so a second run drops first-call costs such as JIT compilation;
 ``calculateEstimate`` not included), the mean LM iterations per update (``getIterations()``;
 IFLS reports 1: iSAM2 takes one Gauss-Newton step per update), fejgraph's median ratio against
 the reference BFLS (``BFLS`` if it completed, else ``BFLS[QR]``) and against IFLS, and the max
@@ -84,28 +88,40 @@ def timed(make, steps, repeat: int) -> Replay:
 
 
 def run_port(port, args) -> dict:
-    lm = lm_params(args.lm_tol)
+    """Every smoother on ``port``; a GTSAM-solver failure (not a refusal) adds the same smoother on QR,
+    and a BFLS[QR] to compare a fejgraph[QR] with."""
+    lm, lm_qr = lm_params(args.lm_tol), lm_params(args.lm_tol, qr=True)
+    variants = [Variant.FEJ] + ([Variant.STANDARD] if args.standard else [])
+
+    def fej(v, p):
+        return lambda: FixedLagSmoother(port.lag, p, variant=v)
+
     runs: dict[str, Replay] = {}
     runs["BFLS"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm), port.steps, args.repeat)
-    if not runs["BFLS"].completed:
-        lm_qr = lm_params(args.lm_tol, qr=True)
-        runs["BFLS[QR]"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_qr), port.steps, args.repeat)
     runs["IFLS"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, port.isam2_params()), port.steps,
                          args.repeat)
-    if not runs["IFLS"].completed:
+    for v in variants:
+        runs[f"fejgraph {v.name}"] = timed(fej(v, lm), port.steps, args.repeat)
+    failed = {n for n, r in runs.items() if r.status.startswith("failed")}
+    fej_failed = [v for v in variants if f"fejgraph {v.name}" in failed]
+    if "BFLS" in failed or fej_failed:
+        runs["BFLS[QR]"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_qr), port.steps, args.repeat)
+    for v in fej_failed:
+        runs[f"fejgraph {v.name}[QR]"] = timed(fej(v, lm_qr), port.steps, args.repeat)
+    if "IFLS" in failed:
         qr = isam2_qr(port.isam2_params)
         runs["IFLS[QR]"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, qr), port.steps, args.repeat)
-    variants = [Variant.FEJ] + ([Variant.STANDARD] if args.standard else [])
-    for v in variants:
-        runs[f"fejgraph {v.name}"] = timed(lambda v=v: FixedLagSmoother(port.lag, lm, variant=v), port.steps,
-                                           args.repeat)
-    return runs
+    order = ["BFLS", "BFLS[QR]", "IFLS", "IFLS[QR]"] + [f"fejgraph {v.name}{q}" for v in variants for q in ("", "[QR]")]
+    return {n: runs[n] for n in order if n in runs}
 
 
-def reference(runs: dict, prefix: str) -> str | None:
-    """The first of ``prefix``, ``prefix[QR]`` that completed; else the one that got furthest."""
+def reference(runs: dict, prefix: str, prefer: str | None = None) -> str | None:
+    """``prefer`` if it completed, else the first of ``prefix``, ``prefix[QR]`` that completed, else
+    the one that got furthest."""
     names = [n for n in (prefix, f"{prefix}[QR]") if n in runs]
     done = [n for n in names if runs[n].completed]
+    if prefer in done:
+        return prefer
     if done:
         return done[0]
     got = [n for n in names if len(runs[n].times_ms)]
@@ -133,17 +149,19 @@ def report_port(port, runs: dict, build_s: float) -> list[dict]:
           f"= {port.lag:.4g} s, first marginalization at step {k_m}; steps built in {build_s:.2f} s")
     print(f"   port: {port.notes}")
     b_ref, i_ref = reference(runs, "BFLS"), reference(runs, "IFLS")
-    print(f"   reference BFLS: {b_ref or 'none completed a step'}; reference IFLS: {i_ref or 'none completed a step'}")
+    print(f"   reference BFLS: {b_ref or 'none completed a step'} (fejgraph[QR]: BFLS[QR] where it completed); "
+          f"reference IFLS: {i_ref or 'none completed a step'}")
     print(f"   {'smoother':<18} {'median ms':>9} {'p95 ms':>9} {'iter':>5} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10} "
           f"{'post-marg':>10}  status")
     rows = []
     for name, r in runs.items():
         med = float(np.median(r.times_ms)) if len(r.times_ms) else float("nan")
         p95 = float(np.percentile(r.times_ms, 95)) if len(r.times_ms) else float("nan")
-        pre, post = (compare(runs[b_ref], r, port.steps, port.lag) if b_ref and name != b_ref
-                     else (float("nan"), float("nan")))
         is_fej = name.startswith("fejgraph")
-        rb = _ratio(r, runs[b_ref] if b_ref else None) if is_fej else "      -"
+        ref = reference(runs, "BFLS", prefer="BFLS[QR]" if name.endswith("[QR]") else "BFLS") if is_fej else b_ref
+        pre, post = (compare(runs[ref], r, port.steps, port.lag) if ref and name != ref
+                     else (float("nan"), float("nan")))
+        rb = _ratio(r, runs[ref] if ref else None) if is_fej else "      -"
         ri = _ratio(r, runs[i_ref] if i_ref else None) if is_fej else "      -"
         status = r.status
         it = f"{np.mean(r.iterations):5.1f}" if len(r.iterations) else "    -"
@@ -176,7 +194,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--lag", type=int, default=10, help="states kept in the window (lag = (N - 0.5) periods)")
     ap.add_argument("--repeat", type=int, default=2, help="runs per smoother; per step the fastest is kept")
     ap.add_argument("--seed", type=int, default=0, help="seed of the ports that draw noise")
-    ap.add_argument("--lm-tol", type=float, default=1e-10, help="LM relative and absolute error tolerance")
+    ap.add_argument("--lm-tol", type=float, default=1e-5,
+                    help="LM relative and absolute error tolerance (GTSAM's default 1e-5)")
     ap.add_argument("--standard", action="store_true", help="also run fejgraph's STANDARD variant")
     ap.add_argument("--quick", action="store_true", help="25 steps, lag 6, one run: under a minute")
     args = ap.parse_args(argv)

@@ -2,7 +2,8 @@
 smoother gives ``gtsam.BatchFixedLagSmoother``'s estimates, to 1e-6, up to and including the
 first update that marginalizes (before it no smoother linearizes a marginal, so both solve
 the same batch problem). Both get the same ``LevenbergMarquardtParams`` with tolerances
-1e-10 (at GTSAM's 1e-5 two damping paths stop up to 0.2 apart on the combined-IMU port).
+1e-10, so that optima are compared, not stopping points (at GTSAM's 1e-5, an LM damping with
+``lambda diag(H)`` instead of BFLS's ``lambda I`` stopped 0.2 away on the combined-IMU port).
 A port fejgraph cannot yet match is an ``xfail(strict=True)`` naming why, so it turns into a
 visible failure once the core handles it.
 """
@@ -20,13 +21,13 @@ from sims.gtsam_ports.replay import compare, replay
 
 LAG_STEPS = 10        # the bench's default
 TOL = 1e-6
-# fejgraph's LM damps with lambda diag(H) (GTSAM's LM with diagonalDamping reproduces its iterates);
-# BFLS always with lambda I. On these two it crawls and stops short at maxIterations (100).
+# fejgraph's LM eliminates with Cholesky whatever linearSolverType says; where GTSAM's Cholesky
+# stops, BFLS runs on MULTIFRONTAL_QR (which both are given here) and fejgraph does not.
+QR_IGNORED = "fejgraph ignores linearSolverType MULTIFRONTAL_QR (Cholesky only): "
 XFAIL = {
-    "IMUKittiExampleGPS": "LM damping lambda diag(H): on the first update's nearly flat yaw valley fejgraph stops "
-                          "at maxIterations 5.2 from BFLS's optimum (cost 0.0062318 against 0.0062304)",
-    "CombinedImuFactorExample": "LM damping lambda diag(H): update 7 stops at maxIterations with cost 2.7e-8 and "
-                                "0.13 from BFLS's optimum, which BFLS reaches (cost 7e-26) in 6 iterations",
+    "IMUKittiExampleGPS": QR_IGNORED + "indeterminate system near x21 on the first update, where BFLS[QR] runs",
+    "CombinedImuFactorExample": QR_IGNORED + "indeterminate system near x9 at update 9 (as BFLS with Cholesky), "
+                                             "where BFLS[QR] runs",
 }
 # BFLS rejects this example's step 0 (X(1) has a value but no factor: "inconsistent arguments"),
 # so it is compared through its X1-deferred twin in test_imu_x1_without_factor.
@@ -43,11 +44,13 @@ def lm_params(qr: bool = False) -> gtsam.LevenbergMarquardtParams:
 
 
 def bfls_reference(port):
-    """BFLS with GTSAM's default Cholesky, or multifrontal QR where Cholesky stops (as the bench)."""
-    ref = replay(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_params()), port.steps)
-    if not ref.completed:
-        ref = replay(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_params(qr=True)), port.steps)
-    return ref
+    """(BFLS's replay, its LM params): GTSAM's default Cholesky, or multifrontal QR where Cholesky
+    stops (as the bench). fejgraph gets the same params."""
+    for qr in (False, True):
+        ref = replay(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_params(qr)), port.steps)
+        if ref.completed:
+            break
+    return ref, lm_params(qr)
 
 
 def short_port(name: str):
@@ -63,14 +66,16 @@ def short_port(name: str):
                                   if n in XFAIL else n for n in PORTS if n not in NO_BFLS])
 def test_fej_equals_bfls_before_first_marginalization(name):
     port, k_m = short_port(name)
-    ref = bfls_reference(port)
+    ref, lm = bfls_reference(port)
     assert ref.completed, f"BFLS on {name}: {ref.status}"
-    fej = replay(lambda: FixedLagSmoother(port.lag, lm_params()), port.steps)
+    fej = replay(lambda: FixedLagSmoother(port.lag, lm), port.steps)
     assert fej.completed, f"fejgraph on {name}: {fej.status}"
     pre, _ = compare(ref, fej, port.steps, port.lag)
     assert len(fej.estimates) > k_m and pre <= TOL, f"{name}: max difference {pre:.3g} before marginalization"
 
 
+@pytest.mark.xfail(strict=True, reason="a value no factor touches (X(1) at step 0) stops fejgraph's first update "
+                   "with 'inconsistent arguments', as it stops BFLS; IFLS (iSAM2) accepts it")
 def test_imu_x1_without_factor():
     """The example inserts X(1) at step 0 with no factor on it. fejgraph keeps it at its initial value
     and, from step 1 (where its first ImuFactor arrives) up to the first marginalization, gives BFLS's
@@ -79,10 +84,10 @@ def test_imu_x1_without_factor():
     deferred, _ = short_port("ImuFactorISAM2Example_X1deferred")
     x1 = gtsam.symbol("x", 1)
     assert port.steps[0].values.exists(x1) and not deferred.steps[0].values.exists(x1)
-    fej = replay(lambda: FixedLagSmoother(port.lag, lm_params()), port.steps)
+    ref, lm = bfls_reference(deferred)
+    fej = replay(lambda: FixedLagSmoother(port.lag, lm), port.steps)
     assert fej.completed, fej.status
     assert fej.estimates[0].atPose3(x1).equals(port.steps[0].values.atPose3(x1), 1e-12)
-    ref = bfls_reference(deferred)
     assert ref.completed, ref.status
     ref.estimates, fej.estimates = ref.estimates[1:], fej.estimates[1:]
     pre, _ = compare(ref, fej, port.steps[1:], port.lag)

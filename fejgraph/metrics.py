@@ -179,7 +179,8 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
     """Pose errors ``xi = Log(T_est^-1 T_true)`` (= ``T_est.localCoordinates(T_true)``).
 
     Args:
-        T_est, T_true: (..., 4, 4) poses ``T_world_body``.
+        T_est: (..., 4, 4) estimated poses ``T_world_body``.
+        T_true: (..., 4, 4) true poses ``T_world_body``.
     Returns:
         (..., 6) errors ``[w, v]`` in the body chart of ``T_est``.
     """

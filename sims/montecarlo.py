@@ -459,7 +459,8 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         task: picklable top-level ``task(k, map_seed, noise_seed, **params)`` returning
             ``{variant: RunRecord | RunFailure}``.
         variants: the variant names the task produces (what a finished run must contain).
-        n_runs, seed: number of runs and base seed (see :func:`run_seeds`).
+        n_runs: number of runs.
+        seed: base seed (see :func:`run_seeds`).
         params: keyword arguments passed to every task call.
         config: the experiment's configuration, saved in ``sweep.json`` and ``summary.json``
             (the sweep adds a ``"montecarlo"`` entry with seed, runs and per-run seeds).

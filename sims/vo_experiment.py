@@ -236,7 +236,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
 
     Args:
         camera: ``"stereo"`` (5 Hz, baseline 0.12 m) or ``"mono"`` (10 Hz, scale prior).
-        runs, seed: Monte-Carlo runs and base seed (:func:`sims.montecarlo.run_seeds`).
+        runs: Monte-Carlo runs.
+        seed: base seed (:func:`sims.montecarlo.run_seeds`).
         duration_s: simulated time per run (the same for every variant).
         variants: names of :class:`fejgraph.variants.Variant` (``"fej,standard,batch"``).
         workers: local processes (default ``os.cpu_count()``; 1 runs inline).

@@ -85,3 +85,37 @@ def test_layering_core_without_matplotlib_viz_without_pyplot():
     code = ("import sys, fejgraph.metrics; assert 'matplotlib' not in sys.modules, 'metrics imports matplotlib'; "
             "import fejgraph.viz; assert 'matplotlib.pyplot' not in sys.modules, 'viz imports pyplot'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_coinciding_lines_found_in_draw_order():
+    from fejgraph.viz.plots import coinciding_lines
+
+    t = np.linspace(0, 10, 50)
+    y = 6 + np.sin(t)
+    lines = {"fej": (t, y * 1.005), "standard": (t, 3 * y), "batch": (t, y), "fixed": (t, y * 1.2)}
+    assert coinciding_lines(lines) == {"fej": "batch"}          # BATCH is drawn first, FEJ lies on it
+    assert coinciding_lines({"fej": (t, y), "batch": (t[:-1], y[:-1])}) == {}   # different lengths
+    circle = (np.cos(t), np.sin(t))
+    assert coinciding_lines({"fej": circle, "batch": (circle[0] + 0.01, circle[1])}) == {"fej": "batch"}
+    assert coinciding_lines({"fej": circle, "batch": (circle[0] + 0.2, circle[1])}) == {}
+
+
+def test_every_variant_stays_visible_where_lines_coincide(tmp_path, summaries):
+    """FEJ equal to BATCH: FEJ drawn on top (thinner, markers) of a wide BATCH, and the figure says so."""
+    same = {"fej": summaries["batch"], "standard": summaries["standard"], "batch": summaries["batch"]}
+    fig = figure_consistency(tmp_path / "c.png", same)
+    nees_ax, rot_ax = fig.axes[0], fig.axes[1]
+    lines = {ln.get_label(): ln for ln in nees_ax.get_lines()}
+    fej, batch = lines["FEJ (on BATCH)"], lines["BATCH"]
+    assert fej.get_zorder() > batch.get_zorder() and batch.get_linewidth() > 2 * fej.get_linewidth()
+    assert fej.get_marker() == "o" and lines["STANDARD"].get_marker() in ("None", None, "")
+    labels = [t.get_text() for t in nees_ax.get_legend().get_texts()]
+    assert labels[:3] == ["FEJ (on BATCH)", "STANDARD", "BATCH"]        # the caller's order
+    assert any("FEJ lies on BATCH" in t.get_text() for t in rot_ax.texts)  # panels without a legend
+    T_true = np.stack([_pose(a, [4 * np.cos(a), 4 * np.sin(a), 1.0]) for a in np.linspace(0, 6, 40)])
+    fig = figure_trajectories(tmp_path / "tr.png", T_true, {"fej": T_true, "batch": T_true, "standard": T_true * 1.3})
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["truth", "FEJ (on BATCH)", "BATCH", "STANDARD"]
+    fig = figure_consistency(tmp_path / "d.png", summaries)  # no overlap: plain labels, no notes
+    assert not any(t.get_text() for t in fig.axes[1].texts)
+    assert "FEJ" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

@@ -20,6 +20,7 @@ from fejgraph.metrics import chi2_band
 
 __all__ = [
     "variant_style",
+    "coinciding_lines",
     "plot_nees_on_axes",
     "plot_series_on_axes",
     "figure_consistency",
@@ -39,10 +40,95 @@ _RC = {"font.size": 10, "axes.labelsize": 10, "axes.titlesize": 10, "legend.font
        "lines.linewidth": 1.6, "axes.grid": True, "grid.alpha": 0.3}
 
 
+#: Draw order: the references first (under), then the solid estimator lines, the dashed ones on top
+#: (a dashed line over a solid one leaves both visible where they meet); unknown names after these.
+_DRAW_FIRST = ("batch", "lock-batch", "lock-incremental", "fej", "fixed", "standard")
+#: Two lines coincide (one would hide the other) when every point differs by at most this
+#: fraction of the larger magnitude, plus the same fraction of the larger line's peak.
+OVERLAP_RTOL = 0.02
+
+
 def variant_style(name: str, index: int = 0) -> dict:
     """Fixed colour and line style of a variant, the same in every figure."""
     color, ls = _KNOWN.get(name.lower(), (_PALETTE[index % len(_PALETTE)], _STYLES[index % len(_STYLES)]))
     return {"color": color, "linestyle": ls}
+
+
+def _draw_rank(name: str) -> int:
+    n = name.lower().split("/")[0]  # "fej/keep": the variant of a variant/policy key
+    return _DRAW_FIRST.index(n) if n in _DRAW_FIRST else len(_DRAW_FIRST)
+
+
+def _same_line(xa, ya, xb, yb, rtol: float) -> bool:
+    """Series over the same x: ``|ya - yb| <= rtol (max(|ya|, |yb|) + peak)`` everywhere; curves
+    (x differs, e.g. a trajectory's top view): point distances within ``rtol`` of the curve's extent."""
+    xa, ya, xb, yb = (np.asarray(v, dtype=float) for v in (xa, ya, xb, yb))
+    if ya.shape != yb.shape or xa.shape != xb.shape or ya.size == 0:
+        return False
+    fa, fb = np.isfinite(xa) & np.isfinite(ya), np.isfinite(xb) & np.isfinite(yb)
+    if not np.array_equal(fa, fb) or not fa.any():
+        return False
+    xa, ya, xb, yb = xa[fa], ya[fa], xb[fb], yb[fb]
+    if np.allclose(xa, xb):
+        scale = np.maximum(np.abs(ya), np.abs(yb))
+        return bool(np.all(np.abs(ya - yb) <= rtol * (scale + np.max(scale))))
+    extent = max(np.ptp(xa), np.ptp(ya), np.ptp(xb), np.ptp(yb))
+    return bool(np.all(np.hypot(xa - xb, ya - yb) <= rtol * extent))
+
+
+def coinciding_lines(lines: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                     rtol: float = OVERLAP_RTOL) -> dict[str, str]:
+    """``{name: other}`` for every line that coincides with (lies on) an ``other`` drawn before it.
+
+    ``lines = {variant: (x, y)}``; lines are compared in draw order (references first, see
+    :data:`_DRAW_FIRST`); each coinciding line is mapped to the first line of its group.
+    """
+    order = sorted(lines, key=_draw_rank)
+    out: dict[str, str] = {}
+    for i, name in enumerate(order):
+        for base in order[:i]:
+            if base not in out and _same_line(*lines[base], *lines[name], rtol):
+                out[name] = base
+                break
+    return out
+
+
+def _plot_variant_lines(ax, lines: Mapping[str, tuple[np.ndarray, np.ndarray]], lw: float | None = None,
+                        note_in_axes: bool = False) -> dict[str, str]:
+    """One line per variant, every one visible: references drawn first (under); a line that
+    coincides with one drawn before it (:func:`coinciding_lines`) goes on top, thinner, with
+    markers, over a wide copy of the line it covers (an outline), and its legend label says so
+    (``note_in_axes``: also a note in the axes, for panels without a legend). Returns the overlaps."""
+    import matplotlib
+
+    base_lw = float(lw if lw is not None else matplotlib.rcParams["lines.linewidth"])
+    names = list(lines)
+    same = coinciding_lines(lines)
+    under = set(same.values())
+    for z, name in enumerate(sorted(names, key=_draw_rank)):
+        x, y = (np.asarray(v, dtype=float) for v in lines[name])
+        style = variant_style(name, names.index(name))
+        label = name.upper() + (f" (on {same[name].upper()})" if name in same else "")
+        if name in under:
+            ax.plot(x, y, lw=2.8 * base_lw, zorder=2 + z, label=label, **style)
+        elif name in same:
+            ax.plot(x, y, lw=0.9 * base_lw, zorder=2 + z, label=label, marker="o", markersize=3.5,
+                    markevery=max(len(x) // 12, 1), markerfacecolor="white", **style)
+        else:
+            ax.plot(x, y, lw=base_lw, zorder=2 + z, label=label, **style)
+    if note_in_axes and same:
+        ax.text(0.99, 0.97, "; ".join(f"{a.upper()} lies on {b.upper()}" for a, b in same.items()),
+                transform=ax.transAxes, ha="right", va="top", fontsize=8, color="0.25", zorder=20,
+                bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.8", "alpha": 0.85})
+    return same
+
+
+def _legend_in_names_order(ax, names: Sequence[str], **kw) -> None:
+    """The legend with the variants in the caller's order (the drawing order differs), then the rest."""
+    handles, labels = ax.get_legend_handles_labels()
+    key = {n.upper(): i for i, n in enumerate(names)}
+    pairs = sorted(zip(handles, labels), key=lambda hl: key.get(hl[1].split(" (")[0].upper(), len(key)))
+    ax.legend([h for h, _ in pairs], [lab for _, lab in pairs], **kw)
 
 
 def _print_style(fn):
@@ -87,11 +173,8 @@ def plot_nees_on_axes(ax, t: Mapping[str, np.ndarray] | np.ndarray, nees_by_vari
     ``log=None`` picks a log scale when the variants differ by more than 30x.
     ``legend_above`` puts the legend in a row above the axes, clear of the curves.
     """
-    t_max = 0.0
-    for i, (name, e) in enumerate(nees_by_variant.items()):
-        ti = t[name] if isinstance(t, Mapping) else t
-        ax.plot(ti, e, label=name.upper(), **variant_style(name, i))
-        t_max = max(t_max, float(np.max(ti)) if len(ti) else 0.0)
+    _plot_variant_lines(ax, {name: (t[name] if isinstance(t, Mapping) else t, e)
+                             for name, e in nees_by_variant.items()}, note_in_axes=not legend)
     ax.axhline(dof, color="0.3", lw=1.0, ls=(0, (1, 1)), label=f"dof = {dof}")
     if n_runs:
         lo, hi = chi2_band(dof, n_runs, level)
@@ -102,23 +185,23 @@ def plot_nees_on_axes(ax, t: Mapping[str, np.ndarray] | np.ndarray, nees_by_vari
     ax.set_ylabel(ylabel or f"average NEES ({dof} dof)")
     if legend and legend_above:
         long_label = max((len(label) for label in ax.get_legend_handles_labels()[1]), default=0) > 14
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.02, 1.0, 0.1), mode="expand", ncol=3 if long_label else 4,
-                  frameon=False, borderaxespad=0.0)
+        _legend_in_names_order(ax, list(nees_by_variant), loc="lower left", bbox_to_anchor=(0.0, 1.02, 1.0, 0.1),
+                               mode="expand", ncol=3 if long_label else 4, frameon=False, borderaxespad=0.0)
     elif legend:
-        ax.legend(loc="best", ncol=2, framealpha=0.85)
+        _legend_in_names_order(ax, list(nees_by_variant), loc="best", ncol=2, framealpha=0.85)
 
 
 def plot_series_on_axes(ax, t: Mapping[str, np.ndarray] | np.ndarray, series_by_variant: Mapping[str, np.ndarray],
                         ylabel: str, log: bool = False, legend: bool = False) -> None:
-    """One line per variant (e.g. RMS attitude error [deg] over time)."""
-    for i, (name, y) in enumerate(series_by_variant.items()):
-        ti = t[name] if isinstance(t, Mapping) else t
-        ax.plot(ti, y, label=name.upper(), **variant_style(name, i))
+    """One line per variant (e.g. RMS attitude error [deg] over time); coinciding lines stay
+    visible and are named in the legend, or without a legend in a note in the axes."""
+    _plot_variant_lines(ax, {name: (t[name] if isinstance(t, Mapping) else t, y)
+                             for name, y in series_by_variant.items()}, note_in_axes=not legend)
     if log:
         ax.set_yscale("log")
     ax.set_ylabel(ylabel)
     if legend:
-        ax.legend(loc="best", framealpha=0.85)
+        _legend_in_names_order(ax, list(series_by_variant), loc="best", framealpha=0.85)
 
 
 def _band_runs(summaries: Mapping[str, dict]) -> int:
@@ -183,10 +266,9 @@ def plot_trajectories_top_side(ax_top, ax_side, T_true: np.ndarray, estimates: M
         ax_top.scatter(L[:, 0], L[:, 1], s=2, c="0.75", label="landmarks", rasterized=True)
         ax_side.scatter(L[:, 0], L[:, 2], s=2, c="0.75", rasterized=True)
     for ax, j in ((ax_top, 1), (ax_side, 2)):
-        ax.plot(p_true[:, 0], p_true[:, j], color="0.2", lw=2.4, alpha=0.5, label="truth")
-        for i, (name, T) in enumerate(estimates.items()):
-            p = pos(T)
-            ax.plot(p[:, 0], p[:, j], label=name.upper(), lw=1.2, **variant_style(name, i))
+        ax.plot(p_true[:, 0], p_true[:, j], color="0.2", lw=2.4, alpha=0.5, label="truth", zorder=1)
+        _plot_variant_lines(ax, {name: (pos(T)[:, 0], pos(T)[:, j]) for name, T in estimates.items()}, lw=1.2,
+                            note_in_axes=not legend)
         ax.set_xlabel("x [m]")
         ax.set_aspect("equal", adjustable="datalim")
     ax_top.set_ylabel("y [m]")
@@ -194,7 +276,7 @@ def plot_trajectories_top_side(ax_top, ax_side, T_true: np.ndarray, estimates: M
     ax_top.set_title("top view")
     ax_side.set_title("side view")
     if legend:
-        ax_top.legend(loc="best", framealpha=0.85)
+        _legend_in_names_order(ax_top, ["truth", *estimates], loc="best", framealpha=0.85)
 
 
 @_print_style

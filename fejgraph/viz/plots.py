@@ -49,13 +49,15 @@ OVERLAP_RTOL = 0.02
 
 
 def variant_style(name: str, index: int = 0) -> dict:
-    """Fixed colour and line style of a variant, the same in every figure."""
-    color, ls = _KNOWN.get(name.lower(), (_PALETTE[index % len(_PALETTE)], _STYLES[index % len(_STYLES)]))
+    """Fixed colour and line style of a variant, the same in every figure (a note after the name,
+    as in ``"standard (until failure)"``, keeps the variant's style)."""
+    color, ls = _KNOWN.get(name.lower().split(" (")[0],
+                           (_PALETTE[index % len(_PALETTE)], _STYLES[index % len(_STYLES)]))
     return {"color": color, "linestyle": ls}
 
 
 def _draw_rank(name: str) -> int:
-    n = name.lower().split("/")[0]  # "fej/keep": the variant of a variant/policy key
+    n = name.lower().split("/")[0].split(" (")[0]  # "fej/keep", "standard (until failure)": the variant
     return _DRAW_FIRST.index(n) if n in _DRAW_FIRST else len(_DRAW_FIRST)
 
 

@@ -26,8 +26,9 @@ Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a 
 over ``--repeat`` runs, so a second run drops first-call costs such as JIT compilation;
 ``calculateEstimate`` not included), the mean LM iterations per update (``getIterations()``;
 IFLS reports 1: iSAM2 takes one Gauss-Newton step per update), fejgraph's median ratio against
-the reference BFLS (``BFLS`` if it completed, else ``BFLS[QR]``) and against IFLS, and the max
-estimate difference against the reference BFLS (inf-norm of the local coordinates over the
+BFLS on the same solver where that got at least as far, else against the reference BFLS
+(``BFLS`` if it completed, else ``BFLS[QR]``), and against IFLS (likewise); and the max
+estimate difference against that BFLS (inf-norm of the local coordinates over the
 keys both hold) up to and including the first update that marginalizes (target 1e-6) and
 after it (informative: FEJ and GTSAM's linearization of the marginal differ by design).
 
@@ -149,23 +150,26 @@ def report_port(port, runs: dict, build_s: float) -> list[dict]:
           f"= {port.lag:.4g} s, first marginalization at step {k_m}; steps built in {build_s:.2f} s")
     print(f"   port: {port.notes}")
     b_ref, i_ref = reference(runs, "BFLS"), reference(runs, "IFLS")
-    print(f"   reference BFLS: {b_ref or 'none completed a step'} (fejgraph[QR]: BFLS[QR] where it completed); "
+    print(f"   reference BFLS: {b_ref or 'none completed a step'} (for a fejgraph row: the BFLS on the same solver "
+          f"where it got as far); "
           f"reference IFLS: {i_ref or 'none completed a step'}")
-    print(f"   {'smoother':<18} {'median ms':>9} {'p95 ms':>9} {'iter':>5} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10} "
+    print(f"   {'smoother':<22} {'median ms':>9} {'p95 ms':>9} {'iter':>5} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10} "
           f"{'post-marg':>10}  status")
     rows = []
     for name, r in runs.items():
         med = float(np.median(r.times_ms)) if len(r.times_ms) else float("nan")
         p95 = float(np.percentile(r.times_ms, 95)) if len(r.times_ms) else float("nan")
         is_fej = name.startswith("fejgraph")
-        ref = reference(runs, "BFLS", prefer="BFLS[QR]" if name.endswith("[QR]") else "BFLS") if is_fej else b_ref
+        same = "BFLS[QR]" if name.endswith("[QR]") else "BFLS"     # same solver, if it got as far
+        ref = ((same if same in runs and len(runs[same].times_ms) >= len(r.times_ms) else b_ref)
+               if is_fej else b_ref)
         pre, post = (compare(runs[ref], r, port.steps, port.lag) if ref and name != ref
                      else (float("nan"), float("nan")))
         rb = _ratio(r, runs[ref] if ref else None) if is_fej else "      -"
         ri = _ratio(r, runs[i_ref] if i_ref else None) if is_fej else "      -"
         status = r.status
         it = f"{np.mean(r.iterations):5.1f}" if len(r.iterations) else "    -"
-        print(f"   {name:<18} {_ms(med)} {_ms(p95)} {it} {rb:>7} {ri:>7} {_diff(pre)} {_diff(post)}  {status}")
+        print(f"   {name:<22} {_ms(med)} {_ms(p95)} {it} {rb:>7} {ri:>7} {_diff(pre)} {_diff(post)}  {status}")
         rows.append(dict(port=port.name, smoother=name, median=med, p95=p95, ratio_bfls=rb.strip(),
                          ratio_ifls=ri.strip(), pre=pre, post=post, status=status))
     return rows
@@ -173,7 +177,7 @@ def report_port(port, runs: dict, build_s: float) -> list[dict]:
 
 def summary(rows: list[dict]) -> None:
     print("\n== summary (fejgraph rows; pre-marg target 1e-6 against the reference BFLS)")
-    print(f"   {'port':<34} {'smoother':<18} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10}  verdict")
+    print(f"   {'port':<34} {'smoother':<22} {'/BFLS':>7} {'/IFLS':>7} {'pre-marg':>10}  verdict")
     for r in rows:
         if not r["smoother"].startswith("fejgraph"):
             continue
@@ -183,7 +187,7 @@ def summary(rows: list[dict]) -> None:
             verdict = "no BFLS to compare"
         else:
             verdict = "pre-marg OK" if r["pre"] <= TARGET_PRE else "pre-marg ABOVE 1e-6"
-        print(f"   {r['port']:<34} {r['smoother']:<18} {r['ratio_bfls']:>7} {r['ratio_ifls']:>7} "
+        print(f"   {r['port']:<34} {r['smoother']:<22} {r['ratio_bfls']:>7} {r['ratio_ifls']:>7} "
               f"{_diff(r['pre'])}  {verdict}")
 
 

@@ -49,6 +49,10 @@ from fejgraph.metrics import RunRecord, summarize_runs
 
 __all__ = [
     "ResumeError",
+    "SweepError",
+    "check_sweep_settings",
+    "MAX_RUNS",
+    "MAX_WORKERS",
     "RunFailure",
     "SweepResult",
     "resumable_config",
@@ -144,6 +148,8 @@ def source_fingerprint() -> dict:
 
 def run_seeds(seed: int, k: int, fixed_map: bool = False) -> tuple[int, int]:
     """``(map_seed, noise_seed)`` of run ``k``: ``SeedSequence(seed, spawn_key=(k,))``'s first two words."""
+    if seed < 0 or k < 0:
+        raise SweepError(f"seed and run index must be >= 0, got {seed} and {k}")
     map_seed, noise_seed = (int(x) for x in np.random.SeedSequence(seed, spawn_key=(k,)).generate_state(2))
     if fixed_map:
         map_seed = int(np.random.SeedSequence(seed, spawn_key=(0,)).generate_state(2)[0])
@@ -345,8 +351,51 @@ def _is_done(out_dir: Path, k: int, variants: Sequence[str], retry_failed: bool)
     return done
 
 
-class ResumeError(FejgraphError, ValueError):
+class SweepError(FejgraphError, ValueError):
+    """A sweep cannot start as asked (a count out of range, an unusable scheduler, a folder in use)."""
+
+
+class ResumeError(SweepError):
     """A folder cannot be resumed as asked: nothing to resume, another study's sweep, or other settings."""
+
+
+#: Most runs of one sweep (the papers use 20 and 50), and most local worker processes.
+MAX_RUNS, MAX_WORKERS = 10_000, 256
+
+
+def check_sweep_settings(n_runs: int, seed: int, workers: int | None = None, scheduler: str | None = None) -> None:
+    """Raise :class:`SweepError` naming the first of these out of range: ``n_runs`` in
+    ``[1, MAX_RUNS]``, ``seed >= 0`` (an integer), ``workers`` in ``[1, MAX_WORKERS]`` (None: the
+    core count) and ``scheduler`` of the form ``tcp://HOST:PORT`` (any ``scheme://``)."""
+    import numbers
+    from urllib.parse import urlsplit
+
+    for name, v, lo, hi in (("runs", n_runs, 1, MAX_RUNS), ("workers", workers, 1, MAX_WORKERS), ("seed", seed, 0, None)):
+        if v is None and name == "workers":
+            continue
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo or (hi is not None and v > hi):
+            rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+            raise SweepError(f"{name} must be an integer {rng}, got {v!r}")
+    if scheduler is not None:
+        try:
+            u = urlsplit(str(scheduler))
+            ok = bool(u.scheme and u.hostname and u.port)
+        except ValueError:
+            ok = False
+        if not ok:
+            raise SweepError(f"scheduler address {scheduler!r} is not of the form tcp://HOST:PORT")
+
+
+def _dask_client(address: str):
+    """A ``distributed.Client`` connected to ``address``, or :class:`SweepError` saying why not."""
+    try:
+        from distributed import Client  # extra "dist"
+    except ImportError as exc:
+        raise SweepError(f"a Dask scheduler needs the extra 'dist' (pip install -e \".[dist]\"): {exc}") from None
+    try:
+        return Client(address)
+    except (OSError, TimeoutError) as exc:
+        raise SweepError(f"cannot reach the Dask scheduler at {address}: {' '.join(str(exc).split())}") from None
 
 
 def resumable_config(out_dir: str | Path, experiment: str | None = None) -> dict:
@@ -491,7 +540,9 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
     out_dir = Path(out_dir)
     variants = list(variants)
     if not variants:
-        raise ValueError("run_sweep needs at least one variant name")
+        raise SweepError("run_sweep needs at least one variant name")
+    check_sweep_settings(n_runs, seed, workers if executor is None and scheduler_address is None else None,
+                         scheduler_address if executor is None else None)
     params = dict(params or {})
     sweep_file = out_dir / "sweep.json"
     experiment = (config or {}).get("experiment")
@@ -505,21 +556,26 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
                           f"{old['code']['source_sha256'][:12]}); runs made by either are mixed", stacklevel=2)
     else:
         check_fresh_folder(out_dir, overwrite)
-        if overwrite and (out_dir / "runs").exists():
+    client = _dask_client(scheduler_address) if executor is None and scheduler_address is not None else None
+    try:  # nothing was written before this point
+        if not resume and overwrite and (out_dir / "runs").exists():
             shutil.rmtree(out_dir / "runs")
-    seeds = {k: run_seeds(seed, k, fixed_map) for k in range(n_runs)}
-    full_config = dict(config or {})
-    full_config["montecarlo"] = {
-        "seed": seed, "n_runs": n_runs, "fixed_map": fixed_map, "variants": variants, "params": params,
-        "unit": "variant" if per_variant else "run",
-        "seeding": "map_seed, noise_seed = SeedSequence(seed, spawn_key=(k,)).generate_state(2)",
-        "run_seeds": [{"run_index": k, "map_seed": m, "noise_seed": s} for k, (m, s) in seeds.items()],
-        "code": source_fingerprint(),
-    }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_json(sweep_file, {"config": full_config})
-
-    units = _work_units(out_dir, n_runs, variants, resume, retry_failed, per_variant)
+        seeds = {k: run_seeds(seed, k, fixed_map) for k in range(n_runs)}
+        full_config = dict(config or {})
+        full_config["montecarlo"] = {
+            "seed": seed, "n_runs": n_runs, "fixed_map": fixed_map, "variants": variants, "params": params,
+            "unit": "variant" if per_variant else "run",
+            "seeding": "map_seed, noise_seed = SeedSequence(seed, spawn_key=(k,)).generate_state(2)",
+            "run_seeds": [{"run_index": k, "map_seed": m, "noise_seed": s} for k, (m, s) in seeds.items()],
+            "code": source_fingerprint(),
+        }
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json(sweep_file, {"config": full_config})
+        units = _work_units(out_dir, n_runs, variants, resume, retry_failed, per_variant)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     todo_set = {k for k, _ in units}
     skipped = [k for k in range(n_runs) if k not in todo_set]
     executed: set[int] = set()
@@ -531,13 +587,10 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
             failures.setdefault(v, []).append(k)
         executed.add(k)
 
-    own_executor, client, completed = None, None, False
+    own_executor, completed = None, False
     bar = _progress(len(units), progress, "variant runs" if per_variant else "runs")
     try:
-        if executor is None and scheduler_address is not None:
-            from distributed import Client  # extra "dist"
-
-            client = Client(scheduler_address)
+        if client is not None:
             own_executor = executor = client.get_executor()
         elif executor is None and (workers or os.cpu_count() or 1) > 1 and len(units) > 1:
             n_proc = min(workers or os.cpu_count() or 1, len(units))

@@ -49,17 +49,19 @@ from fejgraph.policies import Policy
 from fejgraph.progress import run_label
 from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
 from fejgraph.io.results import write_json, write_text
-from sims.montecarlo import (RunFailure, call_variant, check_sweep_folder, load_failures, load_runs, resumable_config,
+from sims.montecarlo import (RunFailure, call_variant, check_sweep_folder, check_sweep_settings, load_failures, load_runs, resumable_config,
                              run_sweep, saved_config, warn_unreadable)
 
 __all__ = ["VinsStudyConfig", "VariantSpec", "variant_specs", "vins_task", "run_vins_study",
-           "write_vins_report", "format_table1", "format_table", "limit_blas_threads", "ExperimentError", "REFERENCES"]
+           "write_vins_report", "check_vins_study", "format_table1", "format_table", "limit_blas_threads", "ExperimentError", "REFERENCES"]
 
 REFERENCES = ("lock-batch", "lock-incremental", "batch")
 EXPERIMENT = "vins-marginalization"
 #: The settings that choose variants: a resumed sweep may change them (each variant's runs depend
 #: on the seeds and the other settings alone).
 VARIANT_LISTS = ("policies", "fej", "clones", "noise_px", "references")
+#: Largest pixel noise sigma (the camera is 752 x 480 px), and largest window or shifting window.
+MAX_NOISE_PX, MAX_WINDOW = 100.0, 1000
 
 
 class ExperimentError(FejgraphError, ValueError):
@@ -86,22 +88,32 @@ class VinsStudyConfig:
     lm_lambda_initial: float | None = None
 
     def __post_init__(self):
+        pols = []
         for p in self.policies:
             try:
-                Policy.parse(p)
+                pols.append(Policy.parse(p).value)
             except ValueError as exc:
                 raise ExperimentError(str(exc)) from None
         bad = [r for r in self.references if r not in REFERENCES]
         if bad:
             raise ExperimentError(f"unknown reference {bad[0]!r}; choose from {', '.join(REFERENCES)}")
-        if not self.clones or min(self.clones) < 1 or self.window < 1:
-            raise ExperimentError(f"clones and window must be >= 1, got {self.clones}, {self.window}")
-        if not self.noise_px or min(self.noise_px) <= 0:
-            raise ExperimentError(f"noise_px must be > 0, got {self.noise_px}")
-        if self.duration_s is not None and self.duration_s <= 0:
-            raise ExperimentError(f"duration must be > 0, got {self.duration_s}")
+        for name, values in (("policies", pols), ("fej", [bool(f) for f in self.fej]), ("clones", list(self.clones)),
+                             ("noise_px", [float(x) for x in self.noise_px]), ("references", list(self.references))):
+            dup = next((v for i, v in enumerate(values) if v in values[:i]), None)
+            if dup is not None:
+                raise ExperimentError(f"{name} lists {dup!r} more than once ({', '.join(map(str, values))}): "
+                                      "it would give duplicate rows")
+        if not self.clones or not all(1 <= n <= MAX_WINDOW for n in self.clones) or not 1 <= self.window <= MAX_WINDOW:
+            raise ExperimentError(f"clones and window must be in [1, {MAX_WINDOW}], got clones {self.clones}, "
+                                  f"window {self.window}")
+        if not self.noise_px or not all(0 < x <= MAX_NOISE_PX for x in self.noise_px):  # NaN-safe
+            raise ExperimentError(f"noise_px must be finite numbers in (0, {MAX_NOISE_PX:g}] px, got {self.noise_px}")
+        if self.duration_s is not None and not 0 < self.duration_s < float("inf"):
+            raise ExperimentError(f"duration must be a finite number of seconds > 0, got {self.duration_s}")
         if self.lm_lambda_initial is not None and not (0 < self.lm_lambda_initial < float("inf")):
             raise ExperimentError(f"lm_lambda_initial must be a finite number > 0, got {self.lm_lambda_initial}")
+        if not 0 < self.builtin_duration_s <= 3600:
+            raise ExperimentError(f"builtin_duration_s must be in (0, 3600] s, got {self.builtin_duration_s}")
 
 
 @dataclass(frozen=True)
@@ -139,6 +151,23 @@ def _trajectory(spec: str, builtin_duration_s: float):
     if spec == "builtin":
         return SplineTrajectory.builtin(duration_s=builtin_duration_s)
     return SplineTrajectory.from_tum(resolve(spec))
+
+
+def check_vins_study(cfg: VinsStudyConfig) -> float:
+    """Read the study's trajectory (once per process: :func:`fejgraph.io.read_tum` through
+    :meth:`sims.trajectory.SplineTrajectory.from_tum`, with its plausibility checks) and check that
+    ``cfg.duration_s`` fits in it; returns the seconds a run can last. Raises
+    :class:`fejgraph.errors.DataFormatError` naming the file and line of a bad trajectory, or
+    :class:`ExperimentError`: call it before any run, so a bad file is one error, not N failed runs."""
+    from sims.vins import VinsSimConfig
+
+    traj = _trajectory(cfg.trajectory, cfg.builtin_duration_s)
+    sim = VinsSimConfig()
+    room = traj.end - (traj.start + sim.start_s) - 1.0 / sim.imu_rate_hz
+    if cfg.duration_s is not None and cfg.duration_s > room + 1e-9:
+        raise ExperimentError(f"duration {cfg.duration_s:g} s is longer than the trajectory {cfg.trajectory!r} "
+                              f"allows ({room:.2f} s)")
+    return float(room)
 
 
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None):
@@ -234,6 +263,8 @@ def run_vins_study(cfg: VinsStudyConfig, runs: int, seed: int, out_dir: str | Pa
     variant that finished and ``resume`` runs only the missing ones (a Gore run of 24 variants
     is about 20 min of CPU)."""
     limit_blas_threads(1)
+    check_sweep_settings(runs, seed, workers)
+    check_vins_study(cfg)
     check_sweep_folder(out_dir, EXPERIMENT, resume, overwrite)
     specs = variant_specs(cfg)
     conf = study_config(cfg)

@@ -36,7 +36,7 @@ from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.progress import run_label
 from fejgraph.variants import Variant
 from fejgraph.io.results import write_text
-from sims.montecarlo import (RunFailure, call_variant, check_sweep_folder, load_partials, load_runs, resumable_config,
+from sims.montecarlo import (RunFailure, SweepError, call_variant, check_sweep_folder, check_sweep_settings, load_partials, load_runs, resumable_config,
                              run_sweep, saved_config, summarize_dir, write_summary)
 from sims.measurements import CameraModel
 
@@ -50,6 +50,7 @@ __all__ = [
     "run_vo_study",
     "write_vo_report",
     "check_out_dir",
+    "check_vo_settings",
     "format_table",
     "saved_study_settings",
 ]
@@ -58,6 +59,8 @@ BATCH_BACKENDS = ("lm", "isam2", "smoother")
 #: The README's first command: a short stereo comparison (4 runs of 30 s, about 1.5 min on 2 idle cores).
 DEFAULT_VARIANTS = ("fej", "standard", "batch")
 EXPERIMENT = "vo-room"
+#: Longest simulated run [s] (the paper's runs are 60 s; an hour is 18000 stereo frames).
+MAX_DURATION_S = 3600.0
 FIGURES = ("consistency.png", "nees_components.png", "trajectories.png")
 
 # (summary key, column title, markdown/text title)
@@ -256,18 +259,9 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
     """
-    if camera not in ("mono", "stereo"):
-        raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
-    if runs < 1 or duration_s <= 0 or window < 2:
-        raise ExperimentError(f"need runs >= 1, duration > 0 and window >= 2 (got {runs}, {duration_s}, {window})")
+    check_vo_settings(camera, runs, seed, duration_s, window, room, workers, scheduler)
     vs = parse_variants(variants)
     room = dict(room or {})
-    try:
-        from sims.vo_room import VoRoomConfig
-
-        VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **room)
-    except (TypeError, ValueError) as exc:
-        raise ExperimentError(f"invalid VO room setting {room}: {exc}") from None
     check_out_dir(out_dir, resume, overwrite)
     if any(v.is_gtsam for v in vs):
         _gtsam_backends()  # fail now, not once per run
@@ -287,6 +281,29 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
             raise
         raise ExperimentError(str(exc)) from None
     return write_vo_report(out_dir)
+
+
+def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, window: int, room: Mapping | None = None,
+                      workers: int | None = None, scheduler: str | None = None) -> None:
+    """Raise :class:`ExperimentError` naming the first setting out of range: camera, runs, seed,
+    workers and scheduler (:func:`sims.montecarlo.check_sweep_settings`), duration (finite, in
+    ``(0, MAX_DURATION_S]``), window (>= 2) and the room (:class:`sims.vo_room.VoRoomConfig`)."""
+    from sims.vo_room import VoRoomConfig
+
+    if camera not in ("mono", "stereo"):
+        raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
+    try:
+        check_sweep_settings(runs, seed, workers, scheduler)
+    except SweepError as exc:
+        raise ExperimentError(str(exc)) from None
+    if not 0 < duration_s <= MAX_DURATION_S:  # NaN-safe
+        raise ExperimentError(f"duration must be a finite number of seconds in (0, {MAX_DURATION_S:g}], got {duration_s}")
+    if window < 2:
+        raise ExperimentError(f"window must be >= 2 poses, got {window}")
+    try:
+        VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **dict(room or {}))
+    except (TypeError, ValueError) as exc:
+        raise ExperimentError(f"invalid VO room setting {dict(room or {})}: {exc}") from None
 
 
 def saved_study_settings(out_dir: str | Path) -> dict:

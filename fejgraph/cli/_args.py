@@ -13,12 +13,36 @@ def positive_int(s: str) -> int:
     return v
 
 
-def positive_float(s: str) -> float:
-    """A float > 0 (argparse ``type=``)."""
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+def non_negative_int(s: str) -> int:
+    """An integer >= 0 (argparse ``type=``; seeds)."""
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
     return v
+
+
+def positive_float(s: str) -> float:
+    """A finite float > 0 (argparse ``type=``)."""
+    v = float(s)
+    if not 0 < v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {v}")
+    return v
+
+
+def finite_float(s: str) -> float:
+    """A finite float (argparse ``type=``)."""
+    v = float(s)
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {v}")
+    return v
+
+
+def check_save(args: argparse.Namespace) -> None:
+    """Before anything runs: ``--save FILE.rrd``, if given, must be a writable file path."""
+    if getattr(args, "save", None) is not None:
+        from fejgraph.io.results import check_output_file
+
+        check_output_file(args.save, "--save")
 
 
 def add_overwrite_progress(p: argparse.ArgumentParser) -> None:

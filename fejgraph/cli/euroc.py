@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import positive_float
+from fejgraph.cli._args import check_save, positive_float
 
 #: Modules imported before a run, each registering EuRoC variants when it is importable
 #: (``module:function`` called with no arguments). The VIO front end adds itself here.
@@ -110,6 +110,7 @@ def load_providers() -> None:
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from fejgraph.io.eqvio_csv import read_eqvio_csv
+    from fejgraph.io.results import check_study_folder
     from fejgraph.io.trajectory import read_euroc_csv, read_tum
     from fejgraph.realdata import euroc_run as er
 
@@ -130,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
         args.gt = data_path("euroc-v1_01-gt")
     if not args.gt.is_file():
         raise CliError(f"--gt {args.gt}: no such file")
+    check_study_folder(args.out, "euroc")  # before anything is computed
+    check_save(args)
     t0 = time.perf_counter()
     gt = read_tum(args.gt) if args.gt_format == "tum" else read_euroc_csv(args.gt)
     data = read_eqvio_csv(args.data, max_duration=args.duration)

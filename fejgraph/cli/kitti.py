@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import positive_int
+from fejgraph.cli._args import finite_float, positive_int
 
 DEFAULT_VARIANTS = "fej,standard,fixed,batch,lock-batch,lock-incremental"
 
@@ -32,9 +32,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help="sliding-window size in poses (default: 40)")
     p.add_argument("--batch-backend", dest="batch_backend", choices=("smoother", "isam2"), default="smoother",
                    help="BATCH as our LM over all states (default) or GTSAM iSAM2 relinearizing everything")
-    p.add_argument("--min-disparity", dest="min_disparity", type=float, default=1.0, metavar="PX",
+    p.add_argument("--min-disparity", dest="min_disparity", type=finite_float, default=1.0, metavar="PX",
                    help="disparity gate [px] (default: 1)")
-    p.add_argument("--chi2-level", dest="chi2_level", type=float, default=0.99, metavar="P",
+    p.add_argument("--chi2-level", dest="chi2_level", type=finite_float, default=0.99, metavar="P",
                    help="chi-square gate level, 3 dof (default: 0.99)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="skip the figures")
     p.set_defaults(func=run)
@@ -58,6 +58,7 @@ def sims_backend_kit(batch_backend: str = "smoother"):
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from fejgraph.io.kitti_vo import read_kitti_vo
+    from fejgraph.io.results import check_study_folder
     from fejgraph.realdata.kitti_run import VARIANTS, KittiFrontEndParams, format_kitti_table, run_kitti
 
     variants = []
@@ -71,11 +72,12 @@ def run(args: argparse.Namespace) -> int:
             variants.append(v)
     if not variants:
         raise CliError("no variant given")
+    fe = KittiFrontEndParams(min_disparity_px=args.min_disparity, chi2_level=args.chi2_level)
+    check_study_folder(args.out, "kitti")  # before anything is computed
     t0 = time.perf_counter()
     data = read_kitti_vo(max_pose=args.max_pose)
     print(f"fejgraph kitti: {len(data.poses)} poses, {len(data.factors)} stereo rows, variants {','.join(variants)}, "
           f"window {args.window} -> {args.out}", file=sys.stderr)
-    fe = KittiFrontEndParams(min_disparity_px=args.min_disparity, chi2_level=args.chi2_level)
     summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend), args.out, args.window, fe,
                         figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True))
     summary["config"]["batch_backend"] = args.batch_backend

@@ -1,7 +1,7 @@
 """Entry point of the ``fejgraph`` command (``pyproject.toml``: ``fejgraph = fejgraph.cli.main:main``).
 
-Exit codes: 0 success; 2 usage or data errors (argparse's own, and every
-:class:`fejgraph.errors.FejgraphError`, printed as one line without a traceback);
+Exit codes: 0 success; 2 usage or data errors (argparse's own, every
+:class:`fejgraph.errors.FejgraphError` and every ``OSError``, printed as one line without a traceback);
 130 interrupted (Ctrl-C; finished Monte-Carlo runs stay on disk, continue with ``--resume``).
 
 Long runs show a progress bar per run on stderr (frames, ETA; :mod:`fejgraph.progress`) when
@@ -45,9 +45,17 @@ def _version() -> str:
         return "unknown"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line (exit code 2) pointing at ``--help``; the
+    subcommands' parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``fejgraph`` parser with every subcommand of :data:`COMMANDS` registered."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="fejgraph",
         description="Consistent sliding-window estimation on GTSAM with First-Estimates Jacobians.",
         epilog="Run 'fejgraph COMMAND --help' for the options of a command.")
@@ -82,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         with frame_progress(getattr(args, "progress", None)):  # frame bars: on when stderr is a terminal
             return int(args.func(args) or 0)
-    except FejgraphError as exc:
+    except (FejgraphError, OSError) as exc:  # bad input, or the file system refused (disk full, permissions)
         print(f"fejgraph {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -14,13 +14,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from fejgraph.cli._args import check_save, non_negative_int
+
 
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("view", help="replay a saved run in the rerun viewer (or save a .rrd recording)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dir", type=Path, metavar="DIR", help="results folder (with runs/<variant>/run_<k>.npz)")
     p.add_argument("--variant", metavar="V1,V2,...", help="comma-separated variants (default: every one in DIR/runs)")
-    p.add_argument("--run", type=int, default=0, metavar="K", help="run index (default: %(default)s)")
+    p.add_argument("--run", type=non_negative_int, default=0, metavar="K", help="run index (default: %(default)s)")
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write the recording to FILE.rrd instead of opening a viewer")
     p.set_defaults(func=run)
     return p
@@ -41,10 +43,9 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
 
     rl = _rerun_log()
-    if args.run < 0:
-        raise CliError(f"--run must be >= 0, got {args.run}")
     if not args.dir.is_dir():
         raise CliError(f"{args.dir} is not a folder")
+    check_save(args)
     variants = [v.strip() for v in args.variant.split(",") if v.strip()] if args.variant else None
     res = rl.log_results_dir(args.dir, variants, args.run, args.save)
     steps = ", ".join(f"{v} {n}" for v, n in res.steps.items())

@@ -25,8 +25,8 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, positive_float, positive_int,
-                                refuse_changed_settings)
+from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
+                                positive_int, refuse_changed_settings)
 
 DEFAULT_OUT = Path("results/vins")
 #: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
@@ -81,8 +81,8 @@ def register(sub) -> argparse.ArgumentParser:
                    metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
                    "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
     p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
-    p.add_argument("--seed", type=int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
-    p.add_argument("--duration", dest="duration_s", type=float, metavar="SECONDS",
+    p.add_argument("--seed", type=non_negative_int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
+    p.add_argument("--duration", dest="duration_s", type=positive_float, metavar="SECONDS",
                    help="simulated seconds per run (default: the whole trajectory)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, default=1, metavar="N", help="local worker processes (default: 1)")
@@ -115,8 +115,8 @@ def resolve_settings(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
-    from sims.montecarlo import check_sweep_folder
-    from sims.vins_experiment import EXPERIMENT, VinsStudyConfig, format_table1, run_vins_study
+    from sims.montecarlo import check_sweep_folder, check_sweep_settings
+    from sims.vins_experiment import EXPERIMENT, VinsStudyConfig, check_vins_study, format_table1, run_vins_study
 
     if args.retry_failed and not args.resume:
         raise CliError("--retry-failed retries the failed runs of a sweep being resumed: pass --resume as well")
@@ -129,7 +129,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = VinsStudyConfig(trajectory=str(s["trajectory"]), policies=policies, fej=tuple(s["fej"]),
                           clones=tuple(s["clones"]), noise_px=tuple(s["noise_px"]), duration_s=s["duration_s"],
                           window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"])
+    check_sweep_settings(s["runs"], s["seed"], args.workers)
+    check_vins_study(cfg)  # reads the trajectory once: a bad file is one error
     check_sweep_folder(args.out, EXPERIMENT, args.resume, args.overwrite)  # before anything runs
+    check_save(args)
     print(f"fejgraph vins: {s['runs']} run(s) on {cfg.trajectory}"
           f"{'' if cfg.duration_s is None else f' ({cfg.duration_s:g} s)'}, policies {','.join(cfg.policies) or 'none'}, "
           f"FEJ {','.join('on' if f else 'off' for f in cfg.fej)}, N {','.join(map(str, cfg.clones))}, "

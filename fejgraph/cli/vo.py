@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, positive_float, positive_int,
-                                refuse_changed_settings)
+from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
+                                positive_int, refuse_changed_settings)
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
@@ -40,7 +40,7 @@ def register(sub) -> argparse.ArgumentParser:
     d = DEFAULTS
     p.add_argument("--camera", choices=("mono", "stereo"), help=f"camera (default: {d['camera']})")
     p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
-    p.add_argument("--seed", type=int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
+    p.add_argument("--seed", type=non_negative_int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
     p.add_argument("--duration", dest="duration_s", type=positive_float, metavar="SECONDS",
                    help=f"simulated time per run, the same for every variant (default: {d['duration_s']:g})")
     p.add_argument("--variants", metavar="V1,V2,...",
@@ -98,11 +98,14 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sims.vo_experiment import check_out_dir, format_table, parse_variants, run_vo_study
+    from sims.vo_experiment import check_out_dir, check_vo_settings, format_table, parse_variants, run_vo_study
 
     s, out, resume = resolve_settings(args)
     variants = [v.value for v in parse_variants(s["variants"])]
+    check_vo_settings(s["camera"], s["runs"], s["seed"], s["duration_s"], s["window"], s["room"], args.workers,
+                      args.scheduler)
     check_out_dir(out, resume, args.overwrite)
+    check_save(args)
     if args.rerun or args.save:
         from fejgraph.cli.view import record_live_vo
 

@@ -17,8 +17,11 @@ INT64_MAX = np.iinfo(np.int64).max
 
 
 def read_text(path) -> str:
-    """Whole file as UTF-8 text; undecodable bytes raise naming the line."""
-    data = Path(path).read_bytes()
+    """Whole file as UTF-8 text; an unreadable file, or undecodable bytes, raise naming the file (and line)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise DataFormatError(path, None, None, f"cannot read ({e.strerror or e})") from None
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:

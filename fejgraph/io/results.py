@@ -36,7 +36,7 @@ from fejgraph.errors import DataFormatError, OutputPathError
 from fejgraph.metrics import RunRecord
 
 __all__ = ["Unreadable", "jsonable", "atomic_write", "write_json", "write_text", "save_figure", "read_json",
-           "check_output_dir", "check_output_file", "write_npz", "read_npz", "run_path", "write_run", "read_run", "read_failure",
+           "check_output_dir", "check_output_file", "check_study_folder", "write_npz", "read_npz", "run_path", "write_run", "read_run", "read_failure",
            "scan_runs", "load_runs", "load_failures", "load_partials", "RUN_ARRAYS"]
 
 RUN_ARRAYS = ("t", "T_true", "T_est", "P", "step_ms")
@@ -145,6 +145,23 @@ def check_output_file(path: str | Path, what: str = "output file") -> Path:
         raise OutputPathError(f"{what} {path}: is a folder, expected a file name")
     check_output_dir(path.parent, f"{what} {path}: folder")
     return path
+
+
+def check_study_folder(out_dir: str | Path, experiment: str) -> Path:
+    """Before anything runs: ``out_dir`` must be writable (:func:`check_output_dir`) and must not
+    hold another study's results (a ``sweep.json`` or ``summary.json`` whose ``config.experiment``
+    differs), which would be written over. Raises :class:`~fejgraph.errors.OutputPathError`."""
+    out_dir = check_output_dir(out_dir)
+    for name in ("sweep.json", "summary.json"):
+        if (out_dir / name).is_file():
+            try:
+                held = read_json(out_dir / name).get("config", {}).get("experiment")
+            except (DataFormatError, AttributeError):
+                held = "unknown"
+            if held != experiment:
+                raise OutputPathError(f"output folder {out_dir} holds the results of another study ({held!r} in "
+                                      f"{name}); choose another folder")
+    return out_dir
 
 
 # ---------------------------------------------------------------------------- readers

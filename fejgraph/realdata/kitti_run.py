@@ -96,6 +96,15 @@ class KittiFrontEndParams:
     iterations: int = 8              #: Gauss-Newton iterations of the pose tracking
     min_tracked: int = 10            #: fewer known landmarks: no tracking, no chi-square gate
 
+    def __post_init__(self):
+        checks = {"min_disparity_px": 0 <= self.min_disparity_px < float("inf"), "chi2_level": 0 < self.chi2_level < 1,
+                  "sigma_px": 0 < self.sigma_px < float("inf"), "huber_k": 0 < self.huber_k < float("inf"),
+                  "iterations": self.iterations >= 1, "min_tracked": self.min_tracked >= 0}
+        bad = [k for k, ok in checks.items() if not ok]  # NaN-safe: NaN fails every comparison
+        if bad:
+            raise FejgraphError(f"KittiFrontEndParams.{bad[0]} = {getattr(self, bad[0])!r} is out of range "
+                                "(min_disparity_px >= 0, 0 < chi2_level < 1, sigma_px and huber_k > 0, all finite)")
+
     @property
     def chi2_threshold(self) -> float:
         return float(stats.chi2.ppf(self.chi2_level, 3))

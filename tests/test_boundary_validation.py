@@ -1,0 +1,87 @@
+"""Absurd numbers are refused at the boundary (command line and the study functions), before
+anything runs; duplicated list entries are refused."""
+import math
+
+import pytest
+
+from fejgraph.cli.main import main
+
+TINY_VO = ["vo", "--runs", "1", "--duration", "1", "--variants", "fej", "--workers", "1", "--no-progress"]
+TINY_VINS = ["vins", "--runs", "1", "--duration", "1", "--policies", "keep", "--fej", "on", "--clones", "1",
+             "--references", "none", "--no-progress"]
+
+
+def _refused(argv, capsys, needle, tmp_path) -> None:
+    out = tmp_path / "never-written"
+    try:
+        code = main([*argv, "--out", str(out)])
+    except SystemExit as e:  # argparse's own checks
+        code = e.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and needle in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("option, value, needle", [
+    ("--duration", "inf", "duration"), ("--duration", "nan", "duration"), ("--duration", "1e9", "duration"),
+    ("--duration", "-1", "duration"), ("--runs", "1000000", "runs"), ("--workers", "100000", "workers"),
+    ("--wall-offset", "inf", "wall-offset"), ("--window", "1", "window"),
+])
+def test_vo_refuses_absurd_numbers(option, value, needle, tmp_path, capsys):
+    _refused([*TINY_VO, option, value], capsys, needle, tmp_path)
+
+
+@pytest.mark.parametrize("option, value, needle", [
+    ("--duration", "inf", "duration"), ("--duration", "nan", "duration"), ("--duration", "1e9", "duration"),
+    ("--noise-px", "nan", "noise"), ("--noise-px", "inf", "noise"), ("--noise-px", "1e6", "noise"),
+    ("--noise-px", "0", "noise"), ("--runs", "1000000", "runs"), ("--workers", "100000", "workers"),
+    ("--lm-lambda-initial", "inf", "lm-lambda-initial"), ("--clones", "0", "clones"),
+    ("--clones", "1,1", "1"), ("--noise-px", "1,1.0", "1"), ("--policies", "keep,KEEP", "keep"),
+    ("--fej", "on,on", "on"), ("--references", "batch,batch", "batch"),
+])
+def test_vins_refuses_absurd_numbers_and_duplicates(option, value, needle, tmp_path, capsys):
+    _refused([*TINY_VINS, option, value], capsys, needle, tmp_path)
+
+
+@pytest.mark.parametrize("option, value", [("--min-disparity", "nan"), ("--min-disparity", "-1"),
+                                           ("--chi2-level", "2"), ("--chi2-level", "nan"), ("--chi2-level", "0")])
+def test_kitti_refuses_absurd_gates(option, value, tmp_path, capsys):
+    _refused(["kitti", "--variants", "fej", "--max-pose", "5", option, value], capsys, option.lstrip("-").split("-")[0],
+             tmp_path)
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "0"])
+def test_euroc_refuses_absurd_durations(value, tmp_path, capsys):
+    _refused(["euroc", "--variants", "eqvio", "--duration", value], capsys, "duration", tmp_path)
+
+
+@pytest.mark.parametrize("kw", [{"duration_s": math.nan}, {"duration_s": math.inf}, {"duration_s": 1e9},
+                                {"runs": 10**6}, {"workers": 10**5}])
+def test_the_vo_study_function_refuses_them_too(kw, tmp_path):
+    from sims.vo_experiment import ExperimentError, run_vo_study
+
+    with pytest.raises(ExperimentError):
+        run_vo_study(**{"runs": 1, "duration_s": 1.0, "variants": "fej", "out_dir": tmp_path / "x", "workers": 1, **kw})
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("kw", [{"clones": (1, 1)}, {"noise_px": (1.0, 1.0)}, {"noise_px": (math.nan,)},
+                                {"policies": ("keep", "KEEP")}, {"fej": (True, True)}, {"duration_s": math.inf},
+                                {"references": ("batch", "batch")}, {"window": 0}])
+def test_the_vins_config_refuses_them_too(kw):
+    from sims.vins_experiment import ExperimentError, VinsStudyConfig
+
+    with pytest.raises(ExperimentError):
+        VinsStudyConfig(**kw)
+
+
+def test_a_sweep_refuses_absurd_run_and_worker_counts(tmp_path):
+    from sims.montecarlo import SweepError, run_sweep
+
+    from test_montecarlo import toy_task
+
+    for kw in ({"n_runs": 10**6, "workers": 1}, {"n_runs": 1, "workers": 10**5}, {"n_runs": 0, "workers": 1}):
+        with pytest.raises(SweepError):
+            run_sweep(toy_task, tmp_path / "x", variants=["consistent"], seed=0, progress=False, **kw)
+    assert not (tmp_path / "x").exists()

@@ -21,7 +21,6 @@ The spline is defined on ``[start, end] = [tau_1, tau_{n-2}]``.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -98,52 +97,6 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return f[..., None] * v
 
 
-# ----------------------------------------------------------------------------- TUM reader
-_TUM_FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
-
-
-def _read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read ``timestamp tx ty tz qx qy qz qw`` rows (extra columns ignored, ``#`` comments).
-
-    The quaternion is Hamilton body-to-world (OpenVINS's JPL ``q_GtoI`` has the same
-    components).  Returns ``t (n,)``, ``R_world_body (n,3,3)``, ``p_world (n,3)``.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise DataFormatError(path, None, None, f"cannot read: {e}") from e
-    rows, lines = [], []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        s = raw.split("#", 1)[0].strip()
-        if not s:
-            continue
-        tok = s.replace(",", " ").split()
-        if len(tok) < 8:
-            raise DataFormatError(path, lineno, None, f"expected >= 8 columns, got {len(tok)}")
-        vals = []
-        for name, tk in zip(_TUM_FIELDS, tok[:8]):
-            try:
-                x = float(tk)
-            except ValueError:
-                raise DataFormatError(path, lineno, name, f"not a number: {tk!r}") from None
-            if not np.isfinite(x):
-                raise DataFormatError(path, lineno, name, f"not finite: {tk!r}")
-            vals.append(x)
-        qn = np.linalg.norm(vals[4:8])
-        if abs(qn - 1.0) > 1e-3:
-            raise DataFormatError(path, lineno, "qw", f"quaternion norm {qn:.6g} is not 1")
-        if rows and vals[0] <= rows[-1][0]:
-            raise DataFormatError(path, lineno, "timestamp",
-                                  f"{vals[0]!r} not after previous {rows[-1][0]!r} (line {lines[-1]})")
-        rows.append(vals)
-        lines.append(lineno)
-    if len(rows) < 2:
-        raise DataFormatError(path, None, None, f"needs at least 2 poses, found {len(rows)}")
-    a = np.asarray(rows)
-    return a[:, 0], quat_to_rot(a[:, 4:8]), a[:, 1:4]
-
-
 # ----------------------------------------------------------------------------- the spline
 class SplineTrajectory:
     """Cumulative cubic B-spline on SO(3) x R^3 over uniform knots (see module docstring).
@@ -193,10 +146,18 @@ class SplineTrajectory:
     def from_tum(cls, path, knot_dt: float = DEFAULT_KNOT_DT, rebase: bool = True) -> "SplineTrajectory":
         """Spline through a TUM file (``timestamp tx ty tz qx qy qz qw ...``), resampled to ``knot_dt``.
 
-        Rebased by default: spline time 0 is the file's first stamp (``time_origin``), because
-        Unix stamps (~1.5e9 s) carry only ~2e-7 s of float64 resolution, too coarse for 400 Hz IMU steps.
+        The file is read by :func:`fejgraph.io.read_tum`, with its checks (every line, and the
+        physical plausibility of the motion: time unit, gaps, speed, acceleration). The quaternion
+        is Hamilton body-to-world (OpenVINS's JPL ``q_GtoI`` has the same components). Rebased by
+        default: spline time 0 is the file's first stamp (``time_origin``), because Unix stamps
+        (~1.5e9 s) carry only ~2e-7 s of float64 resolution, too coarse for 400 Hz IMU steps.
         """
-        return cls.from_poses(*_read_tum(path), knot_dt=knot_dt, rebase=rebase)
+        from fejgraph.io.trajectory import read_tum
+
+        traj = read_tum(path)
+        if len(traj) < 2:
+            raise DataFormatError(path, None, None, f"needs at least 2 poses, found {len(traj)}")
+        return cls.from_poses(traj.stamps, traj.rotations(), traj.positions, knot_dt=knot_dt, rebase=rebase)
 
     @classmethod
     def builtin(cls, duration_s: float = 120.0, knot_dt: float = DEFAULT_KNOT_DT) -> "SplineTrajectory":

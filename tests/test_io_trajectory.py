@@ -40,7 +40,7 @@ def test_trajectory_poses_roundtrip():
 def test_tum_roundtrip_exact(tmp_path):
     tr = random_traj()
     write_tum(tmp_path / "a.txt", tr)
-    back = read_tum(tmp_path / "a.txt")
+    back = read_tum(tmp_path / "a.txt", plausibility=None)  # random poses: not a motion
     np.testing.assert_array_equal(back.stamps, tr.stamps)
     np.testing.assert_array_equal(back.positions, tr.positions)
     np.testing.assert_allclose(back.quats_xyzw, tr.quats_xyzw, atol=1e-15)
@@ -49,7 +49,7 @@ def test_tum_roundtrip_exact(tmp_path):
 def test_euroc_csv_roundtrip(tmp_path):
     tr = random_traj()
     write_euroc_csv(tmp_path / "data.csv", tr)
-    back = read_euroc_csv(tmp_path / "data.csv")
+    back = read_euroc_csv(tmp_path / "data.csv", plausibility=None)
     np.testing.assert_array_equal(back.stamps, tr.stamps)  # exact through integer nanoseconds
     np.testing.assert_array_equal(back.positions, tr.positions)
     np.testing.assert_allclose(back.quats_xyzw, tr.quats_xyzw, atol=1e-15)
@@ -73,7 +73,7 @@ def test_euroc_csv_real_header_and_extra_columns(tmp_path):
 def test_kitti_roundtrip(tmp_path):
     tr = random_traj()
     write_kitti_poses(tmp_path / "00.txt", tr, times_path=tmp_path / "times.txt")
-    back = read_kitti_poses(tmp_path / "00.txt", times_path=tmp_path / "times.txt")
+    back = read_kitti_poses(tmp_path / "00.txt", times_path=tmp_path / "times.txt", plausibility=None)
     np.testing.assert_array_equal(back.stamps, tr.stamps)
     np.testing.assert_allclose(back.positions, tr.positions, atol=1e-12)
     assert same_rotations(back.quats_xyzw, tr.quats_xyzw)

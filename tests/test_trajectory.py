@@ -130,10 +130,10 @@ def test_tum_reader_accepts_comments_and_extra_columns(tmp_path):
 
 
 @pytest.mark.parametrize("bad_line, field", [
-    ("1.2 0 0 0 0 0 0", None),  # 7 columns
+    ("1.2 0 0 0 0 0 0", "qw"),  # 7 columns: the first missing one
     ("1.2 0 0 x 0 0 0 1", "tz"),
     ("1.2 0 0 0 0 0 0 nan", "qw"),
-    ("1.2 0 0 0 0 0 0 2", "qw"),  # not a unit quaternion
+    ("1.2 0 0 0 0 0 0 2", "qx qy qz qw"),  # not a unit quaternion
     ("1.0 0 0 0 0 0 0 1", "timestamp"),  # not after the previous stamp
 ])
 def test_tum_reader_names_line_and_field(tmp_path, bad_line, field):

@@ -17,11 +17,20 @@ INT64_MAX = np.iinfo(np.int64).max
 
 
 def read_text(path) -> str:
-    """Whole file as UTF-8 text; an unreadable file, or undecodable bytes, raise naming the file (and line)."""
+    """Whole file as UTF-8 text (a leading byte-order mark dropped); an unreadable, compressed or
+    binary file, or undecodable bytes, raise naming the file (and line)."""
     try:
         data = Path(path).read_bytes()
     except OSError as e:
         raise DataFormatError(path, None, None, f"cannot read ({e.strerror or e})") from None
+    for magic, what in ((b"\x1f\x8b", "gzip"), (b"BZh", "bzip2"), (b"\xfd7zXZ", "xz"), (b"PK\x03\x04", "zip")):
+        if data.startswith(magic):
+            raise DataFormatError(path, None, None, f"a {what}-compressed file: decompress it first")
+    if b"\x00" in data:
+        line = data.count(b"\n", 0, data.index(b"\x00")) + 1
+        raise DataFormatError(path, line, None, "a binary file (NUL byte), expected text")
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:

@@ -5,7 +5,9 @@ Conventions: positions ``p_world_body`` in metres, Hamilton quaternions
 stamps in seconds. Readers validate every line (missing column, non-numeric or
 non-finite field, quaternion norm off by more than 1e-3, non-increasing stamps)
 and raise :class:`~fejgraph.errors.DataFormatError` naming file, line and field;
-quaternions within the tolerance are normalized.
+quaternions within the tolerance are normalized. Then the poses must be physically plausible
+(:mod:`fejgraph.io.plausibility`: time unit, gaps, speed, acceleration), unless the reader is
+given ``plausibility=None``.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ from fejgraph.io._parse import (
     read_text,
     split_fields,
 )
+from fejgraph.io.plausibility import PLAUSIBLE, Plausibility, check_plausible
 from fejgraph.io.results import write_text
 
 TUM_FIELDS = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
@@ -88,13 +91,18 @@ def _check_not_empty(path, n: int) -> None:
 
 
 # ---------------------------------------------------------------- TUM
-def read_tum(path) -> Trajectory:
-    """Read ``timestamp tx ty tz qx qy qz qw`` lines; '#' comments, blank lines and extra columns skipped."""
+def read_tum(path, plausibility: Plausibility | None = PLAUSIBLE) -> Trajectory:
+    """Read ``timestamp tx ty tz qx qy qz qw`` lines; '#' comments, blank lines and extra columns skipped.
+
+    ``plausibility``: the limits of :func:`fejgraph.io.plausibility.check_plausible` (time unit,
+    gaps, speed, acceleration), None to skip them."""
     lines = data_lines(path, read_text(path))
     v, ln = numeric_table(path, lines, TUM_FIELDS)
     _check_not_empty(path, len(v))
     check_increasing(path, v[:, 0], ln, "timestamp")
     q = normalize_quaternions(path, v[:, 4:8], ln, "qx qy qz qw")
+    if plausibility is not None:
+        check_plausible(path, v[:, 0], v[:, 1:4], ln, plausibility)
     return Trajectory(v[:, 0], v[:, 1:4], q)
 
 
@@ -116,11 +124,11 @@ def _s_to_ns(t: float) -> int:
     return int((Decimal(float(t)) * 10**9).to_integral_value())
 
 
-def read_euroc_csv(path) -> Trajectory:
+def read_euroc_csv(path, plausibility: Plausibility | None = PLAUSIBLE) -> Trajectory:
     """Read EuRoC ``state_groundtruth_estimate0/data.csv``: ``t[ns], p_RS_R (3), q_RS (w, x, y, z), ...``.
 
     Stamps must be integer nanoseconds (``t = ns / 1e9``); columns after the
-    quaternion (velocity, biases) are ignored.
+    quaternion (velocity, biases) are ignored. ``plausibility``: as :func:`read_tum`'s.
     """
     lines = data_lines(path, read_text(path))
     v, ln = numeric_table(path, lines, EUROC_FIELDS, delimiter=",")
@@ -130,6 +138,8 @@ def read_euroc_csv(path) -> Trajectory:
     )
     check_increasing(path, stamps, ln, EUROC_FIELDS[0])
     q_wxyz = normalize_quaternions(path, v[:, 4:8], ln, "q_RS_w q_RS_x q_RS_y q_RS_z")
+    if plausibility is not None:
+        check_plausible(path, stamps, v[:, 1:4], ln, plausibility, (EUROC_FIELDS[0], "p_RS_R_x p_RS_R_y p_RS_R_z"))
     return Trajectory(stamps, v[:, 1:4], q_wxyz[:, [1, 2, 3, 0]])
 
 
@@ -142,12 +152,13 @@ def write_euroc_csv(path, traj: Trajectory) -> None:
 
 
 # ---------------------------------------------------------------- KITTI
-def read_kitti_poses(path, times_path=None) -> Trajectory:
+def read_kitti_poses(path, times_path=None, plausibility: Plausibility | None = PLAUSIBLE) -> Trajectory:
     """Read KITTI odometry poses: 12 numbers per line, ``[R | t]`` row-major (3x4).
 
     Stamps are the line index ``0, 1, ...`` or, with ``times_path``, one stamp
     per line of that file (KITTI ``times.txt``). Rotations with
     ``max|R^T R - I| <= 1e-3`` are projected onto SO(3) (SVD), others raise.
+    ``plausibility``: as :func:`read_tum`'s, with ``times_path`` only (index stamps say no time).
     """
     lines = data_lines(path, read_text(path), comment="#")
     v, ln = numeric_table(path, lines, KITTI_FIELDS, exact=True)
@@ -163,6 +174,8 @@ def read_kitti_poses(path, times_path=None) -> Trajectory:
             raise DataFormatError(times_path, None, "timestamp", f"{len(tv)} stamps for {len(v)} poses in {path}")
         stamps = tv[:, 0]
         check_increasing(times_path, stamps, tln, "timestamp")
+        if plausibility is not None:
+            check_plausible(path, stamps, M[:, :, 3], ln, plausibility, ("timestamp (times file)", "t0 t1 t2"))
     q = Rotation.from_matrix(R).as_quat()
     return Trajectory(stamps, M[:, :, 3].copy(), q)
 

@@ -162,11 +162,25 @@ def _check_lag(lag) -> float:
     return lag
 
 
+_VALID_MODELS: dict = {}      # id(model) -> (model, valid): models are shared by many factors
+
+
 def _noise_sigmas_valid(f) -> bool:
     try:
         model = f.noiseModel()
     except AttributeError:
         return True
+    hit = _VALID_MODELS.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    if len(_VALID_MODELS) > 4096:
+        _VALID_MODELS.clear()
+    ok = _sigmas_valid(model)
+    _VALID_MODELS[id(model)] = (model, ok)
+    return ok
+
+
+def _sigmas_valid(model) -> bool:
     while isinstance(model, gtsam.noiseModel.Robust):
         model = model.noise()
     try:
@@ -430,7 +444,7 @@ class FixedLagSmoother:
         self._check_key(key)
         if self.is_lock or not self._core.first.exists(key):
             return None
-        return typed_value(self._core.first, key, self._core.types[key])
+        return typed_value(self._core.first, key, self._core.type_of(key))
 
     def marginalCovariance(self, key) -> np.ndarray:
         """Marginal covariance of ``key`` in its type's chart at the estimate (Pose2: x, y, theta)."""

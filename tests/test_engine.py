@@ -302,3 +302,39 @@ def test_blas_limited_to_one_thread_inside_update():
     g.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, 0.1), [X(0)], err))
     sm.update(g, v, {X(0): 0.0})
     assert seen and max(seen) == 1
+
+
+def test_dense_system_equals_factor_graph_system():
+    """The dense normal equations (small windows) are the factor-graph system's, first-estimate factors
+    with all keys at first estimates (constant Jacobians, cached) and with some not, alike."""
+    rng = np.random.default_rng(11)
+    values, graph = _graph_for("Pose3", rng)
+    core = Smoother(Variant.FEJ)
+    core.insert(values)
+    core.add_factors(graph)
+    core.optimize()
+    core.record_first_estimates([X(1), X(2)])        # between(x1, x2): all keys FE; between(x0, x1): partly
+    assert core._fe_a.nrFactors() >= 1 and core._fe_j.nrFactors() >= 1
+    core.values = core.values.retract(_random_delta(core, rng))
+    dense = core.system_at(core.values)
+    order = gtsam.Ordering()
+    for k in dense.keys:
+        order.push_back(k)
+    H = core.linearize().augmentedHessian(order)
+    n = dense.n
+    np.testing.assert_allclose(dense.H, H[:n, :n], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(dense.g, H[:n, n], rtol=1e-10, atol=1e-10)
+
+
+def test_dense_and_graph_solvers_give_the_same_estimates(monkeypatch):
+    import fejgraph.engine.smoother as smoother_mod
+    steps = _imu_steps(n=7)
+    out = []
+    for limit in (10 ** 6, -1):                       # dense, then GTSAM's multifrontal elimination
+        monkeypatch.setattr(smoother_mod, "DENSE_MAX_DIM", limit)
+        sm = FixedLagSmoother(0.35)
+        for g, v, ts in steps:
+            sm.update(g, v, ts)
+        out.append(sm.calculateEstimate())
+    keys = [k for k in out[0].keys() if gtsam.Symbol(k).chr() == ord("x")]
+    assert keys and all(out[0].atPose3(k).equals(out[1].atPose3(k), 1e-7) for k in keys)

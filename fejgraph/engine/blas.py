@@ -1,10 +1,11 @@
-"""BLAS threads inside the smoother's calls, capped without any user action (threadpoolctl).
+"""BLAS threads inside the smoother's calls, capped without any user action.
 
 The smoother's dense blocks are small: OpenBLAS's own threads only add synchronization (on a
 2-core machine a window update ran about 20x slower with them). Every core call of
 :class:`fejgraph.FixedLagSmoother` runs inside :func:`blas_limit` (``blas_threads=1`` by default;
-``None`` leaves the process's setting alone). The controller is built once per process
-(building it scans the loaded libraries); entering a limit costs about 10 us.
+``None`` leaves the process's setting alone). The BLAS libraries are found once per process by
+threadpoolctl; entering and leaving a limit then costs two library calls per library (reading
+and setting the thread count), instead of threadpoolctl's per-call rescan.
 """
 from __future__ import annotations
 
@@ -12,19 +13,34 @@ import contextlib
 
 __all__ = ["blas_limit"]
 
-_CONTROLLER = None
+_BLAS = None
 
 
-def _controller():
-    global _CONTROLLER
-    if _CONTROLLER is None:
+def _blas_libraries() -> list:
+    global _BLAS
+    if _BLAS is None:
         from threadpoolctl import ThreadpoolController
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER
+        _BLAS = [lc for lc in ThreadpoolController().lib_controllers if lc.user_api == "blas"]
+    return _BLAS
+
+
+@contextlib.contextmanager
+def _limited(n: int):
+    changed = []
+    for lc in _blas_libraries():
+        old = lc.get_num_threads()
+        if old is not None and old != n:
+            lc.set_num_threads(n)
+            changed.append((lc, old))
+    try:
+        yield
+    finally:
+        for lc, old in changed:
+            lc.set_num_threads(old)
 
 
 def blas_limit(n: int | None):
     """Context manager: BLAS libraries limited to ``n`` threads inside (``None``: no change)."""
     if n is None:
         return contextlib.nullcontext()
-    return _controller().limit(limits=int(n), user_api="blas")
+    return _limited(int(n))

@@ -8,6 +8,9 @@ the robust loss for robust models) decreases; on acceptance ``lambda /= lambdaFa
 rejection ``lambda *= lambdaFactor`` up to ``lambdaUpperBound``. Stop after
 ``maxIterations`` or when GTSAM's ``checkConvergence`` holds (relative decrease
 ``<= relativeErrorTol``, absolute decrease ``<= absoluteErrorTol``, or error ``<= errorTol``).
+The lambda search of one iteration also stops at a rejected step whose cost increase is below
+those tolerances (a larger lambda only shortens the step), as in GTSAM's
+``LevenbergMarquardtOptimizer``; ``BatchFixedLagSmoother`` searches on up to ``lambdaUpperBound``.
 Keys in ``frozen`` (the FIXED variant) get the hard constraint ``dx_k = 0``.
 """
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 
 from fejgraph.gtsam_smoothers import gtsam_errors
 
-__all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping"]
+__all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping", "GraphSystem"]
 
 
 
@@ -102,27 +105,33 @@ class Damping:
 
 
 
-def levenberg_marquardt(linearize, error, values: gtsam.Values, dims: dict, s: LMSettings,
-                        frozen=frozenset(), damping: Damping | None = None) -> LMResult:
-    """Minimize ``error`` from ``values``; ``linearize(values) -> GaussianFactorGraph`` (module docstring)."""
+class GraphSystem:
+    """The window's linear system as a ``GaussianFactorGraph``, solved by GTSAM's multifrontal elimination."""
+
+    def __init__(self, lin: gtsam.GaussianFactorGraph, dims: dict, frozen, damping: "Damping", ordering=None):
+        self.lin, self.dims, self.frozen, self.damping = lin, dims, frozen, damping
+        self.ordering = ordering if ordering is not None else gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+
+    def solve(self, lam: float) -> gtsam.VectorValues:
+        damped = gtsam.GaussianFactorGraph()
+        damped.push_back(self.lin)
+        damped.push_back(self.damping.graph(self.dims, lam, self.frozen))
+        with gtsam_errors():
+            return damped.optimize(self.ordering)
+
+
+def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, has_work: bool = True) -> LMResult:
+    """Minimize ``error`` from ``values``; ``system_at(values)`` gives a system with ``solve(lambda) -> dx``."""
     err0 = err = float(error(values))
     it = trials = 0
-    if err0 <= s.error_tol or not dims:
+    if err0 <= s.error_tol or not has_work:
         return LMResult(0, 0, err0, err0, values)
     lam = s.lambda_initial
-    ordering = None
-    damping = damping if damping is not None else Damping()
     while True:
         before = err
-        lin = linearize(values)
-        if ordering is None:
-            ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+        system = system_at(values)
         while True:
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(lin)
-            damped.push_back(damping.graph(dims, lam, frozen))
-            with gtsam_errors():
-                delta = damped.optimize(ordering)
+            delta = system.solve(lam)
             trials += 1
             cand = values.retract(delta)
             e = float(error(cand))
@@ -130,7 +139,9 @@ def levenberg_marquardt(linearize, error, values: gtsam.Values, dims: dict, s: L
                 values, err = cand, e
                 lam /= s.lambda_factor
                 break
-            if lam >= s.lambda_upper_bound:
+            # a rejected step whose cost change is below the tolerances: a larger lambda only
+            # shortens it, so the search stops (GTSAM's LevenbergMarquardtOptimizer does the same)
+            if lam >= s.lambda_upper_bound or e - err <= max(s.absolute_error_tol, s.relative_error_tol * err):
                 break
             lam *= s.lambda_factor
         it += 1

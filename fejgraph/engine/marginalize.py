@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from scipy.linalg.lapack import dpotrf
 
 from fejgraph.errors import UnderconstrainedError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
@@ -53,10 +54,10 @@ def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_to
 
 def _cholesky_pivots(S: np.ndarray) -> np.ndarray:
     """Pivots ``L_jj^2`` of the Cholesky factorization of ``S`` (all zero when it fails)."""
-    try:
-        return np.diag(np.linalg.cholesky(S)) ** 2
-    except np.linalg.LinAlgError:
+    c, info = dpotrf(S, lower=0, clean=0)
+    if info != 0:
         return np.zeros(S.shape[0])
+    return np.diagonal(c) ** 2
 
 
 def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Values) -> list:

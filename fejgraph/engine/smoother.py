@@ -29,7 +29,8 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.linearize import linearize_window
-from fejgraph.engine.lm import Damping, LMResult, LMSettings, levenberg_marquardt
+from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem
+from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
 from fejgraph.engine.marginalize import check_determined, eliminate_to_priors
 from fejgraph.engine.value_types import default_has_first_estimate, value_type
 from fejgraph.errors import UnknownKeyError, key_name
@@ -73,31 +74,45 @@ class Smoother:
         self.prior_slots: set[int] = set()
         self._holes: deque = deque()
         self._damping = Damping()
+        self._ordering, self._ordering_keys = None, -1
+        self._dense_layout = None
         self._rebuild_graphs()
 
     # ------------------------------------------------------------------ graphs
-    # Three graphs in GTSAM's slot layout (a hole is a null factor, as in GTSAM's own smoothers):
-    # every factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor) and
-    # in Hessian form (the rest: smart factors).
+    # Graphs in GTSAM's slot layout (a hole is a null factor, as in GTSAM's own smoothers): every
+    # factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor) with some
+    # key without a first estimate (relinearized at the mixed point every iteration) and with all
+    # keys at first estimates (their Jacobian is constant: linearized once per structure); the
+    # first-estimate ones in Hessian form (smart factors).
+    def _graph_list(self) -> tuple:
+        return (self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h)
+
     def _rebuild_graphs(self) -> None:
         n = len(self.factors)
-        self._all, self._free_g, self._fe_j, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(4))
-        for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+        self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(5))
+        for g in self._graph_list():
             g.resize(n)
         for i, f in enumerate(self.factors):
             if f is not None:
                 self._all.replace(i, f)
                 self._graph_of(i).replace(i, f)
+        self._changed()
+
+    def _changed(self) -> None:
+        """The structure changed (factors, keys or first estimates): caches built on it are stale."""
         self._marginals = None
+        self.version = getattr(self, "version", 0) + 1
 
     def _graph_of(self, i: int) -> gtsam.NonlinearFactorGraph:
         if i not in self.fe_slots:
             return self._free_g
-        return self._fe_j if isinstance(self.factors[i], gtsam.NoiseModelFactor) else self._fe_h
+        if not isinstance(self.factors[i], gtsam.NoiseModelFactor):
+            return self._fe_h
+        return self._fe_a if all(self.first.exists(k) for k in self.slot_keys[i]) else self._fe_j
 
     def _place(self, i: int, f) -> None:
         if i >= self._all.size():
-            for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+            for g in self._graph_list():
                 g.resize(i + 1)
         if self._touches_first_estimate(i):
             self.fe_slots.add(i)
@@ -148,6 +163,14 @@ class Smoother:
             out |= self.key_slots.get(int(k), set())
         return out
 
+    def type_of(self, key: int) -> str:
+        """The GTSAM type name of ``key``'s value (read once, on first use)."""
+        t = self.types.get(key)
+        if t is None:
+            self._check_key(key)
+            t = self.types[key] = value_type(self.values, key)
+        return t
+
     def _check_key(self, key: int) -> None:
         if key not in self.dims:
             raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
@@ -162,10 +185,9 @@ class Smoother:
                 raise ValueError(f"key {key_name(k)} is already in the smoother")
         self.values.insert(values)
         for k in keys:
-            self.types[k] = value_type(values, k)
             self.dims[k] = int(dims[k])
             self.key_slots[k] = set()
-        self._marginals = None
+        self._changed()
 
     def add_factors(self, factors) -> list[int]:
         """Add factors (any ``gtsam.NonlinearFactor``) on keys in the window; returns their slots."""
@@ -186,7 +208,7 @@ class Smoother:
                 self.key_slots[k].add(i)
             self._place(i, f)
             slots.append(i)
-        self._marginals = None
+        self._changed()
         return slots
 
     def remove_factors(self, slots) -> list[int]:
@@ -202,25 +224,46 @@ class Smoother:
             self.factors[i] = self.slot_keys[i] = None
             self.fe_slots.discard(i)
             self.prior_slots.discard(i)
-            for g in (self._all, self._free_g, self._fe_j, self._fe_h):
+            for g in self._graph_list():
                 g.remove(i)
             self._holes.append(i)
             done.append(i)
-        self._marginals = None
+        self._changed()
         return done
 
     # ------------------------------------------------------------------ linearization and optimization
     def linearize(self, values: gtsam.Values | None = None, gradient: bool = True) -> gtsam.GaussianFactorGraph:
         """The FEJ linear system at ``values`` (default: the estimate); see :mod:`fejgraph.engine.linearize`."""
-        return linearize_window(self._free_g, self._fe_j, self._fe_h, self.values if values is None else values,
+        fe_j = self._fe_j
+        if self._fe_a.nrFactors():
+            fe_j = gtsam.NonlinearFactorGraph()
+            fe_j.push_back(self._fe_j)
+            fe_j.push_back(self._fe_a)
+        return linearize_window(self._free_g, fe_j, self._fe_h, self.values if values is None else values,
                                 self.first, self.dims, gradient)
+
+    def dense(self) -> bool:
+        """Solve densely (:mod:`fejgraph.engine.dense`): the window has at most ``DENSE_MAX_DIM`` dimensions."""
+        return sum(self.dims.values()) <= DENSE_MAX_DIM
+
+    def system_at(self, values: gtsam.Values):
+        """The FEJ linear system at ``values``, dense or as a factor graph (see :meth:`dense`)."""
+        if self.dense():
+            if self._dense_layout is None or self._dense_layout.version != self.version:
+                self._dense_layout = DenseLayout(self, self.version)
+            return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first)
+        lin = self.linearize(values)
+        if self._ordering is None or self._ordering_keys != len(self.dims):
+            self._ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+            self._ordering_keys = len(self.dims)
+        return GraphSystem(lin, self.dims, self.frozen, self._damping, self._ordering)
 
     def optimize(self) -> LMResult:
         """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated."""
         if not self.num_factors():
             return LMResult(0, 0, 0.0, 0.0, self.values)
-        res = levenberg_marquardt(self.linearize, self.error, self.values, self.dims, self.lm, self.frozen,
-                                  self._damping)
+        self._ordering = None
+        res = levenberg_marquardt(self.system_at, self.error, self.values, self.lm, bool(self.dims))
         self.values = res.values
         self._marginals = None
         return res
@@ -228,16 +271,19 @@ class Smoother:
     # ------------------------------------------------------------------ marginalization
     def record_first_estimates(self, keys) -> list[int]:
         """Give each of ``keys`` that has none and whose type gets one its estimate as first estimate."""
-        new = [k for k in keys if not self.first.exists(k) and self.has_first_estimate(k, self.types[k])]
+        new = [k for k in keys if not self.first.exists(k) and self.has_first_estimate(k, self.type_of(k))]
         if not new:
             return []
+        moves = {i: self._graph_of(i) for k in new for i in self.key_slots[k]}
         self.first.insert(self.values.extract(new))
-        for k in new:
-            for i in self.key_slots[k]:
-                if i not in self.fe_slots and self._touches_first_estimate(i):
-                    self._free_g.remove(i)
-                    self.fe_slots.add(i)
-                    self._graph_of(i).replace(i, self.factors[i])
+        for i, old in moves.items():
+            if self._touches_first_estimate(i):
+                self.fe_slots.add(i)
+            g = self._graph_of(i)
+            if g is not old:
+                old.remove(i)
+                g.replace(i, self.factors[i])
+        self._changed()
         return new
 
     def marginalize(self, keys_M) -> Marginalization:
@@ -257,6 +303,7 @@ class Smoother:
         priors: list = []
         if slots:
             subs = {id(g): gtsam.NonlinearFactorGraph() for g in (self._free_g, self._fe_j, self._fe_h)}
+            subs[id(self._fe_a)] = subs[id(self._fe_j)]
             for i in slots:
                 subs[id(self._graph_of(i))].push_back(self.factors[i])
             lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)], self.values,
@@ -280,10 +327,11 @@ class Smoother:
             if self.first.exists(k):
                 self.first.erase(k)
             self.frozen.discard(k)
-            del self.types[k], self.dims[k], self.key_slots[k]
+            self.types.pop(k, None)
+            del self.dims[k], self.key_slots[k]
             self.marginalized.add(k)
         self._damping.forget(keys)
-        self._marginals = None
+        self._changed()
 
     # ------------------------------------------------------------------ covariance
     def covariance(self, key: int) -> np.ndarray:
@@ -319,6 +367,7 @@ class Smoother:
         self.fe_slots, self.prior_slots = set(snap["fe_slots"]), set(snap["prior_slots"])
         self._holes = deque(snap["holes"])
         self._rebuild_graphs()
+        self._dense_layout = None
 
     @contextlib.contextmanager
     def transaction(self):

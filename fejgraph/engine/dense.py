@@ -1,0 +1,165 @@
+"""The window's FEJ normal equations as one dense matrix, for windows small enough to solve densely.
+
+For a window of ``n`` tangent dimensions up to :data:`DENSE_MAX_DIM`, building and factoring the
+dense ``n x n`` system in C++/LAPACK is cheaper than GTSAM's multifrontal elimination from Python
+(which costs about 100 us per solve even for a 6-pose Pose2 window, against 19 us for its own
+``optimizeDensely``). The system is the same as :mod:`fejgraph.engine.linearize` builds:
+
+- ``H = sum_f A_f(x_bar)^T A_f(x_bar)``, ``g = sum_f A_f(x_bar)^T b_f(x)`` (GTSAM's whitened
+  ``A``, ``b = -e``), from one ``augmentedHessian`` of the linearized factors (free factors at
+  ``x``, first-estimate factors at ``x_bar``) plus the linear-term correction
+  ``A_m^T (b_c - b_m)`` of the first-estimate factors;
+- a Levenberg-Marquardt trial solves ``(H + lambda I) dx = g`` by Cholesky (LAPACK ``dpotrf``);
+  a failed factorization (not positive definite) names the key at the failing pivot.
+Frozen keys (FIXED) are left out of the solve: ``dx_k = 0``.
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
+
+from fejgraph.engine.linearize import hessian_correction, mixed_point
+from fejgraph.errors import UnderconstrainedError, key_name
+
+__all__ = ["DenseSystem", "DENSE_MAX_DIM"]
+
+#: windows up to this many tangent dimensions are solved densely
+DENSE_MAX_DIM = 240
+
+
+class _Columns:
+    """An ordering over the keys of one linear graph and where its columns sit in the system."""
+
+    def __init__(self, graph_keys, layout: "DenseLayout"):
+        present = set(graph_keys)
+        self.ordering = gtsam.Ordering()
+        cols = []
+        for k, j, d in zip(layout.keys, layout.offsets, layout.dims_list):
+            if k in present:
+                self.ordering.push_back(k)
+                cols.append(np.arange(j, j + d))
+        self.cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        self.full = len(self.cols) == layout.n
+
+
+class DenseLayout:
+    """What stays fixed while the window's structure does (one per ``Smoother.version``): the key
+    order and offsets, and the factors with every key at its first estimate, whose Jacobians are
+    constant: linearized once, at the first estimates, into ``A_a`` (system columns) and ``H_a = A_a^T A_a``."""
+
+    def __init__(self, core, version: int):
+        self.version = version
+        self.keys = [k for k in core.dims if core.key_slots[k]]
+        self.dims_list = [core.dims[k] for k in self.keys]
+        self.offsets = list(np.cumsum([0] + self.dims_list[:-1])) if self.keys else []
+        self.n = int(sum(self.dims_list))
+        self.index = dict(zip(self.keys, self.offsets))
+        self.frozen = set(core.frozen)
+        self.fe_a = core._fe_a
+        self.A_a = None
+        self.lin_cols = None        # filled on first use (needs a linear graph)
+        if core._fe_a.nrFactors():
+            jm = core._fe_a.linearize(core.first)
+            self.a_cols = _Columns(jm.keyVector(), self)
+            Ab = jm.augmentedJacobian(self.a_cols.ordering)
+            self.A_a, self.b_a = Ab[:, :-1], Ab[:, -1]
+            self.H_a = self.A_a.T @ self.A_a
+        self.j_cols = None
+        self.free = None
+        if self.frozen:
+            keep = np.ones(self.n, bool)
+            for k, j, d in zip(self.keys, self.offsets, self.dims_list):
+                if k in self.frozen:
+                    keep[j:j + d] = False
+            self.free = np.nonzero(keep)[0]
+
+
+class DenseSystem:
+    """The dense FEJ system of a window at one estimate; ``solve(lam)`` gives a ``VectorValues`` step."""
+
+    def __init__(self, layout: DenseLayout, free_graph, fe_jacobian, fe_hessian, values: gtsam.Values,
+                 first: gtsam.Values):
+        self.layout = lay = layout
+        n = lay.n
+        lin = free_graph.linearize(values)
+        corr: dict = {}
+        g_extra = np.zeros(n)
+        if fe_jacobian.nrFactors() or fe_hessian.nrFactors():
+            mixed = mixed_point(values, first)
+            if fe_jacobian.nrFactors():
+                jm = fe_jacobian.linearize(mixed)
+                lin.push_back(jm)
+                if lay.j_cols is None:
+                    lay.j_cols = _Columns(jm.keyVector(), lay)
+                Am = jm.augmentedJacobian(lay.j_cols.ordering)
+                bc = fe_jacobian.linearize(values).augmentedJacobian(lay.j_cols.ordering)[:, -1]
+                g_extra[lay.j_cols.cols] += Am[:, :-1].T @ (bc - Am[:, -1])
+            if fe_hessian.nrFactors():
+                hm = fe_hessian.linearize(mixed)
+                lin.push_back(hm)
+                hessian_correction(hm, fe_hessian.linearize(values), {k: d for k, d in
+                                                                         zip(lay.keys, lay.dims_list)}, corr)
+        if lay.lin_cols is None:
+            lay.lin_cols = _Columns(lin.keyVector(), lay)
+        Hl = lin.augmentedHessian(lay.lin_cols.ordering)
+        m = len(lay.lin_cols.cols)
+        if lay.lin_cols.full:
+            self.H = Hl[:m, :m]
+            self.g = Hl[:m, m] + g_extra
+        else:
+            c = lay.lin_cols.cols
+            self.H = np.zeros((n, n))
+            self.H[np.ix_(c, c)] = Hl[:m, :m]
+            self.g = g_extra
+            self.g[c] += Hl[:m, m]
+        if lay.A_a is not None:
+            c = lay.a_cols.cols
+            if lay.a_cols.full:
+                self.H = self.H + lay.H_a
+            else:
+                self.H[np.ix_(c, c)] += lay.H_a
+            bc = lay.fe_a.linearize(values).augmentedJacobian(lay.a_cols.ordering)[:, -1]
+            self.g[c] += lay.A_a.T @ bc
+        for k, gk in corr.items():
+            j = lay.index[k]
+            self.g[j:j + len(gk)] += gk
+        self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, n, lay.free
+
+    def solve(self, lam: float) -> gtsam.VectorValues:
+        H, g = self.H, self.g
+        if self.free is not None:
+            H, g = H[np.ix_(self.free, self.free)], g[self.free]
+        A = H.copy()
+        A.flat[::len(g) + 1] += lam
+        c, info = dpotrf(A, lower=0, clean=0, overwrite_a=1)
+        if info != 0:
+            self._raise(info - 1 if info > 0 else 0)
+        x, info = dpotrs(c, g, lower=0)
+        if self.free is not None:
+            full = np.zeros(self.n)
+            full[self.free] = x
+            x = full
+        out = gtsam.VectorValues()
+        for k, j, d in zip(self.keys, self.offsets, self.dims_list):
+            out.insert(k, x[j:j + d])
+        return out
+
+    def _raise(self, col: int) -> None:
+        cols = np.arange(self.n) if self.free is None else self.free
+        j = int(cols[min(col, len(cols) - 1)]) if len(cols) else 0
+        key = next(k for k, o, d in zip(self.keys, self.offsets, self.dims_list) if o <= j < o + d)
+        raise UnderconstrainedError(f"indeterminate linear system near variable {key_name(key)}: the variable is "
+                                    "under-constrained or the system too poorly conditioned", (key,))
+
+    def covariance(self, key: int) -> np.ndarray:
+        """Marginal covariance of ``key`` from ``H^-1`` (no damping)."""
+        j = self.offsets[self.keys.index(key)]
+        d = self.dims_list[self.keys.index(key)]
+        c, info = dpotrf(self.H, lower=0, clean=1)
+        if info != 0:
+            self._raise(info - 1)
+        E = np.zeros((self.n, d))
+        E[j:j + d] = np.eye(d)
+        X, _ = dpotrs(c, E, lower=0)
+        return X[j:j + d]

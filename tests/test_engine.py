@@ -338,3 +338,44 @@ def test_dense_and_graph_solvers_give_the_same_estimates(monkeypatch):
         out.append(sm.calculateEstimate())
     keys = [k for k in out[0].keys() if gtsam.Symbol(k).chr() == ord("x")]
     assert keys and all(out[0].atPose3(k).equals(out[1].atPose3(k), 1e-7) for k in keys)
+
+
+def test_exact_jacobian_factors_equal_the_fej_quadratic():
+    """The QR path's Jacobian-form factors (A at the first estimates, b at the estimate) have the
+    information and linear term of the FEJ system."""
+    rng = np.random.default_rng(5)
+    values, graph = _graph_for("Pose3", rng)
+    core = Smoother(Variant.FEJ)
+    core.insert(values)
+    core.add_factors(graph)
+    core.optimize()
+    core.record_first_estimates([X(1), X(2)])
+    core.values = core.values.retract(_random_delta(core, rng))
+    order = _ordering(core.keys())
+    H = core.linearize().augmentedHessian(order)
+    E = core.linearize_exact().augmentedHessian(order)
+    n = H.shape[0] - 1
+    np.testing.assert_allclose(E[:n, :n], H[:n, :n], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(E[:n, n], H[:n, n], rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize("dense", [True, False], ids=["dense", "graph"])
+def test_qr_solver_equals_cholesky_on_a_well_conditioned_window(dense, monkeypatch):
+    import fejgraph.engine.smoother as smoother_mod
+    monkeypatch.setattr(smoother_mod, "DENSE_MAX_DIM", 10 ** 6 if dense else -1)
+    steps = _imu_steps(n=7)
+    out = []
+    for solver in ("MULTIFRONTAL_CHOLESKY", "MULTIFRONTAL_QR"):
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setLinearSolverType(solver)
+        sm = FixedLagSmoother(0.35, lm)
+        assert sm.core.lm.qr == (solver == "MULTIFRONTAL_QR")
+        for g, v, ts in steps:
+            sm.update(g, v, ts)
+        out.append(sm)
+    chol, qr = out
+    assert any(isinstance(f, gtsam.LinearContainerFactor) for f in qr.core.factors if f is not None)
+    keys = [k for k in chol.timestamps() if gtsam.Symbol(k).chr() == ord("x")]
+    assert all(chol.calculateEstimatePose3(k).equals(qr.calculateEstimatePose3(k), 1e-7) for k in keys)
+    C_qr, C_chol = qr.marginalCovariance(keys[-1]), chol.marginalCovariance(keys[-1])
+    np.testing.assert_allclose(C_qr, C_chol, rtol=1e-6, atol=1e-9 * np.abs(C_chol).max())

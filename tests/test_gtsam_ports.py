@@ -21,14 +21,9 @@ from sims.gtsam_ports.replay import compare, replay
 
 LAG_STEPS = 10        # the bench's default
 TOL = 1e-6
-# fejgraph's LM eliminates with Cholesky whatever linearSolverType says; where GTSAM's Cholesky
-# stops, BFLS runs on MULTIFRONTAL_QR (which both are given here) and fejgraph does not.
-QR_IGNORED = "fejgraph ignores linearSolverType MULTIFRONTAL_QR (Cholesky only): "
-XFAIL = {
-    "IMUKittiExampleGPS": QR_IGNORED + "indeterminate system near x21 on the first update, where BFLS[QR] runs",
-    "CombinedImuFactorExample": QR_IGNORED + "indeterminate system near x9 at update 9 (as BFLS with Cholesky), "
-                                             "where BFLS[QR] runs",
-}
+# Where GTSAM's Cholesky stops (IMUKittiExampleGPS at x21, CombinedImuFactorExample at x9), BFLS
+# runs on MULTIFRONTAL_QR, and fejgraph is given the same linearSolverType (its QR path).
+XFAIL: dict = {}
 # BFLS rejects this example's step 0 (X(1) has a value but no factor: "inconsistent arguments"),
 # so it is compared through its X1-deferred twin in test_imu_x1_without_factor.
 NO_BFLS = {"ImuFactorISAM2Example"}
@@ -74,8 +69,6 @@ def test_fej_equals_bfls_before_first_marginalization(name):
     assert len(fej.estimates) > k_m and pre <= TOL, f"{name}: max difference {pre:.3g} before marginalization"
 
 
-@pytest.mark.xfail(strict=True, reason="a value no factor touches (X(1) at step 0) stops fejgraph's first update "
-                   "with 'inconsistent arguments', as it stops BFLS; IFLS (iSAM2) accepts it")
 def test_imu_x1_without_factor():
     """The example inserts X(1) at step 0 with no factor on it. fejgraph keeps it at its initial value
     and, from step 1 (where its first ImuFactor arrives) up to the first marginalization, gives BFLS's

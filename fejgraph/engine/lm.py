@@ -8,9 +8,9 @@ the robust loss for robust models) decreases; on acceptance ``lambda /= lambdaFa
 rejection ``lambda *= lambdaFactor`` up to ``lambdaUpperBound``. Stop after
 ``maxIterations`` or when GTSAM's ``checkConvergence`` holds (relative decrease
 ``<= relativeErrorTol``, absolute decrease ``<= absoluteErrorTol``, or error ``<= errorTol``).
-The lambda search of one iteration also stops at a rejected step whose cost increase is below
-those tolerances (a larger lambda only shortens the step), as in GTSAM's
-``LevenbergMarquardtOptimizer``; ``BatchFixedLagSmoother`` searches on up to ``lambdaUpperBound``.
+(Stopping the lambda search early at a rejected step below the tolerances, as GTSAM's
+``LevenbergMarquardtOptimizer`` does, saves trials but moved CombinedImuFactorExample's estimates
+by 3e-3 from BFLS's before any marginalization: the loop stays BFLS's.)
 Keys in ``frozen`` (the FIXED variant) get the hard constraint ``dx_k = 0``.
 """
 from __future__ import annotations
@@ -37,12 +37,13 @@ class LMSettings:
     lambda_initial: float = 1e-5
     lambda_factor: float = 10.0
     lambda_upper_bound: float = 1e5
+    qr: bool = False                  #: linearSolverType QR (MULTIFRONTAL_QR / SEQUENTIAL_QR)
 
     @classmethod
     def from_gtsam(cls, p: gtsam.LevenbergMarquardtParams) -> "LMSettings":
         return cls(int(p.getMaxIterations()), float(p.getRelativeErrorTol()), float(p.getAbsoluteErrorTol()),
                    float(p.getErrorTol()), float(p.getlambdaInitial()), float(p.getlambdaFactor()),
-                   float(p.getlambdaUpperBound()))
+                   float(p.getlambdaUpperBound()), "QR" in str(p.getLinearSolverType()))
 
     def to_gtsam(self) -> gtsam.LevenbergMarquardtParams:
         p = gtsam.LevenbergMarquardtParams()
@@ -53,6 +54,8 @@ class LMSettings:
         p.setlambdaInitial(self.lambda_initial)
         p.setlambdaFactor(self.lambda_factor)
         p.setlambdaUpperBound(self.lambda_upper_bound)
+        if self.qr:
+            p.setLinearSolverType("MULTIFRONTAL_QR")
         return p
 
 
@@ -108,8 +111,9 @@ class Damping:
 class GraphSystem:
     """The window's linear system as a ``GaussianFactorGraph``, solved by GTSAM's multifrontal elimination."""
 
-    def __init__(self, lin: gtsam.GaussianFactorGraph, dims: dict, frozen, damping: "Damping", ordering=None):
-        self.lin, self.dims, self.frozen, self.damping = lin, dims, frozen, damping
+    def __init__(self, lin: gtsam.GaussianFactorGraph, dims: dict, frozen, damping: "Damping", ordering=None,
+                 qr: bool = False):
+        self.lin, self.dims, self.frozen, self.damping, self.qr = lin, dims, frozen, damping, qr
         self.ordering = ordering if ordering is not None else gtsam.Ordering.ColamdGaussianFactorGraph(lin)
 
     def solve(self, lam: float) -> gtsam.VectorValues:
@@ -117,6 +121,8 @@ class GraphSystem:
         damped.push_back(self.lin)
         damped.push_back(self.damping.graph(self.dims, lam, self.frozen))
         with gtsam_errors():
+            if self.qr:
+                return damped.optimize(self.ordering, gtsam.EliminateQR)
             return damped.optimize(self.ordering)
 
 
@@ -139,9 +145,7 @@ def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, h
                 values, err = cand, e
                 lam /= s.lambda_factor
                 break
-            # a rejected step whose cost change is below the tolerances: a larger lambda only
-            # shortens it, so the search stops (GTSAM's LevenbergMarquardtOptimizer does the same)
-            if lam >= s.lambda_upper_bound or e - err <= max(s.absolute_error_tol, s.relative_error_tol * err):
+            if lam >= s.lambda_upper_bound:
                 break
             lam *= s.lambda_factor
         it += 1

@@ -60,14 +60,16 @@ def _cholesky_pivots(S: np.ndarray) -> np.ndarray:
     return np.diagonal(c) ** 2
 
 
-def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Values) -> list:
+def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Values, qr: bool = False) -> list:
     """``x_M`` eliminated from ``lin``: the remaining factors combined into one ``LinearContainerFactor`` on
-    ``x_R``, anchored at ``values`` (the linear-term corrections on ``x_R`` alone are folded in with it)."""
+    ``x_R``, anchored at ``values`` (the linear-term corrections on ``x_R`` alone are folded in with it).
+    ``qr``: eliminate by Householder QR (``lin`` all Jacobian factors); the prior is then a Jacobian factor."""
     order = gtsam.Ordering()
     for k in keys_M:
         order.push_back(k)
     with gtsam_errors():
-        _, rem = lin.eliminatePartialMultifrontal(order)
+        _, rem = (lin.eliminatePartialMultifrontal(order, gtsam.EliminateQR) if qr
+                  else lin.eliminatePartialMultifrontal(order))
     kept = gtsam.GaussianFactorGraph()
     for i in range(rem.size()):
         f = rem.at(i)
@@ -75,5 +77,10 @@ def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Va
             kept.push_back(f)
     if not kept.size():
         return []
-    f = kept.at(0) if kept.size() == 1 else gtsam.HessianFactor(kept)
+    if kept.size() == 1:
+        f = kept.at(0)
+    elif qr:
+        f = gtsam.JacobianFactor(kept)
+    else:
+        f = gtsam.HessianFactor(kept)
     return [gtsam.LinearContainerFactor(f, values.extract([int(k) for k in f.keys()]))]

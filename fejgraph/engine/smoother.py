@@ -28,8 +28,9 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from fejgraph.engine.linearize import linearize_window
-from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem
+from fejgraph.engine.linearize import linearize_window, mixed_point
+from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseQRSystem, DenseSystem
+from fejgraph.engine.exact_jacobian import exact_fej_graph
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
 from fejgraph.engine.marginalize import check_determined, eliminate_to_priors
 from fejgraph.engine.value_types import default_has_first_estimate, value_type
@@ -248,15 +249,35 @@ class Smoother:
 
     def system_at(self, values: gtsam.Values):
         """The FEJ linear system at ``values``, dense or as a factor graph (see :meth:`dense`)."""
+        qr = self.lm.qr and not self._fe_h.nrFactors()     # Hessian-form factors: Cholesky only
         if self.dense():
             if self._dense_layout is None or self._dense_layout.version != self.version:
                 self._dense_layout = DenseLayout(self, self.version)
+            if qr:
+                return DenseQRSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_a, values, self.first)
             return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first)
-        lin = self.linearize(values)
+        lin = self.linearize_exact(values) if qr else self.linearize(values)
         if self._ordering is None or self._ordering_keys != len(self.dims):
             self._ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
             self._ordering_keys = len(self.dims)
-        return GraphSystem(lin, self.dims, self.frozen, self._damping, self._ordering)
+        return GraphSystem(lin, self.dims, self.frozen, self._damping, self._ordering, qr)
+
+    def linearize_exact(self, values: gtsam.Values | None = None, graphs=None) -> gtsam.GaussianFactorGraph:
+        """The FEJ linear system with every factor in Jacobian form ``(A(x_bar), b(x))``, for QR
+        (:mod:`fejgraph.engine.exact_jacobian`); ``graphs``: (free, first-estimate) factor graphs."""
+        values = self.values if values is None else values
+        free, fe = graphs if graphs is not None else (self._free_g, self._fe_both())
+        lin = free.linearize(values)
+        if fe.nrFactors():
+            lin.push_back(exact_fej_graph(fe.linearize(mixed_point(values, self.first)), fe.linearize(values),
+                                          values, self.dims))
+        return lin
+
+    def _fe_both(self) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        g.push_back(self._fe_j)
+        g.push_back(self._fe_a)
+        return g
 
     def optimize(self) -> LMResult:
         """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated."""
@@ -306,11 +327,15 @@ class Smoother:
             subs[id(self._fe_a)] = subs[id(self._fe_j)]
             for i in slots:
                 subs[id(self._graph_of(i))].push_back(self.factors[i])
-            lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)], self.values,
-                                   self.first, self.dims)
+            qr = self.lm.qr and not subs[id(self._fe_h)].nrFactors()
+            if qr:
+                lin = self.linearize_exact(self.values, (subs[id(self._free_g)], subs[id(self._fe_j)]))
+            else:
+                lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
+                                       self.values, self.first, self.dims)
             check_determined(lin, [k for k in keys_M if k not in self.frozen], self.dims)
             if self.variant is not Variant.FIXED and keys_R:
-                priors = eliminate_to_priors(lin, [k for k in keys_M if k not in self.frozen], self.values)
+                priors = eliminate_to_priors(lin, [k for k in keys_M if k not in self.frozen], self.values, qr)
         if self.variant is Variant.FIXED:
             self.frozen.update(keys_R)
         removed = self.remove_factors(slots)

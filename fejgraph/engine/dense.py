@@ -165,63 +165,45 @@ class DenseSystem:
         return X[j:j + d]
 
 
-class DenseQRSystem:
-    """The window's FEJ least-squares problem as one dense stacked Jacobian ``[A | b]`` (rows: free
-    factors at ``x``, first-estimate factors with ``A`` at ``x_bar`` and ``b`` at ``x``), solved by QR
-    (``linearSolverType`` QR): ``A = Q R`` once, then per lambda the QR of ``[R; sqrt(lambda) I]``.
-    It never forms ``A^T A``, so it keeps the conditioning GTSAM's QR smoothers keep."""
 
-    def __init__(self, layout: DenseLayout, free_graph, fe_jacobian, fe_all, values: gtsam.Values,
-                 first: gtsam.Values):
-        lay = layout
-        self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, lay.n, lay.free
-        blocks = [_rows(free_graph.linearize(values), lay)]
+class KeyLayout:
+    """Keys in a fixed order with their column offsets (a dense system's columns)."""
+
+    def __init__(self, keys, dims: dict):
+        self.keys = list(keys)
+        self.dims_list = [dims[k] for k in self.keys]
+        self.offsets = list(np.cumsum([0] + self.dims_list[:-1])) if self.keys else []
+        self.n = int(sum(self.dims_list))
+        self.index = dict(zip(self.keys, self.offsets))
+
+
+def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
+                         layout: KeyLayout, dims: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Dense ``(H, g)`` of the FEJ system of these factor graphs, in ``layout``'s columns."""
+    n = layout.n
+    lin = free_graph.linearize(values)
+    g = np.zeros(n)
+    corr: dict = {}
+    if fe_jacobian.nrFactors() or fe_hessian.nrFactors():
+        mixed = mixed_point(values, first)
         if fe_jacobian.nrFactors():
-            mixed = mixed_point(values, first)
-            Am = _rows(fe_jacobian.linearize(mixed), lay)
-            Am[:, -1] = _rows(fe_jacobian.linearize(values), lay)[:, -1]
-            blocks.append(Am)
-        if fe_all.nrFactors():
-            Aa = _rows(fe_all.linearize(first), lay)
-            Aa[:, -1] = _rows(fe_all.linearize(values), lay)[:, -1]
-            blocks.append(Aa)
-        Ab = np.vstack(blocks)
-        A, b = Ab[:, :-1], Ab[:, -1]
-        if self.free is not None:
-            A = A[:, self.free]
-        m, k = A.shape
-        if m < k:
-            A = np.vstack([A, np.zeros((k - m, k))])
-            b = np.concatenate([b, np.zeros(k - m)])
-        Q, self.R = np.linalg.qr(A)
-        self.c = Q.T @ b
-
-    def solve(self, lam: float) -> gtsam.VectorValues:
-        k = self.R.shape[1]
-        Q2, R2 = np.linalg.qr(np.vstack([self.R, np.sqrt(lam) * np.eye(k)]))
-        rhs = Q2.T @ np.concatenate([self.c, np.zeros(k)])
-        d = np.abs(np.diag(R2))
-        if not np.all(d > 1e-300):
-            j = int(np.argmin(d))
-            DenseSystem._raise(self, j)
-        x = np.linalg.solve(R2, rhs) if k else np.zeros(0)
-        if self.free is not None:
-            full = np.zeros(self.n)
-            full[self.free] = x
-            x = full
-        out = gtsam.VectorValues()
-        for key, j, dd in zip(self.keys, self.offsets, self.dims_list):
-            out.insert(key, x[j:j + dd])
-        return out
-
-
-def _rows(lin: gtsam.GaussianFactorGraph, lay: DenseLayout) -> np.ndarray:
-    """The stacked whitened ``[A | b]`` of ``lin`` in the layout's columns."""
-    cols = _Columns(lin.keyVector(), lay)
-    Ab = lin.augmentedJacobian(cols.ordering) if len(cols.cols) else np.zeros((0, 1))
-    if cols.full:
-        return Ab
-    out = np.zeros((Ab.shape[0], lay.n + 1))
-    out[:, cols.cols] = Ab[:, :-1]
-    out[:, -1] = Ab[:, -1]
-    return out
+            jm = fe_jacobian.linearize(mixed)
+            lin.push_back(jm)
+            cols = _Columns(jm.keyVector(), layout)
+            Am = jm.augmentedJacobian(cols.ordering)
+            bc = fe_jacobian.linearize(values).augmentedJacobian(cols.ordering)[:, -1]
+            g[cols.cols] += Am[:, :-1].T @ (bc - Am[:, -1])
+        if fe_hessian.nrFactors():
+            hm = fe_hessian.linearize(mixed)
+            lin.push_back(hm)
+            hessian_correction(hm, fe_hessian.linearize(values), dims, corr)
+    cols = _Columns(lin.keyVector(), layout)
+    Hl = lin.augmentedHessian(cols.ordering)
+    m = len(cols.cols)
+    H = np.zeros((n, n))
+    H[np.ix_(cols.cols, cols.cols)] = Hl[:m, :m]
+    g[cols.cols] += Hl[:m, m]
+    for k, gk in corr.items():
+        j = layout.index[k]
+        g[j:j + len(gk)] += gk
+    return H, g

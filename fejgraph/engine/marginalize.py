@@ -20,15 +20,65 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
-from scipy.linalg.lapack import dpotrf
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from fejgraph.errors import UnderconstrainedError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
 
-__all__ = ["check_determined", "eliminate_to_priors", "RANK_TOL"]
+__all__ = ["check_determined", "eliminate_to_priors", "schur_prior", "RANK_TOL", "SCHUR_MAX_KEYS"]
+
+#: blankets of at most this many keys are marginalized densely (GTSAM's Python HessianFactor
+#: constructors take at most three keys); larger ones by GTSAM's partial elimination
+SCHUR_MAX_KEYS = 3
 
 #: relative Cholesky pivot of the diagonally scaled ``H_MM`` below which ``x_M`` is under-constrained
 RANK_TOL = 1e-12
+
+
+def _check_block(H_MM: np.ndarray, keys_M, rank_tol: float) -> None:
+    d = np.sqrt(np.maximum(np.diag(H_MM), 0.0))
+    bad = not np.all(d > 0.0)
+    if not bad:
+        bad = bool(np.any(_cholesky_pivots(H_MM / np.outer(d, d)) <= rank_tol))
+    if bad:
+        names = ", ".join(key_name(k) for k in keys_M)
+        raise UnderconstrainedError(f"marginalized states are under-constrained (information of x_M singular) "
+                                    f"among: {names}", tuple(keys_M))
+
+
+def schur_prior(H: np.ndarray, g: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values,
+                rank_tol: float = RANK_TOL):
+    """Dense marginalization of the leading ``keys_M`` block of ``(H, g)`` (Dong-Si & Mourikis eq. 11-12):
+    ``H_p = H_RR - H_RM H_MM^-1 H_MR``, ``g_p = g_R - H_RM H_MM^-1 g_M``, as one ``LinearContainerFactor``
+    over ``keys_R`` (at most three keys) anchored at ``values``; raises if ``x_M`` is under-determined."""
+    dm = sum(dims[k] for k in keys_M)
+    if not dm:
+        return []
+    H_MM = H[:dm, :dm]
+    _check_block(H_MM, keys_M, rank_tol)
+    if not keys_R:
+        return []
+    c, info = dpotrf(H_MM, lower=0, clean=1)
+    if info != 0:
+        _check_block(np.zeros_like(H_MM), keys_M, rank_tol)
+    X, _ = dpotrs(c, np.column_stack([H[:dm, dm:], g[:dm]]), lower=0)
+    Hp = H[dm:, dm:] - H[dm:, :dm] @ X[:, :-1]
+    gp = g[dm:] - H[dm:, :dm] @ X[:, -1]
+    Hp = 0.5 * (Hp + Hp.T)
+    blocks, o = [], 0
+    for k in keys_R:
+        blocks.append(slice(o, o + dims[k]))
+        o += dims[k]
+    if len(keys_R) == 1:
+        f = gtsam.HessianFactor(keys_R[0], Hp, gp, 0.0)
+    elif len(keys_R) == 2:
+        a, b = blocks
+        f = gtsam.HessianFactor(keys_R[0], keys_R[1], Hp[a, a], Hp[a, b], gp[a], Hp[b, b], gp[b], 0.0)
+    else:
+        a, b, e = blocks
+        f = gtsam.HessianFactor(keys_R[0], keys_R[1], keys_R[2], Hp[a, a], Hp[a, b], Hp[a, e], gp[a],
+                                Hp[b, b], Hp[b, e], gp[b], Hp[e, e], gp[e], 0.0)
+    return [gtsam.LinearContainerFactor(f, values.extract(list(keys_R)))]
 
 
 def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_tol: float = RANK_TOL) -> None:
@@ -41,15 +91,7 @@ def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_to
         if int(k) not in mset:
             order.push_back(int(k))
     dm = sum(dims[k] for k in keys_M)
-    H_MM = lin.augmentedHessian(order)[:dm, :dm]
-    d = np.sqrt(np.maximum(np.diag(H_MM), 0.0))
-    bad = not np.all(d > 0.0)
-    if not bad:
-        bad = bool(np.any(_cholesky_pivots(H_MM / np.outer(d, d)) <= rank_tol))
-    if bad:
-        names = ", ".join(key_name(k) for k in keys_M)
-        raise UnderconstrainedError(f"marginalized states are under-constrained (information of x_M singular) "
-                                    f"among: {names}", tuple(keys_M))
+    _check_block(lin.augmentedHessian(order)[:dm, :dm], keys_M, rank_tol)
 
 
 def _cholesky_pivots(S: np.ndarray) -> np.ndarray:

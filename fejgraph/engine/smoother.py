@@ -29,10 +29,10 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.linearize import linearize_window, mixed_point
-from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseQRSystem, DenseSystem
+from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_normal_equations
 from fejgraph.engine.exact_jacobian import exact_fej_graph
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
-from fejgraph.engine.marginalize import check_determined, eliminate_to_priors
+from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
 from fejgraph.engine.value_types import default_has_first_estimate, value_type
 from fejgraph.errors import UnknownKeyError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
@@ -244,17 +244,18 @@ class Smoother:
                                 self.first, self.dims, gradient)
 
     def dense(self) -> bool:
-        """Solve densely (:mod:`fejgraph.engine.dense`): the window has at most ``DENSE_MAX_DIM`` dimensions."""
+        """Solve densely (:mod:`fejgraph.engine.dense`, Cholesky): at most ``DENSE_MAX_DIM`` dimensions."""
         return sum(self.dims.values()) <= DENSE_MAX_DIM
 
     def system_at(self, values: gtsam.Values):
         """The FEJ linear system at ``values``, dense or as a factor graph (see :meth:`dense`)."""
-        qr = self.lm.qr and not self._fe_h.nrFactors()     # Hessian-form factors: Cholesky only
-        if self.dense():
+        # QR (linearSolverType): GTSAM's multifrontal QR on Jacobian-form factors, whatever the size
+        # (a dense QR per lambda cost 4x GTSAM's on the 90-dimensional IMU+GPS window); Hessian-form
+        # factors (smart factors) have no Jacobian form: Cholesky
+        qr = self.lm.qr and not self._fe_h.nrFactors()
+        if self.dense() and not qr:
             if self._dense_layout is None or self._dense_layout.version != self.version:
                 self._dense_layout = DenseLayout(self, self.version)
-            if qr:
-                return DenseQRSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_a, values, self.first)
             return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first)
         lin = self.linearize_exact(values) if qr else self.linearize(values)
         if self._ordering is None or self._ordering_keys != len(self.dims):
@@ -328,14 +329,25 @@ class Smoother:
             for i in slots:
                 subs[id(self._graph_of(i))].push_back(self.factors[i])
             qr = self.lm.qr and not subs[id(self._fe_h)].nrFactors()
-            if qr:
+            keys_Me = [k for k in keys_M if k not in self.frozen]
+            if not qr and len(keys_R) <= SCHUR_MAX_KEYS:
+                # small blanket: the dense Schur complement (one augmentedHessian, LAPACK)
+                lay = KeyLayout(keys_Me + keys_R, self.dims)
+                H, g = fej_normal_equations(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
+                                            self.values, self.first, lay, self.dims)
+                out = schur_prior(H, g, keys_Me, keys_R, self.dims, self.values)
+                if self.variant is not Variant.FIXED:
+                    priors = out
+                lin = None
+            elif qr:
                 lin = self.linearize_exact(self.values, (subs[id(self._free_g)], subs[id(self._fe_j)]))
             else:
                 lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
                                        self.values, self.first, self.dims)
-            check_determined(lin, [k for k in keys_M if k not in self.frozen], self.dims)
-            if self.variant is not Variant.FIXED and keys_R:
-                priors = eliminate_to_priors(lin, [k for k in keys_M if k not in self.frozen], self.values, qr)
+            if lin is not None:
+                check_determined(lin, keys_Me, self.dims)
+                if self.variant is not Variant.FIXED and keys_R:
+                    priors = eliminate_to_priors(lin, keys_Me, self.values, qr)
         if self.variant is Variant.FIXED:
             self.frozen.update(keys_R)
         removed = self.remove_factors(slots)

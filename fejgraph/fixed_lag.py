@@ -27,7 +27,8 @@ Where fejgraph follows GTSAM:
 
 Where fejgraph is stricter on purpose (each error names the key or factor; the smoother is unchanged):
 
-- a factor whose error at the values is not finite (NaN/inf measurement or value) or whose noise
+- a new value that is not finite, a factor whose error at the values is not finite (NaN/inf
+  measurement or value) or whose noise
   sigmas are NaN or negative -> :class:`~fejgraph.errors.InvalidMeasurementError` (an infinite
   sigma, a zero precision, is accepted as in GTSAM);
 - a marginalized key inserted again, or a factor on one -> :class:`~fejgraph.errors.MarginalizedKeyError`;
@@ -51,8 +52,8 @@ from fejgraph.engine.lm import LMSettings
 from fejgraph.engine.lock import GTSAM_BATCH, GTSAM_INCREMENTAL
 from fejgraph.engine.smoother import Smoother
 from fejgraph.engine.value_types import default_has_first_estimate, typed_value
-from fejgraph.errors import (DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, UnknownKeyError,
-                             key_name)
+from fejgraph.errors import (DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, TimestampError,
+                             UnknownKeyError, key_name)
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors
 from fejgraph.variants import Variant
 
@@ -150,7 +151,7 @@ def _as_stamps(timestamps) -> dict:
     for k, t in items:
         t = float(t)
         if not math.isfinite(t):
-            raise ValueError(f"timestamp of key {key_name(int(k))} is {t}, not finite")
+            raise TimestampError(f"timestamp of key {key_name(int(k))} is {t}, not finite")
         out[int(k)] = t
     return out
 
@@ -160,6 +161,15 @@ def _check_lag(lag) -> float:
     if math.isnan(lag) or lag < 0:
         raise ValueError(f"smootherLag must be >= 0 (inf: never marginalize), got {lag}")
     return lag
+
+
+def _check_values_finite(theta: gtsam.Values, keys) -> None:
+    """Every new value is finite (``x (-) x`` in its own chart is finite only then)."""
+    d = theta.localCoordinates(theta)
+    if np.all(np.isfinite(d.vector())):
+        return
+    bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
+    raise InvalidMeasurementError(f"value of new key {key_name(bad)} is not finite (NaN or inf)")
 
 
 _VALID_MODELS: dict = {}      # id(model) -> (model, valid): models are shared by many factors
@@ -318,6 +328,8 @@ class FixedLagSmoother:
         for i in remove:
             if not 0 <= i < n_slots:
                 raise IndexError(f"factorsToRemove: index {i} is not a factor slot (0..{n_slots - 1})")
+        if new_keys:
+            _check_values_finite(theta, new_keys)
         if factors:
             self._check_finite(factors, theta)
 

@@ -251,7 +251,8 @@ def test_non_finite_input_is_refused_and_changes_nothing(bad):
     sig = np.array([0.1] * 5 + [np.nan if bad == "sigma" else 0.1])
     v.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([np.nan, 0, 0]) if bad == "value" else np.zeros(3)))
     g.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(gtsam.Rot3(), t), gtsam.noiseModel.Diagonal.Sigmas(sig)))
-    with pytest.raises(InvalidMeasurementError, match="BetweenFactorPose3.*x0, x1"):
+    with pytest.raises(InvalidMeasurementError, match="value of new key x1" if bad == "value" else
+                       "BetweenFactorPose3.*x0, x1"):
         sm.update(g, v, {X(1): 1.0})
     assert sm.timestamps() == {X(0): 0.0} and sm.calculateEstimate().equals(before, 0.0)
     assert sm.core.num_factors() == 1

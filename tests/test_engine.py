@@ -380,3 +380,28 @@ def test_qr_solver_equals_cholesky_on_a_well_conditioned_window(dense, monkeypat
     assert all(chol.calculateEstimatePose3(k).equals(qr.calculateEstimatePose3(k), 1e-7) for k in keys)
     C_qr, C_chol = qr.marginalCovariance(keys[-1]), chol.marginalCovariance(keys[-1])
     np.testing.assert_allclose(C_qr, C_chol, rtol=1e-6, atol=1e-9 * np.abs(C_chol).max())
+
+
+def test_removed_factors_leave_every_graph():
+    """After marginalizations and removals, the factor graphs hold exactly the active factors."""
+    sm = FixedLagSmoother(0.35)
+    for g, v, ts in _imu_steps(n=8):
+        sm.update(g, v, ts)
+    core = sm.core
+    active = {i for i, f in enumerate(core.factors) if f is not None}
+    parts = (core._free_g, core._fe_j, core._fe_a, core._fe_h)
+    held = [{i for i in range(g.size()) if g.at(i) is not None} for g in parts]
+    assert set().union(*held) == active and sum(map(len, held)) == len(active)   # each in exactly one
+    assert {i for i in range(core._all.size()) if core._all.at(i) is not None} == active
+
+
+@pytest.mark.parametrize("make, name", [(lambda: gtsam.Pose3(), "Pose3"), (lambda: gtsam.imuBias.ConstantBias(), "ConstantBias"),
+                                        (lambda: np.zeros(3), "Vector"), (lambda: gtsam.Pose2(), "Pose2"),
+                                        (lambda: gtsam.Rot3(), "Rot3"), (lambda: gtsam.Unit3(), "Unit3"),
+                                        (lambda: gtsam.NavState(), "NavState"), (lambda: 1.5, "Double"),
+                                        (lambda: gtsam.Cal3_S2(), "Cal3_S2"), (lambda: np.zeros(6), "Vector")])
+def test_value_type_names_the_stored_type(make, name):
+    from fejgraph.engine.value_types import value_type
+    v = gtsam.Values()
+    v.insert(1, make())
+    assert value_type(v, 1, v.dims()[1]) == name == value_type(v, 1)

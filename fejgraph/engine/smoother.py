@@ -169,7 +169,7 @@ class Smoother:
         t = self.types.get(key)
         if t is None:
             self._check_key(key)
-            t = self.types[key] = value_type(self.values, key)
+            t = self.types[key] = value_type(self.values, key, self.dims[key])
         return t
 
     def _check_key(self, key: int) -> None:
@@ -222,11 +222,11 @@ class Smoother:
                 continue
             for k in self.slot_keys[i]:
                 self.key_slots[k].discard(i)
+            self._all.remove(i)
+            self._graph_of(i).remove(i)
             self.factors[i] = self.slot_keys[i] = None
             self.fe_slots.discard(i)
             self.prior_slots.discard(i)
-            for g in self._graph_list():
-                g.remove(i)
             self._holes.append(i)
             done.append(i)
         self._changed()

@@ -37,8 +37,22 @@ def _name_of(cpp: str) -> str:
     return name
 
 
-def value_type(values: gtsam.Values, key: int) -> str:
+#: likely types per tangent dimension, tried first by their accessor (a success costs ~1 us, a
+#: type-mismatch exception far more)
+_LIKELY = {1: ("Double",), 2: ("Point2", "Unit3"), 3: ("Pose2", "Point3", "Rot3"), 6: ("Pose3", "ConstantBias"),
+           9: ("NavState",)}
+
+
+def value_type(values: gtsam.Values, key: int, dim: int | None = None) -> str:
     """The accessor name of the type stored at ``key`` (``"Pose3"``, ``"Vector"``, ``"NavState"``, ...)."""
+    for name in _LIKELY.get(dim, ()):
+        try:
+            getattr(values, f"at{name}")(key)
+        except RuntimeError:
+            continue
+        if name in ("Point2", "Point3"):      # a dynamic Vector also reads as a fixed-size point
+            break
+        return name
     try:
         values.atDouble(key)
         return "Double"

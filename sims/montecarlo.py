@@ -31,9 +31,12 @@ sweep runs again every unit whose file cannot be read, with a warning naming it.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import multiprocessing as mp
 import os
 import shutil
+import signal
 import sys
+import time
 import traceback as tb
 import warnings
 from dataclasses import dataclass
@@ -62,6 +65,7 @@ __all__ = [
     "run_seeds",
     "source_fingerprint",
     "run_sweep",
+    "exit_with_parent",
     "load_runs",
     "load_failures",
     "load_partials",
@@ -513,7 +517,8 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
         params: keyword arguments passed to every task call.
         config: the experiment's configuration, saved in ``sweep.json`` and ``summary.json``
             (the sweep adds a ``"montecarlo"`` entry with seed, runs and per-run seeds).
-        workers: local process count (default ``os.cpu_count()``); ``1`` runs inline.
+        workers: local process count (default ``os.cpu_count()``); ``1`` runs inline. The pool's
+            workers exit when this process dies, even by SIGKILL (:func:`exit_with_parent`).
         executor: any ``concurrent.futures.Executor``; it is not shut down here.
         scheduler_address: ``tcp://HOST:PORT`` of a Dask scheduler (extra ``dist``); the
             sweep runs on ``distributed.Client(address).get_executor()``.
@@ -594,7 +599,10 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
             own_executor = executor = client.get_executor()
         elif executor is None and (workers or os.cpu_count() or 1) > 1 and len(units) > 1:
             n_proc = min(workers or os.cpu_count() or 1, len(units))
-            own_executor = executor = cf.ProcessPoolExecutor(max_workers=n_proc)
+            ctx = mp.get_context()  # fork or spawn: the workers are our children; forkserver: its
+            parent = os.getpid() if ctx.get_start_method() in ("fork", "spawn") else None
+            own_executor = executor = cf.ProcessPoolExecutor(max_workers=n_proc, mp_context=ctx,
+                                                             initializer=exit_with_parent, initargs=(parent,))
         if executor is None:
             for unit in units:
                 finish(unit, _execute(task, unit[0], *seeds[unit[0]], params, unit[1]))
@@ -612,6 +620,38 @@ def run_sweep(task: Callable[..., Mapping[str, RunRecord | RunFailure]], out_dir
             client.close()
     summary = write_summary(out_dir, full_config, variants, range(n_runs))
     return SweepResult(out_dir, sorted(executed), skipped, {v: sorted(x) for v, x in failures.items()}, summary)
+
+
+def exit_with_parent(expected_parent: int | None = None, poll_s: float = 1.0) -> None:
+    """Make this (worker) process exit when its parent dies, even by SIGKILL; a pool initializer.
+
+    On Linux the kernel sends SIGKILL at the parent's death (``prctl(PR_SET_PDEATHSIG)``); on
+    every system a daemon thread also polls ``os.getppid()`` every ``poll_s`` and exits when the
+    process has been re-parented. ``expected_parent``: the pid the parent had (None: the parent
+    now), so that a parent that died before this ran is seen too. (A pool's workers otherwise
+    block forever on the call queue, whose write end they hold themselves.) Dask workers are the
+    cluster's to manage."""
+    import threading
+
+    parent = os.getppid() if expected_parent is None else int(expected_parent)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            PR_SET_PDEATHSIG = 1
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the polling thread alone
+            pass
+    if os.getppid() != parent:  # died before the death signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _tick(bar, failures: dict[str, list[int]]) -> None:

@@ -136,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     gt = read_tum(args.gt) if args.gt_format == "tum" else read_euroc_csv(args.gt)
     data = read_eqvio_csv(args.data, max_duration=args.duration)
+    er.check_ground_truth(data, gt, f"--gt {args.gt}")  # before anything runs
     print(f"fejgraph euroc: {len(data.imu)} IMU samples, {len(data.frames)} frames, variants {','.join(variants)}, "
           f"policies {','.join(policies)} -> {args.out}", file=sys.stderr)
     rlog, on_result = None, None
@@ -147,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
         on_result = lambda key, res, ser: rl.log_aligned_run(rlog, key, ser, gt.stamps, data.t0)  # noqa: E731
     try:
         summary = er.run_euroc(data, gt, variants, policies, args.out, figures=args.figures,
-                               log=lambda s: print(s, file=sys.stderr, flush=True), on_result=on_result)
+                               log=lambda s: print(s, file=sys.stderr, flush=True), on_result=on_result,
+                               gt_label=f"--gt {args.gt}")
     finally:
         if rlog is not None:
             rlog.close()

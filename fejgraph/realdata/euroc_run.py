@@ -23,6 +23,7 @@ and RPE over 1 m and 5 m of path. Results are keyed ``"<variant>"`` (no policy) 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -36,8 +37,8 @@ from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_ti
 from fejgraph.trajectory_metrics import Alignment
 
 __all__ = ["VariantOutput", "VariantNotAvailable", "register_euroc_variant", "euroc_variant_names",
-           "available_euroc_variants", "VIO_VARIANT_NAMES", "PLANNED_VARIANTS", "POLICIES", "parse_names", "run_euroc",
-           "format_euroc_table"]
+           "available_euroc_variants", "VIO_VARIANT_NAMES", "PLANNED_VARIANTS", "POLICIES", "MIN_PAIRED_FRACTION",
+           "GroundTruthError", "check_ground_truth", "parse_names", "run_euroc", "format_euroc_table"]
 
 #: The smoother variants a VIO front end provides (registered by it, not here); the command knows their
 #: names even when that front end did not load (then they are refused as not available, not unknown).
@@ -45,6 +46,8 @@ VIO_VARIANT_NAMES: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock
 #: Variants asked for that no front end provides yet: none any more (every one of the issue's has a back end).
 PLANNED_VARIANTS: tuple[str, ...] = ()
 POLICIES: tuple[str, ...] = ("keep", "drop", "marg", "cklam")
+#: A result whose estimate is paired with the ground truth for a smaller share of its poses is warned about.
+MIN_PAIRED_FRACTION = 0.9
 RPE_DELTAS_M: tuple[float, ...] = (1.0, 5.0)
 
 
@@ -151,10 +154,36 @@ def _key(variant: str, policy: str | None) -> str:
     return variant if policy is None else f"{variant}/{policy}"
 
 
+class GroundTruthError(FejgraphError, ValueError):
+    """The ground truth cannot score the data (its time range misses the data's)."""
+
+
+def check_ground_truth(dataset, gt: Trajectory, label: str = "the ground truth") -> None:
+    """Before running anything: raise :class:`GroundTruthError` if ``gt``'s time range does not
+    overlap the data's (first to last frame). (Implausible motion is refused by the reader.)"""
+    lo = float(dataset.t0)
+    hi = float(dataset.frames[-1].t) if dataset.frames else lo
+    g0, g1 = float(gt.stamps[0]), float(gt.stamps[-1])
+    if g1 < lo or g0 > hi:
+        raise GroundTruthError(f"{label} covers none of the data: ground truth t = {g0:.3f} .. {g1:.3f} s, data "
+                               f"t = {lo:.3f} .. {hi:.3f} s (the same clock?)")
+
+
+def _pairing_warning(key: str, res: Mapping, t0: float, label: str) -> str | None:
+    """The warning for a result whose estimate is paired with the ground truth for less than
+    :data:`MIN_PAIRED_FRACTION` of its poses, else None."""
+    if res["paired_fraction"] >= MIN_PAIRED_FRACTION:
+        return None
+    (e0, e1), (g0, g1) = res["est_span_s"], res["ref_span_s"]
+    return (f"{key}: only {100 * res['paired_fraction']:.0f} % of its {res['n_poses']} poses are paired with {label} "
+            f"(estimate t = {e0 - t0:.2f} .. {e1 - t0:.2f} s, ground truth {g0 - t0:.2f} .. {g1 - t0:.2f} s after the "
+            "data's start): its ATE and RPE cover those only")
+
+
 def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequence[str] = ("keep",),
               out_dir: str | Path | None = None, options: Mapping | None = None, figures: bool = True,
               log: Callable[[str], None] | None = None,
-              on_result: Callable[[str, dict, dict], None] | None = None) -> dict:
+              on_result: Callable[[str, dict, dict], None] | None = None, gt_label: str = "the ground truth") -> dict:
     """Run the ``variants`` (each policy for those that use one) on ``dataset``, score them against ``gt``.
 
     Writes, when ``out_dir`` is given: ``summary.json``, ``trajectories/<key>.tum`` (``/`` in a
@@ -165,8 +194,16 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
     :func:`~fejgraph.realdata.report.evaluate_trajectory`: ``t``, ``aligned``, ``ref``, ``pos_err_m``,
     ...), e.g. to stream it to the rerun viewer (``fejgraph euroc --rerun``). To run on the first
     seconds only, slice the data when reading it: ``read_eqvio_csv(max_duration=SECONDS)``.
+
+    Every result reports ``paired_fraction`` (the share of its poses paired with ``gt``, which
+    the metrics cover) and both time ranges; one under :data:`MIN_PAIRED_FRACTION` is warned
+    about (``warnings.warn``, and ``summary["warnings"]``). A ground truth whose time range
+    misses the data's raises :class:`GroundTruthError` before anything runs (``gt_label``
+    names it in messages).
     """
     _check_available(variants)
+    check_ground_truth(dataset, gt, gt_label)
+    notes: list[str] = []
     policies = list(policies) or ["keep"]
     options = dict(options or {})
     duration = float(dataset.frames[-1].t - dataset.t0) if dataset.frames else 0.0
@@ -191,6 +228,10 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
                         "gated_fraction": out.gated_fraction, "orientation": out.has_orientation,
                         "n_poses": len(out.trajectory), **out.extras})
             results[key], series[key], outs[key] = res, ser, out
+            note = _pairing_warning(key, res, dataset.t0, gt_label)
+            if note:
+                warnings.warn(note, stacklevel=2)
+                notes.append(note)
             if on_result is not None:
                 on_result(key, res, ser)
             if log:
@@ -202,6 +243,7 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
                    "primary_alignment": Alignment.POS_YAW.value, "rpe_deltas_m": list(RPE_DELTAS_M),
                    "realtime_factor": "duration_s / wall_s (> 1: faster than real time)"},
         "results": results,
+        "warnings": notes,
     }
     if out_dir is not None:
         out = Path(out_dir)

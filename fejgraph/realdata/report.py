@@ -69,7 +69,8 @@ def evaluate_trajectory(est: Trajectory, ref: Trajectory, alignment: Alignment |
     ``alignment`` for the primary ``alignment``; ``ate`` with ``{pos_m, rot_deg}`` per alignment
     (primary and extra); ``rpe`` ``{"<delta>m": {trans_rmse_m, rot_rmse_deg, n}}`` (pose RPE,
     ``None`` without orientation); ``rpe_pos`` (position-only, see the module docstring);
-    ``n_pairs`` associated poses. ``series``: ``t`` (reference stamps of the pairs),
+    ``n_pairs`` associated poses, ``paired_fraction`` = ``n_pairs / len(est)`` (the share of the
+    estimate the metrics cover), ``est_span_s`` and ``ref_span_s`` (first and last stamp of each). ``series``: ``t`` (reference stamps of the pairs),
     ``pos_err_m``, ``rot_err_deg`` (or None), ``aligned`` (m, 3) estimated positions after the
     primary alignment, ``ref`` (m, 3) the associated reference positions, ``R``, ``t_align``.
     """
@@ -89,6 +90,9 @@ def evaluate_trajectory(est: Trajectory, ref: Trajectory, alignment: Alignment |
         "rpe": {},
         "rpe_pos": {},
         "n_pairs": int(len(r0.pairs)),
+        "paired_fraction": len(r0.pairs) / len(est),
+        "est_span_s": [float(est.stamps[0]), float(est.stamps[-1])],
+        "ref_span_s": [float(ref.stamps[0]), float(ref.stamps[-1])],
     }
     for d in rpe_deltas_m:
         key = _rpe_key(d)

@@ -86,6 +86,7 @@ class VinsStudyConfig:
     #: whose information is far below ``lambda diag(H)`` (DROP with N = 1: the prior is IMU dead
     #: reckoning) hardly moves within one ``optimize``; see README "DROP with one clone".
     lm_lambda_initial: float | None = None
+    core: str = "kernels"                             #: our smoothers' estimator core (sims.cores)
 
     def __post_init__(self):
         pols = []
@@ -114,6 +115,12 @@ class VinsStudyConfig:
             raise ExperimentError(f"lm_lambda_initial must be a finite number > 0, got {self.lm_lambda_initial}")
         if not 0 < self.builtin_duration_s <= 3600:
             raise ExperimentError(f"builtin_duration_s must be in (0, 3600] s, got {self.builtin_duration_s}")
+        from sims.cores import check_core
+
+        try:
+            check_core(self.core)
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -170,17 +177,20 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
     return float(room)
 
 
-def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None):
+def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
+                 core: str = "kernels"):
     """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
-    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own)."""
+    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``core``: our
+    smoothers' estimator core, :mod:`sims.cores`)."""
     from fejgraph.smoother import SmootherParams
-    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule
+    from sims.vins_run import EngineVinsBackend, SmootherVinsBackend, VinsCamera, WindowSchedule
 
     cam = VinsCamera.from_dataset(ds)
     sched = WindowSchedule(window, max(spec.clones, 1))
     if spec.kind == "smoother":
         params = SmootherParams() if lm_lambda_initial is None else SmootherParams(lambda_initial=lm_lambda_initial)
-        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched, params)
+        ours = EngineVinsBackend if core == "engine" else SmootherVinsBackend
+        return ours(spec.fej, spec.policy, cam, sched, params)
     from sims import vins_backends_gtsam as g
 
     if spec.kind == "lock-batch":
@@ -209,7 +219,7 @@ def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
         for s in (s for s in specs if s.noise_px == px):
             with run_label(f"run {run_index} {s.name}"):
                 out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
-                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial)))
+                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core)))
     return out
 
 
@@ -241,15 +251,18 @@ def saved_study_settings(out_dir: str | Path) -> dict:
     mc = cfg["montecarlo"]
     out = {k: cfg[k] for k in VinsStudyConfig.__dataclass_fields__ if k in cfg}
     out.update(runs=mc.get("n_runs"), seed=mc.get("seed"))
+    out.setdefault("core", "kernels")
     return {k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items() if k in ("duration_s", "lm_lambda_initial") or v is not None}
 
 
 def sweep_params(cfg: VinsStudyConfig) -> dict:
-    """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` when it is the
-    default (so sweeps started before the option existed resume without a warning)."""
+    """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` and ``core`` when
+    they are the defaults (so sweeps started before the options existed resume without a warning)."""
     d = asdict(cfg)
     if d["lm_lambda_initial"] is None:
         del d["lm_lambda_initial"]
+    if d["core"] == "kernels":
+        del d["core"]
     return d
 
 

@@ -50,8 +50,14 @@ from fejgraph.metrics import RunRecord
 from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.progress import frames as progress_frames
+from fejgraph.covariance import recover_covariance
+from fejgraph.engine import Smoother
+from fejgraph.engine.blas import blas_limit
+from fejgraph.policies_engine import marginalize_clones as marginalize_clones_engine
+from fejgraph.policies_engine import prune_weak_landmarks as prune_weak_landmarks_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
+from sims.cores import optimize as optimize_core, study_lm_settings
 from sims.montecarlo import RunAborted
 from sims.measurements import MonoObs
 from sims.vins import VinsDataset
@@ -142,6 +148,16 @@ class BackendStats:
     lm_iterations: int = 0
     covariance_fallbacks: int = 0
     covariance_landmarks_ignored: int = 0
+    lm_retries: int = 0               #: engine core: optimizations repeated with a larger initial lambda
+
+    def count(self, res) -> None:
+        """Add one policy marginalization (:class:`fejgraph.policies.PolicyMarginalization`)."""
+        self.marginalizations += 1
+        self.landmarks_marginalized += len(res.landmarks_marginalized)
+        self.landmarks_discarded += len(res.landmarks_discarded)
+        self.duplicates += len(res.duplicates)
+        self.dropped_measurements += res.dropped_measurements
+        self.fallbacks += int(res.fallback)
 
 
 COVARIANCE_LANDMARK_RANK_RTOL = 1e-12  #: landmarks ignored by a failed covariance recovery: lambda_min < this * lambda_max
@@ -209,13 +225,7 @@ class SmootherVinsBackend:
             res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]])
             del self.clones[:n]
             self._removed.update(res.landmarks_removed)
-            s = self.stats
-            s.marginalizations += 1
-            s.landmarks_marginalized += len(res.landmarks_marginalized)
-            s.landmarks_discarded += len(res.landmarks_discarded)
-            s.duplicates += len(res.duplicates)
-            s.dropped_measurements += res.dropped_measurements
-            s.fallbacks += int(res.fallback)
+            self.stats.count(res)
         weak = prune_weak_landmarks(sm)
         self._removed.update(weak)
         self.stats.landmarks_pruned += len(weak)
@@ -268,6 +278,103 @@ class SmootherVinsBackend:
 
     def diagnostics(self) -> dict:
         return dict(vars(self.stats))
+
+
+class EngineVinsBackend:
+    """The estimator core :class:`fejgraph.engine.Smoother` (FEJ, STANDARD or FIXED) with a marginalization
+    policy (:mod:`fejgraph.policies_engine`), on GTSAM's native factors
+    (:class:`sims.vins_backends_gtsam.VinsFactorBuilder`: ``GenericProjectionFactorCal3_S2`` in normalized
+    coordinates through the camera-IMU extrinsic, ``CombinedImuFactor``, priors). The same interface,
+    schedule, timing and counts as :class:`SmootherVinsBackend`; the covariance is
+    :func:`fejgraph.covariance.recover_covariance` (counted as there)."""
+
+    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
+                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
+                 variant: Variant | str | None = None):
+        from sims.vins_backends_gtsam import VinsFactorBuilder
+
+        self.variant = _backend_variant(fej, variant)
+        self.policy = Policy.parse(policy)
+        self.schedule = schedule
+        self.lm = study_lm_settings(params)
+        self.core = Smoother(self.variant, self.lm)
+        self.factors = VinsFactorBuilder(camera)
+        self.clones: list[ImuKeys] = []
+        self.stats = BackendStats()
+        self._removed: set[int] = set()
+
+    @property
+    def smoother(self) -> Smoother:
+        return self.core
+
+    def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
+        from sims.vins_backends_gtsam import _new_values
+
+        core = self.core
+        graph = self.factors.graph(measurements)
+        core.insert(_new_values(keys, guess, new_landmarks))
+        core.add_factors([graph.at(i) for i in range(graph.size())])
+        self.clones.append(keys)
+        t0 = time.perf_counter()
+        with blas_limit(1):
+            res, retries = optimize_core(core, self.lm)
+            self.stats.lm_iterations += res.iterations
+            self.stats.lm_retries += retries
+            if self.schedule.due(len(self.clones)):
+                n = self.schedule.clones
+                res = marginalize_clones_engine(core, self.policy, [tuple(c) for c in self.clones[:n]])
+                del self.clones[:n]
+                self._removed.update(res.landmarks_removed)
+                self.stats.count(res)
+            weak = prune_weak_landmarks_engine(core)
+        self._removed.update(weak)
+        self.stats.landmarks_pruned += len(weak)
+        return (time.perf_counter() - t0) * 1e3
+
+    def pop_removed(self) -> set[int]:
+        out, self._removed = self._removed, set()
+        return out
+
+    def is_active(self, key: int) -> bool:
+        return self.core.exists(key)
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        self.core._check_key(key)
+        return self.core.values.atPose3(key)
+
+    def velocity(self, key: int) -> np.ndarray:
+        self.core._check_key(key)
+        return np.asarray(self.core.values.atVector(key), float)
+
+    def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
+        self.core._check_key(key)
+        return self.core.values.atConstantBias(key)
+
+    def landmark(self, key: int) -> np.ndarray:
+        self.core._check_key(key)
+        return np.asarray(self.core.values.atPoint3(key), float)
+
+    def covariance(self, key: int) -> np.ndarray:
+        """:func:`fejgraph.covariance.recover_covariance`; its recoveries counted in ``stats.covariance_fallbacks``
+        (steps 2 and 3) and ``stats.covariance_landmarks_ignored``."""
+        with blas_limit(1):
+            C, how = recover_covariance(self.core, key)
+        if how.step > 1:
+            self.stats.covariance_fallbacks += 1
+            self.stats.covariance_landmarks_ignored += how.landmarks_ignored
+        return C
+
+    def diagnostics(self) -> dict:
+        return dict(vars(self.stats))
+
+
+def _backend_variant(fej: bool, variant) -> Variant:
+    if variant is None:
+        return Variant.FEJ if fej else Variant.STANDARD
+    v = variant if isinstance(variant, Variant) else Variant.parse(variant)
+    if v not in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
+        raise ValueError(f"the VINS smoother back end runs fej, standard or fixed, not {v.value!r}")
+    return v
 
 
 def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.ndarray:

@@ -127,11 +127,12 @@ def resolve_batch_backend(batch_backend: str = "lm") -> str:
 
 
 def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "lm"):
+                    batch_backend: str = "lm", core: str = "kernels"):
     """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
 
     - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother, KEEP policy,
-      ``window`` poses);
+      ``window`` poses), or with ``core="engine"`` :class:`sims.vo_run.EngineVoBackend` (the same on
+      the estimator core :class:`fejgraph.engine.Smoother`, :mod:`sims.cores`);
     - BATCH: ``batch_backend="lm"`` (default): :class:`sims.vo_backends_gtsam.LmBatchBackend`,
       GTSAM's Levenberg-Marquardt over the whole history, warm-started every step (a
       ``BatchFixedLagSmoother`` with infinite lag: the same LM code as LOCK-batch, so the two
@@ -145,18 +146,20 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 
     Raises :class:`ExperimentError` if a GTSAM back end is asked for and unavailable.
     """
-    from sims.vo_run import SmootherVoBackend
+    from sims.cores import check_core
+    from sims.vo_run import EngineVoBackend, SmootherVoBackend
 
+    ours = EngineVoBackend if check_core(core) == "engine" else SmootherVoBackend
     variant = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
     if variant in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
-        return SmootherVoBackend(variant, camera_model, mono, window)
+        return ours(variant, camera_model, mono, window)
     if variant is Variant.BATCH:
         resolved = resolve_batch_backend(batch_backend)
         if resolved == "lm":
             return _gtsam_backends().LmBatchBackend(camera_model)
         if resolved == "isam2":
             return _gtsam_backends().Isam2BatchBackend(camera_model)
-        return SmootherVoBackend(Variant.BATCH, camera_model, mono, window=None)
+        return ours(Variant.BATCH, camera_model, mono, window=None)
     mod = _gtsam_backends()
     if variant is Variant.LOCK_BATCH:
         return mod.LockBatchBackend(camera_model, window)
@@ -169,7 +172,8 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
-            room: Mapping | None = None, only: Sequence[str] | None = None) -> dict[str, RunRecord | RunFailure]:
+            room: Mapping | None = None, only: Sequence[str] | None = None,
+            core: str = "kernels") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
     :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``);
@@ -188,7 +192,7 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
 
     def one(v: Variant) -> RunRecord:
         with run_label(f"run {run_index} {v.value}"):
-            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend))
+            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend, core))
 
     return {v.value: call_variant(one, v) for v in parse_variants(variants) if only is None or v.value in only}
 
@@ -234,7 +238,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
-                 overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True) -> dict:
+                 overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True,
+                 core: str = "kernels") -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -255,6 +260,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         per_variant: one work unit per (run, variant) (:func:`sims.montecarlo.run_sweep`): an
             interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
             from its seeds (identical measurements, about 0.1 s).
+        core: the estimator core of our variants, ``"kernels"`` or ``"engine"`` (:mod:`sims.cores`).
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -271,9 +277,18 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
               "batch_backend": batch}
     if room:  # only when set, so that sweeps started without it resume with the same params
         params["room"] = room
+    from sims.cores import DEFAULT_CORE, check_core
+
+    try:
+        check_core(core)
+    except ValueError as exc:
+        raise ExperimentError(str(exc)) from None
+    if core != DEFAULT_CORE:  # likewise
+        params["core"] = core
     try:
         run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
-                  config=study_config(camera, duration_s, vs, window, batch, room), workers=workers,
+                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": core},
+                  workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
                   per_variant=per_variant)
     except ValueError as exc:
@@ -308,14 +323,15 @@ def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, wind
 
 def saved_study_settings(out_dir: str | Path) -> dict:
     """Settings of the VO room sweep saved in ``out_dir/sweep.json`` (for resuming with the same
-    ones): ``camera, runs, seed, duration_s, variants, window, batch_backend`` and ``room`` (the
-    room settings other than the defaults, if any). Raises :class:`sims.montecarlo.ResumeError`
+    ones): ``camera, runs, seed, duration_s, variants, window, batch_backend``, ``room`` (the
+    room settings other than the defaults, if any) and ``core``. Raises :class:`sims.montecarlo.ResumeError`
     if ``out_dir`` holds no VO room sweep."""
     cfg = resumable_config(out_dir, EXPERIMENT)
     mc = cfg.get("montecarlo", {})
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
-           "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room")}
+           "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room"),
+           "core": (mc.get("params") or {}).get("core", "kernels")}
     return {k: v for k, v in out.items() if v is not None}
 
 

@@ -50,10 +50,16 @@ from fejgraph.gating import gate_observations
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
 from fejgraph.progress import frames as progress_frames
+from fejgraph.covariance import recover_covariance
+from fejgraph.engine import Smoother
+from fejgraph.engine.blas import blas_limit
+from fejgraph.landmarks import landmark_information
+from fejgraph.policies_engine import keep_marginalize as keep_marginalize_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
 from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as PosePriorObs, StereoObs
+from sims.cores import optimize as optimize_core, study_lm_settings
 from sims.montecarlo import RunAborted
 from sims.vo_room import VoDataset, backproject_stereo
 
@@ -143,6 +149,72 @@ class SmootherVoBackend:
         from fejgraph.policies import landmark_information
 
         info = landmark_information(self.smoother, keys)
+        return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
+
+
+class EngineVoBackend:
+    """The estimator core :class:`fejgraph.engine.Smoother` (FEJ / STANDARD / FIXED / BATCH) with the KEEP
+    policy, on GTSAM's native factors (:class:`sims.vo_backends_gtsam.GtsamFactorBuilder`: stereo
+    ``GenericStereoFactor3D``, mono ``GenericProjectionFactorCal3_S2`` in normalized coordinates, the
+    models of :mod:`sims.measurements`). ``robust`` wraps the vision factors' noise in GTSAM's robust
+    model with :func:`fejgraph.robust.robust_kernel`'s threshold."""
+
+    def __init__(self, variant: Variant, camera: CameraModel, mono: bool, window: int | None = 40,
+                 params: SmootherParams = SmootherParams(), robust=None):
+        from fejgraph.robust import robust_kernel
+        from sims.vo_backends_gtsam import GtsamFactorBuilder
+
+        self.variant = variant
+        self.window = None if variant is Variant.BATCH else window
+        self.lm = study_lm_settings(params)
+        self.core = Smoother(variant, self.lm)
+        self.factors = GtsamFactorBuilder(camera)
+        kernel = robust_kernel(robust, 2 if mono else 3)
+        self._robust = None if kernel is None else kernel.gtsam()
+        self.poses: list[int] = []
+
+    @property
+    def smoother(self) -> Smoother:
+        return self.core
+
+    def _factor(self, m):
+        f = self.factors.factor(m)
+        if self._robust is not None and isinstance(m, (StereoObs, MonoObs)):
+            f = f.cloneWithNewNoiseModel(gtsam.noiseModel.Robust.Create(self._robust, f.noiseModel()))
+        return f
+
+    def step(self, k, pose_key, pose_guess, new_landmarks, measurements) -> float:
+        core = self.core
+        vals = gtsam.Values()
+        vals.insert(pose_key, pose_guess)
+        for key, p in new_landmarks.items():
+            vals.insert(key, gtsam.Point3(*np.asarray(p, float)))
+        core.insert(vals)
+        self.poses.append(pose_key)
+        core.add_factors([self._factor(m) for m in measurements])
+        t0 = time.perf_counter()
+        with blas_limit(1):
+            optimize_core(core, self.lm)
+            if self.window is not None and len(self.poses) > self.window:
+                keep_marginalize_engine(core, [self.poses.pop(0)])
+        return (time.perf_counter() - t0) * 1e3
+
+    def pose(self, key) -> gtsam.Pose3:
+        self.core._check_key(key)
+        return self.core.values.atPose3(key)
+
+    def point(self, key) -> np.ndarray:
+        self.core._check_key(key)
+        return np.asarray(self.core.values.atPoint3(key), float)
+
+    def covariance(self, key) -> np.ndarray:
+        with blas_limit(1):
+            return recover_covariance(self.core, key)[0]
+
+    def landmark_covariances(self, keys) -> np.ndarray:
+        """(N, 3, 3) covariance of each landmark given the poses: the inverse of the information of its
+        vision factors at the current estimate (:func:`fejgraph.landmarks.landmark_information`)."""
+        info = landmark_information(self.core, keys)
         return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
 
 

@@ -177,21 +177,23 @@ def _vo_has_rerun_option() -> bool:
 
 
 @pytest.mark.skipif(not _vo_has_rerun_option(), reason="'fejgraph vo --rerun/--save' not wired in fejgraph/cli/vo.py yet")
-def test_vo_command_saves_a_live_recording(tmp_path):
+@pytest.mark.parametrize("core", ["kernels", "engine"])
+def test_vo_command_saves_a_live_recording(tmp_path, core):
     path, out = tmp_path / "vo.rrd", tmp_path / "out"
     assert main(["vo", "--runs", "1", "--duration", "1.5", "--variants", "fej", "--workers", "1", "--window", "4",
-                 "--no-progress", "--out", str(out), "--save", str(path)]) == 0
+                 "--no-progress", "--out", str(out), "--save", str(path), "--core", core]) == 0
     saved = load_results_run(out / "runs" / "fej" / "run_0.npz")
     got = read_rrd(path)
     assert sorted(got["/metrics/fej/nees"]["steps"]) == list(range(len(saved)))
     assert sorted(got["/world/estimate/fej/window"]["steps"]) == list(range(len(saved)))
 
 
-def test_vins_command_saves_a_live_recording_of_run_0(tmp_path):
+@pytest.mark.parametrize("core", ["kernels", "engine"])
+def test_vins_command_saves_a_live_recording_of_run_0(tmp_path, core):
     """'fejgraph vins --save F' re-runs run 0 live: one row per frame, the same NEES as runs/<v>/run_0.npz."""
     path, out = tmp_path / "vins.rrd", tmp_path / "out"
     assert main(["vins", "--duration", "2", "--runs", "1", "--policies", "keep", "--clones", "1", "--fej", "on",
-                 "--references", "none", "--no-progress", "--out", str(out), "--save", str(path)]) == 0
+                 "--references", "none", "--no-progress", "--out", str(out), "--save", str(path), "--core", core]) == 0
     v = "keep-fej-n1-px1"
     saved = load_results_run(out / "runs" / v / "run_0.npz")
     n = len(saved)

@@ -79,7 +79,7 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     try:
         for v in parse_variants(variants):
             backend = make_vo_backend(v, ds.camera_model, s["camera"] == "mono", s["window"],
-                                      s.get("batch_backend", "lm"))
+                                      s.get("batch_backend", "lm"), s.get("core", "kernels"))
             try:
                 run_vo(ds, rl.log_live(ds, backend, log, v.value))
             except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others

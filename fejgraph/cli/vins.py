@@ -32,10 +32,10 @@ DEFAULT_OUT = Path("results/vins")
 #: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"trajectory": "builtin", "policies": ("keep", "drop", "marg", "cklam"), "fej": (True, False),
             "clones": (1, 3, 6), "noise_px": (1.0,), "references": ("lock-batch", "lock-incremental", "batch"),
-            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0}
+            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": "kernels"}
 #: Settings a resumed sweep keeps; the variant lists and --runs may change (each run depends on its seeds alone).
 RESUME_FIXED = {"trajectory": "--trajectory", "window": "--window", "lm_lambda_initial": "--lm-lambda-initial",
-                "duration_s": "--duration", "seed": "--seed"}
+                "duration_s": "--duration", "seed": "--seed", "core": "--core"}
 
 
 def _csv(cast):
@@ -80,6 +80,9 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float,
                    metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
                    "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
+    p.add_argument("--core", choices=("kernels", "engine"),
+                   help="estimator core of the sliding-window smoothers: the batched-kernel smoother (kernels) or "
+                        f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
     p.add_argument("--seed", type=non_negative_int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
     p.add_argument("--duration", dest="duration_s", type=positive_float, metavar="SECONDS",
@@ -128,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("nothing to run: --policies none needs at least one --references entry")
     cfg = VinsStudyConfig(trajectory=str(s["trajectory"]), policies=policies, fej=tuple(s["fej"]),
                           clones=tuple(s["clones"]), noise_px=tuple(s["noise_px"]), duration_s=s["duration_s"],
-                          window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"])
+                          window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"],
+                          core=s["core"])
     check_sweep_settings(s["runs"], s["seed"], args.workers)
     check_vins_study(cfg)  # reads the trajectory once: a bad file is one error
     check_sweep_folder(args.out, EXPERIMENT, args.resume, args.overwrite)  # before anything runs
@@ -182,7 +186,7 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
             ds = build_vins_sim(traj, VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s), map_seed, noise_seed)
             T_true = np.stack([ds.pose3(k).matrix() for k in range(ds.num_frames)])
             for s in (s for s in specs if s.noise_px == px):
-                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial), log, s.name, T_true=T_true,
+                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core), log, s.name, T_true=T_true,
                                    times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
                 try:
                     run_vins(ds, live)

@@ -23,7 +23,7 @@ from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_s
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
-            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm"}
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": "kernels"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
 #: Options that set a field of sims.vo_room.VoRoomConfig (None: the config's default).
@@ -31,7 +31,7 @@ ROOM_OPTIONS = ("camera_direction", "wall_offset_m")
 ROOM_FLAGS = {"camera_direction": "--camera-direction", "wall_offset_m": "--wall-offset"}
 #: Settings a resumed sweep keeps (--runs and --variants may change: each run depends on its seeds alone).
 RESUME_FIXED = {"camera": "--camera", "seed": "--seed", "duration_s": "--duration", "window": "--window",
-                "batch_backend": "--batch-backend"}
+                "batch_backend": "--batch-backend", "core": "--core"}
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -54,6 +54,9 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
+    p.add_argument("--core", choices=("kernels", "engine"),
+                   help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
+                        f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, metavar="N",
                    help=f"local worker processes (default: the core count, {os.cpu_count()})")
@@ -120,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
                            workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
                            window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite,
-                           room=s["room"])
+                           room=s["room"], core=s["core"])
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")
     figures = [p.name for p in sorted(out.glob("*.png"))]

@@ -356,6 +356,16 @@ class Smoother:
         self.prior_slots.update(prior_slots)
         return Marginalization(tuple(keys_M), tuple(keys_R), tuple(new_fe), tuple(removed), tuple(prior_slots))
 
+    def discard(self, keys) -> list[int]:
+        """Remove ``keys`` and every factor on them without marginalizing (their information is dropped);
+        they count as marginalized. Returns the factor slots removed."""
+        keys = [int(k) for k in keys]
+        for k in keys:
+            self._check_key(k)
+        removed = self.remove_factors(self.slots_touching(keys))
+        self._drop_keys(keys)
+        return removed
+
     def _drop_keys(self, keys) -> None:
         for k in keys:
             if self.key_slots.get(k):

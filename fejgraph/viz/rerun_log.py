@@ -269,7 +269,8 @@ class RerunLogger:
         return m
 
     def log_smoother_state(self, variant: str, k: int, t: float, smoother, covariance=None) -> None:
-        """Window, first estimates, marginalized clones and landmarks of a :class:`SlidingWindowSmoother`.
+        """Window, first estimates, marginalized clones and landmarks of a :class:`SlidingWindowSmoother`
+        or a :class:`fejgraph.engine.Smoother`.
 
         ``covariance(key)`` (default ``smoother.covariance``) is used for the window ellipsoids
         when ``options.window_covariances``.
@@ -278,17 +279,11 @@ class RerunLogger:
         tr = self._track(variant)
         self.set_time(k, t)
         base = f"world/estimate/{variant}"
-        st = smoother.state
-        poses, lms = [], []
-        for key in st.keys():
-            kind = st.kind(key)
-            if kind == "Pose3":
-                poses.append(key)
-            elif kind == "Point3" and key_name(key)[:1] in opt.landmark_chars:
-                lms.append(key)
-        poses.sort()
-        val = {key: st.value(key) for key in poses + lms}
-        fe = {key: st.first_estimate(key) for key in poses + lms}
+        states = _window_states(smoother)
+        poses = sorted(k for k, (kind, _, _) in states.items() if kind == "Pose3")
+        lms = [k for k, (kind, _, _) in states.items() if kind == "Point3" and key_name(k)[:1] in opt.landmark_chars]
+        val = {key: states[key][1] for key in poses + lms}
+        fe = {key: states[key][2] for key in poses + lms}
         pos = {key: (v[:3, 3] if v.ndim == 2 else v) for key, v in val.items()}
         fe_pos = {key: (v[:3, 3] if v.ndim == 2 else v) for key, v in fe.items() if v is not None}
         cls = lambda key: int(StateClass.FIRST_ESTIMATE if key in fe_pos else StateClass.ACTIVE)  # noqa: E731
@@ -308,7 +303,10 @@ class RerunLogger:
 
         fe_poses = [x for x in poses if x in fe_pos]
         fe_lms = [x for x in lms if x in fe_pos] if opt.landmarks else []
-        if getattr(smoother, "fej", True):  # STANDARD / FIXED / BATCH record no first estimates
+        fej = getattr(smoother, "fej", None)
+        if fej is None:  # the engine core: its variant says
+            fej = getattr(getattr(smoother, "variant", None), "uses_fej", True)
+        if fej:  # STANDARD / FIXED / BATCH record no first estimates
             self._log_first_estimates(base, fe_poses, fe_lms, fe_pos, pos)
         self._log_marginalized(base, tr, smoother.marginalized, lms, pos, cls)
         for x in poses:
@@ -353,6 +351,26 @@ class RerunLogger:
 
 # ---------------------------------------------------------------------------- live
 
+def _window_states(smoother) -> dict:
+    """``key -> (kind, value, first estimate or None)`` of the poses (4x4) and 3-vectors of a window:
+    the kernel smoother's state, or a :class:`fejgraph.engine.Smoother`'s values and first estimates."""
+    st = getattr(smoother, "state", None)
+    if st is not None:
+        return {k: (st.kind(k), st.value(k), st.first_estimate(k)) for k in st.keys()}
+    from fejgraph.engine.value_types import value_type
+
+    out = {}
+    vals, first = smoother.values, smoother.first
+    for k in smoother.keys():
+        t = value_type(vals, k)
+        if t == "Pose3":
+            out[k] = ("Pose3", vals.atPose3(k).matrix(), first.atPose3(k).matrix() if first.exists(k) else None)
+        elif t in ("Point3", "Vector") and smoother.dims[k] == 3:
+            out[k] = ("Point3", np.asarray(vals.atPoint3(k), float),
+                      np.asarray(first.atPoint3(k), float) if first.exists(k) else None)
+    return out
+
+
 class LiveLoggingBackend:
     """A VO back end that logs each step to a :class:`RerunLogger` after running it (see :func:`log_live`)."""
 
@@ -367,7 +385,7 @@ class LiveLoggingBackend:
         T_est = b.pose(pose_key).matrix()
         self.logger.log_step(self.variant, k, t, self.T_true[k], T_est, b.covariance(pose_key), ms)
         sm = getattr(b, "smoother", None)
-        if sm is not None and hasattr(sm, "state"):
+        if sm is not None and (hasattr(sm, "state") or hasattr(sm, "key_slots")):  # our smoother (either core)
             self.logger.log_smoother_state(self.variant, k, t, sm)
         return ms
 

@@ -11,7 +11,6 @@ import pytest
 from fejgraph.metrics import summarize_runs
 from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
-from sims.montecarlo import RunAborted
 from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_experiment import limit_blas_threads
 from sims.vins_run import EngineVinsBackend, VinsCamera, WindowSchedule, run_vins
@@ -64,13 +63,7 @@ def test_vins_engine_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
     assert recs[1].extras["backend_duplicates"] == 0
 
 
-ROW_COUNT_BUG = pytest.mark.xfail(strict=True, raises=RunAborted, reason=(
-    "fejgraph.engine.linearize.jacobian_correction counts rows from the last sparse-Jacobian triplet; at rest "
-    "a bias random-walk residual is exactly 0, its triplet is dropped and a row index overflows"))
-
-
-@pytest.mark.parametrize("policy", ["keep", "drop", pytest.param("marg", marks=ROW_COUNT_BUG),
-                                    pytest.param("cklam", marks=ROW_COUNT_BUG)])
+@pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
 def test_vins_engine_every_policy_completes_a_run_that_comes_to_rest(policy):
     ds = build_vins_sim(resting_trajectory(), VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
     rec = run_vins(ds, EngineVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))

@@ -65,6 +65,10 @@ class DataFormatError(FejgraphError, ValueError):
         self.path, self.line, self.field, self.reason = path, line, field, reason
 
 
+class ConfigError(FejgraphError, ValueError):
+    """A configuration value is not finite or out of its range; the message names the field."""
+
+
 class OutputPathError(FejgraphError, OSError):
     """An output folder or file cannot be created or written; the message names the path and the cause."""
 

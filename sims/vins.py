@@ -28,6 +28,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.errors import TimestampError
+from fejgraph.validation import check_numbers
 from sims.imu_synth import ImuData, ImuNoise, imu_times, synthesize_imu
 from sims.trajectory import SplineTrajectory
 
@@ -71,6 +72,13 @@ class VinsSimConfig:
     init_sigma_bias_acc: float = 0.02  # [m/s^2]
     start_s: float = 0.0  # [s] first frame at trajectory.start + start_s
     duration_s: float | None = None  # [s] None: as long as the trajectory allows
+
+    def __post_init__(self):
+        check_numbers(self, positive=("imu_rate_hz", "cam_rate_hz", "width", "height", "fx", "fy", "noise_px",
+                                      "min_features", "depth_range_m", "min_depth_m", "max_depth_m",
+                                      "max_features_per_frame", "duration_s"),
+                      non_negative=("cx", "cy", "gravity", "init_sigma_rot", "init_sigma_pos", "init_sigma_vel",
+                                    "init_sigma_bias_gyro", "init_sigma_bias_acc", "start_s"))
 
     @property
     def T_imu_cam_matrix(self) -> np.ndarray:

@@ -59,8 +59,6 @@ BATCH_BACKENDS = ("lm", "isam2", "smoother")
 #: The README's first command: a short stereo comparison (4 runs of 30 s, about 1.5 min on 2 idle cores).
 DEFAULT_VARIANTS = ("fej", "standard", "batch")
 EXPERIMENT = "vo-room"
-#: Longest simulated run [s] (the paper's runs are 60 s; an hour is 18000 stereo frames).
-MAX_DURATION_S = 3600.0
 FIGURES = ("consistency.png", "nees_components.png", "trajectories.png")
 
 # (summary key, column title, markdown/text title)
@@ -301,8 +299,9 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
 def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, window: int, room: Mapping | None = None,
                       workers: int | None = None, scheduler: str | None = None) -> None:
     """Raise :class:`ExperimentError` naming the first setting out of range: camera, runs, seed,
-    workers and scheduler (:func:`sims.montecarlo.check_sweep_settings`), duration (finite, in
-    ``(0, MAX_DURATION_S]``), window (>= 2) and the room (:class:`sims.vo_room.VoRoomConfig`)."""
+    workers and scheduler (:func:`sims.montecarlo.check_sweep_settings`), window (>= 2) and the
+    room with the duration (:class:`sims.vo_room.VoRoomConfig`: every number finite and in range,
+    the duration up to :data:`sims.vo_room.MAX_DURATION_S`)."""
     from sims.vo_room import VoRoomConfig
 
     if camera not in ("mono", "stereo"):
@@ -311,14 +310,12 @@ def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, wind
         check_sweep_settings(runs, seed, workers, scheduler)
     except SweepError as exc:
         raise ExperimentError(str(exc)) from None
-    if not 0 < duration_s <= MAX_DURATION_S:  # NaN-safe
-        raise ExperimentError(f"duration must be a finite number of seconds in (0, {MAX_DURATION_S:g}], got {duration_s}")
     if window < 2:
         raise ExperimentError(f"window must be >= 2 poses, got {window}")
     try:
         VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **dict(room or {}))
     except (TypeError, ValueError) as exc:
-        raise ExperimentError(f"invalid VO room setting {dict(room or {})}: {exc}") from None
+        raise ExperimentError(f"invalid VO room setting: {exc}") from None
 
 
 def saved_study_settings(out_dir: str | Path) -> dict:

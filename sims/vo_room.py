@@ -31,8 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fejgraph.errors import CheiralityError, InvalidMeasurementError
+from fejgraph.errors import CheiralityError, ConfigError, InvalidMeasurementError
+from fejgraph.validation import check_numbers
 from sims.measurements import CameraModel
+
+#: Longest simulated run [s] (the paper's runs are 60 s; an hour is 18000 stereo frames).
+MAX_DURATION_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,12 @@ class VoRoomConfig:
     outlier_fraction: float = 0.0
 
     def __post_init__(self):
+        check_numbers(self, positive=("radius_m", "room_m", "n_features", "wall_offset_m", "speed_mps", "yaw_rate_rps",
+                                      "rate_hz", "focal_px", "baseline_m", "sigma_px", "max_track_len", "window",
+                                      "duration_s", "height_m"),
+                      non_negative=("min_depth_m", "min_disparity_px", "outlier_fraction"))
+        if self.duration_s > MAX_DURATION_S:
+            raise ConfigError(f"VoRoomConfig.duration_s must be <= {MAX_DURATION_S:g} s, got {self.duration_s}")
         if self.camera not in ("mono", "stereo"):
             raise ValueError(f"VoRoomConfig.camera must be 'mono' or 'stereo', got {self.camera!r}")
         if self.camera_direction not in ("outward", "forward", "inward"):

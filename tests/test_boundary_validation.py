@@ -85,3 +85,22 @@ def test_a_sweep_refuses_absurd_run_and_worker_counts(tmp_path):
         with pytest.raises(SweepError):
             run_sweep(toy_task, tmp_path / "x", variants=["consistent"], seed=0, progress=False, **kw)
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("cls, field, value", [
+    ("sims.vo_room:VoRoomConfig", "duration_s", math.nan), ("sims.vo_room:VoRoomConfig", "duration_s", 1e9),
+    ("sims.vo_room:VoRoomConfig", "wall_offset_m", math.inf), ("sims.vo_room:VoRoomConfig", "sigma_px", -1.0),
+    ("sims.vo_room:VoRoomConfig", "room_m", (24.0, math.nan, 5.0)),
+    ("sims.vins:VinsSimConfig", "noise_px", math.nan), ("sims.vins:VinsSimConfig", "noise_px", -1.0),
+    ("sims.vins:VinsSimConfig", "duration_s", math.inf), ("sims.vins:VinsSimConfig", "gravity", math.nan),
+    ("fejgraph.realdata.kitti_run:KittiFrontEndParams", "chi2_level", 1.0),
+    ("fejgraph.realdata.kitti_run:KittiFrontEndParams", "min_disparity_px", math.nan),
+])
+def test_the_simulator_and_front_end_configs_refuse_them(cls, field, value):
+    import importlib
+
+    from fejgraph.errors import ConfigError
+
+    module, name = cls.split(":")
+    with pytest.raises(ConfigError, match=field):
+        getattr(importlib.import_module(module), name)(**{field: value})

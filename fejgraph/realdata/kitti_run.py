@@ -63,7 +63,7 @@ from scipy import stats
 
 from custom_factors.kernels import StereoProjection
 from custom_factors.lie import se3_exp, se3_inv, se3_log
-from fejgraph.errors import FejgraphError
+from fejgraph.errors import ConfigError, FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
@@ -72,6 +72,7 @@ from fejgraph.progress import run_label
 from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
 from fejgraph.trajectory_metrics import Alignment
+from fejgraph.validation import check_numbers
 
 __all__ = ["KITTI_RATE_HZ", "VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "KittiFrontEndParams", "KittiFrame",
            "KittiFrontEnd", "BackendKit", "KittiVariantRun", "kitti_front_end", "run_kitti_variant",
@@ -97,13 +98,10 @@ class KittiFrontEndParams:
     min_tracked: int = 10            #: fewer known landmarks: no tracking, no chi-square gate
 
     def __post_init__(self):
-        checks = {"min_disparity_px": 0 <= self.min_disparity_px < float("inf"), "chi2_level": 0 < self.chi2_level < 1,
-                  "sigma_px": 0 < self.sigma_px < float("inf"), "huber_k": 0 < self.huber_k < float("inf"),
-                  "iterations": self.iterations >= 1, "min_tracked": self.min_tracked >= 0}
-        bad = [k for k, ok in checks.items() if not ok]  # NaN-safe: NaN fails every comparison
-        if bad:
-            raise FejgraphError(f"KittiFrontEndParams.{bad[0]} = {getattr(self, bad[0])!r} is out of range "
-                                "(min_disparity_px >= 0, 0 < chi2_level < 1, sigma_px and huber_k > 0, all finite)")
+        check_numbers(self, positive=("chi2_level", "sigma_px", "huber_k", "iterations"),
+                      non_negative=("min_disparity_px", "min_tracked"))
+        if not self.chi2_level < 1:
+            raise ConfigError(f"KittiFrontEndParams.chi2_level must be in (0, 1), got {self.chi2_level}")
 
     @property
     def chi2_threshold(self) -> float:

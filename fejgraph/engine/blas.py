@@ -17,26 +17,34 @@ _BLAS = None
 
 
 def _blas_libraries() -> list:
+    """(getter, setter) per BLAS library: threadpoolctl's, with OpenBLAS's own C getter where it has one."""
     global _BLAS
     if _BLAS is None:
         from threadpoolctl import ThreadpoolController
-        _BLAS = [lc for lc in ThreadpoolController().lib_controllers if lc.user_api == "blas"]
+        _BLAS = []
+        for lc in ThreadpoolController().lib_controllers:
+            if lc.user_api != "blas":
+                continue
+            get = lc.get_num_threads
+            if getattr(lc, "threading_layer", None) != "openmp" and hasattr(lc, "_get_symbol"):
+                get = lc._get_symbol("openblas_get_num_threads") or get
+            _BLAS.append((get, lc.set_num_threads))
     return _BLAS
 
 
 @contextlib.contextmanager
 def _limited(n: int):
     changed = []
-    for lc in _blas_libraries():
-        old = lc.get_num_threads()
+    for get, set_ in _blas_libraries():
+        old = get()
         if old is not None and old != n:
-            lc.set_num_threads(n)
-            changed.append((lc, old))
+            set_(n)
+            changed.append((set_, old))
     try:
         yield
     finally:
-        for lc, old in changed:
-            lc.set_num_threads(old)
+        for set_, old in changed:
+            set_(old)
 
 
 def blas_limit(n: int | None):

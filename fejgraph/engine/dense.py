@@ -28,19 +28,38 @@ __all__ = ["DenseSystem", "DENSE_MAX_DIM"]
 DENSE_MAX_DIM = 240
 
 
+def _offsets(dims_list) -> list:
+    out, o = [], 0
+    for d in dims_list:
+        out.append(o)
+        o += d
+    return out
+
+
 class _Columns:
     """An ordering over the keys of one linear graph and where its columns sit in the system."""
 
     def __init__(self, graph_keys, layout: "DenseLayout"):
         present = set(graph_keys)
         self.ordering = gtsam.Ordering()
-        cols = []
-        for k, j, d in zip(layout.keys, layout.offsets, layout.dims_list):
+        pos = []
+        for t, k in enumerate(layout.keys):
             if k in present:
                 self.ordering.push_back(k)
-                cols.append(np.arange(j, j + d))
-        self.cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        self.full = len(self.cols) == layout.n
+                pos.append(t)
+        self.full = len(pos) == len(layout.keys)
+        self.cols = layout.all_cols if self.full else (
+            np.concatenate([layout.key_cols[t] for t in pos]) if pos else np.zeros(0, np.int64))
+        self.grid = None if self.full else np.ix_(self.cols, self.cols)
+
+
+def _columns_of(lay) -> None:
+    """Offsets, size, key index and per-key column ranges of a layout with ``keys``/``dims_list``."""
+    lay.offsets = _offsets(lay.dims_list)
+    lay.n = sum(lay.dims_list)
+    lay.index = dict(zip(lay.keys, lay.offsets))
+    lay.all_cols = np.arange(lay.n)
+    lay.key_cols = [lay.all_cols[j:j + d] for j, d in zip(lay.offsets, lay.dims_list)]
 
 
 class DenseLayout:
@@ -52,9 +71,7 @@ class DenseLayout:
         self.version = version
         self.keys = [k for k in core.dims if core.key_slots[k]]
         self.dims_list = [core.dims[k] for k in self.keys]
-        self.offsets = list(np.cumsum([0] + self.dims_list[:-1])) if self.keys else []
-        self.n = int(sum(self.dims_list))
-        self.index = dict(zip(self.keys, self.offsets))
+        _columns_of(self)
         self.frozen = set(core.frozen)
         self.fe_a = core._fe_a
         self.A_a = None
@@ -110,7 +127,7 @@ class DenseSystem:
         else:
             c = lay.lin_cols.cols
             self.H = np.zeros((n, n))
-            self.H[np.ix_(c, c)] = Hl[:m, :m]
+            self.H[lay.lin_cols.grid] = Hl[:m, :m]
             self.g = g_extra
             self.g[c] += Hl[:m, m]
         if lay.A_a is not None:
@@ -118,7 +135,7 @@ class DenseSystem:
             if lay.a_cols.full:
                 self.H = self.H + lay.H_a
             else:
-                self.H[np.ix_(c, c)] += lay.H_a
+                self.H[lay.a_cols.grid] += lay.H_a
             bc = lay.fe_a.linearize(values).augmentedJacobian(lay.a_cols.ordering)[:, -1]
             self.g[c] += lay.A_a.T @ bc
         for k, gk in corr.items():
@@ -172,9 +189,7 @@ class KeyLayout:
     def __init__(self, keys, dims: dict):
         self.keys = list(keys)
         self.dims_list = [dims[k] for k in self.keys]
-        self.offsets = list(np.cumsum([0] + self.dims_list[:-1])) if self.keys else []
-        self.n = int(sum(self.dims_list))
-        self.index = dict(zip(self.keys, self.offsets))
+        _columns_of(self)
 
 
 def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
@@ -200,8 +215,11 @@ def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Valu
     cols = _Columns(lin.keyVector(), layout)
     Hl = lin.augmentedHessian(cols.ordering)
     m = len(cols.cols)
-    H = np.zeros((n, n))
-    H[np.ix_(cols.cols, cols.cols)] = Hl[:m, :m]
+    if cols.full:
+        H = Hl[:m, :m].copy()
+    else:
+        H = np.zeros((n, n))
+        H[cols.grid] = Hl[:m, :m]
     g[cols.cols] += Hl[:m, m]
     for k, gk in corr.items():
         j = layout.index[k]

@@ -55,12 +55,18 @@ def schur_prior(H: np.ndarray, g: np.ndarray, keys_M, keys_R, dims: dict, values
     if not dm:
         return []
     H_MM = H[:dm, :dm]
-    _check_block(H_MM, keys_M, rank_tol)
+    # one Cholesky for the test and the solve: the pivots of the diagonally scaled H_MM are
+    # L_jj^2 / H_jj (the scaling multiplies L's rows by 1/sqrt(H_jj))
+    c, info = dpotrf(H_MM, lower=0, clean=1)
+    diag = np.diagonal(H_MM)
+    if info != 0 or not np.all(diag > 0) or np.any(np.diagonal(c) ** 2 <= rank_tol * diag):
+        _check_block(H_MM, keys_M, rank_tol)     # names the keys (raises)
+        names = ", ".join(key_name(k) for k in keys_M)
+        raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
+                                    f"information <= {rank_tol:g} relative to its diagonal) among: {names}",
+                                    tuple(keys_M))
     if not keys_R:
         return []
-    c, info = dpotrf(H_MM, lower=0, clean=1)
-    if info != 0:
-        _check_block(np.zeros_like(H_MM), keys_M, rank_tol)
     X, _ = dpotrs(c, np.column_stack([H[:dm, dm:], g[:dm]]), lower=0)
     Hp = H[dm:, dm:] - H[dm:, :dm] @ X[:, :-1]
     gp = g[dm:] - H[dm:, :dm] @ X[:, -1]

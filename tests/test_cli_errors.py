@@ -53,6 +53,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_first(cmd, where, a_
                                  ["euroc", *EUROC, "--out", "{tmp}/z", "--rerun"]])
 @pytest.mark.parametrize("where", ["folder", "under-file"])
 def test_a_recording_that_cannot_be_written_is_refused_first(cmd, where, tiny_results, a_file, tmp_path, capsys):
+    pytest.importorskip("rerun")  # without it the command says the extra 'viz' is missing
     save = tmp_path if where == "folder" else a_file / "x.rrd"
     argv = [c.format(vo=tiny_results["vo"], tmp=tmp_path) for c in cmd] + ["--save", str(save)]
     _one_error(argv, capsys, str(save))

@@ -34,13 +34,15 @@ Where fejgraph is stricter on purpose (each error names the key or factor; the s
 - a marginalized key inserted again, or a factor on one -> :class:`~fejgraph.errors.MarginalizedKeyError`;
 - a key inserted twice -> :class:`~fejgraph.errors.DuplicateKeyError`; a factor or timestamp on a
   key with no value -> :class:`~fejgraph.errors.UnknownKeyError`;
-- a lag that is NaN or negative -> ``ValueError``.
+- a lag that is not a number, NaN or negative, LM settings that are not finite or out of range,
+  ``blas_threads`` not an int >= 1 or None -> :class:`~fejgraph.errors.ConfigError` (a ``ValueError``).
 
 Every ``update`` is all-or-nothing: if it raises, the smoother is as before the call.
 """
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass
 
@@ -52,8 +54,8 @@ from fejgraph.engine.lm import LMSettings
 from fejgraph.engine.lock import GTSAM_BATCH, GTSAM_INCREMENTAL
 from fejgraph.engine.smoother import Smoother
 from fejgraph.engine.value_types import default_has_first_estimate, typed_value
-from fejgraph.errors import (DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, TimestampError,
-                             UnknownKeyError, key_name)
+from fejgraph.errors import (ConfigError, DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError,
+                             TimestampError, UnknownKeyError, key_name)
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors
 from fejgraph.variants import Variant
 
@@ -157,10 +159,20 @@ def _as_stamps(timestamps) -> dict:
 
 
 def _check_lag(lag) -> float:
+    if isinstance(lag, bool) or not isinstance(lag, numbers.Real):
+        raise ConfigError(f"smootherLag must be a number, got {lag!r} ({type(lag).__name__})")
     lag = float(lag)
     if math.isnan(lag) or lag < 0:
-        raise ValueError(f"smootherLag must be >= 0 (inf: never marginalize), got {lag}")
+        raise ConfigError(f"smootherLag must be >= 0 (inf: never marginalize), got {lag}")
     return lag
+
+
+def _check_blas_threads(n):
+    if n is None:
+        return None
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ConfigError(f"blas_threads must be an int >= 1 or None, got {n!r}")
+    return int(n)
 
 
 def _check_values_finite(theta: gtsam.Values, keys) -> None:
@@ -211,7 +223,7 @@ class FixedLagSmoother:
 
     def __init__(self, smootherLag: float = 0.0, params=None, variant=Variant.FEJ, has_first_estimate=None,
                  blas_threads: int | None = 1):
-        self._blas = blas_threads
+        self._blas = _check_blas_threads(blas_threads)
         self._variant = _parse_variant(variant)
         self._lag = _check_lag(smootherLag)
         self._settings, self._params = _lm_settings(params)

@@ -50,6 +50,11 @@ class SmootherParams:
     relative_tol: float = 1e-5        #: stop when the cost decreases by less than this fraction (GTSAM's default)
     absolute_tol: float = 1e-10       #: stop when the cost decreases by less than this
 
+    def __post_init__(self):
+        from fejgraph.validation import check_numbers
+        check_numbers(self, positive=("max_iterations", "lambda_initial", "lambda_factor", "lambda_max"),
+                      non_negative=("relative_tol", "absolute_tol"))
+
 
 @dataclass
 class _PriorLayout:

@@ -11,6 +11,7 @@ from fejgraph.engine import LMSettings
 from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, UnknownKeyError
 from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph
+from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
 
 K_STEREO = gtsam.Cal3_S2Stereo(500.0, 480.0, 0.0, 200.0, 190.0, 0.2)
@@ -460,3 +461,25 @@ def test_unit3_and_navstate_values_equal_gtsam():
     assert ours.calculateEstimateUnit3(X(0)).equals(ref.calculateEstimateUnit3(X(0)), 1e-9)
     assert ours.calculateEstimate(X(0)).equals(ref.calculateEstimateUnit3(X(0)), 1e-9)
     np.testing.assert_allclose(ours.marginalCovariance(X(0)), ref.marginalCovariance(X(0)), rtol=1e-6)
+
+
+def test_constructor_refuses_bad_settings():
+    from fejgraph.errors import ConfigError
+    for lag in (float("nan"), -1.0, "3", True, None):
+        with pytest.raises(ConfigError, match="smootherLag"):
+            FixedLagSmoother(lag)
+    assert FixedLagSmoother(float("inf")).smootherLag() == float("inf")
+    for field, value in (("lambdaInitial", float("nan")), ("lambdaFactor", -2.0), ("MaxIterations", 0),
+                         ("lambdaUpperBound", float("inf")), ("RelativeErrorTol", -1e-3)):
+        lm = gtsam.LevenbergMarquardtParams()
+        getattr(lm, f"set{field}")(value)
+        with pytest.raises(ConfigError):
+            FixedLagSmoother(1.0, lm)
+    with pytest.raises(ConfigError, match="lambda_initial"):
+        SmootherParams(lambda_initial=float("nan"))
+    with pytest.raises(ConfigError, match="max_iterations"):
+        SmootherParams(max_iterations=-3)
+    for n in (0, 1.5, True, "1"):
+        with pytest.raises(ConfigError, match="blas_threads"):
+            FixedLagSmoother(1.0, blas_threads=n)
+    assert FixedLagSmoother(1.0, blas_threads=None) and FixedLagSmoother(1.0, blas_threads=2)

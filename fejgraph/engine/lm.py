@@ -21,6 +21,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.gtsam_smoothers import gtsam_errors
+from fejgraph.validation import check_numbers
 
 __all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping", "GraphSystem"]
 
@@ -38,6 +39,10 @@ class LMSettings:
     lambda_factor: float = 10.0
     lambda_upper_bound: float = 1e5
     qr: bool = False                  #: linearSolverType QR (MULTIFRONTAL_QR / SEQUENTIAL_QR)
+
+    def __post_init__(self):
+        check_numbers(self, positive=("max_iterations", "lambda_initial", "lambda_factor", "lambda_upper_bound"),
+                      non_negative=("relative_error_tol", "absolute_error_tol", "error_tol"))
 
     @classmethod
     def from_gtsam(cls, p: gtsam.LevenbergMarquardtParams) -> "LMSettings":

@@ -32,26 +32,36 @@ def study_lm_settings(params: SmootherParams = SmootherParams()) -> LMSettings:
 
 
 def optimize(core, lm: LMSettings):
-    """``core.optimize()``; where GTSAM refuses a trial's linear system (``IndeterminantLinearSystem``, an
-    :class:`~fejgraph.errors.UnderconstrainedError`: its Cholesky rejects a frontal whose last two pivots
-    differ by more than 2^12, as a stiff VINS window's bias and pose blocks do although the damped
-    information is positive definite), again from the same estimate with ``lambda_initial`` times
-    ``lambda_factor``, up to ``lambda_upper_bound`` (GTSAM's ``LevenbergMarquardtOptimizer`` raises lambda
-    on a failed solve; the kernel smoother did too). Returns the core's result and the retries."""
+    """``core.optimize()``, and where GTSAM refuses a trial's linear system (``IndeterminantLinearSystem``,
+    an :class:`~fejgraph.errors.UnderconstrainedError`), again from the same estimate: first on GTSAM's
+    multifrontal QR (``lm.qr``), then with ``lambda_initial`` raised by ``lambda_factor`` up to
+    ``lambda_upper_bound`` (GTSAM's ``LevenbergMarquardtOptimizer`` raises lambda on a failed solve; the
+    kernel smoother did too). GTSAM's Cholesky (``choleskyPartial``) rejects a frontal whose last pivot
+    ``R_jj`` is below ``2^-12`` alone or ``2^12`` times smaller than the one before it, as in a VINS window
+    under DROP with one clone (global position and yaw held only by IMU dead reckoning, information ~1e-8
+    beside 1e10 on the bias random walk) although the damped information is positive definite; QR has no
+    such test, but converting a Cholesky-made marginal prior for it can fail the same way. Returns the
+    core's result and the number of repeated optimizations."""
     from dataclasses import replace
 
     from fejgraph.errors import UnderconstrainedError
 
-    lam, retries = lm.lambda_initial, 0
+    tries = [replace(lm, qr=True)] if not lm.qr else []
+    lam = lm.lambda_initial * lm.lambda_factor
+    while lam <= lm.lambda_upper_bound:
+        tries.append(replace(lm, lambda_initial=lam))
+        lam *= lm.lambda_factor
     try:
-        while True:
-            core.lm = replace(lm, lambda_initial=lam)
+        try:
+            return core.optimize(), 0
+        except UnderconstrainedError as exc:
+            last = exc
+        for n, s in enumerate(tries, 1):
+            core.lm = s
             try:
-                return core.optimize(), retries
-            except UnderconstrainedError:
-                lam *= lm.lambda_factor
-                if lam > lm.lambda_upper_bound:
-                    raise
-                retries += 1
+                return core.optimize(), n
+            except UnderconstrainedError as exc:
+                last = exc
+        raise last
     finally:
         core.lm = lm

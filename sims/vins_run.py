@@ -148,7 +148,7 @@ class BackendStats:
     lm_iterations: int = 0
     covariance_fallbacks: int = 0
     covariance_landmarks_ignored: int = 0
-    lm_retries: int = 0               #: engine core: optimizations repeated with a larger initial lambda
+    lm_retries: int = 0               #: engine core: optimizations repeated (on QR, then larger lambda: sims.cores.optimize)
 
     def count(self, res) -> None:
         """Add one policy marginalization (:class:`fejgraph.policies.PolicyMarginalization`)."""

@@ -38,6 +38,7 @@ nav:
       - VINS policies: notebooks/vins_policies.ipynb
       - Drop-in fixed-lag smoother: notebooks/fixed_lag_drop_in.ipynb
       - EuRoC real data: notebooks/euroc_real_data.ipynb
+      - GNSS/INS on KITTI: notebooks/gnss_ins_kitti.ipynb
       - Rerun viewer: notebooks/rerun_viewer.ipynb
   - Reproduced results: results.md
   - Reference:

@@ -28,6 +28,7 @@ COMMANDS: tuple[str, ...] = (
     "fejgraph.cli.nullspace",
     "fejgraph.cli.kitti",
     "fejgraph.cli.euroc",
+    "fejgraph.cli.gnss",
     "fejgraph.cli.view",
 )
 

@@ -17,8 +17,10 @@ Asking for a variant nobody registered raises :class:`VariantNotAvailable` namin
 Evaluation (:func:`run_euroc`): each estimate is associated with the ground truth by stamp
 (``max_dt`` 0.01 s: the file's frames and the 20 Hz ground truth share stamps) and scored by ATE
 after position-plus-yaw alignment (the VIO gauge; the primary ``ate_pos_m``) and after SE(3),
-and RPE over 1 m and 5 m of path. Results are keyed ``"<variant>"`` (no policy) or
-``"<variant>/<policy>"``.
+and RPE over 1 m and 5 m of path. A variant that reports covariances also gets ``nees``: the
+latest pose's NEES against the ground truth in the first-pose gauge, 4-dof (position + yaw) and
+6-dof, time-averaged (:mod:`.euroc_nees`), and the figures ``nees_4dof.png`` / ``nees_6dof.png``.
+Results are keyed ``"<variant>"`` (no policy) or ``"<variant>/<policy>"``.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ from typing import Callable, Mapping, Sequence
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.progress import run_label
-from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time,
+from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, positions_trajectory,
                                       write_json)
 from fejgraph.trajectory_metrics import Alignment
@@ -63,7 +65,8 @@ class VariantOutput:
     positions-only estimator, identity quaternions and ``has_orientation=False``); ``wall_s`` /
     ``cpu_s``: time of the estimator itself (no loading, no evaluation); ``gated_fraction``: the
     fraction of feature observations rejected by the estimator's gates, ``None`` if it does not
-    say; ``extras``: anything else worth keeping in ``summary.json``.
+    say; ``extras``: anything else worth keeping in ``summary.json``; ``covariances``: the
+    pose covariance of each estimate (then the result gets a real-data NEES, :mod:`.euroc_nees`).
     """
 
     trajectory: Trajectory
@@ -72,6 +75,7 @@ class VariantOutput:
     has_orientation: bool = True
     gated_fraction: float | None = None
     extras: dict = field(default_factory=dict)
+    covariances: object = None     #: (n, 6, 6) pose covariances at the trajectory's stamps (GTSAM's chart), or None
 
 
 @dataclass(frozen=True)
@@ -210,6 +214,7 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
     results: dict[str, dict] = {}
     series: dict[str, dict] = {}
     outs: dict[str, VariantOutput] = {}
+    nees_by_key: dict[str, dict] = {}
     for v in variants:
         entry = _REGISTRY[v]
         for pol in (policies if entry.uses_policy else [None]):
@@ -222,6 +227,13 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
             total = time.perf_counter() - t0
             res, ser = evaluate_trajectory(out.trajectory, gt, Alignment.POS_YAW, [Alignment.SE3], RPE_DELTAS_M,
                                            has_orientation=out.has_orientation)
+            if out.covariances is not None and out.has_orientation:
+                from fejgraph.realdata.euroc_nees import nees_series, nees_summary
+
+                ns = nees_series(out.trajectory.stamps, out.trajectory.poses(), out.covariances, gt.stamps,
+                                 gt.poses())
+                res["nees"] = nees_summary(ns)
+                nees_by_key[key] = ns
             res.update({"variant": v, "policy": pol, "wall_s": out.wall_s, "cpu_s": out.cpu_s,
                         "wall_total_s": total, "duration_s": duration,
                         "realtime_factor": duration / out.wall_s if out.wall_s > 0 else None,
@@ -266,6 +278,13 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
                 panels["orientation error [deg]"] = {k: (s["t"] - dataset.t0, s["rot_err_deg"])
                                                      for k, s in series.items() if s["rot_err_deg"] is not None}
             figure_errors_over_time(out / "errors.png", panels, "EuRoC V1_01: error over time")
+            for name, dof in (("nees_4dof", 4), ("nees_6dof", 6)):
+                if nees_by_key:
+                    figure_nees_over_time(out / f"{name}.png", {k: s["t"] - dataset.t0 for k, s in nees_by_key.items()},
+                                          {k: s[name] for k, s in nees_by_key.items()}, dof,
+                                          f"EuRoC V1_01: latest-pose NEES, {dof} dof "
+                                          f"({'position + yaw' if dof == 4 else 'pose'}), first-pose gauge",
+                                          ylim_bottom=1e-2)
         summary["files"] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()
                                   and p.name != "summary.json") + ["summary.json"]
         write_json(out / "summary.json", summary)
@@ -275,7 +294,8 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
 EUROC_COLUMNS = (("ATE pos+yaw [m]", "ate_pos_m", ".4f"), ("ATE SE3 [m]", "ate.se3.pos_m", ".4f"),
                  ("ATE rot [deg]", "ate_rot_deg", ".3f"), ("RPE_pos 1m [m]", "rpe_pos.1m.trans_rmse_m", ".4f"),
                  ("wall [s]", "wall_s", ".2f"), ("cpu [s]", "cpu_s", ".2f"), ("RT factor", "realtime_factor", ".1f"),
-                 ("gated", "gated_fraction", ".3f"))
+                 ("gated", "gated_fraction", ".3f"), ("NEES 4dof", "nees.nees_4dof.mean", ".2f"),
+                 ("NEES 6dof", "nees.nees_6dof.mean", ".2f"))
 
 
 def format_euroc_table(summary: Mapping) -> str:

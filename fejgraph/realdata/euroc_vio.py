@@ -46,8 +46,9 @@ One clone per camera frame (20 Hz), keys ``X(k), V(k), B(k)``; the world frame i
 - **window**: ``window`` = 10 clones kept, ``clones`` = 1 marginalized at a time (0.5 s at 20 Hz;
   ``options["window"]``, ``options["clones"]`` override).
 
-Output: the latest clone's pose after each step (the online estimate), at the frame stamps.
-``wall_s`` / ``cpu_s`` time the whole loop (preintegration, front end and back end; loading excluded).
+Output: the latest clone's pose after each step (the online estimate) and its marginal covariance
+(GTSAM's Pose3 chart), at the frame stamps. ``wall_s`` / ``cpu_s`` time the whole loop
+(preintegration, front end and back end; loading and the covariance queries excluded).
 
 This module does not import ``sims``: the back end and its measurement records come from a
 :class:`VioBackendKit` (``fejgraph.cli.euroc`` wires the VINS simulation's back ends).
@@ -234,6 +235,7 @@ class VioRun:
     noise: dict
     noise_source: str
     backend: dict = field(default_factory=dict)
+    P: np.ndarray | None = None        #: (n, 6, 6) the latest clone's pose covariance per frame (NaN where it failed)
 
     def trajectory(self) -> Trajectory:
         q = Rotation.from_matrix(self.T[:, :3, :3]).as_quat() if len(self.T) else np.zeros((0, 4))
@@ -271,6 +273,8 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
     tracker = MonoFeatureTracker(min_obs=fe.min_obs, min_parallax_deg=fe.min_parallax_deg,
                                  min_depth_m=fe.min_depth_m, max_depth_m=fe.max_depth_m,
                                  gate_sigma=gate_sigma, gate_chi2=gate, counts=st)
+    P_out = np.full((n, 6, 6), np.nan)
+    cov_wall = cov_cpu = 0.0
     w0, c0 = time.perf_counter(), time.process_time()
     for k, fr in enumerate(progress_frames(frames)):
         keys = kit.keys(k)
@@ -301,10 +305,16 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
         step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
         tracker.forget(backend.pop_removed())
         T_out[k] = backend.pose(keys.pose).matrix()
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        qw, qc = time.perf_counter(), time.process_time()
+        try:
+            P_out[k] = backend.covariance(keys.pose)
+        except Exception:  # noqa: BLE001 - a covariance the back end cannot give: NaN, no NEES at that frame
+            pass
+        cov_wall, cov_cpu = cov_wall + time.perf_counter() - qw, cov_cpu + time.process_time() - qc
+    wall, cpu = time.perf_counter() - w0 - cov_wall, time.process_time() - c0 - cov_cpu
     diag = getattr(backend, "diagnostics", None)
     return VioRun(np.array([fr.t for fr in frames]), T_out, step_ms, wall, cpu, st, init, noise, source,
-                  dict(diag()) if callable(diag) else {})
+                  dict(diag()) if callable(diag) else {}, P_out)
 
 
 # ---------------------------------------------------------------------------- EuRoC variants
@@ -322,7 +332,7 @@ def _variant_fn(kit: VioBackendKit, variant: str):
         backend = kit.make_backend(variant, policy, np.asarray(dataset.T_imu_cam, float), sigma, p.window, p.clones)
         r = run_vio(dataset, backend, kit, p)
         s = r.stats
-        return VariantOutput(r.trajectory(), r.wall_s, r.cpu_s, gated_fraction=s.gated_fraction, extras={
+        return VariantOutput(r.trajectory(), r.wall_s, r.cpu_s, gated_fraction=s.gated_fraction, covariances=r.P, extras={
             "window": p.window, "clones": p.clones, "imu_noise": r.noise_source, "imu_densities": r.noise,
             "sigma_px": p.sigma_px, "step_ms_median": float(np.median(r.step_ms)),
             "step_ms_p95": float(np.percentile(r.step_ms, 95)),

@@ -16,14 +16,11 @@ GPS periods (the median spacing of the GPS times, about 1 s).
 """
 from __future__ import annotations
 
-import contextlib
-import io
-
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
-from sims.gtsam_ports.common import LiveEstimate, Port, Step, example_module, lag_time
+from sims.gtsam_ports.common import LiveEstimate, Port, Step, lag_time
 
 __all__ = ["build_kitti_gps", "load_kitti"]
 
@@ -32,12 +29,13 @@ _DATA = {}
 
 
 def load_kitti():
-    """``(kitti_calibration, imu_measurements, gps_measurements)`` via the example's loader (cached)."""
+    """``(kitti_calibration, imu_measurements, gps_measurements)`` via the example's loader (cached;
+    :func:`fejgraph.realdata.gnss_kitti.kitti_example_records`, which ``fejgraph gnss`` reads too)."""
     if not _DATA:
-        ex = example_module("IMUKittiExampleGPS")
-        with contextlib.redirect_stdout(io.StringIO()):
-            _DATA["data"] = ex.loadKittiData()
-        _DATA["params"] = ex.getImuParams(_DATA["data"][0])
+        from fejgraph.realdata.gnss_kitti import kitti_example_records, load_kitti_gnss
+
+        _DATA["data"] = kitti_example_records()
+        _DATA["params"] = load_kitti_gnss().imu_params
     return _DATA["data"]
 
 

@@ -1,0 +1,113 @@
+"""NEES on real data: the latest pose's error against a ground truth in the estimator's gauge.
+
+The estimator's prior fixes its first clone at position 0, yaw 0 and the roll and pitch of the
+rest initialization. Expressed in the frame of the ground truth's first pose
+``T_w_b0 = (R_0, p_0)`` with its position and yaw removed (roll and pitch kept)::
+
+    T_g_w = (Rz(yaw_0)^T, -Rz(yaw_0)^T p_0),   T_gt' = T_g_w T_gt
+
+the ground truth and the estimate describe the same quantity, so the smoother's covariance
+applies to their difference (as in the gauge-fixed simulations).
+
+Errors in GTSAM's chart (``xi = T_est.localCoordinates(T_gt')``, ``[w, v]`` with
+``T_gt' = T_est Exp(xi)``) with the covariance ``P`` the smoother reports for the pose:
+
+- 6-dof: ``xi^T P^-1 xi``;
+- 4-dof (position and yaw, the VIO directions the prior fixes): ``e = J xi`` with
+  ``J = [[e_z^T R, 0], [0, R]]`` (4x6: world-frame rotation error's z component, world-frame
+  position error ``R v``), ``NEES_4 = e^T (J P J^T)^-1 e``.
+
+One sequence is one run: no Monte-Carlo average, and successive steps share most of their
+error (correlated in time), so the time average is not ``chi2(dof)/N``-distributed; a per-step
+95 % band of one ``chi2(dof)`` variable is the reference that applies.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fejgraph.metrics import chi2_band
+from fejgraph.trajectory_metrics import associate
+
+__all__ = ["yaw_of", "first_pose_gauge", "pose_errors_chart", "nees_6dof", "nees_4dof", "nees_series",
+           "nees_summary"]
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Yaw of a world-from-body rotation (Z-Y-X Euler: ``atan2(R[1, 0], R[0, 0])``)."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def first_pose_gauge(T_gt: np.ndarray) -> np.ndarray:
+    """``T_gt`` (n, 4, 4) in the frame of ``T_gt[0]`` with its position and yaw removed (module docstring)."""
+    T_gt = np.asarray(T_gt, float)
+    c, s = np.cos(yaw_of(T_gt[0, :3, :3])), np.sin(yaw_of(T_gt[0, :3, :3]))
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    T_g_w = np.eye(4)
+    T_g_w[:3, :3] = Rz.T
+    T_g_w[:3, 3] = -Rz.T @ T_gt[0, :3, 3]
+    return T_g_w @ T_gt
+
+
+def pose_errors_chart(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
+    """``xi_k = T_est_k.localCoordinates(T_gt_k)`` (n, 6) in GTSAM's Pose3 chart ``[rot, trans]``."""
+    import gtsam
+
+    return np.array([gtsam.Pose3(a).localCoordinates(gtsam.Pose3(b)) for a, b in zip(np.asarray(T_est, float),
+                                                                                      np.asarray(T_gt, float))])
+
+
+def _quad(e: np.ndarray, S: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,...i->...", e, np.linalg.solve(S, e[..., None])[..., 0])
+
+
+def nees_6dof(xi: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``xi^T P^-1 xi`` per step."""
+    return _quad(np.asarray(xi, float), np.asarray(P, float))
+
+
+def nees_4dof(T_est: np.ndarray, xi: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Position + yaw NEES ``(J xi)^T (J P J^T)^-1 (J xi)`` per step (module docstring)."""
+    R = np.asarray(T_est, float)[..., :3, :3]
+    n = R.shape[0]
+    J = np.zeros((n, 4, 6))
+    J[:, 0, :3] = R[:, 2, :]           # e_z^T R: yaw component of the world-frame rotation error
+    J[:, 1:, 3:] = R
+    e = np.einsum("nij,nj->ni", J, np.asarray(xi, float))
+    S = J @ np.asarray(P, float) @ np.swapaxes(J, 1, 2)
+    return _quad(e, S)
+
+
+def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
+    """Associate by stamp, express the ground truth in the first-pose gauge, NEES per associated step.
+
+    The gauge's first pose is the ground truth at the estimate's first associated stamp.
+    Returns ``{"t", "nees_4dof", "nees_6dof", "xi"}`` (``t`` the estimate's stamps).
+    """
+    ie, ig = associate(np.asarray(t_est, float), np.asarray(t_gt, float), max_dt)
+    if len(ie) == 0:
+        z = np.zeros(0)
+        return {"t": z, "nees_4dof": z, "nees_6dof": z, "xi": np.zeros((0, 6))}
+    Te, Pe = np.asarray(T_est, float)[ie], np.asarray(P, float)[ie]
+    Tg = first_pose_gauge(np.asarray(T_gt, float)[ig])
+    xi = pose_errors_chart(Te, Tg)
+    ok = np.all(np.isfinite(Pe.reshape(len(Pe), -1)), axis=1)
+    n4, n6 = np.full(len(ie), np.nan), np.full(len(ie), np.nan)
+    if ok.any():
+        n6[ok] = nees_6dof(xi[ok], Pe[ok])
+        n4[ok] = nees_4dof(Te[ok], xi[ok], Pe[ok])
+    return {"t": np.asarray(t_est, float)[ie], "nees_4dof": n4, "nees_6dof": n6, "xi": xi}
+
+
+def nees_summary(series: dict, level: float = 0.95) -> dict:
+    """Time-averaged NEES (4- and 6-dof), median, and the share of steps inside one ``chi2(dof)`` band."""
+    out = {"n": int(len(series["t"])), "note": "one run, correlated in time: compare with dof; the band is "
+                                                "that of a single step"}
+    for name, dof in (("nees_4dof", 4), ("nees_6dof", 6)):
+        x = np.asarray(series[name], float)
+        x = x[np.isfinite(x)]
+        lo, hi = chi2_band(dof, 1, level)
+        out[name] = {"dof": dof, "mean": float(x.mean()) if x.size else None,
+                     "median": float(np.median(x)) if x.size else None,
+                     "band_one_step_95": [lo, hi],
+                     "fraction_inside": float(np.mean((x >= lo) & (x <= hi))) if x.size else None}
+    return out

@@ -44,6 +44,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.errors import UnderconstrainedError
+from fejgraph.keep_sparse import is_linear_row, retire_and_marginalize, supports as _sparse_keep_applies
 from fejgraph.smoother import MarginalizationResult, SlidingWindowSmoother
 from fejgraph.state import POINT, POSE
 
@@ -164,7 +165,9 @@ def _weak(smoother, landmarks, max_sigma: float, poses=None, rank_rtol: float = 
 
 
 def _prior_keys(smoother: SlidingWindowSmoother) -> set[int]:
-    return {k for p in smoother.priors for k in p.keys} | {k for _, ks in smoother.native for k in ks}
+    """Keys of marginal priors, native factors and retired rows (:mod:`fejgraph.keep_sparse`)."""
+    rows = {int(k) for g in smoother.groups.values() if is_linear_row(g.kernel) for k in np.unique(g.keys)}
+    return {k for p in smoother.priors for k in p.keys} | {k for _, ks in smoother.native for k in ks} | rows
 
 
 _dup_counters: "weakref.WeakKeyDictionary[SlidingWindowSmoother, int]" = weakref.WeakKeyDictionary()
@@ -341,13 +344,20 @@ def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: 
     return tuple(sorted(weak))
 
 
-def keep_marginalize(smoother: SlidingWindowSmoother, clones, clone_keys_active=None) -> MarginalizationResult:
+def keep_marginalize(smoother: SlidingWindowSmoother, clones, clone_keys_active=None,
+                     sparse: bool = True) -> MarginalizationResult:
     """KEEP for pose-only clones (VO): marginalize ``clones`` and the landmarks no remaining clone
     observes; other landmarks stay, so the prior connects to them (Chen et al. Fig. 3; the
     Dong-Si & Mourikis sliding window). Unlike :func:`marginalize_clones` it discards nothing.
+
+    ``sparse`` (FEJ and STANDARD): the clones are retired rather than eliminated
+    (:func:`fejgraph.keep_sparse.retire_and_marginalize`): the same marginal information, with no
+    dense prior over the landmarks; ``False``: eliminated at once (a prior dense over them).
     """
     clones = [int(c) for c in clones]
     cset = set(clones)
     obs = landmark_observers(smoother, clones)
     gone = [lm for lm in sorted(obs) if obs[lm] <= cset]
+    if sparse and _sparse_keep_applies(smoother, clones):
+        return retire_and_marginalize(smoother, clones, gone)
     return smoother.marginalize(clones + gone)

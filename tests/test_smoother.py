@@ -147,7 +147,7 @@ def test_keep_marginalization_records_first_estimates_and_keeps_information():
     poses, pts, obs, kern = stereo_problem(n_poses=6)
     sm = build(Variant.FEJ, poses, pts, obs, kern)
     sm.optimize()
-    res = keep_marginalize(sm, [X(0)])
+    res = keep_marginalize(sm, [X(0)], sparse=False)  # the dense prior on the landmarks
     assert X(0) in res.keys_M and not sm.exists(X(0))
     lms_of_0 = {L(j) for i, j, _ in obs if i == 0}
     assert set(res.keys_R) <= lms_of_0 | {X(1)}

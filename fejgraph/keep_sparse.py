@@ -26,6 +26,11 @@ its rows are evaluated). What differs is the Levenberg-Marquardt path: the retir
 variables of the iteration (damped, and not at their minimum between steps), so estimates agree
 with KEEP's to the optimizer's tolerance, not to rounding. FIXED (which freezes the neighbours) and
 windows with native factors on the leaving pose use KEEP's elimination unchanged.
+
+It is opt-in per smoother (:func:`enable`; ``fejgraph kitti`` turns it on): under FEJ the
+iteration stops where its cost test stops it, which depends on the path, so a study's seeded
+estimates would move by the optimizer's tolerance (measured: 1e-5..1e-3 m on 20 s VO runs) and
+STANDARD's, whose NEES is dominated by a few overconfident steps, by more.
 """
 from __future__ import annotations
 
@@ -43,7 +48,7 @@ from fejgraph.state import BIAS, KIND_DIM, POINT, POSE
 from fejgraph.variants import Variant
 
 __all__ = ["LinearRow", "RETIRED_SYMBOL", "linear_row_kernel", "is_linear_row", "retire_and_marginalize",
-           "eliminate_points", "retired_keys", "supports"]
+           "eliminate_points", "retired_keys", "supports", "enable", "enabled"]
 
 #: Symbol character of the retired poses' 6-vectors (``q0, q1, ...`` per smoother).
 RETIRED_SYMBOL = "q"
@@ -97,6 +102,18 @@ def _new_retired_key(smoother) -> int:
         if not smoother.exists(key) and key not in smoother.marginalized:
             reg[1].add(key)
             return key
+
+
+_enabled: "weakref.WeakSet[SlidingWindowSmoother]" = weakref.WeakSet()
+
+
+def enable(smoother: SlidingWindowSmoother, on: bool = True) -> None:
+    """Make :func:`fejgraph.policies.keep_marginalize` retire this smoother's poses (by default it eliminates them)."""
+    (_enabled.add if on else _enabled.discard)(smoother)
+
+
+def enabled(smoother) -> bool:
+    return smoother in _enabled
 
 
 def _vision_columns(kernel):

@@ -44,7 +44,8 @@ import gtsam
 import numpy as np
 
 from fejgraph.errors import UnderconstrainedError
-from fejgraph.keep_sparse import is_linear_row, retire_and_marginalize, supports as _sparse_keep_applies
+from fejgraph.keep_sparse import enabled as _sparse_keep_enabled, is_linear_row, retire_and_marginalize
+from fejgraph.keep_sparse import supports as _sparse_keep_applies
 from fejgraph.smoother import MarginalizationResult, SlidingWindowSmoother
 from fejgraph.state import POINT, POSE
 
@@ -345,19 +346,20 @@ def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: 
 
 
 def keep_marginalize(smoother: SlidingWindowSmoother, clones, clone_keys_active=None,
-                     sparse: bool = True) -> MarginalizationResult:
+                     sparse: bool | None = None) -> MarginalizationResult:
     """KEEP for pose-only clones (VO): marginalize ``clones`` and the landmarks no remaining clone
     observes; other landmarks stay, so the prior connects to them (Chen et al. Fig. 3; the
     Dong-Si & Mourikis sliding window). Unlike :func:`marginalize_clones` it discards nothing.
 
-    ``sparse`` (FEJ and STANDARD): the clones are retired rather than eliminated
-    (:func:`fejgraph.keep_sparse.retire_and_marginalize`): the same marginal information, with no
-    dense prior over the landmarks; ``False``: eliminated at once (a prior dense over them).
+    ``sparse`` (FEJ and STANDARD; default: :func:`fejgraph.keep_sparse.enabled` for this smoother):
+    the clones are retired rather than eliminated (:func:`fejgraph.keep_sparse.retire_and_marginalize`),
+    the same marginal information with no dense prior over the landmarks; otherwise eliminated at
+    once (a prior dense over every landmark they share with the window).
     """
     clones = [int(c) for c in clones]
     cset = set(clones)
     obs = landmark_observers(smoother, clones)
     gone = [lm for lm in sorted(obs) if obs[lm] <= cset]
-    if sparse and _sparse_keep_applies(smoother, clones):
+    if (_sparse_keep_enabled(smoother) if sparse is None else sparse) and _sparse_keep_applies(smoother, clones):
         return retire_and_marginalize(smoother, clones, gone)
     return smoother.marginalize(clones + gone)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
-from fejgraph.keep_sparse import is_linear_row, retired_keys
+from fejgraph.keep_sparse import enable, enabled, is_linear_row, retired_keys
 from fejgraph.policies import discard_landmarks, keep_marginalize, landmark_observers
 from fejgraph.smoother import SmootherParams
 from fejgraph.state import POINT
@@ -38,7 +38,7 @@ def test_same_information_and_estimates_as_dense_keep(variant):
     dense, sparse = _pair(variant)
     for i in range(4):
         keep_marginalize(dense, [X(i)], sparse=False)
-        keep_marginalize(sparse, [X(i)])
+        keep_marginalize(sparse, [X(i)], sparse=True)
     assert set(dense.marginalized) <= set(sparse.marginalized)
     # the dense prior spans landmarks; the sparse window has no landmark in any prior
     assert any(sparse.state.kind(k) == POINT for k in dense.priors[-1].keys)
@@ -71,8 +71,11 @@ def test_same_information_and_estimates_as_dense_keep(variant):
 
 
 def test_landmarks_on_retired_rows_are_tied():
-    _, sparse = _pair(Variant.FEJ)
+    dense, sparse = _pair(Variant.FEJ)
+    enable(sparse)
     keep_marginalize(sparse, [X(0)])
+    keep_marginalize(dense, [X(0)])  # not enabled: eliminated at once
+    assert enabled(sparse) and not enabled(dense) and not retired_keys(dense)
     tied = {int(k) for g in sparse.groups.values() if is_linear_row(g.kernel) for k in g.keys[:, 1]}
     assert tied
     with pytest.raises(ValueError, match="tied to a prior"):
@@ -81,6 +84,6 @@ def test_landmarks_on_retired_rows_are_tied():
 
 def test_fixed_marginalizes_at_once():
     _, sm = _pair(Variant.FIXED)
-    keep_marginalize(sm, [X(0)])
+    keep_marginalize(sm, [X(0)], sparse=True)
     assert not retired_keys(sm) and not sm.exists(X(0))
     assert not any(is_linear_row(g.kernel) for g in sm.groups.values())

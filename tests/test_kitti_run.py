@@ -54,6 +54,25 @@ def test_fej_equals_batch_inside_the_window(data, fe):
     np.testing.assert_allclose(r_fej.T_est[0], data.poses[fe.frames[0].pose_id], atol=1e-6)
 
 
+def test_sparse_keep_matches_the_dense_prior(data, fe):
+    """Window 3 over 9 frames: retired poses instead of KEEP's dense landmark prior, the same estimates
+    to the optimizer's tolerance (the converged agreement is tests/test_keep_sparse.py's)."""
+    kit = sims_backend_kit("smoother")
+    made = []
+    record = lambda *a: made.append(kit.make_backend(*a)) or made[-1]  # noqa: E731
+    from fejgraph.keep_sparse import retired_keys
+    from fejgraph.realdata.kitti_run import BackendKit
+    own = BackendKit(record, kit.stereo_obs, kit.pose_prior)
+    r_sp = run_kitti_variant(fe, data, "fej", own, window=3)
+    r_de = run_kitti_variant(fe, data, "fej", own, window=3, sparse_keep=False)
+    assert r_sp.error is None and r_de.error is None
+    sp, de = made[0].smoother, made[1].smoother
+    assert retired_keys(sp) and not retired_keys(de)
+    assert not any(sp.state.kind(k) == "Point3" for p in sp.priors for k in p.keys)
+    assert any(de.state.kind(k) == "Point3" for p in de.priors for k in p.keys)
+    np.testing.assert_allclose(r_sp.T_est, r_de.T_est, atol=1e-4)
+
+
 def test_summary_files(data, tmp_path):
     s = run_kitti(data, ["fej", "standard", "batch"], sims_backend_kit("smoother"), tmp_path, window=40)
     disk = json.loads((tmp_path / "summary.json").read_text())

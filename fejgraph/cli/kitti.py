@@ -36,6 +36,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help="disparity gate [px] (default: 1)")
     p.add_argument("--chi2-level", dest="chi2_level", type=finite_float, default=0.99, metavar="P",
                    help="chi-square gate level, 3 dof (default: 0.99)")
+    p.add_argument("--dense-keep", dest="sparse_keep", action="store_false",
+                   help="KEEP's marginal prior dense over the landmarks (default: leaving poses retired, "
+                        "fejgraph.keep_sparse: the same information, no dense prior)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="skip the figures")
     p.set_defaults(func=run)
     return p
@@ -79,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"fejgraph kitti: {len(data.poses)} poses, {len(data.factors)} stereo rows, variants {','.join(variants)}, "
           f"window {args.window} -> {args.out}", file=sys.stderr)
     summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend), args.out, args.window, fe,
-                        figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True))
+                        figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True),
+                        sparse_keep=args.sparse_keep)
     summary["config"]["batch_backend"] = args.batch_backend
     from fejgraph.realdata.report import write_json
 

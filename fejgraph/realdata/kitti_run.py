@@ -66,9 +66,11 @@ from custom_factors.lie import se3_exp, se3_inv, se3_log
 from fejgraph.errors import ConfigError, FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
+from fejgraph.keep_sparse import enable as enable_sparse_keep
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
+from fejgraph.smoother import SlidingWindowSmoother
 from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
 from fejgraph.trajectory_metrics import Alignment
@@ -299,12 +301,16 @@ class KittiVariantRun:
 
 
 def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, window: int = 40,
-                      progress: Callable[[int, int], None] | None = None) -> KittiVariantRun:
+                      progress: Callable[[int, int], None] | None = None, sparse_keep: bool = True) -> KittiVariantRun:
     """Run one variant over the front end's frames (module docstring). A failure stops the run and is
-    recorded in ``error``; what ran so far is kept."""
+    recorded in ``error``; what ran so far is kept. ``sparse_keep``: a back end on our smoother
+    retires its leaving poses (:mod:`fejgraph.keep_sparse`: KEEP's information without a prior
+    dense over ~550 landmarks); ``False``: KEEP's dense prior."""
     cal, fac = data.calibration, data.factors
     sigma = fe.params.sigma_px
     backend = kit.make_backend(variant, cal, sigma, window)
+    if sparse_keep and isinstance(getattr(backend, "smoother", None), SlidingWindowSmoother):
+        enable_sparse_keep(backend.smoother)
     lag = None if variant == "batch" else window
     n = len(fe.frames)
     ids = [f.pose_id for f in fe.frames]
@@ -457,7 +463,7 @@ def evaluate_against_reference(run: KittiVariantRun, T_ref: np.ndarray, t_ref: n
 # ---------------------------------------------------------------------------- the whole run
 def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Path | None = None, window: int = 40,
               fe_params: KittiFrontEndParams = KittiFrontEndParams(), figures: bool = True,
-              log: Callable[[str], None] | None = None) -> dict:
+              log: Callable[[str], None] | None = None, sparse_keep: bool = True) -> dict:
     """Front end once, every variant, the reference BA, metrics; writes ``summary.json``,
     ``trajectories/<variant>.tum`` (+ ``reference.tum``, ``front_end.tum``), ``runs/<variant>.npz``
     (``t, T_est, P, T_lagged, step_ms``; ``reference.npz``: ``t, T_ref, T_front_end``), ``trajectories.png``
@@ -477,7 +483,7 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
     for v in variants:
         say(f"running {v} ...")
         with run_label(v):
-            r = run_kitti_variant(fe, data, v, kit, window)
+            r = run_kitti_variant(fe, data, v, kit, window, sparse_keep=sparse_keep)
         runs[v] = r
         say(f"  {v}: {len(r.t)}/{len(t)} steps, {r.wall_s:.1f} s in steps ({r.wall_total_s:.1f} s with covariances)"
             + (f"; FAILED {r.error}" if r.error else ""))
@@ -490,6 +496,7 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
         "config": {"experiment": "kitti", "sequence": "00", "frames": len(t), "pose_ids": [int(fe.frames[0].pose_id),
                    int(fe.frames[-1].pose_id)] if fe.frames else [], "duration_s": duration, "rate_hz": KITTI_RATE_HZ,
                    "window": window, "variants": list(variants), "policy": "keep",
+                   "keep": "sparse (retired poses, fejgraph.keep_sparse)" if sparse_keep else "dense prior",
                    "reference": "full bundle adjustment over all accepted measurements (GTSAM LM)",
                    "alignment": "none (gauge fixed by the same first-pose prior)",
                    "elevation": "-y of the world frame (the first KITTI camera frame: x right, y down, z forward)",

@@ -216,13 +216,15 @@ class FixedLagSmoother:
     """GTSAM's fixed-lag smoother API with FEJ marginalization (see the module docstring).
 
     ``FixedLagSmoother(smootherLag=0.0, params=None, variant=Variant.FEJ, has_first_estimate=None,
-    blas_threads=1)``; ``has_first_estimate(key, type_name) -> bool`` chooses which keys get first
-    estimates (default: every type but ``ConstantBias`` and calibrations); ``blas_threads`` caps
-    BLAS threads inside ``update`` and ``marginalCovariance`` (``None``: leave them alone).
+    blas_threads=1, monitor=None)``; ``has_first_estimate(key, type_name) -> bool`` chooses which keys get
+    first estimates (default: every type but ``ConstantBias`` and calibrations); ``blas_threads`` caps
+    BLAS threads inside ``update`` and ``marginalCovariance`` (``None``: leave them alone);
+    ``monitor``: an :class:`fejgraph.observability.ObservabilityMonitor` that records the spurious
+    information of every marginalization (FEJ, STANDARD, FIXED).
     """
 
     def __init__(self, smootherLag: float = 0.0, params=None, variant=Variant.FEJ, has_first_estimate=None,
-                 blas_threads: int | None = 1):
+                 blas_threads: int | None = 1, monitor=None):
         self._blas = _check_blas_threads(blas_threads)
         self._variant = _parse_variant(variant)
         self._lag = _check_lag(smootherLag)
@@ -232,6 +234,9 @@ class FixedLagSmoother:
         self._ever: set[int] = set()
         self._inner = None
         self._core = None
+        if monitor is not None and self._variant in (Variant.LOCK_BATCH, Variant.LOCK_INCREMENTAL):
+            raise ConfigError(f"monitor: {self._variant.value} runs GTSAM's own smoother, which the observability "
+                              "monitor cannot see into; use fej, standard or fixed")
         if self._variant is Variant.LOCK_BATCH:
             lm = self._params if isinstance(self._params, gtsam.LevenbergMarquardtParams) else self._settings.to_gtsam()
             self._inner = GTSAM_BATCH(self._lag, lm)
@@ -240,11 +245,19 @@ class FixedLagSmoother:
                            else GTSAM_INCREMENTAL(self._lag))
         else:
             self._core = Smoother(self._variant, self._settings, has_first_estimate or default_has_first_estimate)
+            self._core.monitor = monitor
 
     # ------------------------------------------------------------------ basics
     @property
     def variant(self) -> Variant:
         return self._variant
+
+    @property
+    def monitor(self):
+        """The :class:`fejgraph.observability.ObservabilityMonitor` given to the constructor (or None): it
+        records, at every marginalization, the information the marginal priors gained along the
+        unobservable directions (0 for FEJ; grows for STANDARD) and warns once past its threshold."""
+        return None if self._core is None else self._core.monitor
 
     @property
     def is_lock(self) -> bool:

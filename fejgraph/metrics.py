@@ -288,6 +288,7 @@ def summarize_runs(records: list[RunRecord], level: float = 0.95) -> dict:
     dp2 = np.sum((T_true[..., :3, 3] - T_est[..., :3, 3]) ** 2, axis=-1)
 
     nees_t, nees_rot_t, nees_pos_t = e.mean(0), e_rot.mean(0), e_pos.mean(0)
+    spurious = _spurious_summary(records)
     note = (f"{M} runs; truncated to the shortest run ({K} steps; lengths {sorted(set(lengths))})"
             if truncated else f"{M} runs of {K} steps")
     return {
@@ -311,4 +312,25 @@ def summarize_runs(records: list[RunRecord], level: float = 0.95) -> dict:
         "note": note,
         "band": {"nees": chi2_band(6, M, level), "nees_rot": chi2_band(3, M, level),
                  "nees_pos": chi2_band(3, M, level), "level": level},
+        **spurious,
     }
+
+
+#: per-run extras that hold the observability monitor's record (fejgraph.observability)
+SPURIOUS_EXTRAS = ("spurious_information", "backend_spurious_information")
+
+
+def _spurious_summary(records) -> dict:
+    """``spurious_info_median`` (median over runs of each run's median injected information) and
+    ``spurious_info_max`` (over all marginalizations of all runs), when every run has the record."""
+    per_run = []
+    for r in records:
+        x = next((r.extras[n] for n in SPURIOUS_EXTRAS if n in r.extras), None)
+        if x is None:
+            return {}
+        x = np.asarray(x, float)
+        per_run.append(x[np.isfinite(x)])
+    if not any(len(x) for x in per_run):
+        return {}
+    return {"spurious_info_median": float(np.median([np.median(x) for x in per_run if len(x)])),
+            "spurious_info_max": float(max(x.max() for x in per_run if len(x)))}

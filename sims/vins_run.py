@@ -51,6 +51,7 @@ from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.progress import frames as progress_frames
 from fejgraph.covariance import recover_covariance
+from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
 from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
 from fejgraph.policies_engine import marginalize_clones as marginalize_clones_engine
@@ -298,6 +299,7 @@ class EngineVinsBackend:
         self.schedule = schedule
         self.lm = study_lm_settings(params)
         self.core = Smoother(self.variant, self.lm)
+        self.monitor = self.core.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
         self.factors = VinsFactorBuilder(camera)
         self.clones: list[ImuKeys] = []
         self.stats = BackendStats()
@@ -365,7 +367,9 @@ class EngineVinsBackend:
         return C
 
     def diagnostics(self) -> dict:
-        return dict(vars(self.stats))
+        """Counts, and the observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {**vars(self.stats), "spurious_information": self.monitor.series()}
 
 
 def _backend_variant(fej: bool, variant) -> Variant:

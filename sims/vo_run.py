@@ -54,6 +54,7 @@ from fejgraph.covariance import recover_covariance
 from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
 from fejgraph.landmarks import landmark_information
+from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
 from fejgraph.policies_engine import keep_marginalize as keep_marginalize_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
@@ -168,6 +169,7 @@ class EngineVoBackend:
         self.window = None if variant is Variant.BATCH else window
         self.lm = study_lm_settings(params)
         self.core = Smoother(variant, self.lm)
+        self.monitor = self.core.monitor = ObservabilityMonitor(DIRECTIONS["vo"])
         self.factors = GtsamFactorBuilder(camera)
         kernel = robust_kernel(robust, 2 if mono else 3)
         self._robust = None if kernel is None else kernel.gtsam()
@@ -216,6 +218,11 @@ class EngineVoBackend:
         vision factors at the current estimate (:func:`fejgraph.landmarks.landmark_information`)."""
         info = landmark_information(self.core, keys)
         return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
+
+    def diagnostics(self) -> dict:
+        """The observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {"spurious_information": self.monitor.series()}
 
 
 def triangulate(Ts: list[np.ndarray], zs: list[np.ndarray], min_parallax_deg: float = 0.0, min_depth_m: float = 0.0,
@@ -390,17 +397,22 @@ def run_vo(dataset: VoDataset, backend, fe: FrontEndParams = FrontEndParams(), s
             P[k] = backend.covariance(X(k))
         except Exception as exc:
             raise RunAborted(k, n, float(dataset.times[k] - dataset.times[0]), exc,
-                             partial=_vo_record(dataset, T_est, P, step_ms, stats, k)) from exc
+                             partial=_vo_record(dataset, T_est, P, step_ms, stats, k, backend)) from exc
         est.append(T_est[k])
-    return _vo_record(dataset, T_est, P, step_ms, stats, n)
+    return _vo_record(dataset, T_est, P, step_ms, stats, n, backend)
 
 
-def _vo_record(dataset: VoDataset, T_est, P, step_ms, stats: FrontEndStats, k: int) -> RunRecord:
-    """The first ``k`` steps of a run as a :class:`RunRecord` (front-end counts as extras)."""
-    return RunRecord(t=dataset.times[:k].copy(), T_true=dataset.T_world_cam[:k].copy(), T_est=T_est[:k], P=P[:k],
+def _vo_record(dataset: VoDataset, T_est, P, step_ms, stats: FrontEndStats, k: int, backend=None) -> RunRecord:
+    """The first ``k`` steps of a run as a :class:`RunRecord` (front-end counts and the back end's
+    ``diagnostics()``, if it has them, as extras)."""
+    diag = getattr(backend, "diagnostics", None)
+    rec = RunRecord(t=dataset.times[:k].copy(), T_true=dataset.T_world_cam[:k].copy(), T_est=T_est[:k], P=P[:k],
                      step_ms=step_ms[:k], map_seed=dataset.map_seed, noise_seed=dataset.noise_seed,
                      extras={"rejected_disparity": np.array(stats.rejected_disparity),
                              "rejected_triangulation": np.array(stats.rejected_triangulation),
                              "rejected_depth": np.array(stats.rejected_depth),
                              "rejected_gate": np.array(stats.rejected_gate),
                              "landmarks": np.array(stats.landmarks), "measurements": np.array(stats.measurements)})
+    if callable(diag):
+        rec.extras.update({name: np.asarray(v) for name, v in diag().items()})
+    return rec

@@ -77,6 +77,7 @@ class Smoother:
         self._damping = Damping()
         self._ordering, self._ordering_keys = None, -1
         self._dense_layout = None
+        self.monitor = None                        #: an ObservabilityMonitor (fejgraph.observability) or None
         self._rebuild_graphs()
 
     # ------------------------------------------------------------------ graphs
@@ -316,6 +317,8 @@ class Smoother:
     def _marginalize(self, keys_M: list[int]) -> Marginalization:
         for k in keys_M:
             self._check_key(k)
+        if self.monitor is not None:
+            self.monitor.before(self)
         mset = set(keys_M)
         slots = sorted(self.slots_touching(keys_M))
         keys_R = sorted(self.neighbors(keys_M) - mset)
@@ -354,6 +357,8 @@ class Smoother:
         self._drop_keys(keys_M)
         prior_slots = self.add_factors(priors)
         self.prior_slots.update(prior_slots)
+        if self.monitor is not None:
+            self.monitor.after(self, prior_slots)
         return Marginalization(tuple(keys_M), tuple(keys_R), tuple(new_fe), tuple(removed), tuple(prior_slots))
 
     def discard(self, keys) -> list[int]:

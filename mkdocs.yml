@@ -25,6 +25,7 @@ nav:
       - Estimator variants: concepts/variants.md
       - NEES and its conventions: concepts/nees.md
       - Charts and nullspaces: concepts/charts.md
+      - Observability monitor: concepts/observability.md
   - Guides:
       - The studies and their outputs: guide/studies.md
       - FEJ for your own GTSAM factors: guide/drop-in.md

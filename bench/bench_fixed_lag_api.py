@@ -1,4 +1,4 @@
-"""Measurement (issue 7): fejgraph.FixedLagSmoother driven only through GTSAM's fixed-lag API.
+"""Measurement: fejgraph.FixedLagSmoother driven only through GTSAM's fixed-lag API.
 
 On the stereo VO room (``sims.vo_room``), the front end of ``sims.vo_run.run_vo`` feeds a
 back end that builds GTSAM's native factors (``GenericStereoFactor3D``, ``PriorFactorPose3``,

@@ -1,4 +1,4 @@
-"""Outlier benchmark (issue 6, item 3 / "must show"): stereo VO with 5 % outliers, FEJ with gating and a robust kernel.
+"""Outlier benchmark: stereo VO with 5 % outliers, FEJ with gating and a robust kernel.
 
 Every Monte-Carlo run simulates the VO room twice from the same seeds, without and with outliers
 (``VoRoomConfig.outlier_fraction``: the inlier noise is identical, see :mod:`sims.vo_room`), and runs:

@@ -1,4 +1,4 @@
-"""Soak benchmark (issue 6, item 5): a long simulated stereo VO run with FEJ; memory and step time stay flat.
+"""Soak benchmark: a long simulated stereo VO run with FEJ; memory and step time stay flat.
 
 Runs the stereo VO room for ``--duration`` seconds (default 600 s = 3,000 frames at 5 Hz) with the FEJ
 smoother (KEEP policy, ``--window`` poses) and prints, for the first minute after the window is full and

@@ -1,4 +1,4 @@
-"""Step-time benchmark on the simulated VINS (issue 3): our FEJ KEEP smoother against LOCK.
+"""Step-time benchmark on the simulated VINS: our FEJ KEEP smoother against LOCK.
 
 On one simulated VINS data set (the UDel Gore trajectory,
 packaged as ``fejgraph.data`` ``gore``, ``sims.vins.build_vins_sim`` with the given

@@ -1,4 +1,4 @@
-"""Step-time benchmark on the stereo VO room (issue 2): FEJ against GTSAM's fixed-lag smoothers.
+"""Step-time benchmark on the stereo VO room: FEJ against GTSAM's fixed-lag smoothers.
 
 Runs FEJ, GTSAM's BatchFixedLagSmoother and IncrementalFixedLagSmoother (LOCK) and
 the BATCH reference on the same measurements in one process and prints the median

@@ -1,4 +1,4 @@
-"""Measurement (issue 5): a stereo VO Monte-Carlo sweep on ``--workers 2`` against ``--workers 1``.
+"""Measurement: a stereo VO Monte-Carlo sweep on ``--workers 2`` against ``--workers 1``.
 
 Runs the same sweep (:func:`sims.vo_experiment.run_vo_study`, same seeds, same variants)
 twice in this process, first on one local worker process, then on ``--workers`` processes,

@@ -2,7 +2,7 @@
 
 On a shared 2-core machine OpenBLAS's own threads made a 300x300 Cholesky 1000x slower
 (0.8 s against 0.65 ms with one thread), and with two Monte-Carlo processes running a
-480x480 one took 24.7 ms of CPU against 1.9 ms with one thread (session 4, ``/tmp/chol.py``).
+480x480 one took 24.7 ms of CPU against 1.9 ms with one thread.
 """
 from __future__ import annotations
 

@@ -552,7 +552,7 @@ def vo_instance(camera: str = "stereo", n_poses: int = 6, n_points: int = 25, se
                             directions, {"n_measurements": len(obs), "tracks": tracks, "seed": seed})
 
 
-# VINS: OpenVINS default IMU noise (issue 3), EuRoC-like focal length
+# VINS: OpenVINS default IMU noise, EuRoC-like focal length
 _GYRO_WHITE, _GYRO_WALK, _ACC_WHITE, _ACC_WALK = 1.6968e-4, 1.9393e-5, 2.0e-3, 3.0e-3
 
 

@@ -140,7 +140,6 @@ def test_every_command_has_help(capsys):
 
 @pytest.mark.parametrize("problem", ["vo-stereo"])
 def test_nullspace_json(problem, capsys):
-    pytest.importorskip("fejgraph.nullspace")
     assert main(["nullspace", "--problem", problem, "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert isinstance(result, dict) and "world" in result

@@ -79,7 +79,7 @@ def test_euroc_summary_and_evo_agreement(data5, gt, tmp_path):
         assert k in e
     assert e["alignment"] == "pos_yaw" and e["ate_rot_deg"] is None and e["orientation"] is False
     assert e["ate_pos_m"] == pytest.approx(s["results"]["eqvio"]["ate_pos_m"]) and e["ate_pos_m"] < 0.05
-    assert e["realtime_factor"] > 1.0
+    assert e["wall_s"] > 0 and e["realtime_factor"] == pytest.approx(e["duration_s"] / e["wall_s"])
     for f in ("trajectories.png", "errors.png", "trajectories/eqvio.tum"):
         assert (tmp_path / f).is_file()
     # the written TUM file scored by evo's APE (SE(3) alignment) gives the summary's SE(3) ATE

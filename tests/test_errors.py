@@ -1,4 +1,4 @@
-"""Typed errors (issue 6, item 1): every listed bad input raises a fejgraph error whose message names
+"""Typed errors: every listed bad input raises a fejgraph error whose message names
 the key, factor, file, line or field at fault. Cases already covered elsewhere are only referenced:
 TUM / EuRoC / KITTI-pose loaders (tests/test_io_trajectory.py: missing column, bad number, non-finite,
 quaternion norm, non-increasing time), eqvio / KITTI-VO truncated lines and bad numbers
@@ -232,7 +232,7 @@ def test_bad_robust_and_gate_options():
         VoRoomConfig(outlier_fraction=1.5)
 
 
-# ---------------------------------------------------------------------------- sweeps (issue 6, item 4)
+# ---------------------------------------------------------------------------- sweeps
 def test_sweep_with_the_real_vo_task_records_a_failing_run_and_goes_on(tmp_path, monkeypatch):
     """A run that raises inside the real VO task is recorded with its typed error and traceback, counted in
     runs_failed, and the other runs finish; the same seeds give the same summary (timings aside)."""

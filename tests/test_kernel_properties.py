@@ -1,4 +1,4 @@
-"""Property-based tests (issue 6, "must show") over random poses, points and IMU segments.
+"""Property-based tests over random poses, points and IMU segments.
 
 tests/test_factor_contract.py already checks, for every batched kernel (mono, stereo, pose prior,
 relative pose, pose distance) and several batch sizes: analytic Jacobians against numerical ones, the

@@ -1,6 +1,6 @@
 """Nullspace diagnostics: measured nullity of BATCH / STANDARD / FEJ in both charts (DESIGN.md).
 
-Expected (Dong-Si & Mourikis eq. 21, 37; Chen et al. eq. 48, 71; issue 3 item 5):
+Expected (Dong-Si & Mourikis eq. 21, 37; Chen et al. eq. 48, 71):
 stereo VO 6/3/6, mono VO 7/3/7 in both charts; VINS 4/1/4 in GTSAM's chart, 4/3/4 in the world chart.
 """
 from __future__ import annotations

@@ -172,13 +172,21 @@ def test_marginal_prior_equals_dense_schur_complement(ds, policy, n):
 
 
 def _expected_first_estimates(policy, n, clones, vision, res):
+    """The keys that get first estimates, from the measurement lists alone (policies' module docstring);
+    checks on the way which landmarks leave the state. Only landmarks the policy discarded as
+    degenerate (a separate rule, tested on its own) are taken from ``res``."""
     nxt = clones[n]
     base = {nxt.pose, nxt.vel}
     poses = {c.pose for c in clones[:n]}
+    F = {lm for p, lm, _ in vision if p in poses}                      # landmarks the marginalized clones see
+    seen_after = {lm for p, lm, _ in vision if p not in poses}         # ... and those a remaining clone sees
+    gone = set(res.landmarks_marginalized) | set(res.landmarks_discarded)
     if policy is Policy.KEEP:
-        return base | {lm for p, lm, _ in vision if p in poses} - set(res.landmarks_marginalized)
+        assert gone == F - seen_after                                   # KEEP: those no remaining clone sees
+        return base | (F & seen_after)
     if policy is Policy.MARG:
-        lms = set(res.landmarks_marginalized)
+        assert gone == F                                                # MARG: all of F
+        lms = F - set(res.landmarks_discarded)
         return base | {p for p, lm, _ in vision if lm in lms} - poses
     return base  # DROP and CKLAM: only the next clone's pose and velocity
 

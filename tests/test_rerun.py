@@ -169,14 +169,6 @@ def test_vo_live_hook_matches_run_0_of_the_sweep(results_dir, tmp_path):
     assert "/world/estimate/fej/first_estimates/poses" in got
 
 
-def _vo_has_rerun_option() -> bool:
-    from fejgraph.cli.main import build_parser
-
-    sub = next(a for a in build_parser()._actions if a.dest == "command")
-    return "--save" in sub.choices["vo"].format_help()
-
-
-@pytest.mark.skipif(not _vo_has_rerun_option(), reason="'fejgraph vo --rerun/--save' not wired in fejgraph/cli/vo.py yet")
 @pytest.mark.parametrize("core", ["kernels", "engine"])
 def test_vo_command_saves_a_live_recording(tmp_path, core):
     path, out = tmp_path / "vo.rrd", tmp_path / "out"

@@ -1,4 +1,4 @@
-"""Outliers (issue 6, item 3): robust kernels (fejgraph.robust) against GTSAM's robust noise models, IRLS
+"""Outliers: robust kernels (fejgraph.robust) against GTSAM's robust noise models, IRLS
 with FEJ, the chi-square gate (fejgraph.gating), the simulator's outlier option and the VO front end's gate."""
 from __future__ import annotations
 

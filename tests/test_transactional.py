@@ -1,4 +1,4 @@
-"""Transactional updates (issue 6, item 2): a failing optimize / marginalize / whole update raises a typed
+"""Transactional updates: a failing optimize / marginalize / whole update raises a typed
 error naming the under-constrained keys and leaves the smoother exactly as before the call, key for key:
 values, first estimates, frozen set, kernel factors, native factors, priors and marginalized keys."""
 from __future__ import annotations
@@ -184,7 +184,7 @@ def test_policy_fallback_starts_from_a_clean_state(monkeypatch):
     assert new_fe == set(res.new_first_estimates) <= set(res.keys_R)
 
 
-# ---------------------------------------------------------------------------- pruning (issue 6, item 5)
+# ---------------------------------------------------------------------------- pruning
 def test_states_leaving_the_window_are_pruned():
     """As states leave, their values, first estimates and factors go; slots are reused, so the state arrays,
     the factor groups and the priors stay bounded (bench/bench_soak.py measures it over 3,000 frames)."""

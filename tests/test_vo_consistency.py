@@ -3,7 +3,7 @@
 The window is shortened to 8 poses so that landmarks in the marginal prior are still observed
 (and re-linearized) after marginalization within a 20 s run; with the paper's 40-pose window the
 stereo tracks (at most 6 frames) end long before their first observer leaves, and the effect needs
-minutes to build up (see the closing note of issue 2 and `fejgraph vo --window`).
+minutes to build up (see docs/results.md and `fejgraph vo --window`).
 """
 from __future__ import annotations
 

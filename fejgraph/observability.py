@@ -41,26 +41,11 @@ from fejgraph.engine.linearize import mixed_point
 from fejgraph.nullspace import BIAS, POINT, POSE, VELOCITY, analytic_nullspace
 
 __all__ = ["DIRECTIONS", "SpuriousInformation", "spurious_information", "injected_information",
+           "injected_information_kernels",
            "ObservabilityMonitor", "key_kind"]
 
 #: the unobservable directions per problem
 DIRECTIONS = {"vo": ("translation", "rotation"), "vins": ("translation", "yaw")}
-
-
-def key_kind(key: int, type_name: str, dim: int) -> str | None:
-    """The state kind of a key for the analytic nullspace: by GTSAM type, and for 3-vectors by the
-    symbol letter (``v``: velocity, ``b``: bias, otherwise a point). ``None``: a kind the
-    directions do not move (calibrations, anything else): it is held at zero."""
-    if type_name == "Pose3":
-        return POSE
-    if type_name.startswith("ConstantBias") or type_name == "imuBias":
-        return BIAS
-    if dim == 3 and type_name in ("Point3", "Vector"):
-        c = chr(gtsam.Symbol(key).chr()) if gtsam.Symbol(key).chr() else ""
-        return {"v": VELOCITY, "b": BIAS}.get(c, POINT)
-    if dim == 6 and type_name == "Vector" and chr(gtsam.Symbol(key).chr() or 32) == "b":
-        return BIAS
-    return None
 
 
 @dataclass(frozen=True)
@@ -77,22 +62,53 @@ class SpuriousInformation:
                 "dims": self.dims}
 
 
-def _directions(core, keys, point: gtsam.Values, directions) -> tuple[dict, list, dict]:
-    """Analytic nullspace columns over ``keys`` (kinds unknown to the directions dropped) at ``point``."""
-    kinds, pts, ordering, dims = {}, {}, [], {}
+def _symbol_kind(key: int, is_pose: bool, is_bias: bool, dim: int) -> str | None:
+    if is_pose:
+        return POSE
+    if is_bias:
+        return BIAS
+    if dim == 3:
+        c = gtsam.Symbol(key).chr()
+        return {ord("v"): VELOCITY, ord("b"): BIAS}.get(c, POINT)
+    return None
+
+
+def key_kind(key: int, type_name: str, dim: int) -> str | None:
+    """The state kind of a key for the analytic nullspace: by GTSAM type, and for 3-vectors by the
+    symbol letter (``v``: velocity, ``b``: bias, otherwise a point). ``None``: a kind the
+    directions do not move (calibrations, anything else): it is held at zero."""
+    if type_name in ("Point3", "Vector") or type_name == "Pose3" or type_name.startswith("ConstantBias") \
+            or type_name == "imuBias":
+        return _symbol_kind(key, type_name == "Pose3", type_name.startswith("ConstantBias") or
+                            type_name == "imuBias", dim)
+    return None
+
+
+def _nullspace(points: dict, kinds: dict, dims: dict, keys, directions) -> dict:
+    """Analytic nullspace columns over ``keys`` at ``points`` (key -> 4x4 pose / 3-vector / None);
+    kinds the directions do not move (``None``) get zero rows."""
+    kk = {k: (kinds[k] if kinds[k] is not None else BIAS) for k in keys}
+    return analytic_nullspace(points, kk, dims, list(keys), "gtsam", directions)
+
+
+def _gtsam_points(core, keys, point: gtsam.Values) -> tuple[dict, dict, dict]:
+    kinds, pts, dims = {}, {}, {}
     for k in keys:
-        kind = key_kind(k, core.type_of(k), core.dims[k])
         dims[k] = core.dims[k]
-        kinds[k] = kind if kind is not None else BIAS     # not moved by the directions: zero rows
+        kinds[k] = kind = key_kind(k, core.type_of(k), dims[k])
         if kind == POSE:
             pts[k] = point.atPose3(k).matrix()
         elif kind in (POINT, VELOCITY):
             pts[k] = np.asarray(point.atVector(k), float)
         else:
             pts[k] = None
-        ordering.append(k)
-    N = analytic_nullspace(pts, kinds, dims, ordering, "gtsam", directions)
-    return N, ordering, dims
+    return pts, kinds, dims
+
+
+def _directions(core, keys, point: gtsam.Values, directions) -> tuple[dict, list, dict]:
+    """Analytic nullspace columns over ``keys`` of an engine window at ``point``."""
+    pts, kinds, dims = _gtsam_points(core, keys, point)
+    return _nullspace(pts, kinds, dims, keys, directions), list(keys), dims
 
 
 def _rho(M: np.ndarray, G: np.ndarray, trace_per_dim: float) -> float:
@@ -218,6 +234,22 @@ def _prior_information(core, slot) -> tuple[list, np.ndarray]:
     return [int(k) for k in lin.keys()], info
 
 
+def _injected(priors, directions) -> float:
+    """``rho`` of :func:`injected_information` from ``(N_now, N_then, info)`` per prior."""
+    k = sum(3 if d in ("translation", "rotation") else 1 for d in directions)
+    D, G, tr, n = np.zeros((k, k)), np.zeros((k, k)), 0.0, 0
+    for N_now, N_then, info in priors:
+        D += N_now.T @ info @ N_now - N_then.T @ info @ N_then
+        G += N_now.T @ N_now
+        tr += float(np.trace(info))
+        n += info.shape[0]
+    if not n or tr <= 0:
+        return float("nan")
+    w, V = np.linalg.eigh(G)
+    Gi = V @ np.diag(1.0 / np.sqrt(np.maximum(w, 1e-300))) @ V.T
+    return float(np.linalg.eigvalsh(Gi @ D @ Gi)[-1] / (tr / n))
+
+
 def injected_information(core, prior_points: dict, directions=DIRECTIONS["vo"]) -> float:
     """``rho`` of the information the marginal priors hold along ``N`` at the window's Jacobian point
     ``x_bar`` beyond what they held at their own Jacobian point ``x_p`` (``prior_points``: slot ->
@@ -237,24 +269,49 @@ def injected_information(core, prior_points: dict, directions=DIRECTIONS["vo"]) 
     if not slots:
         return float("nan")
     mixed = mixed_point(core.values, core.first)
-    k = sum(3 if d in ("translation", "rotation") else 1 for d in directions)
-    D, G, tr, n = np.zeros((k, k)), np.zeros((k, k)), 0.0, 0
+    out = []
     for s in slots:
         keys, info = _prior_information(core, s)
         N_now = np.hstack(list(_directions(core, keys, mixed, directions)[0].values()))
         N_then = np.hstack(list(_directions(core, keys, prior_points[s], directions)[0].values()))
-        D += N_now.T @ info @ N_now - N_then.T @ info @ N_then
-        G += N_now.T @ N_now
-        tr += float(np.trace(info))
-        n += info.shape[0]
-    w, V = np.linalg.eigh(G)
-    Gi = V @ np.diag(1.0 / np.sqrt(np.maximum(w, 1e-300))) @ V.T
-    return float(np.linalg.eigvalsh(Gi @ D @ Gi)[-1] / (tr / n)) if tr > 0 else float("nan")
+        out.append((N_now, N_then, info))
+    return _injected(out, directions)
+
+
+def injected_information_kernels(sm, directions=DIRECTIONS["vo"]) -> float:
+    """:func:`injected_information` of a :class:`fejgraph.smoother.SlidingWindowSmoother`, whose priors
+    keep their information ``A^T A`` and their anchor ``LinearPrior.lin_point`` (the estimate when they
+    were made). ``x_p`` is a key's first estimate if it has one (first estimates never change once
+    recorded), else the anchor; ``x_bar`` is the first estimate, else the estimate."""
+    if not sm.priors:
+        return float("nan")
+    st = sm.state
+    out = []
+    for p in sm.priors:
+        keys = list(p.keys)
+        dims = dict(zip(keys, p.dims))
+        kinds = {k: _symbol_kind(k, st.kind(k) == "Pose3", st.kind(k) == "Bias", dims[k]) for k in keys}
+        now = {}
+        for k in keys:
+            fe = st.first_estimate(k)
+            now[k] = st.value(k) if fe is None else fe
+        # the prior's Jacobian point: the mixed point of its making (first estimates never change
+        # once recorded; keys without one were linearized at the estimate then, its lin_point)
+        then = {k: (p.lin_point[k] if st.first_estimate(k) is None else st.first_estimate(k)) for k in keys}
+        for pts in (now, then):
+            for k in keys:
+                if kinds[k] not in (POSE, POINT, VELOCITY):
+                    pts[k] = None
+        N_now = np.hstack(list(_nullspace(now, kinds, dims, keys, directions).values()))
+        N_then = np.hstack(list(_nullspace(then, kinds, dims, keys, directions).values()))
+        out.append((N_now, N_then, p.A.T @ p.A))
+    return _injected(out, directions)
 
 
 @dataclass
 class ObservabilityMonitor:
-    """Spurious information of a :class:`fejgraph.engine.Smoother`, recorded at every marginalization.
+    """Spurious information of a :class:`fejgraph.engine.Smoother` or a
+    :class:`fejgraph.smoother.SlidingWindowSmoother`, recorded at every marginalization.
 
     Attach with ``core.monitor = ObservabilityMonitor(...)``; the core calls :meth:`before` just
     before marginalizing (the estimate has moved since the priors were made: what the coming
@@ -275,10 +332,18 @@ class ObservabilityMonitor:
     warned: bool = False
 
     def before(self, core) -> None:
+        if hasattr(core, "priors"):                  # the kernels core (fejgraph.smoother): priors keep x_p
+            r = injected_information_kernels(core, self.directions)
+            self.injected.append(r)
+            self._warn(r)
+            return
         r = injected_information(core, self.prior_points, self.directions)
         self.injected.append(r)
         if self.window:
             self.absolute.append(spurious_information(core, self.directions, prior_slots=())["window"])
+        self._warn(r)
+
+    def _warn(self, r: float) -> None:
         if not self.warned and r > self.threshold:
             self.warned = True
             warnings.warn(f"observability monitor: the marginal priors gained information along the unobservable "
@@ -286,7 +351,9 @@ class ObservabilityMonitor:
                           "(two linearization points of one state; FEJ keeps it at 0): the covariance is "
                           "overconfident", RuntimeWarning, stacklevel=3)
 
-    def after(self, core, prior_slots) -> None:
+    def after(self, core, prior_slots=()) -> None:
+        if hasattr(core, "priors"):
+            return
         mixed = mixed_point(core.values, core.first)
         self.prior_points = {s: v for s, v in self.prior_points.items() if s in core.prior_slots}
         for s in prior_slots:

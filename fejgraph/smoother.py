@@ -113,6 +113,7 @@ class SlidingWindowSmoother:
         #: cost that marginalization left unexplained (sum over eliminations); added to reported errors only
         self.marginal_constant = 0.0
         self._zero, self._zero_kinds = gtsam.Values(), {}  # see _zero_values
+        self.monitor = None  #: an ObservabilityMonitor (fejgraph.observability), told of every marginalization
         self._changed()
 
     # ------------------------------------------------------------------ building
@@ -794,6 +795,8 @@ class SlidingWindowSmoother:
         for k in keys_M:
             if k not in self.state:
                 raise UnknownKeyError(f"cannot marginalize key {key_name(k)}: it has no value in the smoother")
+        if self.monitor is not None:
+            self.monitor.before(self)
         touch = self.factors_touching(keys_M)
         mset = set(keys_M)
         keys_R: list[int] = []

@@ -257,9 +257,12 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
          "variants": {NAME: {"anees", "anees_rot", "anees_pos", "rmse_rot_deg", "rmse_pos_m",
                              "step_ms_median", "step_ms_p95", "runs_ok", "runs_failed"}},
          "details": {NAME: {"n_steps", "truncated", "note", "nees_band_95", "failures": [...],
-                            "until_failure": {"runs", "steps", "anees", ...} | null}},
+                            "until_failure": {"runs", "steps", "anees", ...} | null,
+                            "spurious_information": {"median", "max"} | null}},
          "unreadable": [{"file", "reason"}, ...]}
 
+    ``spurious_information``: the observability monitor's injected information per marginalization
+    (:mod:`fejgraph.observability`), the median over runs of each run's median and the maximum.
     ``until_failure`` pools the steps that failed runs completed before they raised (see
     :func:`until_failure`); the main metrics are over successful runs only. A file that cannot
     be read is left out with a warning naming it, and listed under ``unreadable``.
@@ -288,6 +291,8 @@ def write_summary(out_dir: str | Path, config: Mapping | None = None, variants: 
             "failures": [{"run_index": x.get("run_index"), "scope": x.get("scope"), "error": x.get("error"),
                           "completed_steps": x.get("completed_steps")} for x in f],
             "until_failure": until_failure(partials.get(v, [])),
+            "spurious_information": ({"median": s["spurious_info_median"], "max": s["spurious_info_max"]}
+                                     if s and "spurious_info_median" in s else None),
         }
     result["unreadable"] = warn_unreadable(out_dir, bad)
     result = jsonable(result)

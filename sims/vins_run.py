@@ -190,6 +190,7 @@ class SmootherVinsBackend:
         self.policy = Policy.parse(policy)
         self.schedule = schedule
         self.smoother = SlidingWindowSmoother(self.variant, params)
+        self.monitor = self.smoother.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
         self.vision = MonoProjection(np.asarray(camera.T_body_cam, float))
         self.sigma = np.asarray(camera.sigma_norm, float)
         self.clones: list[ImuKeys] = []
@@ -278,7 +279,9 @@ class SmootherVinsBackend:
             return C
 
     def diagnostics(self) -> dict:
-        return dict(vars(self.stats))
+        """Counts, and the observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {**vars(self.stats), "spurious_information": self.monitor.series()}
 
 
 class EngineVinsBackend:

@@ -409,6 +409,11 @@ def _markdown(summary: Mapping, figures: Sequence[str]) -> str:
                          f"failing, ANEES {g(uf['anees'])} (rot {g(uf['anees_rot'])} / pos {g(uf['anees_pos'])})")
     for u in summary.get("unreadable", []):
         notes.append(f"- {u['file']} could not be read and is left out: {u['reason']}")
+    mon = {v: summary.get("details", {}).get(v, {}).get("spurious_information") for v in _ordered(summary)}
+    if any(mon.values()):
+        notes.append("- observability monitor, information the priors gained along the unobservable directions "
+                     "per marginalization (rho, fejgraph.observability; 0 = none), median / max: " +
+                     "; ".join(f"{v} {m['median']:.3g} / {m['max']:.3g}" for v, m in mon.items() if m))
     if notes:
         out += ["Notes:", ""] + notes + [""]
     out += ["Figures: " + (", ".join(f"[{f}]({f})" for f in figures) or "none (no successful run)"), ""]

@@ -107,6 +107,7 @@ class SmootherVoBackend:
         self.robust = robust  #: robust kernel of the vision factors (None, "huber", "cauchy"; fejgraph.robust)
         self.window = None if variant is Variant.BATCH else window
         self.smoother = SlidingWindowSmoother(variant, params)
+        self.monitor = self.smoother.monitor = ObservabilityMonitor(DIRECTIONS["vo"])
         self.mono = mono
         self.sigma = camera.sigma_px / camera.fx if mono else camera.sigma_px
         self.vision = MonoProjection() if mono else StereoProjection(camera.fx, camera.fy, camera.cx, camera.cy, camera.baseline)
@@ -151,6 +152,11 @@ class SmootherVoBackend:
 
         info = landmark_information(self.smoother, keys)
         return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
+
+    def diagnostics(self) -> dict:
+        """The observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {"spurious_information": self.monitor.series()}
 
 
 class EngineVoBackend:

@@ -120,3 +120,22 @@ def test_drop_in_takes_a_monitor_and_lock_variants_refuse_it():
     assert np.nanmax(np.abs(mon.series())) <= 1e-12          # FEJ
     with pytest.raises(ConfigError, match="monitor"):
         FixedLagSmoother(2.0, variant="lock-batch", monitor=ObservabilityMonitor())
+
+
+def test_kernels_core_monitor_agrees_with_the_engine():
+    """The study smoother (batched kernels) records the same kind of value: 0 for FEJ, > 1e-6 for STANDARD."""
+    from sims.vo_room import VoRoomConfig, build_vo_room
+    from sims.vo_run import SmootherVoBackend, run_vo
+
+    ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=7.0, window=8), 0, 1)
+    out = {}
+    for v in (Variant.FEJ, Variant.STANDARD):
+        b = SmootherVoBackend(v, ds.camera_model, False, 8)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            rec = run_vo(ds, b)
+        out[v] = b.monitor.series()
+        np.testing.assert_array_equal(rec.extras["spurious_information"], out[v])
+    assert len(out[Variant.FEJ]) > 10 and np.isnan(out[Variant.FEJ][0])
+    assert np.nanmax(np.abs(out[Variant.FEJ])) <= 1e-12
+    assert np.nanmax(out[Variant.STANDARD]) > 1e-6

@@ -178,6 +178,10 @@ def test_vo_command_saves_a_live_recording(tmp_path, core):
     got = read_rrd(path)
     assert sorted(got["/metrics/fej/nees"]["steps"]) == list(range(len(saved)))
     assert sorted(got["/world/estimate/fej/window"]["steps"]) == list(range(len(saved)))
+    # the observability monitor: one point per marginalization (every step once the window is full)
+    sp = saved.extras["spurious_information"]
+    assert len(sp) == len(saved) - 4 > 0
+    assert sorted(got["/metrics/fej/spurious_information"]["steps"]) == list(range(4, len(saved)))
 
 
 @pytest.mark.parametrize("core", ["kernels", "engine"])

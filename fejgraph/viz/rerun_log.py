@@ -268,6 +268,11 @@ class RerunLogger:
             self.rec.log(f"metrics/{variant}/{name}", rr.Scalars(value if np.isfinite(value) else np.nan))
         return m
 
+    def log_scalar(self, variant: str, k: int, t: float, name: str, value: float) -> None:
+        """One scalar series point ``metrics/<variant>/<name>`` at step ``k`` (NaN where not finite)."""
+        self.set_time(k, t)
+        self.rec.log(f"metrics/{variant}/{name}", self.rr.Scalars(value if np.isfinite(value) else np.nan))
+
     def log_smoother_state(self, variant: str, k: int, t: float, smoother, covariance=None) -> None:
         """Window, first estimates, marginalized clones and landmarks of a :class:`SlidingWindowSmoother`
         or a :class:`fejgraph.engine.Smoother`.
@@ -377,6 +382,7 @@ class LiveLoggingBackend:
     def __init__(self, backend, logger: RerunLogger, variant: str, T_true: np.ndarray, times: np.ndarray):
         self.backend, self.logger, self.variant = backend, logger, variant
         self.T_true, self.times = np.asarray(T_true, dtype=float), np.asarray(times, dtype=float)
+        self._monitored = 0       # observability-monitor records already logged
 
     def step(self, k, pose_key, pose_guess, new_landmarks, measurements) -> float:
         ms = self.backend.step(k, pose_key, pose_guess, new_landmarks, measurements)
@@ -387,6 +393,10 @@ class LiveLoggingBackend:
         sm = getattr(b, "smoother", None)
         if sm is not None and (hasattr(sm, "state") or hasattr(sm, "key_slots")):  # our smoother (either core)
             self.logger.log_smoother_state(self.variant, k, t, sm)
+        mon = getattr(sm, "monitor", None)
+        if mon is not None and len(mon.injected) > self._monitored:   # a marginalization this step
+            self._monitored = len(mon.injected)
+            self.logger.log_scalar(self.variant, k, t, "spurious_information", mon.injected[-1])
         return ms
 
     def pose(self, key):

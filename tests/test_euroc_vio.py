@@ -40,6 +40,10 @@ def test_fej_runs_on_a_slice_within_bound(data8, gt):
         assert fe["rejected_chi2"] + fe["rejected_depth"] == round(r["gated_fraction"] * fe["tested"])
         assert 0.0 <= r["gated_fraction"] < 0.5
         assert r["imu_noise"] == "eqf" and r["window"] == 10 and r["clones"] == 1
+        # the observability monitor: one record per marginalization, FEJ at 0
+        mon = r["spurious_information"]
+        assert mon["marginalizations"] == r["backend"]["marginalizations"] - 1 > 0   # none before the first prior
+        assert abs(mon["max"]) <= 1e-12
 
 
 def test_fixed_runs_on_a_slice(data8, gt):

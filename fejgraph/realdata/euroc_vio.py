@@ -332,13 +332,23 @@ def _variant_fn(kit: VioBackendKit, variant: str):
         backend = kit.make_backend(variant, policy, np.asarray(dataset.T_imu_cam, float), sigma, p.window, p.clones)
         r = run_vio(dataset, backend, kit, p)
         s = r.stats
-        return VariantOutput(r.trajectory(), r.wall_s, r.cpu_s, gated_fraction=s.gated_fraction, covariances=r.P, extras={
+        diag = dict(r.backend)
+        sp = diag.pop("spurious_information", None)
+        monitor = None
+        if sp is not None:      # the observability monitor (fejgraph.observability), per marginalization
+            sp = np.asarray(sp, float)
+            sp = sp[np.isfinite(sp)]
+            monitor = {"marginalizations": int(len(sp)), "median": float(np.median(sp)) if len(sp) else None,
+                       "max": float(sp.max()) if len(sp) else None}
+        return VariantOutput(r.trajectory(), r.wall_s, r.cpu_s, gated_fraction=s.gated_fraction, covariances=r.P,
+                             extras={
             "window": p.window, "clones": p.clones, "imu_noise": r.noise_source, "imu_densities": r.noise,
             "sigma_px": p.sigma_px, "step_ms_median": float(np.median(r.step_ms)),
             "step_ms_p95": float(np.percentile(r.step_ms, 95)),
             "init": {"roll_deg": float(np.degrees(r.init.roll)), "pitch_deg": float(np.degrees(r.init.pitch)),
                      "bias_gyro": r.init.bias_gyro.tolist(), "samples": r.init.n_samples},
-            "front_end": {**vars(s), "gated_fraction": s.gated_fraction}, "backend": r.backend})
+            "front_end": {**vars(s), "gated_fraction": s.gated_fraction}, "backend": diag,
+            "spurious_information": monitor})
 
     return run
 

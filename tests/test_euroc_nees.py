@@ -45,7 +45,7 @@ def test_known_offset_gives_known_nees(world):
     G = first_pose_gauge(T)
     d = np.array([0.1, -0.2, 0.3])                  # the estimate sits d (world) off the ground truth
     T_est = G.copy()
-    T_est[:, :3, 3] -= d
+    T_est[1:, :3, 3] -= d                           # the first pose is the gauge: no offset there
     var_p = np.array([0.01, 0.04, 0.09])            # world-frame position variances
     P = np.zeros((5, 6, 6))
     for k in range(5):
@@ -54,8 +54,8 @@ def test_known_offset_gives_known_nees(world):
         P[k, 3:, 3:] = R.T @ np.diag(var_p) @ R      # body chart: R^T S_world R
     want = float(np.sum(d ** 2 / var_p))             # 1 + 1 + 1 = 3
     s = nees_series(t, T_est, P, t, T)
-    np.testing.assert_allclose(s["nees_6dof"], want, rtol=1e-9)
-    np.testing.assert_allclose(s["nees_4dof"], want, rtol=1e-9)
+    np.testing.assert_allclose(s["nees_6dof"], [0.0] + [want] * 4, rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(s["nees_4dof"], [0.0] + [want] * 4, rtol=1e-9, atol=1e-18)
     # a yaw offset of 0.02 rad with yaw variance 1e-4 (and the position of the rotated pose kept) adds 4 to the 4-dof
     T_yaw = G.copy()
     Rz = gtsam.Rot3.Yaw(0.02).matrix()
@@ -68,3 +68,17 @@ def test_known_offset_gives_known_nees(world):
     n4 = nees_4dof(T_yaw, np.array([gtsam.Pose3(a).localCoordinates(gtsam.Pose3(b))
                                     for a, b in zip(T_yaw, G)]), Pz)
     np.testing.assert_allclose(n4, 0.02 ** 2 / 1e-4, rtol=1e-6)
+
+
+def test_gauge_near_pitch_90_deg():
+    """EuRoC's IMU has x up (pitch ~90 deg): the yaw removed is the rotation about world z, not Euler yaw."""
+    T = np.stack([_pose(0.7 + 0.05 * k, 1.5, 0.2 + 0.02 * k, [3.0 + k, -2.0, 1.0]) for k in range(5)])
+    Rz = gtsam.Rot3.Yaw(-1.1).matrix()               # the estimator's world: yawed and shifted
+    T_w_g = np.eye(4)
+    T_w_g[:3, :3], T_w_g[:3, 3] = Rz, [-5.0, 4.0, 0.0]
+    T_est = T_w_g @ T
+    T_est[:, :3, 3] -= T_est[0, :3, 3]               # its first pose at the origin
+    P = np.tile(np.diag([1e-4] * 3 + [1e-2] * 3), (5, 1, 1))
+    s = nees_series(np.arange(5.0), T_est, P, np.arange(5.0), T)
+    np.testing.assert_allclose(s["nees_6dof"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(s["nees_4dof"], 0.0, atol=1e-12)

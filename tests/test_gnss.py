@@ -53,7 +53,9 @@ def test_nis_summary_band_and_outage_ends():
     held = withheld_mask(t, o)
     e = outage_end_errors(t, t * 10.0, held, o)
     assert e[0]["n_withheld"] == 3 and e[0]["t_end_s"] == 4.0 and e[0]["end_error_m"] == 40.0
-    assert e[1]["n_withheld"] == 1 and e[1]["end_error_m"] == 70.0
+    assert e[1]["n_withheld"] == 1 and e[1]["end_error_m"] == 70.0 and e[1]["reached_end"]
+    stopped = outage_end_errors(t[:4], t[:4] * 10.0, held[:4], o)   # the run stopped inside the first outage
+    assert not stopped[0]["reached_end"] and stopped[0]["end_error_m"] is None and stopped[0]["last_error_m"] == 30.0
 
 
 class _Spy(FixedLagSmoother):

@@ -1,13 +1,19 @@
 """NEES on real data: the latest pose's error against a ground truth in the estimator's gauge.
 
-The estimator's prior fixes its first clone at position 0, yaw 0 and the roll and pitch of the
-rest initialization. Expressed in the frame of the ground truth's first pose
-``T_w_b0 = (R_0, p_0)`` with its position and yaw removed (roll and pitch kept)::
+The estimator's prior fixes its first clone ``(R_e0, p_e0)`` (position 0, yaw 0 and the roll and
+pitch of the rest initialization). The ground truth is expressed in the frame of its first pose
+``(R_0, p_0)`` with the position and the yaw of that pose removed, roll and pitch kept: the
+yaw is the rotation about the world z axis (gravity) that takes the first ground-truth pose
+closest to the estimator's first pose::
 
-    T_g_w = (Rz(yaw_0)^T, -Rz(yaw_0)^T p_0),   T_gt' = T_g_w T_gt
+    M = R_0 R_e0^T,   psi = atan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+    T_g_w = (Rz(psi)^T, p_e0 - Rz(psi)^T p_0),   T_gt' = T_g_w T_gt
 
-the ground truth and the estimate describe the same quantity, so the smoother's covariance
-applies to their difference (as in the gauge-fixed simulations).
+(``psi`` maximizes ``trace(Rz(psi)^T M)``; what is left between ``R_0`` and ``R_e0`` is tilt.)
+Euler yaw (``atan2(R[1, 0], R[0, 0])``) would not do: EuRoC's IMU has its x axis up, pitch near
+90 degrees, where Euler yaw and roll mix. The ground truth and the estimate then describe the
+same quantity, so the smoother's covariance applies to their difference (as in the
+gauge-fixed simulations).
 
 Errors in GTSAM's chart (``xi = T_est.localCoordinates(T_gt')``, ``[w, v]`` with
 ``T_gt' = T_est Exp(xi)``) with the covariance ``P`` the smoother reports for the pose:
@@ -33,18 +39,22 @@ __all__ = ["yaw_of", "first_pose_gauge", "pose_errors_chart", "nees_6dof", "nees
 
 
 def yaw_of(R: np.ndarray) -> float:
-    """Yaw of a world-from-body rotation (Z-Y-X Euler: ``atan2(R[1, 0], R[0, 0])``)."""
-    return float(np.arctan2(R[1, 0], R[0, 0]))
+    """Rotation about the world z axis closest to ``R``: ``atan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])``."""
+    R = np.asarray(R, float)
+    return float(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1]))
 
 
-def first_pose_gauge(T_gt: np.ndarray) -> np.ndarray:
-    """``T_gt`` (n, 4, 4) in the frame of ``T_gt[0]`` with its position and yaw removed (module docstring)."""
+def first_pose_gauge(T_gt: np.ndarray, T_est0: np.ndarray | None = None) -> np.ndarray:
+    """``T_gt`` (n, 4, 4) in the estimator's gauge: the first pose's position and yaw (about world z)
+    moved onto those of ``T_est0`` (default identity: origin, yaw 0), roll and pitch kept."""
     T_gt = np.asarray(T_gt, float)
-    c, s = np.cos(yaw_of(T_gt[0, :3, :3])), np.sin(yaw_of(T_gt[0, :3, :3]))
+    T_e0 = np.eye(4) if T_est0 is None else np.asarray(T_est0, float)
+    psi = yaw_of(T_gt[0, :3, :3] @ T_e0[:3, :3].T)
+    c, s = np.cos(psi), np.sin(psi)
     Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T_g_w = np.eye(4)
     T_g_w[:3, :3] = Rz.T
-    T_g_w[:3, 3] = -Rz.T @ T_gt[0, :3, 3]
+    T_g_w[:3, 3] = T_e0[:3, 3] - Rz.T @ T_gt[0, :3, 3]
     return T_g_w @ T_gt
 
 
@@ -80,7 +90,8 @@ def nees_4dof(T_est: np.ndarray, xi: np.ndarray, P: np.ndarray) -> np.ndarray:
 def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
     """Associate by stamp, express the ground truth in the first-pose gauge, NEES per associated step.
 
-    The gauge's first pose is the ground truth at the estimate's first associated stamp.
+    The gauge's first pose is the ground truth at the estimate's first associated stamp, moved onto
+    the estimate there (:func:`first_pose_gauge`).
     Returns ``{"t", "nees_4dof", "nees_6dof", "xi"}`` (``t`` the estimate's stamps).
     """
     ie, ig = associate(np.asarray(t_est, float), np.asarray(t_gt, float), max_dt)
@@ -88,7 +99,7 @@ def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
         z = np.zeros(0)
         return {"t": z, "nees_4dof": z, "nees_6dof": z, "xi": np.zeros((0, 6))}
     Te, Pe = np.asarray(T_est, float)[ie], np.asarray(P, float)[ie]
-    Tg = first_pose_gauge(np.asarray(T_gt, float)[ig])
+    Tg = first_pose_gauge(np.asarray(T_gt, float)[ig], Te[0])
     xi = pose_errors_chart(Te, Tg)
     ok = np.all(np.isfinite(Pe.reshape(len(Pe), -1)), axis=1)
     n4, n6 = np.full(len(ie), np.nan), np.full(len(ie), np.nan)

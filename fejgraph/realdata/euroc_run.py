@@ -19,7 +19,8 @@ Evaluation (:func:`run_euroc`): each estimate is associated with the ground trut
 after position-plus-yaw alignment (the VIO gauge; the primary ``ate_pos_m``) and after SE(3),
 and RPE over 1 m and 5 m of path. A variant that reports covariances also gets ``nees``: the
 latest pose's NEES against the ground truth in the first-pose gauge, 4-dof (position + yaw) and
-6-dof, time-averaged (:mod:`.euroc_nees`), and the figures ``nees_4dof.png`` / ``nees_6dof.png``.
+6-dof, time-averaged (:mod:`.euroc_nees`), the figures ``nees_4dof.png`` / ``nees_6dof.png`` and
+``nees/<key>.npz`` (stamps, covariances, NEES series).
 Results are keyed ``"<variant>"`` (no policy) or ``"<variant>/<policy>"``.
 """
 from __future__ import annotations
@@ -29,6 +30,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
+
+import numpy as np
 
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
@@ -263,6 +266,14 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
         for key, o in outs.items():
             (out / "trajectories").mkdir(exist_ok=True)
             write_tum(out / "trajectories" / f"{key.replace('/', '_')}.tum", o.trajectory)
+            if key in nees_by_key:  # the covariances too, so that the NEES can be recomputed
+                from fejgraph.io.results import write_npz
+
+                (out / "nees").mkdir(exist_ok=True)
+                ns = nees_by_key[key]
+                write_npz(out / "nees" / f"{key.replace('/', '_')}.npz", t=o.trajectory.stamps,
+                          P=np.asarray(o.covariances, float), t_scored=ns["t"], nees_4dof=ns["nees_4dof"],
+                          nees_6dof=ns["nees_6dof"])
         if figures and series:
             ref = next(iter(series.values()))["ref"]
             # the densest reference among the runs for the background line

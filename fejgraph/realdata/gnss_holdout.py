@@ -94,17 +94,21 @@ def nis_summary(nis, dof: int = 3, level: float = 0.95) -> dict:
 
 
 def outage_end_errors(t, err_m, withheld, outages) -> list[dict]:
-    """Per outage: the last withheld epoch's stamp and position error, the maximum error, the count."""
+    """Per outage: the last withheld epoch's stamp and position error, the maximum error, the count.
+
+    An outage the run did not get through (no epoch at or after its end: the run stopped inside
+    it) has ``reached_end`` False and no end error (``end_error_m`` None; ``last_error_m`` is the
+    error at the last withheld epoch it did reach).
+    """
     t, err_m, withheld = np.asarray(t, float), np.asarray(err_m, float), np.asarray(withheld, bool)
     out = []
     for o in outages:
         idx = np.flatnonzero(withheld & o.contains(t))
-        if idx.size == 0:
-            out.append({"start_s": o.start_s, "end_s": o.end_s, "n_withheld": 0, "t_end_s": None,
-                        "end_error_m": None, "max_error_m": None})
-            continue
+        reached = bool(t.size and t[-1] >= o.end_s)
         e = err_m[idx]
-        out.append({"start_s": o.start_s, "end_s": o.end_s, "n_withheld": int(idx.size),
-                    "t_end_s": float(t[idx[-1]]), "end_error_m": float(e[-1]),
-                    "max_error_m": float(np.nanmax(e)) if np.isfinite(e).any() else None})
+        out.append({"start_s": o.start_s, "end_s": o.end_s, "n_withheld": int(idx.size), "reached_end": reached,
+                    "t_end_s": float(t[idx[-1]]) if idx.size else None,
+                    "end_error_m": float(e[-1]) if idx.size and reached else None,
+                    "last_error_m": float(e[-1]) if idx.size else None,
+                    "max_error_m": float(np.nanmax(e)) if idx.size and np.isfinite(e).any() else None})
     return out

@@ -15,7 +15,8 @@ Per variant: ``status``; ``outages`` (end error against the last withheld fix, m
 agrees with the IMU has a residual below ``gps_sigma_m``); update process time (median, p95,
 total) and ``realtime_factor`` = total update process time / drive time covered; ``speed``:
 median update time against ``lock-batch`` (GTSAM's BFLS) and ``lock-incremental`` (IFLS) of the
-same run. :func:`write_gnss_report` rebuilds all of it from ``runs/`` (``fejgraph report DIR``).
+same run, both medians over the updates both completed (a reference that failed is compared on
+the updates before its failure). :func:`write_gnss_report` rebuilds all of it from ``runs/`` (``fejgraph report DIR``).
 """
 from __future__ import annotations
 
@@ -90,11 +91,13 @@ def build_summary(runs: Mapping[str, GnssRun], outages: Sequence[Outage], config
     """``summary.json``: ``config`` (with the experiment name and the outages) and one entry per variant."""
     variants = {name: summarize_run(r, outages) for name, r in runs.items()}
     for name, e in variants.items():
-        med = e["update_cpu_ms"]["median"]
         e["speed"] = {}
         for short, ref in _REFERENCES.items():
-            ref_med = variants.get(ref, {}).get("update_cpu_ms", {}).get("median")
-            e["speed"][f"median_over_{short}"] = med / ref_med if med and ref_med else None
+            n = min(runs[name].t.size, runs[ref].t.size) if ref in runs else 0
+            a = np.median(runs[name].update_cpu_ms[:n]) if n else None
+            b = np.median(runs[ref].update_cpu_ms[:n]) if n else None
+            e["speed"][f"median_over_{short}"] = float(a / b) if n and b > 0 else None
+            e["speed"][f"updates_compared_{short}"] = int(n)
     cfg = dict(config)
     cfg["experiment"] = EXPERIMENT
     cfg["outages"] = [[o.start_s, o.end_s] for o in outages]
@@ -145,10 +148,12 @@ def format_gnss_markdown(summary: dict) -> str:
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     md += ["| " + " | ".join(r) + " |" for r in rows]
     md += ["", "End error: distance of the latest position estimate to the withheld fix at the last epoch of "
-           "each outage. NIS: withheld fixes against the latest pose's marginal covariance (world frame) plus "
+           "each outage ('-': the run stopped inside it). NIS: withheld fixes against the latest pose's "
+           "marginal covariance (world frame) plus "
            "the GPS noise; band: chi-square 95 % for the mean of N independent 3-dof values (fixes of one "
            "outage are correlated: a narrow band). Times: process time of `update` [ms]; x BFLS / x IFLS: "
-           "median over GTSAM's batch / incremental fixed-lag smoother in the same run; RT factor: total "
+           "median over GTSAM's batch / incremental fixed-lag smoother in the same run (over the updates both "
+           "completed); RT factor: total "
            "update time / drive time.", ""]
     fails = [f"- `{name}`: {e['status']}" for name, e in summary["variants"].items() if not e["completed"]]
     if fails:
@@ -177,6 +182,8 @@ def write_gnss_figures(out_dir: str | Path, runs: Mapping[str, GnssRun], outages
         return []
     ref = max(runs.values(), key=lambda r: r.t.size)
     style = {name: variant_style(name, i) for i, name in enumerate(runs)}
+    first = ("batch", "lock-batch", "lock-incremental")          # references under the estimators' lines
+    runs = dict(sorted(runs.items(), key=lambda kv: (kv[0] not in first, first.index(kv[0]) if kv[0] in first else 0)))
     rc = {"font.size": 10, "legend.fontsize": 8, "axes.grid": True, "grid.alpha": 0.3}
     with matplotlib.rc_context(rc):
         fig = Figure(figsize=(7.0, 6.0), layout="constrained")

@@ -125,7 +125,8 @@ def resolve_batch_backend(batch_backend: str = "lm") -> str:
 
 
 def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "lm", core: str = "kernels"):
+                    batch_backend: str = "lm", core: str = "kernels", fixed_definition: str = "blanket",
+                    landmark_exit: str = "last-observer"):
     """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
 
     - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother, KEEP policy,
@@ -142,6 +143,10 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
     - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` /
       ``IncrementalFixedLagSmoother`` as they are (:mod:`sims.vo_backends_gtsam`).
 
+    ``fixed_definition`` (:data:`sims.vo_fixed.FIXED_DEFINITIONS`) and ``landmark_exit`` (FEJ and
+    STANDARD, :data:`sims.vo_landmark_exit.LANDMARK_EXITS`) other than their defaults need
+    ``core="engine"``.
+
     Raises :class:`ExperimentError` if a GTSAM back end is asked for and unavailable.
     """
     from sims.cores import check_core
@@ -149,6 +154,13 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 
     ours = EngineVoBackend if check_core(core) == "engine" else SmootherVoBackend
     variant = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
+    check_study_options(core, fixed_definition, landmark_exit)
+    if variant is Variant.FIXED and fixed_definition != "blanket":
+        from sims.vo_fixed import fixed_backend
+        return fixed_backend(fixed_definition, camera_model, mono, window)
+    if variant in (Variant.FEJ, Variant.STANDARD) and landmark_exit != "last-observer":
+        from sims.vo_landmark_exit import LandmarkExitBackend
+        return LandmarkExitBackend(variant, camera_model, mono, window, landmark_exit)
     if variant in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
         return ours(variant, camera_model, mono, window)
     if variant is Variant.BATCH:
@@ -166,12 +178,31 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
     raise ExperimentError(f"no VO back end for variant {variant.value!r}")  # pragma: no cover
 
 
+def check_study_options(core: str, fixed_definition: str, landmark_exit: str) -> None:
+    """Raise :class:`ExperimentError` for an unknown FIXED definition or landmark-exit rule, or one
+    other than the default without ``core="engine"`` (they are built on the engine core)."""
+    from sims.vo_fixed import DEFAULT_FIXED_DEFINITION, check_fixed_definition
+    from sims.vo_landmark_exit import DEFAULT_LANDMARK_EXIT, check_landmark_exit
+
+    try:
+        check_fixed_definition(fixed_definition)
+        check_landmark_exit(landmark_exit)
+    except ValueError as exc:
+        raise ExperimentError(str(exc)) from None
+    if core != "engine":
+        if fixed_definition != DEFAULT_FIXED_DEFINITION:
+            raise ExperimentError(f"FIXED definition {fixed_definition!r} needs core 'engine', not {core!r}")
+        if landmark_exit != DEFAULT_LANDMARK_EXIT:
+            raise ExperimentError(f"landmark exit {landmark_exit!r} needs core 'engine', not {core!r}")
+
+
 # ---------------------------------------------------------------------------- one run
 
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
             room: Mapping | None = None, only: Sequence[str] | None = None,
-            core: str = "kernels") -> dict[str, RunRecord | RunFailure]:
+            core: str = "kernels", fixed_definition: str = "blanket",
+            landmark_exit: str = "last-observer") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
     :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``);
@@ -190,7 +221,8 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
 
     def one(v: Variant) -> RunRecord:
         with run_label(f"run {run_index} {v.value}"):
-            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend, core))
+            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend, core,
+                                              fixed_definition, landmark_exit))
 
     return {v.value: call_variant(one, v) for v in parse_variants(variants) if only is None or v.value in only}
 
@@ -237,7 +269,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
                  overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True,
-                 core: str = "kernels") -> dict:
+                 core: str = "kernels", fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -259,6 +291,9 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
             interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
             from its seeds (identical measurements, about 0.1 s).
         core: the estimator core of our variants, ``"kernels"`` or ``"engine"`` (:mod:`sims.cores`).
+        fixed_definition: what FIXED means (:data:`sims.vo_fixed.FIXED_DEFINITIONS`); ``landmark_exit``:
+            when a landmark leaves the window under FEJ and STANDARD (:mod:`sims.vo_landmark_exit`).
+            Other than their defaults (``"blanket"``, ``"last-observer"``) they need ``core="engine"``.
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -283,9 +318,15 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         raise ExperimentError(str(exc)) from None
     if core != DEFAULT_CORE:  # likewise
         params["core"] = core
+    check_study_options(core, fixed_definition, landmark_exit)
+    if fixed_definition != "blanket":  # likewise
+        params["fixed_definition"] = fixed_definition
+    if landmark_exit != "last-observer":
+        params["landmark_exit"] = landmark_exit
     try:
         run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
-                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": core},
+                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": core,
+                          "fixed_definition": fixed_definition, "landmark_exit": landmark_exit},
                   workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
                   per_variant=per_variant)
@@ -321,14 +362,16 @@ def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, wind
 def saved_study_settings(out_dir: str | Path) -> dict:
     """Settings of the VO room sweep saved in ``out_dir/sweep.json`` (for resuming with the same
     ones): ``camera, runs, seed, duration_s, variants, window, batch_backend``, ``room`` (the
-    room settings other than the defaults, if any) and ``core``. Raises :class:`sims.montecarlo.ResumeError`
+    room settings other than the defaults, if any), ``core``, ``fixed_definition`` and ``landmark_exit``. Raises :class:`sims.montecarlo.ResumeError`
     if ``out_dir`` holds no VO room sweep."""
     cfg = resumable_config(out_dir, EXPERIMENT)
     mc = cfg.get("montecarlo", {})
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
            "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room"),
-           "core": (mc.get("params") or {}).get("core", "kernels")}
+           "core": (mc.get("params") or {}).get("core", "kernels"),
+           "fixed_definition": (mc.get("params") or {}).get("fixed_definition", "blanket"),
+           "landmark_exit": (mc.get("params") or {}).get("landmark_exit", "last-observer")}
     return {k: v for k, v in out.items() if v is not None}
 
 

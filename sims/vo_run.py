@@ -203,9 +203,14 @@ class EngineVoBackend:
         t0 = time.perf_counter()
         with blas_limit(1):
             optimize_core(core, self.lm)
-            if self.window is not None and len(self.poses) > self.window:
-                keep_marginalize_engine(core, [self.poses.pop(0)])
+            self.slide(k)
         return (time.perf_counter() - t0) * 1e3
+
+    def slide(self, k: int) -> None:
+        """After the optimization of frame ``k``: marginalize the oldest pose (KEEP) once the window is full.
+        Subclasses change what leaves the window and how (:mod:`sims.vo_fixed`, :mod:`sims.vo_landmark_exit`)."""
+        if self.window is not None and len(self.poses) > self.window:
+            keep_marginalize_engine(self.core, [self.poses.pop(0)])
 
     def pose(self, key) -> gtsam.Pose3:
         self.core._check_key(key)

@@ -23,7 +23,8 @@ from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_s
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
-            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": "kernels"}
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": "kernels",
+            "fixed_definition": "blanket", "landmark_exit": "last-observer"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
 #: Options that set a field of sims.vo_room.VoRoomConfig (None: the config's default).
@@ -31,7 +32,8 @@ ROOM_OPTIONS = ("camera_direction", "wall_offset_m")
 ROOM_FLAGS = {"camera_direction": "--camera-direction", "wall_offset_m": "--wall-offset"}
 #: Settings a resumed sweep keeps (--runs and --variants may change: each run depends on its seeds alone).
 RESUME_FIXED = {"camera": "--camera", "seed": "--seed", "duration_s": "--duration", "window": "--window",
-                "batch_backend": "--batch-backend", "core": "--core"}
+                "batch_backend": "--batch-backend", "core": "--core", "fixed_definition": "--fixed-definition",
+                "landmark_exit": "--landmark-exit"}
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -57,6 +59,13 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--core", choices=("kernels", "engine"),
                    help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
                         f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
+    p.add_argument("--fixed-definition", dest="fixed_definition", choices=("blanket", "blanket-prior", "removed"),
+                   help="what fixed means (sims.vo_fixed; other than the default needs --core engine): x_R "
+                        "frozen, prior dropped (blanket); x_R frozen, prior kept (blanket-prior); x_M held "
+                        f"fixed with its measurements (removed) (default: {d['fixed_definition']})")
+    p.add_argument("--landmark-exit", dest="landmark_exit", choices=("last-observer", "first-observer", "track-end"),
+                   help="when a landmark leaves the window under fej/standard (sims.vo_landmark_exit; other than "
+                        f"the default needs --core engine) (default: {d['landmark_exit']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, metavar="N",
                    help=f"local worker processes (default: the core count, {os.cpu_count()})")
@@ -101,12 +110,14 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sims.vo_experiment import check_out_dir, check_vo_settings, format_table, parse_variants, run_vo_study
+    from sims.vo_experiment import (check_out_dir, check_study_options, check_vo_settings, format_table,
+                                    parse_variants, run_vo_study)
 
     s, out, resume = resolve_settings(args)
     variants = [v.value for v in parse_variants(s["variants"])]
     check_vo_settings(s["camera"], s["runs"], s["seed"], s["duration_s"], s["window"], s["room"], args.workers,
                       args.scheduler)
+    check_study_options(s["core"], s["fixed_definition"], s["landmark_exit"])
     check_out_dir(out, resume, args.overwrite)
     check_save(args)
     if args.rerun or args.save:
@@ -123,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
                            workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
                            window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite,
-                           room=s["room"], core=s["core"])
+                           room=s["room"], core=s["core"], fixed_definition=s["fixed_definition"],
+                           landmark_exit=s["landmark_exit"])
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")
     figures = [p.name for p in sorted(out.glob("*.png"))]

@@ -21,8 +21,8 @@ from sims.vo_fixed import FIXED_DEFINITIONS
 PAPER = {"mono": {"fej": 6.09, "fixed": 68.68}, "stereo": {"fej": 6.50, "fixed": 52.48}}
 #: (sweep name, variants, core, FIXED definition)
 SWEEPS = (("kernels", "fej,fixed", "kernels", "blanket"),
-          ("blanket-prior", "fixed", "engine", "blanket-prior"),
-          ("removed", "fixed", "engine", "removed"))
+          ("removed", "fixed", "engine", "removed"),
+          ("blanket-prior", "fixed", "engine", "blanket-prior"))
 
 
 def run_all(runs: int, durations: dict, seed: int, out: Path, workers: int | None) -> dict:

@@ -22,7 +22,9 @@ STANDARD) and landmark-exit rule (:mod:`sims.vo_landmark_exit`), on the engine c
   (Dong-Si & Mourikis Fig. 1: S-VO's position error mostly vertical).
 - ANEES (6, rot, pos) as in ``fejgraph vo``.
 
-Writes ``OUT.md`` (tables), ``OUT.npz`` (per-run series) and ``OUT.png`` (``S_d`` over time).
+Writes ``OUT.md`` (tables) and ``OUT.png`` (``S_d`` over time), and the per-run series to
+``CACHE/<name of OUT>.npz``; each finished run is kept in ``--cache`` and reused by the next call
+with the same settings.
 """
 from __future__ import annotations
 
@@ -124,7 +126,22 @@ def world_axis_errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[np.ndarray
     return dp, dth
 
 
-def one_run(k: int, seed: int, camera: str, duration_s: float, window: int, variant: str, exit: str) -> dict:
+def one_run(k: int, seed: int, camera: str, duration_s: float, window: int, variant: str, exit: str,
+            cache: str | None = None) -> dict:
+    """One run of one (variant, exit); with ``cache`` (a folder) the result is kept there and reused."""
+    import pickle
+
+    path = None if cache is None else Path(cache) / f"{camera}_{duration_s:g}s_w{window}_seed{seed}_{exit}_{variant}_{k}.pkl"
+    if path is not None and path.exists():
+        return pickle.loads(path.read_bytes())
+    out = _one_run(k, seed, camera, duration_s, window, variant, exit)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(pickle.dumps(out))
+    return out
+
+
+def _one_run(k: int, seed: int, camera: str, duration_s: float, window: int, variant: str, exit: str) -> dict:
     from fejgraph.blas_threads import limit_blas_threads
     from sims.montecarlo import run_seeds
     from sims.vo_room import VoRoomConfig, build_vo_room
@@ -242,15 +259,17 @@ def main(argv=None) -> int:
     p.add_argument("--exits", default="last-observer,first-observer,track-end")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("docs/figures/vo_stereo_spurious"))
+    p.add_argument("--cache", default="results/vo-spurious-cache", help="folder of finished runs, reused")
     a = p.parse_args(argv)
-    tasks = [(k, a.seed, a.camera, a.duration, a.window, v, ex)
+    tasks = [(k, a.seed, a.camera, a.duration, a.window, v, ex, a.cache)
              for ex in a.exits.split(",") for v in a.variants.split(",") for k in range(a.runs)]
     with cf.ProcessPoolExecutor(a.workers) as pool:
         results = list(pool.map(one_run, *zip(*tasks)))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     text = report(results, a)
     a.out.with_suffix(".md").write_text(text)
-    np.savez_compressed(a.out.with_suffix(".npz"), **{
+    Path(a.cache).mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(Path(a.cache) / f"{a.out.name}.npz", **{
         f"{r['exit']}_{r['variant']}_run{r['k']}_{name}": arr for r in results if "rec" in r
         for name, arr in (("S", r["S"]), ("T_est", r["rec"].T_est), ("T_true", r["rec"].T_true), ("P", r["rec"].P))})
     plot(results, a.out.with_suffix(".png"))

@@ -12,8 +12,9 @@ sweep (the same seeds), with the paper's FE-VO values.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from fejgraph.io.results import write_json, write_text
 
 from sims.vo_experiment import run_vo_study
 from sims.vo_fixed import FIXED_DEFINITIONS
@@ -86,8 +87,8 @@ def main(argv=None) -> int:
     durations = {c: (a.mono_duration or a.duration) if c == "mono" else a.duration for c in a.cameras.split(",")}
     rows = run_all(a.runs, durations, a.seed, a.out, a.workers)
     text = table(rows, a.runs, {"stereo": a.duration, "mono": a.mono_duration or a.duration, **durations}, a.seed)
-    a.table.write_text(text)
-    (a.out / "rows.json").write_text(json.dumps(rows, indent=1, default=str))
+    write_text(a.table, text)
+    write_json(a.out / "rows.json", rows)
     print(text)
     return 0
 

@@ -35,8 +35,9 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
+from fejgraph.io.results import atomic_write, save_figure, write_npz, write_text
 from fejgraph.landmarks import VISION_FACTORS
-from fejgraph.metrics import se3_log, so3_log, summarize_runs
+from fejgraph.metrics import so3_log, summarize_runs
 from fejgraph.nullspace import POINT, POSE, analytic_nullspace
 from fejgraph.variants import Variant
 from sims.vo_landmark_exit import LandmarkExitBackend
@@ -136,8 +137,8 @@ def one_run(k: int, seed: int, camera: str, duration_s: float, window: int, vari
         return pickle.loads(path.read_bytes())
     out = _one_run(k, seed, camera, duration_s, window, variant, exit)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(pickle.dumps(out))
+        data = pickle.dumps(out)
+        atomic_write(path, lambda f: f.write(data), binary=True)
     return out
 
 
@@ -244,7 +245,7 @@ def plot(results: list[dict], path: Path) -> None:
         ax.set_ylabel("spurious information S_d")
         ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -267,9 +268,8 @@ def main(argv=None) -> int:
         results = list(pool.map(one_run, *zip(*tasks)))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     text = report(results, a)
-    a.out.with_suffix(".md").write_text(text)
-    Path(a.cache).mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(Path(a.cache) / f"{a.out.name}.npz", **{
+    write_text(a.out.with_suffix(".md"), text)
+    write_npz(Path(a.cache) / f"{a.out.name}.npz", compressed=True, **{
         f"{r['exit']}_{r['variant']}_run{r['k']}_{name}": arr for r in results if "rec" in r
         for name, arr in (("S", r["S"]), ("T_est", r["rec"].T_est), ("T_true", r["rec"].T_true), ("P", r["rec"].P))})
     plot(results, a.out.with_suffix(".png"))

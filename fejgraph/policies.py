@@ -10,19 +10,23 @@ With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses obser
 - **KEEP** (Fig. 3): marginalize ``x_M`` and the landmarks of ``F`` no remaining clone
   observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
 - **DROP** (Fig. 4): drop the measurements between ``x_M`` and the landmarks of ``F`` that
-  remain (some remaining clone observes them), then marginalize ``x_M`` with the landmarks
-  seen only by two or more clones of ``x_M`` (DESIGN.md: they do not remain); the prior reaches
-  only the next clone (through the IMU factor). A landmark seen by one clone of ``x_M`` only is
+  remain, then marginalize ``x_M`` with the landmarks of ``F`` that do not (with their other
+  measurements): a landmark remains when some remaining clone observes it and, if the caller
+  names the newest frame (``tracking``), that frame observes it too; one whose track has
+  ended leaves the state, as one seen only by (two or more) clones of ``x_M`` does
+  (DESIGN.md). The prior reaches the next clone (through the IMU factor) and the remaining
+  clones that saw an ended track, never a landmark. A landmark left with one measurement is
   discarded, so with one clone DROP equals CKLAM for any camera.
 - **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
   that observed ``F``. The marginalized landmark keys are returned: later observations of
   those features must start a new landmark.
 - **CKLAM** (Fig. 6): each landmark seen by two or more clones of ``x_M`` is duplicated under
   a new key with exactly those measurements, and the duplicate is marginalized with ``x_M``
-  (when no remaining clone sees the landmark, the landmark itself is marginalized: the same
-  thing without a copy); the other ``x_M``-landmark measurements are dropped. The prior stays
-  on the next clone. With one clone nothing is duplicated and CKLAM is DROP, operation for
-  operation.
+  (when the landmark does not remain, as under DROP, the landmark itself is marginalized with
+  all its measurements: the same thing without a copy; so is an ended track seen by one clone
+  of ``x_M``); the other ``x_M``-landmark measurements are dropped. The prior stays on the
+  next clone (and the clones of ended tracks). With one clone nothing is duplicated and CKLAM
+  is DROP, operation for operation.
 
 Degeneracies are handled, not raised: a landmark left without measurements after dropping
 is discarded (removed without marginalization); so is any landmark about to be marginalized,
@@ -256,8 +260,12 @@ def _duplicate_all(smoother, poses, pairs) -> int:
 # ---------------------------------------------------------------------------- policies
 
 def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
-                       max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M) -> PolicyMarginalization:
+                       max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M, tracking=None) -> PolicyMarginalization:
     """Marginalize the clones ``clone_keys`` (tuples of keys, pose first) under ``policy``.
+
+    ``tracking``: pose keys of the newest frame(s); under DROP and CKLAM a landmark none of them
+    observes has ended its track and does not remain (module docstring). None: every landmark
+    some remaining clone observes remains.
 
     Returns a :class:`PolicyMarginalization`; ``landmarks_removed`` lists the landmark keys
     that left the state (the front end starts a new landmark for their next observation).
@@ -271,6 +279,8 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
     obs = landmark_observers(smoother, poses)
     lms = sorted(obs)
     tied = _prior_keys(smoother)
+    tset = None if tracking is None else {int(p) for p in tracking}
+    ended = set() if tset is None else {lm for lm in lms if not obs[lm] & tset}
     marg: list[int] = []
     discard: set[int] = set()
     dups: list[tuple[int, int]] = []
@@ -287,17 +297,23 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
             for lm in multi:
                 if lm in weak:
                     continue
-                if obs[lm] <= pset and lm not in tied:
+                if (obs[lm] <= pset or lm in ended) and lm not in tied:
                     marg.append(lm)  # nothing remains: marginalize the landmark itself
                 else:
                     dups.append((lm, _new_duplicate_key(smoother)))
             moved += _duplicate_all(smoother, pset, dups)
         if policy is Policy.DROP:
-            # a feature seen only by the leaving clones does not remain: it is marginalized with
-            # them (DESIGN.md), unless its own measurements leave it under-constrained
-            only = [lm for lm in lms if obs[lm] <= pset and len(obs[lm]) >= 2 and lm not in tied]
+            # a feature seen only by the leaving clones, or whose track has ended, does not remain:
+            # it is marginalized with them (DESIGN.md), unless its measurements leave it under-constrained
+            only = [lm for lm in lms if (obs[lm] <= pset or lm in ended) and len(obs[lm]) >= 2 and lm not in tied]
             weak = _weak(smoother, only, max_landmark_sigma_m)
             marg += [lm for lm in only if lm not in weak]
+        if policy is Policy.CKLAM and ended:
+            # an ended track does not remain: marginalized itself with all its measurements
+            done = set(marg) | {lm for lm, _ in dups}
+            cand = [lm for lm in sorted(ended) if lm not in done and len(obs[lm]) >= 2 and lm not in tied]
+            weak = _weak(smoother, cand, max_landmark_sigma_m)
+            marg += [lm for lm in cand if lm not in weak]
         mset = set(marg)
         rest = [lm for lm in lms if lm not in mset]
         dropped = _remove_pairs(smoother, poses, rest) - moved  # the duplicated ones were moved, not dropped

@@ -8,19 +8,18 @@ With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses obser
 
 - **KEEP** (Fig. 3): marginalize ``x_M`` and the landmarks of ``F`` no remaining clone
   observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
-- **DROP** (Fig. 4): drop the measurements between ``x_M`` and the landmarks of ``F`` that
-  remain (some remaining clone observes them), then marginalize ``x_M`` with the landmarks
-  seen only by two or more clones of ``x_M`` (DESIGN.md: they do not remain); the prior reaches
-  only the next clone (through the IMU factor). A landmark seen by one clone of ``x_M`` only is
-  discarded, so with one clone DROP equals CKLAM for any camera.
+- **DROP** (Fig. 4): as :mod:`fejgraph.policies`: the landmarks of ``F`` that do not remain (seen
+  only by clones of ``x_M``, or, given ``tracking``, unseen by the newest frame) are marginalized
+  with ``x_M``; the others lose their measurements from ``x_M``. No landmark reaches the prior.
 - **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
   that observed ``F``. Later observations of those features must start a new landmark.
 - **CKLAM** (Fig. 6): each landmark seen by two or more clones of ``x_M`` is duplicated under
   a new key with exactly those measurements, and the duplicate is marginalized with ``x_M``
-  (when no remaining clone sees the landmark, the landmark itself is marginalized: the same
-  thing without a copy); the other ``x_M``-landmark measurements are dropped. The prior stays
-  on the next clone. With one clone nothing is duplicated and CKLAM is DROP, operation for
-  operation.
+  (when the landmark does not remain, as under DROP, the landmark itself is marginalized with
+  all its measurements: the same thing without a copy; so is an ended track seen by one clone
+  of ``x_M``); the other ``x_M``-landmark measurements are dropped. The prior stays on the
+  next clone (and the clones of ended tracks). With one clone nothing is duplicated and CKLAM
+  is DROP, operation for operation.
 
 Dropping measurements removes their factors (``Smoother.remove_factors``); a duplicate is a new
 key at the landmark's estimate with copies of its factors on the new key.
@@ -102,8 +101,12 @@ def _remove_pairs(core, poses, landmarks) -> int:
 
 
 def marginalize_clones(core, policy, clone_keys,
-                       max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M) -> PolicyMarginalization:
+                       max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M, tracking=None) -> PolicyMarginalization:
     """Marginalize the clones ``clone_keys`` (tuples of keys, pose first) under ``policy`` (module docstring).
+
+    ``tracking``: pose keys of the newest frame(s); under DROP and CKLAM a landmark none of them
+    observes has ended its track and does not remain. None: every landmark some remaining clone
+    observes remains.
 
     ``landmarks_removed`` of the result lists the landmark keys that left the state (the front end
     starts a new landmark for their next observation).
@@ -117,6 +120,8 @@ def marginalize_clones(core, policy, clone_keys,
     obs = landmark_observers(core, poses)
     lms = sorted(obs)
     tie = {lm for lm in lms if tied(core, lm)}
+    tset = None if tracking is None else {int(p) for p in tracking}
+    ended = set() if tset is None else {lm for lm in lms if not obs[lm] & tset}
     marg: list[int] = []
     discard: set[int] = set()
     dups: list[tuple[int, int]] = []
@@ -133,17 +138,23 @@ def marginalize_clones(core, policy, clone_keys,
             for lm in multi:
                 if lm in weak:
                     continue
-                if obs[lm] <= pset and lm not in tie:
+                if (obs[lm] <= pset or lm in ended) and lm not in tie:
                     marg.append(lm)  # nothing remains: marginalize the landmark itself
                 else:
                     dups.append((lm, _next_duplicate(core)))
             moved += duplicate_landmarks(core, pset, dups)
         if policy is Policy.DROP:
-            # a feature seen only by the leaving clones does not remain: it is marginalized with
-            # them (DESIGN.md), unless its own measurements leave it under-constrained
-            only = [lm for lm in lms if obs[lm] <= pset and len(obs[lm]) >= 2 and lm not in tie]
+            # a feature seen only by the leaving clones, or whose track has ended, does not remain:
+            # it is marginalized with them (DESIGN.md), unless its measurements leave it under-constrained
+            only = [lm for lm in lms if (obs[lm] <= pset or lm in ended) and len(obs[lm]) >= 2 and lm not in tie]
             weak = weak_landmarks(core, only, max_landmark_sigma_m)
             marg += [lm for lm in only if lm not in weak]
+        if policy is Policy.CKLAM and ended:
+            # an ended track does not remain: marginalized itself with all its measurements
+            done = set(marg) | {lm for lm, _ in dups}
+            cand = [lm for lm in sorted(ended) if lm not in done and len(obs[lm]) >= 2 and lm not in tie]
+            weak = weak_landmarks(core, cand, max_landmark_sigma_m)
+            marg += [lm for lm in cand if lm not in weak]
         mset = set(marg)
         rest = [lm for lm in lms if lm not in mset]
         dropped = _remove_pairs(core, poses, rest) - moved  # the duplicated ones were moved, not dropped

@@ -12,7 +12,8 @@ spawned at uniform random pixels with a uniform random depth (camera z) in
 distance, 7 m; ``None`` disables the cap) and its true pixel lies in
 ``[0, width) x [0, height)``; it is then observed (no track-length cap; a point that
 re-enters the view is seen again).  With the defaults about 115-130 points are seen per
-frame (Gore, builtin), tracks last about 35-50 frames on average.
+frame (Gore, builtin); on Gore a point stays in view for 13 consecutive frames on average
+(median 10, 90th percentile 30; run 0, 60 s, :mod:`sims.vins_drop_bookkeeping`).
 Observations: ``uv_px = uv_true + noise_px N(0, I)``, ``uv_norm = ((u - cx)/fx, (v - cy)/fy)``.
 
 Seeds: the map seed alone drives spawning (visibility depends only on the truth), so

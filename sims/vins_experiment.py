@@ -87,6 +87,10 @@ class VinsStudyConfig:
     #: reckoning) hardly moves within one ``optimize``; see README "DROP with one clone".
     lm_lambda_initial: float | None = None
     core: str = "kernels"                             #: our smoothers' estimator core (sims.cores)
+    #: DROP and CKLAM: a landmark whose track has ended is "marginalize"d with the leaving clone that
+    #: sees it, or "remain"s while a clone observes it (sims.vins_run, "ended tracks"; sweeps made
+    #: before the setting existed used "remain")
+    ended_tracks: str = "marginalize"
 
     def __post_init__(self):
         pols = []
@@ -107,6 +111,10 @@ class VinsStudyConfig:
         if not self.clones or not all(1 <= n <= MAX_WINDOW for n in self.clones) or not 1 <= self.window <= MAX_WINDOW:
             raise ExperimentError(f"clones and window must be in [1, {MAX_WINDOW}], got clones {self.clones}, "
                                   f"window {self.window}")
+        from sims.vins_run import ENDED_TRACKS
+
+        if self.ended_tracks not in ENDED_TRACKS:
+            raise ExperimentError(f"ended_tracks must be one of {', '.join(ENDED_TRACKS)}, got {self.ended_tracks!r}")
         if not self.noise_px or not all(0 < x <= MAX_NOISE_PX for x in self.noise_px):  # NaN-safe
             raise ExperimentError(f"noise_px must be finite numbers in (0, {MAX_NOISE_PX:g}] px, got {self.noise_px}")
         if self.duration_s is not None and not 0 < self.duration_s < float("inf"):
@@ -178,10 +186,11 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
 
 
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
-                 core: str = "kernels"):
+                 core: str = "kernels", ended_tracks: str = "remain"):
     """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
     initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``core``: our
-    smoothers' estimator core, :mod:`sims.cores`)."""
+    smoothers' estimator core, :mod:`sims.cores`; ``ended_tracks``: DROP's and CKLAM's ended tracks,
+    :mod:`sims.vins_run`)."""
     from fejgraph.smoother import SmootherParams
     from sims.vins_run import EngineVinsBackend, SmootherVinsBackend, VinsCamera, WindowSchedule
 
@@ -190,7 +199,7 @@ def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | 
     if spec.kind == "smoother":
         params = SmootherParams() if lm_lambda_initial is None else SmootherParams(lambda_initial=lm_lambda_initial)
         ours = EngineVinsBackend if core == "engine" else SmootherVinsBackend
-        return ours(spec.fej, spec.policy, cam, sched, params)
+        return ours(spec.fej, spec.policy, cam, sched, params, ended_tracks=ended_tracks)
     from sims import vins_backends_gtsam as g
 
     if spec.kind == "lock-batch":
@@ -219,13 +228,15 @@ def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
         for s in (s for s in specs if s.noise_px == px):
             with run_label(f"run {run_index} {s.name}"):
                 out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
-                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core)))
+                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core,
+                                                      cfg.ended_tracks)))
     return out
 
 
 def _config_from_dict(d: dict) -> VinsStudyConfig:
     keys = {f for f in VinsStudyConfig.__dataclass_fields__}
     d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in keys}
+    d.setdefault("ended_tracks", "remain")  # sweep_params leaves out "remain", the rule before the setting
     return VinsStudyConfig(**d)
 
 
@@ -252,17 +263,22 @@ def saved_study_settings(out_dir: str | Path) -> dict:
     out = {k: cfg[k] for k in VinsStudyConfig.__dataclass_fields__ if k in cfg}
     out.update(runs=mc.get("n_runs"), seed=mc.get("seed"))
     out.setdefault("core", "kernels")
+    out.setdefault("ended_tracks", "remain")
     return {k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items() if k in ("duration_s", "lm_lambda_initial") or v is not None}
 
 
 def sweep_params(cfg: VinsStudyConfig) -> dict:
     """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` and ``core`` when
-    they are the defaults (so sweeps started before the options existed resume without a warning)."""
+    they are the defaults and without ``ended_tracks`` when it is "remain", the rule of the sweeps made
+    before the setting existed (so those resume without a warning, and one of them resumed under
+    another rule is refused)."""
     d = asdict(cfg)
     if d["lm_lambda_initial"] is None:
         del d["lm_lambda_initial"]
     if d["core"] == "kernels":
         del d["core"]
+    if d["ended_tracks"] == "remain":
+        del d["ended_tracks"]
     return d
 
 

@@ -23,10 +23,15 @@ Front end (the same for all back ends, so all see the same measurements):
 - **window**: the back end keeps ``window`` clones after each marginalization and
   marginalizes the ``clones`` (N) oldest together when it holds ``window + N``, i.e. every
   N frames (:class:`WindowSchedule`), so every optimization spans ``window + 1 .. window + N``
-  clones. ``window = 10`` (1 s at 10 Hz): features are tracked for 35-50 frames, so a
-  window this long already holds most of a track's parallax, and it is the clone count of
-  OpenVINS's defaults (11); longer windows cost more per step without changing the
-  comparison between policies.
+  clones. ``window = 10`` (1 s at 10 Hz): on Gore a point stays in view 13 frames on
+  average (median 10, 90th percentile 30), about the window's length, and it is the clone
+  count of OpenVINS's defaults (11); longer windows cost more per step.
+- **ended tracks** (``ended_tracks``, DROP and CKLAM only): a feature the newest frame does
+  not observe has ended its track. ``"marginalize"``: when a leaving clone observes it, it
+  leaves the state with the clone, marginalized with all its measurements (the prior reaches
+  the clones that saw it, never a landmark); ``"remain"``: it stays while a remaining clone
+  observes it and loses one measurement per marginalization, so with one clone no visual
+  information ever reaches the prior (:mod:`fejgraph.policies`).
 - landmarks the back end removes (marginalized by MARG or by KEEP's track end, or discarded
   as degenerate) are forgotten: the feature's next observation starts a new landmark.
 
@@ -64,6 +69,15 @@ from sims.measurements import MonoObs
 from sims.vins import VinsDataset
 
 DEFAULT_WINDOW = 10
+#: What DROP and CKLAM do with a landmark whose track has ended (module docstring).
+ENDED_TRACKS = ("marginalize", "remain")
+DEFAULT_ENDED_TRACKS = "marginalize"
+
+
+def check_ended_tracks(value: str) -> str:
+    if value not in ENDED_TRACKS:
+        raise ValueError(f"ended_tracks must be one of {', '.join(ENDED_TRACKS)}, got {value!r}")
+    return value
 
 
 # ---------------------------------------------------------------------------- measurement records
@@ -180,7 +194,7 @@ class SmootherVinsBackend:
 
     def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
                  schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
-                 variant: Variant | str | None = None):
+                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
         if variant is None:
             self.variant = Variant.FEJ if fej else Variant.STANDARD
         else:
@@ -189,6 +203,7 @@ class SmootherVinsBackend:
                 raise ValueError(f"SmootherVinsBackend runs fej, standard or fixed, not {self.variant.value!r}")
         self.policy = Policy.parse(policy)
         self.schedule = schedule
+        self.ended_tracks = check_ended_tracks(ended_tracks)
         self.smoother = SlidingWindowSmoother(self.variant, params)
         self.monitor = self.smoother.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
         self.vision = MonoProjection(np.asarray(camera.T_body_cam, float))
@@ -224,7 +239,8 @@ class SmootherVinsBackend:
         self.stats.lm_iterations += sm.optimize().iterations
         if self.schedule.due(len(self.clones)):
             n = self.schedule.clones
-            res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]])
+            res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]],
+                                     tracking=_tracking(self.ended_tracks, keys))
             del self.clones[:n]
             self._removed.update(res.landmarks_removed)
             self.stats.count(res)
@@ -294,12 +310,13 @@ class EngineVinsBackend:
 
     def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
                  schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
-                 variant: Variant | str | None = None):
+                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
         from sims.vins_backends_gtsam import VinsFactorBuilder
 
         self.variant = _backend_variant(fej, variant)
         self.policy = Policy.parse(policy)
         self.schedule = schedule
+        self.ended_tracks = check_ended_tracks(ended_tracks)
         self.lm = study_lm_settings(params)
         self.core = Smoother(self.variant, self.lm)
         self.monitor = self.core.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
@@ -327,7 +344,8 @@ class EngineVinsBackend:
             self.stats.lm_retries += retries
             if self.schedule.due(len(self.clones)):
                 n = self.schedule.clones
-                res = marginalize_clones_engine(core, self.policy, [tuple(c) for c in self.clones[:n]])
+                res = marginalize_clones_engine(core, self.policy, [tuple(c) for c in self.clones[:n]],
+                                                tracking=_tracking(self.ended_tracks, keys))
                 del self.clones[:n]
                 self._removed.update(res.landmarks_removed)
                 self.stats.count(res)
@@ -373,6 +391,11 @@ class EngineVinsBackend:
         """Counts, and the observability monitor's injected information per marginalization
         (:class:`fejgraph.observability.ObservabilityMonitor`)."""
         return {**vars(self.stats), "spurious_information": self.monitor.series()}
+
+
+def _tracking(ended_tracks: str, keys: ImuKeys):
+    """The policy's ``tracking`` argument: the newest clone's pose when ended tracks leave the state."""
+    return (keys.pose,) if ended_tracks == "marginalize" else None
 
 
 def _backend_variant(fej: bool, variant) -> Variant:

@@ -288,3 +288,37 @@ def test_policy_parse():
     assert Policy.parse("CKLAM") is Policy.CKLAM and Policy.parse(Policy.MARG) is Policy.MARG
     with pytest.raises(ValueError, match="choose from keep, drop, marg, cklam"):
         Policy.parse("lock")
+
+
+@pytest.mark.parametrize("policy,n", [(Policy.DROP, 1), (Policy.CKLAM, 1), (Policy.CKLAM, 2)],
+                         ids=["drop-n1", "cklam-n1", "cklam-n2"])
+def test_ended_tracks_leave_with_the_clone_and_no_landmark_reaches_the_prior(ds, policy, n):
+    """With ``tracking`` (the newest clone), a landmark of x_M the newest clone does not observe has ended
+    its track: it is marginalized with x_M and all its measurements (the prior is the dense Schur
+    complement of exactly those factors and reaches the clones that saw it, never a landmark); without
+    ``tracking`` it remains and loses x_M's measurements."""
+    sm, clones, natives, vision, kernel, sigma = build(ds)
+    vals, kinds = _snapshot(sm)
+    newest, poses = clones[-1].pose, {c.pose for c in clones[:n]}
+    obs = landmark_observers(sm, sorted(poses))
+    ended = {lm for lm, ps in obs.items() if newest not in ps and not ps <= poses}  # seen by a remaining clone
+    only = {lm for lm, ps in obs.items() if ps <= poses}
+    assert ended
+    res = marginalize_clones(sm, policy, [tuple(c) for c in clones[:n]], tracking=(newest,))
+    marg = set(res.landmarks_marginalized)
+    assert ended & marg and marg <= ended | only and not ended & set(dict(res.duplicates))
+    assert all(not sm.exists(lm) for lm in ended)  # marginalized, or discarded when under-constrained
+    for lm, d in res.duplicates:
+        vals[d], kinds[d] = vals[lm], kinds[lm]
+    nat, vis = _policy_factors(policy, clones[:n], res, natives, vision)
+    keys_M = [k for c in clones[:n] for k in c] + [d for _, d in res.duplicates] + list(marg)
+    prior = sm.priors[-1]
+    touched = {int(k) for f in nat for k in f.keys()} | {k for p, lm, _ in vis for k in (p, lm)}
+    assert set(prior.keys) == touched - set(keys_M)
+    assert not set(prior.keys) & set(obs) and set(prior.keys) > set(clones[n])  # clones that saw ended tracks
+    A_ref, b_ref = dense_reference(vals, kinds, keys_M, prior.keys, nat, vis, kernel, sigma)
+    np.testing.assert_allclose(prior.A.T @ prior.A, A_ref, rtol=1e-4, atol=1e-7 * np.abs(A_ref).max())
+    np.testing.assert_allclose(prior.A.T @ prior.b, b_ref, rtol=1e-4, atol=1e-7 * np.abs(b_ref).max())
+    sm2, clones2, *_ = build(ds)
+    res2 = marginalize_clones(sm2, policy, [tuple(c) for c in clones2[:n]])
+    assert not set(res2.landmarks_marginalized) & ended and set(sm2.priors[-1].keys) == set(clones2[n])

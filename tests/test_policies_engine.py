@@ -263,3 +263,30 @@ def test_landmark_information_is_the_sum_of_the_point_blocks(ds):
                     A = f.linearize(core.values).jacobian()[0][:, 6:]
                     ref += A.T @ A
             np.testing.assert_allclose(info[lm], ref, rtol=1e-12, atol=1e-9 * max(1.0, np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("policy,n", [(Policy.DROP, 1), (Policy.CKLAM, 2)], ids=["drop-n1", "cklam-n2"])
+def test_ended_tracks_leave_with_the_clone_and_no_landmark_reaches_the_prior(ds, policy, n):
+    """As the kernel policies: with ``tracking``, landmarks of x_M the newest clone does not observe are
+    marginalized with x_M (the dense Schur complement of exactly those factors, no landmark in the prior)."""
+    core, clones, natives, vision = build(ds)
+    vals, dims = gtsam.Values(core.values), dict(core.dims)
+    newest, poses = clones[-1].pose, {c.pose for c in clones[:n]}
+    obs = landmark_observers(core, sorted(poses))
+    ended = {lm for lm, ps in obs.items() if newest not in ps and not ps <= poses}  # seen by a remaining clone
+    only = {lm for lm, ps in obs.items() if ps <= poses}
+    assert ended
+    res = marginalize_clones(core, policy, [tuple(c) for c in clones[:n]], tracking=(newest,))
+    marg = set(res.landmarks_marginalized)
+    assert ended & marg and marg <= ended | only and all(not core.exists(lm) for lm in ended)
+    for lm, d in res.duplicates:
+        vals.insert(d, vals.atPoint3(lm))
+        dims[d] = 3
+    nat, vis = _policy_factors(policy, clones[:n], res, natives, vision)
+    keys_M = [k for c in clones[:n] for k in c] + [d for _, d in res.duplicates] + list(marg)
+    keys, info, grad = _prior(core, res)
+    assert set(keys) == {int(k) for f in nat + vis for k in f.keys()} - set(keys_M)
+    assert not set(keys) & set(obs) and set(keys) > set(clones[n])
+    A_ref, b_ref = dense_reference(vals, dims, keys_M, keys, nat + vis)
+    np.testing.assert_allclose(info, A_ref, rtol=1e-4, atol=1e-7 * np.abs(A_ref).max())
+    np.testing.assert_allclose(grad, b_ref, rtol=1e-4, atol=1e-7 * np.abs(b_ref).max())

@@ -208,3 +208,32 @@ def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the
     for bad in (0.0, -1e-5, float("inf"), float("nan")):
         with pytest.raises(ExperimentError, match="lm_lambda_initial"):
             VinsStudyConfig(lm_lambda_initial=bad)
+
+
+def test_ended_tracks_reach_both_cores_and_only_a_changed_value_enters_the_sweep_params(short_ds):
+    """DROP with ``ended_tracks="marginalize"`` marginalizes landmarks on a short run (with "remain" none
+    with one clone); the setting reaches the kernel and engine back ends, bad values are refused."""
+    from sims.vins_experiment import (ExperimentError, VinsStudyConfig, _config_from_dict, make_backend, sweep_params,
+                                      variant_specs)
+    from sims.vins_run import EngineVinsBackend
+
+    cam = VinsCamera.from_dataset(short_ds)
+    recs = {e: run_vins(short_ds, SmootherVinsBackend(True, "drop", cam, WindowSchedule(4, 1), ended_tracks=e))
+            for e in ("remain", "marginalize")}
+    assert recs["remain"].extras["backend_landmarks_marginalized"] == 0
+    assert recs["marginalize"].extras["backend_landmarks_marginalized"] > 0
+    cfg = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=(), ended_tracks="marginalize")
+    (spec,) = variant_specs(cfg)
+    for core in ("kernels", "engine"):
+        be = make_backend(spec, short_ds, 4, None, core, cfg.ended_tracks)
+        assert be.ended_tracks == "marginalize"
+    assert isinstance(be, EngineVinsBackend)
+    # a sweep made before the setting existed ("remain", params without it) resumes as it was made
+    assert VinsStudyConfig().ended_tracks == "marginalize" and sweep_params(cfg)["ended_tracks"] == "marginalize"
+    assert "ended_tracks" not in sweep_params(VinsStudyConfig(ended_tracks="remain"))
+    for rule in ("remain", "marginalize"):  # what a worker rebuilds from the sweep params
+        assert _config_from_dict(sweep_params(VinsStudyConfig(ended_tracks=rule))).ended_tracks == rule
+    with pytest.raises(ExperimentError, match="ended_tracks"):
+        VinsStudyConfig(ended_tracks="forget")
+    with pytest.raises(ValueError, match="ended_tracks"):
+        SmootherVinsBackend(True, "drop", cam, ended_tracks="forget")

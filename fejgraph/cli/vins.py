@@ -32,10 +32,12 @@ DEFAULT_OUT = Path("results/vins")
 #: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"trajectory": "builtin", "policies": ("keep", "drop", "marg", "cklam"), "fej": (True, False),
             "clones": (1, 3, 6), "noise_px": (1.0,), "references": ("lock-batch", "lock-incremental", "batch"),
-            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": "kernels"}
+            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": "kernels",
+            "ended_tracks": "marginalize"}
 #: Settings a resumed sweep keeps; the variant lists and --runs may change (each run depends on its seeds alone).
 RESUME_FIXED = {"trajectory": "--trajectory", "window": "--window", "lm_lambda_initial": "--lm-lambda-initial",
-                "duration_s": "--duration", "seed": "--seed", "core": "--core"}
+                "duration_s": "--duration", "seed": "--seed", "core": "--core",
+                "ended_tracks": "--ended-tracks"}
 
 
 def _csv(cast):
@@ -83,6 +85,10 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--core", choices=("kernels", "engine"),
                    help="estimator core of the sliding-window smoothers: the batched-kernel smoother (kernels) or "
                         f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
+    p.add_argument("--ended-tracks", dest="ended_tracks", choices=("remain", "marginalize"),
+                   help="DROP and CKLAM: a landmark the newest frame no longer observes stays while a clone sees it "
+                        "(remain) or leaves with the marginalized clone that sees it, its measurements marginalized "
+                        f"(marginalize) (default: {d['ended_tracks']})")
     p.add_argument("--runs", type=positive_int, metavar="N", help=f"Monte-Carlo runs (default: {d['runs']})")
     p.add_argument("--seed", type=non_negative_int, metavar="S", help=f"base seed of map and noise (default: {d['seed']})")
     p.add_argument("--duration", dest="duration_s", type=positive_float, metavar="SECONDS",
@@ -132,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = VinsStudyConfig(trajectory=str(s["trajectory"]), policies=policies, fej=tuple(s["fej"]),
                           clones=tuple(s["clones"]), noise_px=tuple(s["noise_px"]), duration_s=s["duration_s"],
                           window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"],
-                          core=s["core"])
+                          core=s["core"], ended_tracks=s["ended_tracks"])
     check_sweep_settings(s["runs"], s["seed"], args.workers)
     check_vins_study(cfg)  # reads the trajectory once: a bad file is one error
     check_sweep_folder(args.out, EXPERIMENT, args.resume, args.overwrite)  # before anything runs
@@ -186,7 +192,8 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
             ds = build_vins_sim(traj, VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s), map_seed, noise_seed)
             T_true = np.stack([ds.pose3(k).matrix() for k in range(ds.num_frames)])
             for s in (s for s in specs if s.noise_px == px):
-                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core), log, s.name, T_true=T_true,
+                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core,
+                                                cfg.ended_tracks), log, s.name, T_true=T_true,
                                    times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
                 try:
                     run_vins(ds, live)

@@ -16,8 +16,9 @@ and :class:`fejgraph.incremental.IncrementalFEJSmoother` in these settings:
   fixed variables already hold the Jacobians at the first estimates; its distance to
   ``inc FEJ thr0 x3`` is what re-evaluating the residual changes.
 
-Ports where GTSAM's Cholesky stops (``IMUKittiExampleGPS``, ``CombinedImuFactorExample``) run
-every smoother on QR (LM ``MULTIFRONTAL_QR``, iSAM2 ``QR``).
+Ports where GTSAM's Cholesky stops (``IMUKittiExampleGPS``, ``CombinedImuFactorExample``, and
+``ImuFactorISAM2Example_X1deferred`` past step 78 at lag 10: BFLS, IFLS and iSAM2 all "indeterminate
+linear system") run every smoother on QR (LM ``MULTIFRONTAL_QR``, iSAM2 ``QR``).
 
 Timing: ``time.process_time`` around each ``update`` (CPU of this process, less disturbed by
 other load on the machine than wall time), per step the minimum over ``--repeat`` runs; one BLAS
@@ -59,7 +60,7 @@ import bench_gtsam_ports  # noqa: E402
 from bench_gtsam_ports import lm_params  # noqa: E402
 
 DEFAULT_PORTS = ("Pose2ISAM2Example", "Pose3ISAM2Example", "VisualISAM2Example", "ImuFactorISAM2Example_X1deferred")
-QR_PORTS = {"IMUKittiExampleGPS", "CombinedImuFactorExample"}
+QR_PORTS = {"IMUKittiExampleGPS", "CombinedImuFactorExample", "ImuFactorISAM2Example_X1deferred"}
 
 
 def isam2(port, qr: bool, threshold=None, skip=None) -> gtsam.ISAM2Params:

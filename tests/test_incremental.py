@@ -129,3 +129,15 @@ def test_bad_settings_raise(kwargs):
     args.update(kwargs)
     with pytest.raises(ValueError):
         IncrementalFEJSmoother(**args)
+
+
+def test_information_keeps_the_unobservable_directions():
+    """Pose3 chain with a weak gauge (sigma 1000): iSAM2's FEJ system holds along translation and
+    rotation only what the gauge gives (as BATCH: ~1e-11 of the mean information), STANDARD's 4e4
+    times more (measured 5.9e-7 at step 12)."""
+    from sims.incremental_nullspace import nullspace_check
+    res = nullspace_check("Pose3ISAM2Example", n_steps=12, lag_steps=6, gauge_sigma=1000.0)
+    floor = res["BATCH (floor)"].max()
+    assert res["inc FEJ thr0 x3"].max() < 2 * floor
+    assert res["IFLS"].max() < 2 * floor              # iSAM2's fixed variables: consistent as it is
+    assert res["engine STANDARD"][-1] > 1e3 * res["inc FEJ thr0 x3"][-1]

@@ -43,30 +43,34 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Log of rotation matrices (..., 3, 3) -> (..., 3), robust near 0 and pi."""
+    """Log of rotation matrices (..., 3, 3) -> (..., 3): GTSAM's ``Rot3::Logmap`` (``|w| <= pi``).
+
+    ``theta = arccos((tr R - 1)/2)``, ``w = theta / (2 sin theta) vee(R - R^T)`` (``1/2 + theta^2/12``
+    near 0). Beyond ``cos theta < -0.99`` (3.0 rad), where ``sin theta`` from ``arccos`` loses
+    precision, the axis comes from the symmetric part,
+    ``n n^T = ((R + R^T)/2 - cos(theta) I) / (1 - cos(theta))``, its sign from ``vee(R - R^T)``,
+    and ``theta = atan2(|vee|/2, cos theta)``.
+    """
     R = np.asarray(R, dtype=float)
     tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
     theta = np.arccos(tr)
     vee = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
     small = theta < 1e-4
-    near_pi = theta > np.pi - 1e-3
+    near_pi = tr < -0.99
     s = np.where(small | near_pi, 1.0, np.sin(theta))
     factor = np.where(small, 0.5 + theta**2 / 12, theta / (2 * s))
     w = factor[..., None] * vee
     if np.any(near_pi):
-        # w w^T = theta^2 (R + I)/2 ... use the column of (R + I) with the largest diagonal
         idx = np.nonzero(near_pi)
-        Rp = R[idx]
-        # symmetric part (R + R^T)/2 = cos(t) I + (1 - cos(t)) a a^T: a a^T without the sin(t) [a]x term
-        c = tr[idx][..., None, None]
-        M = ((Rp + np.swapaxes(Rp, -1, -2)) / 2 - c * np.eye(3)) / (1 - c)
+        Rp, c, v = R[idx], tr[idx], vee[idx]
+        M = ((Rp + np.swapaxes(Rp, -1, -2)) / 2 - c[..., None, None] * np.eye(3)) / (1 - c)[..., None, None]
         j = np.argmax(np.diagonal(M, axis1=-2, axis2=-1), axis=-1)
         col = M[np.arange(len(j)), :, j]
         axis = col / np.linalg.norm(col, axis=-1, keepdims=True)
-        # fix the sign with the antisymmetric part
-        sgn = np.sign(np.sum(axis * vee[idx], axis=-1))
+        sgn = np.sign(np.sum(axis * v, axis=-1))
         sgn = np.where(sgn == 0, 1.0, sgn)
-        w[idx] = axis * (theta[idx] * sgn)[..., None]
+        th = np.arctan2(0.5 * np.linalg.norm(v, axis=-1), c)
+        w[idx] = axis * (th * sgn)[..., None]
     return w
 
 

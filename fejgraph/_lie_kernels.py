@@ -3,8 +3,8 @@
 The same formulas as :mod:`custom_factors.lie` (GTSAM's Pose3 chart ``[w, v]``, the same
 small-angle series and thresholds), written as loops: on the few poses of an LM candidate or
 a marginal prior, numpy's per-call overhead dominated. Results agree with the numpy versions
-to floating-point round-off (summation order of the 3x3 products). Rotations within 1e-3 rad
-of pi are left to the numpy ``se3_log`` (its axis-from-symmetric-part branch).
+to floating-point round-off (summation order of the 3x3 products). Rotations beyond 3.0 rad
+(``cos theta < -0.99``) are left to the numpy ``se3_log`` (its axis-from-symmetric-part branch).
 """
 from __future__ import annotations
 
@@ -72,10 +72,10 @@ def _se3_log_batch(T):  # pragma: no cover - compiled
     for n in range(N):
         tr = ((T[n, 0, 0] + T[n, 1, 1] + T[n, 2, 2]) - 1) / 2
         tr = min(max(tr, -1.0), 1.0)
-        theta = math.acos(tr)
-        if theta > math.pi - 1e-3:
+        if tr < -0.99:
             near_pi = True
             continue
+        theta = math.acos(tr)
         if theta < 1e-4:
             factor = 0.5 + theta * theta / 12
         else:
@@ -101,6 +101,6 @@ def _se3_log_batch(T):  # pragma: no cover - compiled
 
 
 def se3_log_batch(T: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) -> (N, 6) ``Log``; the numpy version if a rotation is near pi."""
+    """(N, 4, 4) -> (N, 6) ``Log``; the numpy version if a rotation is beyond 3.0 rad."""
     out, near_pi = _se3_log_batch(np.ascontiguousarray(T, dtype=float))
     return _se3_log_np(T) if near_pi else out

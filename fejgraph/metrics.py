@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from custom_factors.lie import se3_inv, se3_log, so3_log  # noqa: F401 (so3_log, se3_log: re-exported)
+
 __all__ = [
     "RunRecord",
     "so3_log",
@@ -97,82 +99,6 @@ class RunRecord:
                          self.run_index, self.map_seed, self.noise_seed, dict(self.extras))
 
 
-# ---------------------------------------------------------------------------- Lie algebra
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrices ``[w]_x`` of (..., 3) vectors, shape (..., 3, 3)."""
-    W = np.zeros(w.shape[:-1] + (3, 3))
-    W[..., 0, 1], W[..., 0, 2] = -w[..., 2], w[..., 1]
-    W[..., 1, 0], W[..., 1, 2] = w[..., 2], -w[..., 0]
-    W[..., 2, 0], W[..., 2, 1] = -w[..., 1], w[..., 0]
-    return W
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Batched SO(3) logarithm: (..., 3, 3) rotations to (..., 3) rotation vectors ``w``.
-
-    ``theta = atan2(|a|, (tr R - 1)/2)`` with ``a = vee(R - R^T)/2 = sin(theta) n``;
-    ``w = theta / sin(theta) * a`` (series ``1 + theta^2/6 + 7 theta^4/360`` near 0).
-    Near ``theta = pi`` the axis comes from the symmetric part,
-    ``n n^T = ((R + R^T)/2 - cos(theta) I) / (1 - cos(theta))``, its sign from ``a``.
-    Matches ``gtsam.Rot3.Logmap`` (``|w| <= pi``).
-    """
-    R = np.asarray(R, dtype=float)
-    a = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
-                        R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    s = np.linalg.norm(a, axis=-1)
-    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
-    theta = np.arctan2(s, c)
-    small = theta < 1e-4
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(small, 1.0 + theta**2 / 6.0 + 7.0 * theta**4 / 360.0, theta / s)
-    w = scale[..., None] * a
-    near_pi = (c < -0.99) & ~small
-    if np.any(near_pi):
-        Rn, cn, an, tn = R[near_pi], c[near_pi], a[near_pi], theta[near_pi]
-        B = (0.5 * (Rn + np.swapaxes(Rn, -1, -2)) - cn[:, None, None] * np.eye(3)) / (1.0 - cn)[:, None, None]
-        diag = np.diagonal(B, axis1=-2, axis2=-1)
-        i = np.argmax(diag, axis=-1)
-        rows = np.arange(len(i))
-        n = B[rows, :, i] / np.sqrt(np.maximum(diag[rows, i], 1e-300))[:, None]
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        sign = np.where(np.einsum("ij,ij->i", n, an) < 0.0, -1.0, 1.0)
-        w[near_pi] = (sign * tn)[:, None] * n
-    return w
-
-
-def se3_log(T: np.ndarray) -> np.ndarray:
-    """Batched SE(3) logarithm in GTSAM's order: (..., 4, 4) to (..., 6) ``[w, v]``.
-
-    ``w = log(R)``, ``v = V(w)^-1 p`` with
-    ``V^-1 = I - W/2 + (1/theta^2) (1 - theta / (2 tan(theta/2))) W^2``, ``W = [w]_x``
-    (coefficient series ``1/12 + theta^2/720 + theta^4/30240`` near 0).
-    Equals ``gtsam.Pose3.Logmap`` (the full SE(3) logarithm of the pip wheel).
-    """
-    T = np.asarray(T, dtype=float)
-    w = so3_log(T[..., :3, :3])
-    p = T[..., :3, 3]
-    theta = np.linalg.norm(w, axis=-1)
-    small = theta < 1e-3
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.where(small, 1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0,
-                     (1.0 - theta / (2.0 * np.tan(theta / 2.0))) / theta**2)
-    W = _hat(w)
-    Wp = np.einsum("...ij,...j->...i", W, p)
-    WWp = np.einsum("...ij,...j->...i", W, Wp)
-    v = p - 0.5 * Wp + k[..., None] * WWp
-    return np.concatenate([w, v], axis=-1)
-
-
-def _inv_se3(T: np.ndarray) -> np.ndarray:
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out = np.zeros_like(T)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 # ---------------------------------------------------------------------------- errors and NEES
 
 def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
@@ -185,7 +111,7 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
         (..., 6) errors ``[w, v]`` in the body chart of ``T_est``.
     """
     T_est, T_true = np.asarray(T_est, dtype=float), np.asarray(T_true, dtype=float)
-    return se3_log(_inv_se3(T_est) @ T_true)
+    return se3_log(se3_inv(T_est) @ T_true)
 
 
 def _quad(x: np.ndarray, S: np.ndarray) -> np.ndarray:

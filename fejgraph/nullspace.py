@@ -59,7 +59,7 @@ from custom_factors.kernels import MonoProjection, StereoProjection
 from custom_factors.lie import se3_exp, se3_inv, skew, so3_exp
 
 __all__ = [
-    "DEFAULT_RTOL", "VARIANTS", "CHARTS", "PROBLEMS",
+    "DEFAULT_RTOL", "VARIANTS", "CHARTS", "PROBLEMS", "GAUGE_SIGMAS",
     "RankResult", "NullspaceReport", "NullspaceProblem",
     "stack_jacobian", "numerical_rank", "nullspace_report",
     "pose_jacobian_to_world", "pose_tangent_to_world", "pose_tangent_to_gtsam",
@@ -72,6 +72,9 @@ VARIANTS = ("batch", "standard", "fej")
 CHARTS = ("gtsam", "world")
 PROBLEMS = ("vo-stereo", "vo-mono", "vins")
 POSE, POINT, VELOCITY, BIAS = "pose", "point", "velocity", "bias"
+#: sigmas ``[rot (rad) x3, trans (m) x3]`` of the prior on the first pose that fixes the VO gauge
+#: (the 6 directions of :func:`analytic_nullspace`'s ``translation`` and ``rotation``)
+GAUGE_SIGMAS = np.array([1e-3] * 3 + [1e-3] * 3)
 
 
 # --------------------------------------------------------------------------- core

@@ -8,7 +8,22 @@ from typing import Iterable
 
 from fejgraph.errors import ConfigError
 
-__all__ = ["check_numbers"]
+__all__ = ["check_numbers", "Choices"]
+
+
+class Choices(dict):
+    """A closed set of named alternatives: name -> one-line meaning, with its ``default`` and a ``check``."""
+
+    def __init__(self, what: str, meanings: dict, default: str):
+        super().__init__(meanings)
+        self.what = what
+        self.default = self.check(default)
+
+    def check(self, name: str) -> str:
+        """``name`` if it is one of the alternatives, else ``ValueError`` naming them."""
+        if name not in self:
+            raise ValueError(f"unknown {self.what} {name!r}; choose from {', '.join(self)}")
+        return name
 
 
 def _numbers(value) -> list[float] | None:

@@ -21,38 +21,15 @@ The spline is defined on ``[start, end] = [tau_1, tau_{n-2}]``.
 """
 from __future__ import annotations
 
-
 import numpy as np
 
+from custom_factors.lie import so3_exp, so3_log  # noqa: F401 (re-exported)
 from fejgraph.errors import DataFormatError, TimestampError
 
 DEFAULT_KNOT_DT = 0.1  # [s] uniform knot spacing
 
 
 # ----------------------------------------------------------------------------- SO(3) helpers
-def hat(w: np.ndarray) -> np.ndarray:
-    """Skew matrices ``[w]x`` of (..., 3) vectors."""
-    w = np.asarray(w, float)
-    K = np.zeros(w.shape + (3,))
-    K[..., 0, 1], K[..., 0, 2] = -w[..., 2], w[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = w[..., 2], -w[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -w[..., 1], w[..., 0]
-    return K
-
-
-def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues ``Exp(phi) = I + sin(th)/th K + (1 - cos th)/th^2 K^2``, batched over (..., 3)."""
-    phi = np.asarray(phi, float)
-    th2 = np.sum(phi * phi, axis=-1)
-    th = np.sqrt(th2)
-    small = th2 < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths**2)
-    K = hat(phi)
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
-
-
 def rot_to_quat(R: np.ndarray) -> np.ndarray:
     """Hamilton quaternions ``(x, y, z, w)``, ``w >= 0``, of (..., 3, 3) rotations (Shepperd)."""
     R = np.asarray(R, float)
@@ -86,15 +63,6 @@ def quat_to_rot(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
     ], -2)
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """``Log(R)`` of (..., 3, 3) rotations via the quaternion: ``phi = 2 atan2(|v|, w) v/|v|``."""
-    q = rot_to_quat(R)
-    v, w = q[..., :3], q[..., 3]
-    n = np.linalg.norm(v, axis=-1)
-    f = np.where(n > 1e-10, 2.0 * np.arctan2(n, w) / np.where(n > 1e-10, n, 1.0), 2.0 / w)
-    return f[..., None] * v
 
 
 # ----------------------------------------------------------------------------- the spline

@@ -14,7 +14,8 @@ distance, 7 m; ``None`` disables the cap) and its true pixel lies in
 re-enters the view is seen again).  With the defaults about 115-130 points are seen per
 frame (Gore, builtin); on Gore a point stays in view for 13 consecutive frames on average
 (median 10, 90th percentile 30; run 0, 60 s, :mod:`sims.vins_drop_bookkeeping`).
-Observations: ``uv_px = uv_true + noise_px N(0, I)``, ``uv_norm = ((u - cx)/fx, (v - cy)/fy)``.
+Observations (:class:`sims.measurements.FrameObservations`): pixels ``uv = uv_true + noise_px N(0, I)``,
+measured as ``z = ((u - cx)/fx, (v - cy)/fy)`` (``z_true`` from ``uv_true``).
 
 Seeds: the map seed alone drives spawning (visibility depends only on the truth), so
 feature positions and ids do not depend on the noise seed; the noise seed drives the
@@ -31,6 +32,7 @@ import numpy as np
 from fejgraph.errors import TimestampError
 from fejgraph.validation import check_numbers
 from sims.imu_synth import ImuData, ImuNoise, imu_times, synthesize_imu
+from sims.measurements import FrameObservations
 from sims.trajectory import SplineTrajectory
 
 #: EuRoC MAV cam0 ``T_BS`` (camera to IMU body: ``R_CtoI``, ``p_CinI``), row-major 4x4, as in
@@ -87,16 +89,6 @@ class VinsSimConfig:
 
     def calibration(self) -> gtsam.Cal3_S2:
         return gtsam.Cal3_S2(self.fx, self.fy, 0.0, self.cx, self.cy)
-
-
-@dataclass(frozen=True)
-class FrameObservations:
-    """Observations in one frame; row ``i`` belongs to feature ``feature_ids[i]``."""
-
-    feature_ids: np.ndarray  # (m,) int64
-    uv_norm: np.ndarray  # (m, 2) noisy normalized coordinates (x/z, y/z)
-    uv_px: np.ndarray  # (m, 2) noisy pixels
-    uv_px_true: np.ndarray  # (m, 2) noiseless pixels
 
 
 @dataclass(frozen=True)
@@ -252,8 +244,9 @@ def build_vins_sim(trajectory: SplineTrajectory, config: VinsSimConfig = VinsSim
             ids, uv = np.r_[ids, new_ids], np.vstack([uv, uv_new])
         uv_noisy = uv + c.noise_px * rng_px.standard_normal(uv.shape)
         norm = np.stack([(uv_noisy[:, 0] - c.cx) / c.fx, (uv_noisy[:, 1] - c.cy) / c.fy], -1)
-        frames.append(FrameObservations(_frozen(ids.astype(np.int64)), _frozen(norm),
-                                        _frozen(uv_noisy), _frozen(uv)))
+        norm_true = np.stack([(uv[:, 0] - c.cx) / c.fx, (uv[:, 1] - c.cy) / c.fy], -1)
+        frames.append(FrameObservations(feature_ids=_frozen(ids.astype(np.int64)), z=_frozen(norm),
+                                        z_true=_frozen(norm_true)))
 
     rng_init = np.random.default_rng(ss_init)
     xi = rng_init.standard_normal(6) * np.r_[np.full(3, c.init_sigma_rot), np.full(3, c.init_sigma_pos)]

@@ -47,10 +47,10 @@ import time
 import gtsam
 import numpy as np
 
-from custom_factors.imu import ImuKeys, combined_imu_factor
+from custom_factors.imu import ImuKeys
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, make_isam2_params, make_lm_params
 from sims.measurements import MonoObs
-from sims.vins_run import ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
+from sims.vins_run import VinsCamera, WindowSchedule, native_factors
 
 __all__ = ["VinsFactorBuilder", "LockBatchVinsBackend", "LockIncrementalVinsBackend", "Isam2BatchVinsBackend"]
 
@@ -69,13 +69,9 @@ class VinsFactorBuilder:
             if isinstance(m, MonoObs):
                 g.add(gtsam.GenericProjectionFactorCal3_S2(np.asarray(m.z, float), self.noise_mono, m.pose_key,
                                                            m.landmark_key, self.K_unit, self.body_P_cam))
-            elif isinstance(m, ImuObs):
-                g.add(combined_imu_factor(m.pim, m.keys_i, m.keys_j))
-            elif isinstance(m, (StatePrior, VelocityPrior)):
-                for f in m.factors():
-                    g.add(f)
             else:
-                raise TypeError(f"unknown measurement {type(m).__name__}")
+                for f in native_factors(m):
+                    g.add(f)
         return g
 
 

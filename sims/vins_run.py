@@ -62,6 +62,7 @@ from fejgraph.engine.blas import blas_limit
 from fejgraph.policies_engine import marginalize_clones as marginalize_clones_engine
 from fejgraph.policies_engine import prune_weak_landmarks as prune_weak_landmarks_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
+from fejgraph.validation import Choices
 from fejgraph.variants import Variant
 from sims.cores import optimize as optimize_core, study_lm_settings
 from sims.montecarlo import RunAborted
@@ -70,14 +71,11 @@ from sims.vins import VinsDataset
 
 DEFAULT_WINDOW = 10
 #: What DROP and CKLAM do with a landmark whose track has ended (module docstring).
-ENDED_TRACKS = ("marginalize", "remain")
-DEFAULT_ENDED_TRACKS = "marginalize"
-
-
-def check_ended_tracks(value: str) -> str:
-    if value not in ENDED_TRACKS:
-        raise ValueError(f"ended_tracks must be one of {', '.join(ENDED_TRACKS)}, got {value!r}")
-    return value
+ENDED_TRACKS = Choices("ended_tracks", {
+    "marginalize": "it leaves the state with the leaving clone that observes it, all its measurements marginalized",
+    "remain": "it stays while a remaining clone observes it and loses the leaving clones' measurements",
+}, default="marginalize")
+DEFAULT_ENDED_TRACKS = ENDED_TRACKS.default
 
 
 # ---------------------------------------------------------------------------- measurement records
@@ -89,6 +87,9 @@ class ImuObs:
     keys_i: ImuKeys
     keys_j: ImuKeys
     pim: gtsam.PreintegratedCombinedMeasurements
+
+    def factors(self) -> list:
+        return [combined_imu_factor(self.pim, self.keys_i, self.keys_j)]
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,14 @@ class VelocityPrior:
     def factors(self) -> list:
         return [gtsam.PriorFactorVector(self.key, np.asarray(self.vel, float),
                                         gtsam.noiseModel.Isotropic.Sigma(3, float(self.sigma)))]
+
+
+def native_factors(m) -> list:
+    """The GTSAM factors of an IMU or prior record (:class:`ImuObs`, :class:`StatePrior`,
+    :class:`VelocityPrior`); ``TypeError`` for any other record."""
+    if isinstance(m, (ImuObs, StatePrior, VelocityPrior)):
+        return m.factors()
+    raise TypeError(f"unknown measurement {type(m).__name__}")
 
 
 @dataclass(frozen=True)
@@ -178,7 +187,45 @@ class BackendStats:
 COVARIANCE_LANDMARK_RANK_RTOL = 1e-12  #: landmarks ignored by a failed covariance recovery: lambda_min < this * lambda_max
 
 
-class SmootherVinsBackend:
+class _VinsWindowBackend:
+    """What both VINS smoother back ends share: variant, policy, window schedule, counts, the landmarks
+    they removed, the observability monitor, and the marginalization step of :meth:`step`."""
+
+    def __init__(self, fej: bool, policy: Policy | str, schedule: WindowSchedule, variant, ended_tracks: str):
+        self.variant = _backend_variant(fej, variant)
+        self.policy = Policy.parse(policy)
+        self.schedule = schedule
+        self.ended_tracks = ENDED_TRACKS.check(ended_tracks)
+        self.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
+        self.clones: list[ImuKeys] = []
+        self.stats = BackendStats()
+        self._removed: set[int] = set()
+
+    def _marginalize_due(self, window, marginalize, prune, keys: ImuKeys) -> None:
+        """Marginalize the schedule's oldest clones when it says so (``marginalize``: the policy function of
+        the core), then discard the landmarks left under-constrained (``prune``)."""
+        if self.schedule.due(len(self.clones)):
+            n = self.schedule.clones
+            res = marginalize(window, self.policy, [tuple(c) for c in self.clones[:n]],
+                              tracking=_tracking(self.ended_tracks, keys))
+            del self.clones[:n]
+            self._removed.update(res.landmarks_removed)
+            self.stats.count(res)
+        weak = prune(window)
+        self._removed.update(weak)
+        self.stats.landmarks_pruned += len(weak)
+
+    def pop_removed(self) -> set[int]:
+        out, self._removed = self._removed, set()
+        return out
+
+    def diagnostics(self) -> dict:
+        """Counts, and the observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {**vars(self.stats), "spurious_information": self.monitor.series()}
+
+
+class SmootherVinsBackend(_VinsWindowBackend):
     """Our :class:`SlidingWindowSmoother` (FEJ, STANDARD or FIXED) with a marginalization policy.
 
     ``fej`` picks FEJ (True) or STANDARD (False); ``variant`` (a :class:`~fejgraph.variants.Variant`
@@ -195,22 +242,11 @@ class SmootherVinsBackend:
     def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
                  schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
                  variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
-        if variant is None:
-            self.variant = Variant.FEJ if fej else Variant.STANDARD
-        else:
-            self.variant = variant if isinstance(variant, Variant) else Variant.parse(variant)
-            if self.variant not in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
-                raise ValueError(f"SmootherVinsBackend runs fej, standard or fixed, not {self.variant.value!r}")
-        self.policy = Policy.parse(policy)
-        self.schedule = schedule
-        self.ended_tracks = check_ended_tracks(ended_tracks)
+        super().__init__(fej, policy, schedule, variant, ended_tracks)
         self.smoother = SlidingWindowSmoother(self.variant, params)
-        self.monitor = self.smoother.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
+        self.smoother.monitor = self.monitor
         self.vision = MonoProjection(np.asarray(camera.T_body_cam, float))
         self.sigma = np.asarray(camera.sigma_norm, float)
-        self.clones: list[ImuKeys] = []
-        self.stats = BackendStats()
-        self._removed: set[int] = set()
 
     def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
         sm = self.smoother
@@ -220,38 +256,19 @@ class SmootherVinsBackend:
         sm.insert(keys.bias, bias)
         for lk, p in new_landmarks.items():
             sm.insert(lk, np.asarray(p, float))
-        vis = []
+        vis = [m for m in measurements if isinstance(m, MonoObs)]
         for m in measurements:
-            if isinstance(m, MonoObs):
-                vis.append(m)
-            elif isinstance(m, ImuObs):
-                sm.add_native_factor(combined_imu_factor(m.pim, m.keys_i, m.keys_j))
-            elif isinstance(m, (StatePrior, VelocityPrior)):
-                for f in m.factors():
+            if not isinstance(m, MonoObs):
+                for f in native_factors(m):
                     sm.add_native_factor(f)
-            else:
-                raise TypeError(f"unknown measurement {type(m).__name__}")
         if vis:
             sm.add_factors(self.vision, np.array([[m.pose_key, m.landmark_key] for m in vis], np.int64),
                            {"z": np.stack([m.z for m in vis])}, self.sigma)
         self.clones.append(keys)
         t0 = time.perf_counter()
         self.stats.lm_iterations += sm.optimize().iterations
-        if self.schedule.due(len(self.clones)):
-            n = self.schedule.clones
-            res = marginalize_clones(sm, self.policy, [tuple(c) for c in self.clones[:n]],
-                                     tracking=_tracking(self.ended_tracks, keys))
-            del self.clones[:n]
-            self._removed.update(res.landmarks_removed)
-            self.stats.count(res)
-        weak = prune_weak_landmarks(sm)
-        self._removed.update(weak)
-        self.stats.landmarks_pruned += len(weak)
+        self._marginalize_due(sm, marginalize_clones, prune_weak_landmarks, keys)
         return (time.perf_counter() - t0) * 1e3
-
-    def pop_removed(self) -> set[int]:
-        out, self._removed = self._removed, set()
-        return out
 
     def is_active(self, key: int) -> bool:
         return self.smoother.exists(key)
@@ -294,13 +311,8 @@ class SmootherVinsBackend:
             self.stats.covariance_landmarks_ignored += len(ignored)
             return C
 
-    def diagnostics(self) -> dict:
-        """Counts, and the observability monitor's injected information per marginalization
-        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
-        return {**vars(self.stats), "spurious_information": self.monitor.series()}
 
-
-class EngineVinsBackend:
+class EngineVinsBackend(_VinsWindowBackend):
     """The estimator core :class:`fejgraph.engine.Smoother` (FEJ, STANDARD or FIXED) with a marginalization
     policy (:mod:`fejgraph.policies_engine`), on GTSAM's native factors
     (:class:`sims.vins_backends_gtsam.VinsFactorBuilder`: ``GenericProjectionFactorCal3_S2`` in normalized
@@ -313,17 +325,11 @@ class EngineVinsBackend:
                  variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
         from sims.vins_backends_gtsam import VinsFactorBuilder
 
-        self.variant = _backend_variant(fej, variant)
-        self.policy = Policy.parse(policy)
-        self.schedule = schedule
-        self.ended_tracks = check_ended_tracks(ended_tracks)
+        super().__init__(fej, policy, schedule, variant, ended_tracks)
         self.lm = study_lm_settings(params)
         self.core = Smoother(self.variant, self.lm)
-        self.monitor = self.core.monitor = ObservabilityMonitor(DIRECTIONS["vins"])
+        self.core.monitor = self.monitor
         self.factors = VinsFactorBuilder(camera)
-        self.clones: list[ImuKeys] = []
-        self.stats = BackendStats()
-        self._removed: set[int] = set()
 
     @property
     def smoother(self) -> Smoother:
@@ -342,21 +348,8 @@ class EngineVinsBackend:
             res, retries = optimize_core(core, self.lm)
             self.stats.lm_iterations += res.iterations
             self.stats.lm_retries += retries
-            if self.schedule.due(len(self.clones)):
-                n = self.schedule.clones
-                res = marginalize_clones_engine(core, self.policy, [tuple(c) for c in self.clones[:n]],
-                                                tracking=_tracking(self.ended_tracks, keys))
-                del self.clones[:n]
-                self._removed.update(res.landmarks_removed)
-                self.stats.count(res)
-            weak = prune_weak_landmarks_engine(core)
-        self._removed.update(weak)
-        self.stats.landmarks_pruned += len(weak)
+            self._marginalize_due(core, marginalize_clones_engine, prune_weak_landmarks_engine, keys)
         return (time.perf_counter() - t0) * 1e3
-
-    def pop_removed(self) -> set[int]:
-        out, self._removed = self._removed, set()
-        return out
 
     def is_active(self, key: int) -> bool:
         return self.core.exists(key)
@@ -386,11 +379,6 @@ class EngineVinsBackend:
             self.stats.covariance_fallbacks += 1
             self.stats.covariance_landmarks_ignored += how.landmarks_ignored
         return C
-
-    def diagnostics(self) -> dict:
-        """Counts, and the observability monitor's injected information per marginalization
-        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
-        return {**vars(self.stats), "spurious_information": self.monitor.series()}
 
 
 def _tracking(ended_tracks: str, keys: ImuKeys):
@@ -494,7 +482,7 @@ def run_vins(ds: VinsDataset, backend, fe: VinsFrontEndParams = VinsFrontEndPara
                    if backend.is_active(ImuKeys.at(i).pose)}
         cam_est[k] = pose.matrix() @ T_bc
         frame = ds.frames[k]
-        obs, new_lms = tracker.observe(k, cam_est, frame.feature_ids.tolist(), frame.uv_norm, backend.landmark)
+        obs, new_lms = tracker.observe(k, cam_est, frame.feature_ids.tolist(), frame.z, backend.landmark)
         meas.extend(MonoObs(ImuKeys.at(i).pose, lk, z) for i, lk, z in obs)
         st.measurements += sum(isinstance(m, MonoObs) for m in meas)
         try:

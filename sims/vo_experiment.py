@@ -181,18 +181,18 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
 def check_study_options(core: str, fixed_definition: str, landmark_exit: str) -> None:
     """Raise :class:`ExperimentError` for an unknown FIXED definition or landmark-exit rule, or one
     other than the default without ``core="engine"`` (they are built on the engine core)."""
-    from sims.vo_fixed import DEFAULT_FIXED_DEFINITION, check_fixed_definition
-    from sims.vo_landmark_exit import DEFAULT_LANDMARK_EXIT, check_landmark_exit
+    from sims.vo_fixed import FIXED_DEFINITIONS
+    from sims.vo_landmark_exit import LANDMARK_EXITS
 
     try:
-        check_fixed_definition(fixed_definition)
-        check_landmark_exit(landmark_exit)
+        FIXED_DEFINITIONS.check(fixed_definition)
+        LANDMARK_EXITS.check(landmark_exit)
     except ValueError as exc:
         raise ExperimentError(str(exc)) from None
     if core != "engine":
-        if fixed_definition != DEFAULT_FIXED_DEFINITION:
+        if fixed_definition != FIXED_DEFINITIONS.default:
             raise ExperimentError(f"FIXED definition {fixed_definition!r} needs core 'engine', not {core!r}")
-        if landmark_exit != DEFAULT_LANDMARK_EXIT:
+        if landmark_exit != LANDMARK_EXITS.default:
             raise ExperimentError(f"landmark exit {landmark_exit!r} needs core 'engine', not {core!r}")
 
 

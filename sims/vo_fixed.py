@@ -28,26 +28,18 @@ from fejgraph.engine.blas import blas_limit
 from fejgraph.errors import UnderconstrainedError, key_name
 from fejgraph.landmarks import landmark_observers
 from fejgraph.smoother import SmootherParams
+from fejgraph.validation import Choices
 from fejgraph.variants import Variant
 from sims.vo_run import EngineVoBackend
 
-__all__ = ["FIXED_DEFINITIONS", "DEFAULT_FIXED_DEFINITION", "check_fixed_definition", "FixedBlanketPriorBackend",
-           "FixedRemovedBackend", "fixed_backend", "retire"]
+__all__ = ["FIXED_DEFINITIONS", "FixedBlanketPriorBackend", "FixedRemovedBackend", "fixed_backend", "retire"]
 
-#: name -> one-line meaning (module docstring)
-FIXED_DEFINITIONS = {
+#: name -> one-line meaning (module docstring); ``.default``, ``.check(name)``
+FIXED_DEFINITIONS = Choices("FIXED definition", {
     "blanket": "x_R frozen at marginalization, prior dropped (x_R carries no uncertainty)",
     "blanket-prior": "x_R frozen at marginalization, prior kept (x_R's uncertainty stays in the covariance)",
     "removed": "x_M held fixed instead of marginalized, its measurements kept (Engels et al. / Nister et al.)",
-}
-DEFAULT_FIXED_DEFINITION = "blanket"
-
-
-def check_fixed_definition(name: str) -> str:
-    """``name`` if it is a FIXED definition, else ``ValueError`` naming the valid ones."""
-    if name not in FIXED_DEFINITIONS:
-        raise ValueError(f"unknown FIXED definition {name!r}; choose from {', '.join(FIXED_DEFINITIONS)}")
-    return name
+}, default="blanket")
 
 
 def _structure_changed(core) -> None:
@@ -121,7 +113,7 @@ class FixedRemovedBackend(EngineVoBackend):
 
 def fixed_backend(definition: str, camera, mono: bool, window: int | None = 40):
     """The VO back end of FIXED under ``definition`` (:data:`FIXED_DEFINITIONS`)."""
-    check_fixed_definition(definition)
+    FIXED_DEFINITIONS.check(definition)
     if definition == "blanket":
         return EngineVoBackend(Variant.FIXED, camera, mono, window)
     if definition == "blanket-prior":

@@ -19,25 +19,18 @@ from __future__ import annotations
 
 from fejgraph.landmarks import all_landmarks, landmark_observers, landmarks_of
 from fejgraph.smoother import SmootherParams
+from fejgraph.validation import Choices
 from fejgraph.variants import Variant
 from sims.vo_run import EngineVoBackend
 
-__all__ = ["LANDMARK_EXITS", "DEFAULT_LANDMARK_EXIT", "check_landmark_exit", "LandmarkExitBackend"]
+__all__ = ["LANDMARK_EXITS", "LandmarkExitBackend"]
 
-#: name -> one-line meaning (module docstring)
-LANDMARK_EXITS = {
+#: name -> one-line meaning (module docstring); ``.default``, ``.check(name)``
+LANDMARK_EXITS = Choices("landmark exit", {
     "last-observer": "a landmark leaves with its newest observer (KEEP; the paper's 'landmarks seen in these poses')",
     "first-observer": "a landmark is marginalized with its oldest observer (MARG)",
     "track-end": "a landmark is marginalized as soon as its track ends",
-}
-DEFAULT_LANDMARK_EXIT = "last-observer"
-
-
-def check_landmark_exit(name: str) -> str:
-    """``name`` if it is a landmark-exit rule, else ``ValueError`` naming the valid ones."""
-    if name not in LANDMARK_EXITS:
-        raise ValueError(f"unknown landmark exit {name!r}; choose from {', '.join(LANDMARK_EXITS)}")
-    return name
+}, default="last-observer")
 
 
 class LandmarkExitBackend(EngineVoBackend):
@@ -48,7 +41,7 @@ class LandmarkExitBackend(EngineVoBackend):
         if variant not in (Variant.FEJ, Variant.STANDARD):
             raise ValueError(f"landmark exit rules apply to fej and standard, not {variant.value}")
         super().__init__(variant, camera, mono, window, params, robust)
-        self.exit = check_landmark_exit(exit)
+        self.exit = LANDMARK_EXITS.check(exit)
 
     def slide(self, k: int) -> None:
         core = self.core

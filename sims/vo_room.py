@@ -33,7 +33,7 @@ import numpy as np
 
 from fejgraph.errors import CheiralityError, ConfigError, InvalidMeasurementError
 from fejgraph.validation import check_numbers
-from sims.measurements import CameraModel
+from sims.measurements import CameraModel, FrameObservations
 
 #: Longest simulated run [s] (the paper's runs are 60 s; an hour is 18000 stereo frames).
 MAX_DURATION_S = 3600.0
@@ -132,21 +132,6 @@ class VoRoomConfig:
         c = self.focal_px * np.tan(np.radians(self.fov_deg) / 2.0)
         return CameraModel(fx=self.focal_px, fy=self.focal_px, cx=c, cy=c,
                            baseline=self.baseline_m, sigma_px=self.sigma_px)
-
-
-@dataclass(frozen=True)
-class FrameObservations:
-    """Observations of one frame, sorted by track id.
-
-    ``z``: mono (m, 2) normalized (X/Z, Y/Z) + N(0, sigma_px/f); stereo (m, 3)
-    (uL, uR, v) px + N(0, sigma_px). ``z_true`` is the noiseless value.
-    """
-
-    track_ids: np.ndarray  # (m,) int64, landmark id (unique per track)
-    feature_ids: np.ndarray  # (m,) int64, index into points_world
-    z: np.ndarray
-    z_true: np.ndarray
-    outlier: np.ndarray | None = None  # (m,) bool, replaced by a random image point (outlier_fraction)
 
 
 @dataclass

@@ -54,6 +54,7 @@ from fejgraph.covariance import recover_covariance
 from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
 from fejgraph.landmarks import landmark_information
+from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
 from fejgraph.policies_engine import keep_marginalize as keep_marginalize_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
@@ -63,8 +64,6 @@ from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as Po
 from sims.cores import optimize as optimize_core, study_lm_settings
 from sims.montecarlo import RunAborted
 from sims.vo_room import VoDataset, backproject_stereo
-
-GAUGE_SIGMAS = np.array([1e-3] * 3 + [1e-3] * 3)
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ def build(ds, variant=Variant.FEJ, drop_obs=()):
     seen: dict[int, list[tuple[int, np.ndarray]]] = {}
     for i, k in enumerate(FRAMES):
         fr = ds.frames[k]
-        for fid, z in zip(fr.feature_ids.tolist(), fr.uv_norm):
+        for fid, z in zip(fr.feature_ids.tolist(), fr.z):
             seen.setdefault(fid, []).append((i, z))
     vision = []
     for fid, obs in sorted(seen.items()):

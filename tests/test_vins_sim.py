@@ -55,14 +55,13 @@ def test_observations_project_inside_the_image(ds):
         p_c = (ds.features_world[fr.feature_ids] - p_wc) @ R_wc
         assert np.all(p_c[:, 2] > c.min_depth_m) and np.all(p_c[:, 2] <= c.max_depth_m + 1e-9)
         uv = np.stack([c.fx * p_c[:, 0] / p_c[:, 2] + c.cx, c.fy * p_c[:, 1] / p_c[:, 2] + c.cy], -1)
-        np.testing.assert_allclose(uv, fr.uv_px_true, atol=1e-8)
+        np.testing.assert_allclose(fr.z_true, p_c[:, :2] / p_c[:, 2:], atol=1e-12)
         assert np.all((uv >= 0) & (uv < [c.width, c.height]))
-        np.testing.assert_allclose(fr.uv_norm, (fr.uv_px - [c.cx, c.cy]) / [c.fx, c.fy], atol=1e-15)
         assert len(set(fr.feature_ids.tolist())) == fr.feature_ids.size
         assert np.all(ds.feature_spawn_frame[fr.feature_ids] <= k)
         counts.append(fr.feature_ids.size)
     assert min(counts) >= c.min_features  # topped up every frame
-    err = np.concatenate([fr.uv_px - fr.uv_px_true for fr in ds.frames])
+    err = np.concatenate([(fr.z - fr.z_true) * [c.fx, c.fy] for fr in ds.frames])  # pixel noise
     assert err.std() == pytest.approx(c.noise_px, rel=0.03)
     # tracks: every point is seen in the frame that spawned it, most more than once
     lengths = np.bincount(np.concatenate([fr.feature_ids for fr in ds.frames]))
@@ -82,15 +81,15 @@ def test_determinism_and_seed_separation(traj, ds):
     same = build_vins_sim(traj, CFG, map_seed=1, noise_seed=2)
     np.testing.assert_array_equal(same.features_world, ds.features_world)
     np.testing.assert_array_equal(same.imu.acc, ds.imu.acc)
-    np.testing.assert_array_equal(same.frames[77].uv_px, ds.frames[77].uv_px)
+    np.testing.assert_array_equal(same.frames[77].z, ds.frames[77].z)
     np.testing.assert_array_equal(same.init.p_world, ds.init.p_world)
 
     other_noise = build_vins_sim(traj, CFG, map_seed=1, noise_seed=3)
     np.testing.assert_array_equal(other_noise.features_world, ds.features_world)
     for a, b in zip(other_noise.frames, ds.frames):
         np.testing.assert_array_equal(a.feature_ids, b.feature_ids)
-        np.testing.assert_array_equal(a.uv_px_true, b.uv_px_true)
-    assert not np.array_equal(other_noise.frames[5].uv_px, ds.frames[5].uv_px)
+        np.testing.assert_array_equal(a.z_true, b.z_true)
+    assert not np.array_equal(other_noise.frames[5].z, ds.frames[5].z)
     assert not np.array_equal(other_noise.imu.gyro, ds.imu.gyro)
     assert not np.array_equal(other_noise.init.R_world_body, ds.init.R_world_body)
 

@@ -68,6 +68,7 @@ from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.keep_sparse import enable as enable_sparse_keep
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
+from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
 from fejgraph.smoother import SlidingWindowSmoother
@@ -83,7 +84,6 @@ __all__ = ["KITTI_RATE_HZ", "VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "Kitt
 
 KITTI_RATE_HZ = 10.0
 VARIANTS: tuple[str, ...] = ("fej", "standard", "fixed", "batch", "lock-batch", "lock-incremental")
-GAUGE_SIGMAS = np.array([1e-3] * 3 + [1e-3] * 3)
 #: KITTI camera frame (x right, y down, z forward) to forward-left-up, for the figures.
 FLU_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 RPE_DELTAS_M = (10.0, 50.0)

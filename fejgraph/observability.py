@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import gtsam
 import numpy as np
@@ -41,8 +42,8 @@ from fejgraph.engine.linearize import mixed_point
 from fejgraph.nullspace import BIAS, POINT, POSE, VELOCITY, analytic_nullspace
 
 __all__ = ["DIRECTIONS", "SpuriousInformation", "spurious_information", "injected_information",
-           "injected_information_kernels",
-           "ObservabilityMonitor", "key_kind"]
+           "MarginalPrior", "MarginalPriors", "EnginePriors", "KernelPriors", "marginal_priors",
+           "nullspace_columns", "ObservabilityMonitor", "key_kind"]
 
 #: the unobservable directions per problem
 DIRECTIONS = {"vo": ("translation", "rotation"), "vins": ("translation", "yaw")}
@@ -62,25 +63,17 @@ class SpuriousInformation:
                 "dims": self.dims}
 
 
-def _symbol_kind(key: int, is_pose: bool, is_bias: bool, dim: int) -> str | None:
-    if is_pose:
-        return POSE
-    if is_bias:
-        return BIAS
-    if dim == 3:
-        c = gtsam.Symbol(key).chr()
-        return {ord("v"): VELOCITY, ord("b"): BIAS}.get(c, POINT)
-    return None
-
-
 def key_kind(key: int, type_name: str, dim: int) -> str | None:
-    """The state kind of a key for the analytic nullspace: by GTSAM type, and for 3-vectors by the
-    symbol letter (``v``: velocity, ``b``: bias, otherwise a point). ``None``: a kind the
-    directions do not move (calibrations, anything else): it is held at zero."""
-    if type_name in ("Point3", "Vector") or type_name == "Pose3" or type_name.startswith("ConstantBias") \
-            or type_name == "imuBias":
-        return _symbol_kind(key, type_name == "Pose3", type_name.startswith("ConstantBias") or
-                            type_name == "imuBias", dim)
+    """The state kind of a key for the analytic nullspace, from its type (a GTSAM type name, or a
+    :mod:`fejgraph.state` kind), and for 3-vectors from the symbol letter (``v``: velocity, ``b``:
+    bias, otherwise a point). ``None``: a kind the directions do not move (calibrations, anything
+    else): it is held at zero."""
+    if type_name == "Pose3":
+        return POSE
+    if type_name in ("Bias", "imuBias") or type_name.startswith("ConstantBias"):
+        return BIAS
+    if type_name in ("Point3", "Vector") and dim == 3:
+        return {ord("v"): VELOCITY, ord("b"): BIAS}.get(gtsam.Symbol(key).chr(), POINT)
     return None
 
 
@@ -105,8 +98,15 @@ def _gtsam_points(core, keys, point: gtsam.Values) -> tuple[dict, dict, dict]:
     return pts, kinds, dims
 
 
+def nullspace_columns(core, keys, point: gtsam.Values, directions=DIRECTIONS["vo"]) -> dict[str, np.ndarray]:
+    """Analytic nullspace columns (direction group -> ``(n, k)``, GTSAM's chart) over ``keys`` of a
+    :class:`fejgraph.engine.Smoother` ``core`` at ``point``; zero rows for kinds the directions do not move."""
+    pts, kinds, dims = _gtsam_points(core, keys, point)
+    return _nullspace(pts, kinds, dims, keys, directions)
+
+
 def _directions(core, keys, point: gtsam.Values, directions) -> tuple[dict, list, dict]:
-    """Analytic nullspace columns over ``keys`` of an engine window at ``point``."""
+    """:func:`nullspace_columns`, the ordering and the tangent dimensions."""
     pts, kinds, dims = _gtsam_points(core, keys, point)
     return _nullspace(pts, kinds, dims, keys, directions), list(keys), dims
 
@@ -226,34 +226,110 @@ def spurious_information(core, directions=DIRECTIONS["vo"], prior_slots=None) ->
     return out
 
 
-def _prior_information(core, slot) -> tuple[list, np.ndarray]:
-    """Keys and information matrix of the marginal prior at ``slot`` (its Jacobian is constant)."""
-    f = core.factors[slot]
-    lin = f.linearize(core.values)
-    info = np.asarray((lin if isinstance(lin, gtsam.HessianFactor) else gtsam.HessianFactor(lin)).information(), float)
-    return [int(k) for k in lin.keys()], info
+@dataclass(frozen=True)
+class MarginalPrior:
+    """One marginal prior as the monitor reads it: its keys (in its information's order), their kinds
+    (:func:`key_kind`) and tangent dimensions, its information ``Lambda_p``, and two points (key ->
+    4x4 pose / 3-vector / None for kinds the directions do not move): ``now``, where the window
+    takes its Jacobians (``x_bar``), and ``then``, where the prior took them when it was made (``x_p``)."""
+
+    keys: list
+    kinds: dict
+    dims: dict
+    info: np.ndarray
+    now: dict
+    then: dict
 
 
-def _injected(priors, directions) -> float:
-    """``rho`` of :func:`injected_information` from ``(N_now, N_then, info)`` per prior."""
-    k = sum(3 if d in ("translation", "rotation") else 1 for d in directions)
-    D, G, tr, n = np.zeros((k, k)), np.zeros((k, k)), 0.0, 0
-    for N_now, N_then, info in priors:
-        D += N_now.T @ info @ N_now - N_then.T @ info @ N_then
-        G += N_now.T @ N_now
-        tr += float(np.trace(info))
-        n += info.shape[0]
-    if not n or tr <= 0:
-        return float("nan")
-    w, V = np.linalg.eigh(G)
-    Gi = V @ np.diag(1.0 / np.sqrt(np.maximum(w, 1e-300))) @ V.T
-    return float(np.linalg.eigvalsh(Gi @ D @ Gi)[-1] / (tr / n))
+class MarginalPriors(Protocol):
+    """What :func:`injected_information` reads of an estimator core: its marginal priors, each with
+    the points of its Jacobians now and when it was made, and (for a core whose priors do not keep
+    that point) the moment new priors exist. ``core``: the core it reads."""
+
+    core: object
+
+    def priors(self) -> list[MarginalPrior]: ...
+
+    def made(self, prior_slots) -> None: ...
 
 
-def injected_information(core, prior_points: dict, directions=DIRECTIONS["vo"]) -> float:
+def _moved(point: dict, kinds: dict) -> dict:
+    """``point`` with None for the kinds the directions do not move."""
+    return {k: (v if kinds[k] in (POSE, POINT, VELOCITY) else None) for k, v in point.items()}
+
+
+class EnginePriors:
+    """:class:`MarginalPriors` of a :class:`fejgraph.engine.Smoother`, from its public attributes: the
+    priors are the factors at ``core.prior_slots`` (a constant Jacobian); ``x_bar`` is the mixed point
+    (:func:`fejgraph.engine.linearize.mixed_point`); ``x_p`` is recorded here by :meth:`made` (``points``:
+    slot -> ``gtsam.Values``), since the core does not keep it."""
+
+    def __init__(self, core, points: dict | None = None):
+        self.core = core
+        self.points = {} if points is None else points
+
+    def made(self, prior_slots) -> None:
+        core = self.core
+        mixed = mixed_point(core.values, core.first)
+        self.points = {s: v for s, v in self.points.items() if s in core.prior_slots}
+        for s in prior_slots:
+            self.points[s] = mixed.extract([int(k) for k in core.slot_keys[s]])
+
+    def priors(self) -> list[MarginalPrior]:
+        core = self.core
+        slots = sorted(s for s in core.prior_slots if s in self.points)
+        if not slots:
+            return []
+        mixed = mixed_point(core.values, core.first)
+        out = []
+        for s in slots:
+            lin = core.factors[s].linearize(core.values)
+            hf = lin if isinstance(lin, gtsam.HessianFactor) else gtsam.HessianFactor(lin)
+            keys = [int(k) for k in lin.keys()]
+            now, kinds, dims = _gtsam_points(core, keys, mixed)
+            then, _, _ = _gtsam_points(core, keys, self.points[s])
+            out.append(MarginalPrior(keys, kinds, dims, np.asarray(hf.information(), float), now, then))
+        return out
+
+
+class KernelPriors:
+    """:class:`MarginalPriors` of a :class:`fejgraph.smoother.SlidingWindowSmoother`, from its public
+    attributes: its priors (``sm.priors``) keep their information ``A^T A`` and their anchor
+    ``LinearPrior.lin_point`` (the estimate when they were made). ``x_p`` is a key's first estimate if
+    it has one (first estimates never change once recorded), else the anchor; ``x_bar`` is the first
+    estimate, else the estimate. Nothing to record when priors are made."""
+
+    def __init__(self, sm):
+        self.core = sm
+
+    def made(self, prior_slots) -> None:
+        pass
+
+    def priors(self) -> list[MarginalPrior]:
+        st = self.core.state
+        out = []
+        for p in self.core.priors:
+            keys = list(p.keys)
+            dims = dict(zip(keys, p.dims))
+            kinds = {k: key_kind(k, st.kind(k), dims[k]) for k in keys}
+            fe = {k: st.first_estimate(k) for k in keys}
+            now = {k: (st.value(k) if fe[k] is None else fe[k]) for k in keys}
+            then = {k: (p.lin_point[k] if fe[k] is None else fe[k]) for k in keys}
+            out.append(MarginalPrior(keys, kinds, dims, p.A.T @ p.A, _moved(now, kinds), _moved(then, kinds)))
+        return out
+
+
+def marginal_priors(core) -> MarginalPriors:
+    """The :class:`MarginalPriors` adapter of an estimator core: :class:`KernelPriors` for a
+    :class:`fejgraph.smoother.SlidingWindowSmoother`, else :class:`EnginePriors`."""
+    from fejgraph.smoother import SlidingWindowSmoother
+
+    return KernelPriors(core) if isinstance(core, SlidingWindowSmoother) else EnginePriors(core)
+
+
+def injected_information(priors: MarginalPriors, directions=DIRECTIONS["vo"]) -> float:
     """``rho`` of the information the marginal priors hold along ``N`` at the window's Jacobian point
-    ``x_bar`` beyond what they held at their own Jacobian point ``x_p`` (``prior_points``: slot ->
-    ``gtsam.Values`` of ``x_p``, recorded when the prior was made):
+    ``x_bar`` beyond what they held at their own Jacobian point ``x_p`` (:class:`MarginalPrior`):
 
         ``Delta = sum_p N(x_bar)^T Lambda_p N(x_bar) - N(x_p)^T Lambda_p N(x_p)``,
         ``rho = lambda_max(G^-1/2 Delta G^-1/2) / [sum_p tr(Lambda_p) / sum_p n_p]``, ``G = N^T N``:
@@ -265,47 +341,20 @@ def injected_information(core, prior_points: dict, directions=DIRECTIONS["vo"]) 
     (absolute factors such as a gauge prior hold the same information in both terms), so ``Delta``
     is the information the window gains along ``N`` from two linearization points of one state
     (Dong-Si & Mourikis eq. 27). FEJ keeps ``x_bar = x_p`` on every prior key: 0. NaN without priors."""
-    slots = sorted(s for s in core.prior_slots if s in prior_points)
-    if not slots:
+    k = sum(3 if d in ("translation", "rotation") else 1 for d in directions)
+    D, G, tr, n = np.zeros((k, k)), np.zeros((k, k)), 0.0, 0
+    for p in priors.priors():
+        N_now = np.hstack(list(_nullspace(p.now, p.kinds, p.dims, p.keys, directions).values()))
+        N_then = np.hstack(list(_nullspace(p.then, p.kinds, p.dims, p.keys, directions).values()))
+        D += N_now.T @ p.info @ N_now - N_then.T @ p.info @ N_then
+        G += N_now.T @ N_now
+        tr += float(np.trace(p.info))
+        n += p.info.shape[0]
+    if not n or tr <= 0:
         return float("nan")
-    mixed = mixed_point(core.values, core.first)
-    out = []
-    for s in slots:
-        keys, info = _prior_information(core, s)
-        N_now = np.hstack(list(_directions(core, keys, mixed, directions)[0].values()))
-        N_then = np.hstack(list(_directions(core, keys, prior_points[s], directions)[0].values()))
-        out.append((N_now, N_then, info))
-    return _injected(out, directions)
-
-
-def injected_information_kernels(sm, directions=DIRECTIONS["vo"]) -> float:
-    """:func:`injected_information` of a :class:`fejgraph.smoother.SlidingWindowSmoother`, whose priors
-    keep their information ``A^T A`` and their anchor ``LinearPrior.lin_point`` (the estimate when they
-    were made). ``x_p`` is a key's first estimate if it has one (first estimates never change once
-    recorded), else the anchor; ``x_bar`` is the first estimate, else the estimate."""
-    if not sm.priors:
-        return float("nan")
-    st = sm.state
-    out = []
-    for p in sm.priors:
-        keys = list(p.keys)
-        dims = dict(zip(keys, p.dims))
-        kinds = {k: _symbol_kind(k, st.kind(k) == "Pose3", st.kind(k) == "Bias", dims[k]) for k in keys}
-        now = {}
-        for k in keys:
-            fe = st.first_estimate(k)
-            now[k] = st.value(k) if fe is None else fe
-        # the prior's Jacobian point: the mixed point of its making (first estimates never change
-        # once recorded; keys without one were linearized at the estimate then, its lin_point)
-        then = {k: (p.lin_point[k] if st.first_estimate(k) is None else st.first_estimate(k)) for k in keys}
-        for pts in (now, then):
-            for k in keys:
-                if kinds[k] not in (POSE, POINT, VELOCITY):
-                    pts[k] = None
-        N_now = np.hstack(list(_nullspace(now, kinds, dims, keys, directions).values()))
-        N_then = np.hstack(list(_nullspace(then, kinds, dims, keys, directions).values()))
-        out.append((N_now, N_then, p.A.T @ p.A))
-    return _injected(out, directions)
+    w, V = np.linalg.eigh(G)
+    Gi = V @ np.diag(1.0 / np.sqrt(np.maximum(w, 1e-300))) @ V.T
+    return float(np.linalg.eigvalsh(Gi @ D @ Gi)[-1] / (tr / n))
 
 
 @dataclass
@@ -328,18 +377,19 @@ class ObservabilityMonitor:
     window: bool = False
     injected: list = field(default_factory=list)    #: injected rho per marginalization (NaN: no prior yet)
     absolute: list = field(default_factory=list)    #: spurious_information(...)["window"] per record, if window
-    prior_points: dict = field(default_factory=dict, repr=False)
+    source: MarginalPriors | None = field(default=None, repr=False)  #: the core's priors (marginal_priors)
     warned: bool = False
 
+    def _priors(self, core) -> MarginalPriors:
+        if self.source is None or self.source.core is not core:
+            self.source = marginal_priors(core)
+        return self.source
+
     def before(self, core) -> None:
-        if hasattr(core, "priors"):                  # the kernels core (fejgraph.smoother): priors keep x_p
-            r = injected_information_kernels(core, self.directions)
-            self.injected.append(r)
-            self._warn(r)
-            return
-        r = injected_information(core, self.prior_points, self.directions)
+        source = self._priors(core)
+        r = injected_information(source, self.directions)
         self.injected.append(r)
-        if self.window:
+        if self.window and isinstance(source, EnginePriors):
             self.absolute.append(spurious_information(core, self.directions, prior_slots=())["window"])
         self._warn(r)
 
@@ -352,12 +402,7 @@ class ObservabilityMonitor:
                           "overconfident", RuntimeWarning, stacklevel=3)
 
     def after(self, core, prior_slots=()) -> None:
-        if hasattr(core, "priors"):
-            return
-        mixed = mixed_point(core.values, core.first)
-        self.prior_points = {s: v for s, v in self.prior_points.items() if s in core.prior_slots}
-        for s in prior_slots:
-            self.prior_points[s] = mixed.extract([int(k) for k in core.slot_keys[s]])
+        self._priors(core).made(prior_slots)
 
     def series(self) -> np.ndarray:
         return np.asarray(self.injected, float)

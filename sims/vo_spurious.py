@@ -38,11 +38,12 @@ import numpy as np
 from fejgraph.io.results import atomic_write, save_figure, write_npz, write_text
 from fejgraph.landmarks import VISION_FACTORS
 from fejgraph.metrics import so3_log, summarize_runs
-from fejgraph.nullspace import POINT, POSE, analytic_nullspace
+from fejgraph.observability import DIRECTIONS as _DIRECTIONS, nullspace_columns
 from fejgraph.variants import Variant
 from sims.vo_landmark_exit import LandmarkExitBackend
 
 DIRECTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
+DIRECTIONS_VO = _DIRECTIONS["vo"]  #: the direction groups of fejgraph.observability (translation, rotation)
 
 
 class SpuriousInfoBackend(LandmarkExitBackend):
@@ -106,14 +107,10 @@ class SpuriousInfoBackend(LandmarkExitBackend):
         """``S_d`` for :data:`DIRECTIONS` at the current linearization point (NaN: no prior yet)."""
         if not self.shadow:
             return np.full(6, np.nan)
-        core = self.core
-        lp = core.linearization_point()
+        lp = self.core.linearization_point()
         S = np.zeros(6)
         for pk, Hp in self.shadow:
-            kinds = {k: POSE if core.dims[k] == 6 else POINT for k in pk}
-            point = {k: (lp.atPose3(k).matrix() if kinds[k] == POSE else np.asarray(lp.atPoint3(k)))
-                     for k in pk}
-            N = analytic_nullspace(point, kinds, core.dims, pk)
+            N = nullspace_columns(self.core, pk, lp, DIRECTIONS_VO)
             Nd = np.hstack([N["translation"], N["rotation"]])
             S += np.einsum("id,ij,jd->d", Nd, Hp, Nd)
         return S

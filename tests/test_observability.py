@@ -7,7 +7,8 @@ import pytest
 from gtsam.symbol_shorthand import L, X
 
 from fejgraph.engine import Smoother
-from fejgraph.observability import ObservabilityMonitor, injected_information, spurious_information
+from fejgraph.observability import (EnginePriors, KernelPriors, ObservabilityMonitor, injected_information,
+                                    key_kind, marginal_priors, spurious_information)
 from fejgraph.variants import Variant
 
 
@@ -94,7 +95,8 @@ def test_fej_without_first_estimates_on_landmarks_is_caught():
 
 def test_injected_information_is_nan_without_priors():
     core = _chain()
-    assert np.isnan(injected_information(core, {}))
+    assert np.isnan(injected_information(EnginePriors(core)))
+    assert isinstance(marginal_priors(core), EnginePriors)
 
 
 def test_drop_in_takes_a_monitor_and_lock_variants_refuse_it():
@@ -135,7 +137,18 @@ def test_kernels_core_monitor_agrees_with_the_engine():
             warnings.simplefilter("ignore", RuntimeWarning)
             rec = run_vo(ds, b)
         out[v] = b.monitor.series()
+        assert isinstance(b.monitor.source, KernelPriors) and b.monitor.source.core is b.smoother
         np.testing.assert_array_equal(rec.extras["spurious_information"], out[v])
     assert len(out[Variant.FEJ]) > 10 and np.isnan(out[Variant.FEJ][0])
     assert np.nanmax(np.abs(out[Variant.FEJ])) <= 1e-12
     assert np.nanmax(out[Variant.STANDARD]) > 1e-6
+
+
+def test_key_kind_reads_gtsam_types_and_state_kinds():
+    from gtsam.symbol_shorthand import B, V
+
+    assert key_kind(X(0), "Pose3", 6) == "pose"
+    assert key_kind(B(0), "ConstantBias", 6) == key_kind(B(0), "Bias", 6) == "bias"   # GTSAM type, state kind
+    assert key_kind(V(0), "Vector", 3) == "velocity" and key_kind(B(0), "Vector", 3) == "bias"
+    assert key_kind(L(0), "Point3", 3) == "point"
+    assert key_kind(V(0), "Vector", 9) is None and key_kind(L(0), "Cal3_S2", 5) is None

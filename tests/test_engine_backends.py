@@ -1,7 +1,7 @@
 """The study back ends on the estimator core (``core="engine"``: sims.vo_run.EngineVoBackend,
 sims.vins_run.EngineVinsBackend): the same estimates as the batched-kernel smoother where both converge,
-and the studies' properties (FEJ consistent, STANDARD not; CKLAM with one clone is DROP; every policy
-through a run that comes to rest)."""
+and the studies' properties (FEJ consistent, STANDARD not; the VINS ones on both cores are in
+test_vins_run.py), and the core's retried optimization."""
 from __future__ import annotations
 
 import gtsam
@@ -11,13 +11,10 @@ import pytest
 from fejgraph.metrics import summarize_runs
 from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
-from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_experiment import limit_blas_threads
-from sims.vins_run import EngineVinsBackend, VinsCamera, WindowSchedule, run_vins
 from sims.vo_experiment import vo_task
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import EngineVoBackend, SmootherVoBackend, run_vo
-from test_vins_run import resting_trajectory
 
 limit_blas_threads(1)
 TIGHT = SmootherParams(max_iterations=100, relative_tol=1e-12, absolute_tol=1e-14)
@@ -28,7 +25,7 @@ def test_vo_engine_batch_equals_kernel_smoother_batch(camera):
     """Without marginalization and converged (LM to 1e-12), both cores reach the same estimates and
     covariances: the same factors, noise models and gauge. (Once FEJ marginalizes, LM's stopping point
     depends on its damping path, lambda I here against lambda diag(H) there, since the FEJ linear
-    system is not the cost's gradient; the policies are checked in test_policies_engine.py.)"""
+    system is not the cost's gradient; the policies are checked on both cores in test_policies.py.)"""
     ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=4.0, window=8), 0, 0)
     a, b = (run_vo(ds, B(Variant.BATCH, ds.camera_model, camera == "mono", None, params=TIGHT))
             for B in (SmootherVoBackend, EngineVoBackend))
@@ -45,31 +42,6 @@ def test_vo_engine_standard_far_less_consistent_than_fej():
     fej, std = summarize_runs([out["fej"]]), summarize_runs([out["standard"]])
     assert np.isfinite(fej["anees"]) and fej["anees"] < 15.0
     assert std["anees"] > 5.0 * fej["anees"] and std["anees_rot"] > 5.0 * fej["anees_rot"]
-
-
-@pytest.fixture(scope="module")
-def short_ds():
-    from sims.trajectory import SplineTrajectory
-
-    traj = SplineTrajectory.builtin(duration_s=4.0)
-    return build_vins_sim(traj, VinsSimConfig(duration_s=3.0, min_features=30), map_seed=5, noise_seed=6)
-
-
-def test_vins_engine_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
-    cam = VinsCamera.from_dataset(short_ds)
-    recs = [run_vins(short_ds, EngineVinsBackend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
-    np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
-    np.testing.assert_array_equal(recs[0].P, recs[1].P)
-    assert recs[1].extras["backend_duplicates"] == 0
-
-
-@pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
-def test_vins_engine_every_policy_completes_a_run_that_comes_to_rest(policy):
-    ds = build_vins_sim(resting_trajectory(), VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
-    rec = run_vins(ds, EngineVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
-    assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
-    s = summarize_runs([rec])
-    assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0
 
 
 def test_optimize_repeats_on_qr_then_with_more_damping():

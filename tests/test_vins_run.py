@@ -13,7 +13,7 @@ from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
 from sims.vins_experiment import limit_blas_threads
-from sims.vins_run import ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+from sims.vins_run import EngineVinsBackend, ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 
 limit_blas_threads(1)
 
@@ -63,22 +63,27 @@ def test_lock_window_matches_the_shifting_window(short_ds, n):
     assert max(sizes) == 4 + n - 1 and sizes[-1] >= 4  # window + N clones optimized, N marginalized at once
 
 
-def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
+BACKENDS = [SmootherVinsBackend, EngineVinsBackend]   # the kernel smoother and the estimator core
+
+
+@pytest.mark.parametrize("Backend", BACKENDS, ids=["kernels", "engine"])
+def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds, Backend):
     cam = VinsCamera.from_dataset(short_ds)
-    recs = [run_vins(short_ds, SmootherVinsBackend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
+    recs = [run_vins(short_ds, Backend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
     np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
     np.testing.assert_array_equal(recs[0].P, recs[1].P)
     assert recs[1].extras["backend_duplicates"] == 0
 
 
+@pytest.mark.parametrize("Backend", BACKENDS, ids=["kernels", "engine"])
 @pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
-def test_every_policy_completes_a_run_that_comes_to_rest(policy):
+def test_every_policy_completes_a_run_that_comes_to_rest(policy, Backend):
     """The platform brakes and rests: no parallax for new features, degenerate landmarks are dropped."""
     traj = resting_trajectory()
     ds = build_vins_sim(traj, VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
     speed = np.linalg.norm(ds.v_world, axis=1)
     assert speed[-15:].max() < 1e-6 and speed[:10].min() > 1.0  # the last 1.5 s: every clone of the window at rest
-    rec = run_vins(ds, SmootherVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
+    rec = run_vins(ds, Backend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
     assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
     s = summarize_runs([rec])
     assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0

@@ -24,8 +24,12 @@ from fejgraph.errors import DuplicateKeyError, key_name
 def _copy_value(value):
     if isinstance(value, np.ndarray):
         return np.array(value, dtype=float, copy=True)
-    if isinstance(value, (gtsam.Pose3, gtsam.Pose2, gtsam.Rot3, gtsam.NavState)):
+    if isinstance(value, (gtsam.Pose3, gtsam.Pose2)):
         return type(value)(value)
+    if isinstance(value, gtsam.Rot3):                  # the bindings have no copy constructor for these two
+        return gtsam.Rot3(value.matrix())
+    if isinstance(value, gtsam.NavState):
+        return gtsam.NavState(value.pose(), value.velocity())
     return value
 
 

@@ -177,16 +177,21 @@ class BlockSystem:
         self._w_e = self._w_rows = self._w_blk = []
 
     # ------------------------------------------------------------ solving
-    def factorize(self, damping: float = 0.0) -> "ReducedSystem":
-        """Damp by ``damping * diag(H)`` and form the Cholesky factor of the reduced system."""
+    def factorize(self, damping: float = 0.0, identity: bool = False) -> "ReducedSystem":
+        """Damp by ``damping * diag(H)`` (``identity``: by ``damping * I``, GTSAM's) and form the
+        Cholesky factor of the reduced system."""
         n_r = self.n_r
         S = self.S.copy()
         C = self.C.copy()
         if damping:  # on views of the diagonals of the fresh copies (no fancy-indexed gather and scatter)
             dS = S.reshape(-1)[::n_r + 1]
-            dS += damping * np.maximum(dS, 1e-9)
             dC = C.reshape(-1, 9)[:, ::4]
-            dC += damping * np.maximum(dC, 1e-9)
+            if identity:
+                dS += damping
+                dC += damping
+            else:
+                dS += damping * np.maximum(dS, 1e-9)
+                dC += damping * np.maximum(dC, 1e-9)
         Cinv = None
         g_r = self.g_r.copy()
         if self.n_e:

@@ -32,6 +32,8 @@ from fejgraph.engine.linearize import linearize_window, mixed_point
 from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_normal_equations
 from fejgraph.engine.exact_jacobian import exact_fej_graph
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
+from fejgraph.engine.schur import SchurSystem, schur_layout
+from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
 from fejgraph.engine.value_types import default_has_first_estimate, value_type
 from fejgraph.errors import UnknownKeyError, key_name
@@ -77,6 +79,8 @@ class Smoother:
         self._damping = Damping()
         self._ordering, self._ordering_keys = None, -1
         self._dense_layout = None
+        self._schur_layout = None
+        self.schur = True                          #: reduce point keys by a Schur complement (engine.schur)
         self.monitor = None                        #: an ObservabilityMonitor (fejgraph.observability) or None
         self._rebuild_graphs()
 
@@ -102,7 +106,7 @@ class Smoother:
 
     def _changed(self) -> None:
         """The structure changed (factors, keys or first estimates): caches built on it are stale."""
-        self._marginals = None
+        self._marginals = self._schur_factor = None
         self.version = getattr(self, "version", 0) + 1
 
     def _graph_of(self, i: int) -> gtsam.NonlinearFactorGraph:
@@ -258,6 +262,27 @@ class Smoother:
             if self._dense_layout is None or self._dense_layout.version != self.version:
                 self._dense_layout = DenseLayout(self, self.version)
             return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first)
+        lay = None if qr else self._schur()
+        if lay is not None:
+            return SchurSystem(lay, values, self.first, lambda: self._graph_system(values, False))
+        return self._graph_system(values, qr)
+
+    def _schur(self):
+        """The window's :class:`~fejgraph.engine.schur.SchurLayout` (cached per structure), or ``None``
+        where the Schur path does not apply (:func:`~fejgraph.engine.schur.schur_layout`)."""
+        if not self.schur or self.dense():
+            return None
+        if self._schur_layout is None or self._schur_layout[0] != self.version:
+            self._schur_layout = (self.version, schur_layout(self))
+        return self._schur_layout[1]
+
+    def _lm_error(self, values: gtsam.Values) -> float:
+        """:meth:`error`, with the batched camera factors of the Schur path evaluated in bulk."""
+        lay = None if self.lm.qr else self._schur()
+        e = None if lay is None else lay.error(values)
+        return self.error(values) if e is None else e
+
+    def _graph_system(self, values: gtsam.Values, qr: bool) -> GraphSystem:
         lin = self.linearize_exact(values) if qr else self.linearize(values)
         if self._ordering is None or self._ordering_keys != len(self.dims):
             self._ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
@@ -286,9 +311,9 @@ class Smoother:
         if not self.num_factors():
             return LMResult(0, 0, 0.0, 0.0, self.values)
         self._ordering = None
-        res = levenberg_marquardt(self.system_at, self.error, self.values, self.lm, bool(self.dims))
+        res = levenberg_marquardt(self.system_at, self._lm_error, self.values, self.lm, bool(self.dims))
         self.values = res.values
-        self._marginals = None
+        self._marginals = self._schur_factor = None
         return res
 
     # ------------------------------------------------------------------ marginalization
@@ -392,6 +417,11 @@ class Smoother:
         self._check_key(key)
         if key in self.frozen:
             return np.zeros((self.dims[key], self.dims[key]))
+        lay = self._schur()
+        if lay is not None:
+            C = self._schur_covariance(lay, key)
+            if C is not None:
+                return C
         if self._marginals is None:
             lin = self.linearize(gradient=False)
             if self.frozen:
@@ -400,6 +430,23 @@ class Smoother:
                 self._marginals = gtsam.Marginals(lin, self.values)
         with gtsam_errors(key):
             C = np.asarray(self._marginals.marginalCovariance(key))
+        return 0.5 * (C + C.T)
+
+    def _schur_covariance(self, lay, key: int) -> np.ndarray | None:
+        """``key``'s block of ``H^-1`` from the Schur-reduced factorization (:mod:`fejgraph.engine.schur`),
+        ``None`` if the blocks do not factor (then GTSAM's ``Marginals`` names the cause)."""
+        if self._schur_factor is None:
+            try:
+                self._schur_factor = SchurSystem(lay, self.values, self.first, None).system.factorize(0.0)
+            except NotPositiveDefinite:
+                return None
+        red = self._schur_factor
+        o = lay.r_offset.get(key)
+        if o is not None:
+            idx = np.arange(o, o + self.dims[key])
+            C = red.reduced_inverse_columns(idx)[idx]
+        else:
+            C = red.landmark_covariance(lay.e_index[key])
         return 0.5 * (C + C.T)
 
     # ------------------------------------------------------------------ transactions

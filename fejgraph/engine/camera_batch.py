@@ -1,0 +1,385 @@
+"""GTSAM's camera factors evaluated in bulk: one compiled pass per group instead of one C++ call per factor.
+
+``GenericStereoFactor3D`` (``Cal3_S2Stereo``) and ``GenericProjectionFactorCal3_S2`` on
+``(Pose3, Point3)`` are the bulk of a visual window. A factor is *batched* when its
+calibration, noise model and robust estimator are read from it and a probe confirms the
+bulk evaluation reproduces ``factor.linearize`` (whitened ``A`` and ``b``) and ``factor.error``
+at an inlier, an outlier and a point behind the camera (GTSAM's Python API does not expose
+``body_P_sensor`` or the cheirality flags of stereo factors; the probe rejects any factor
+they change). Anything else stays on GTSAM's own linearization.
+
+The model, as GTSAM's (``StereoCamera::project``, ``PinholeCamera::project``):
+``q = R^T (p - t)`` (camera frame), stereo ``h = (c_x + f_x q_x/q_z, c_x + f_x (q_x - b)/q_z,
+c_y + f_y q_y/q_z)``, mono ``h = (f_x q_x/q_z + s q_y/q_z + c_x, f_y q_y/q_z + c_y)``; the
+error ``e = h - z`` whitened by the noise model's ``R``; behind the camera (``q_z <= 0``)
+``e = 2 f_x`` in every row with zero Jacobians. Robust models reweight ``A`` and ``e`` by
+``sqrt(w(||R e||))`` (GTSAM's block reweighting) and cost ``rho(||R e||)``; Gaussian ones
+cost ``0.5 ||R e||^2``. Under FEJ the Jacobian (and its robust weight) is taken at the mixed
+point ``x_bar``, the residual (and its weight) at ``x`` (:mod:`fejgraph.engine.linearize`).
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from custom_factors._camera_jit import camera_jacobians, camera_points
+
+__all__ = ["batch_signature", "batchable_slots", "CameraBatch", "CameraBatches"]
+
+_I4 = np.eye(4)
+_TYPES = (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2)
+_PROBE_POSE = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 0.3), gtsam.Point3(0.2, -0.1, 0.3))
+
+
+def _robust_of(model):
+    """``(name, k)`` of a supported robust estimator, ``None`` for a Gaussian model, ``False`` if unsupported."""
+    if not isinstance(model, gtsam.noiseModel.Robust):
+        return None
+    rob = model.robust()
+    big = 1e6
+    if isinstance(rob, gtsam.noiseModel.mEstimator.Huber):
+        return ("huber", float(rob.weight(big)) * big)
+    if isinstance(rob, gtsam.noiseModel.mEstimator.Cauchy):
+        w = float(rob.weight(1.0))
+        return ("cauchy", float(np.sqrt(w / (1.0 - w))))
+    return False
+
+
+def _sqrt_weight(robust, r: np.ndarray) -> np.ndarray:
+    kind, k = robust
+    if kind == "huber":
+        return np.sqrt(np.where(r <= k, 1.0, k / np.maximum(r, 1e-300)))
+    return np.sqrt(k * k / (k * k + r * r))
+
+
+def _loss(robust, r: np.ndarray) -> np.ndarray:
+    if robust is None:
+        return 0.5 * r * r
+    kind, k = robust
+    if kind == "huber":
+        return np.where(r <= k, 0.5 * r * r, k * r - 0.5 * k * k)
+    return 0.5 * k * k * np.log1p((r / k) ** 2)
+
+
+def _describe(f):
+    """``(kind, calibration, R, robust)`` read from ``f``, or ``None`` if ``f`` is not a supported type."""
+    if isinstance(f, gtsam.GenericStereoFactor3D):
+        K = f.calibration()
+        kind, cal = "stereo", (K.fx(), K.fy(), K.skew(), K.px(), K.py(), K.baseline())
+    elif isinstance(f, gtsam.GenericProjectionFactorCal3_S2):
+        if f.throwCheirality():
+            return None
+        K = f.calibration()
+        kind, cal = "mono", (K.fx(), K.fy(), K.skew(), K.px(), K.py(), 0.0)
+    else:
+        return None
+    model = f.noiseModel()
+    robust = _robust_of(model)
+    if robust is False:
+        return None
+    base = model.noise() if robust is not None else model
+    if base.isConstrained():
+        return None
+    return kind, tuple(float(c) for c in cal), np.asarray(base.R(), float), robust
+
+
+def batch_signature(f, pose_key: int, point_key: int):
+    """The bulk group ``f`` belongs to (a hashable tuple) if its evaluation is verified (module docstring),
+    else ``None``. ``pose_key``, ``point_key``: its keys (a Pose3 and a Point3)."""
+    d = _describe(f)
+    if d is None:
+        return None
+    kind, cal, R, robust = d
+    batch = CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), _measured(f, kind)[None])
+    z = batch.z[0]
+    pose = _PROBE_POSE
+    # a point on the measured ray at depth 4 (inlier), moved sideways (outlier), and behind the camera
+    ray = np.array([(z[0] - cal[3]) / cal[0], (z[-1] - cal[4]) / cal[1], 1.0])
+    for q in (4.0 * ray + np.array([1e-3, -2e-3, 0.0]), 4.0 * ray + np.array([0.7, 0.4, 0.0]), -ray):
+        p = pose.transformFrom(q)
+        vals = gtsam.Values()
+        vals.insert(pose_key, pose)
+        vals.insert(point_key, gtsam.Point3(*p))
+        try:
+            lin = f.linearize(vals)
+            err = f.error(vals)
+        except RuntimeError:
+            return None          # GTSAM throws here (a cheirality exception): keep GTSAM's behaviour
+        Ab = np.asarray(lin.augmentedJacobian(), float)
+        cols = [int(k) for k in lin.keys()]
+        T = pose.matrix()[None]
+        e, Hs = batch.whitened(T, p[None], T, p[None])
+        A = np.concatenate(Hs if cols == [pose_key, point_key] else Hs[::-1], axis=2)[0]
+        scale = 1.0 + np.abs(Ab).max()
+        if not (np.allclose(A, Ab[:, :-1], rtol=1e-9, atol=1e-9 * scale)
+                and np.allclose(-e[0], Ab[:, -1], rtol=1e-9, atol=1e-9 * scale)
+                and abs(batch.errors(T, p[None]).sum() - err) <= 1e-9 * (1.0 + abs(err))):
+            return None
+    return kind, cal, R.tobytes(), robust
+
+
+class CameraBatch:
+    """``N`` camera factors of one signature; poses and points given per factor as arrays."""
+
+    def __init__(self, kind: str, cal: tuple, R: np.ndarray, robust, pose_idx: np.ndarray, point_idx: np.ndarray,
+                 z: np.ndarray):
+        self.kind, self.cal, self.R, self.robust = kind, cal, R, robust
+        self.mode = 1 if kind == "stereo" else 0
+        self.m = 3 if kind == "stereo" else 2
+        self.pose_idx, self.point_idx, self.z = pose_idx, point_idx, z
+        off = R - np.diag(np.diag(R))
+        self.R_diag = np.diag(R).copy() if not off.any() else None
+
+    def _project(self, q: np.ndarray) -> np.ndarray:
+        fx, fy, s, cx, cy, b = self.cal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = 1.0 / q[:, 2]
+            if self.mode == 1:
+                h = np.stack([cx + fx * q[:, 0] * iz, cx + fx * (q[:, 0] - b) * iz, cy + fy * q[:, 1] * iz], axis=1)
+            else:
+                x, y = q[:, 0] * iz, q[:, 1] * iz
+                h = np.stack([fx * x + s * y + cx, fy * y + cy], axis=1)
+        e = h - self.z
+        e[q[:, 2] <= 0] = 2.0 * fx
+        return e
+
+    def _whiten(self, e: np.ndarray) -> np.ndarray:
+        return e * self.R_diag if self.R_diag is not None else e @ self.R.T
+
+    def _whiten_rows(self, H: np.ndarray) -> np.ndarray:
+        """``R H`` per factor, ``H`` (N, m, d)."""
+        if self.R_diag is not None:
+            H *= self.R_diag[None, :, None]
+            return H
+        return np.einsum("ij,njk->nik", self.R, H)
+
+    def _calibrate(self, H: np.ndarray) -> np.ndarray:
+        """``[[f_x, s], [0, f_y]] H`` per factor: normalized mono Jacobians to pixels."""
+        fx, fy, s = self.cal[0], self.cal[1], self.cal[2]
+        out = np.empty_like(H)
+        out[:, 0] = fx * H[:, 0] + s * H[:, 1]
+        out[:, 1] = fy * H[:, 1]
+        return out
+
+    def errors(self, T: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """GTSAM's ``error`` of every factor at poses ``T`` (N, 4, 4) and points ``p`` (N, 3)."""
+        ew = self._whiten(self._project(camera_points(T, p, _I4)))
+        return _loss(self.robust, np.sqrt(np.einsum("ij,ij->i", ew, ew)))
+
+    def whitened(self, Tc, pc, Tl, pl):
+        """``(e, [A_pose, A_point])``: the whitened (robust-weighted) error at ``(Tc, pc)`` and Jacobians at
+        ``(Tl, pl)``, as GTSAM's ``linearize`` gives them (``e = -b``)."""
+        fx, fy, _, _, _, b = self.cal
+        q, Hp, Hl = camera_jacobians(Tc, pc, Tl, pl, _I4, self.mode, fx, fy, b)
+        if self.mode == 0:
+            Hp, Hl = self._calibrate(Hp), self._calibrate(Hl)
+        ql = None
+        behind_l = None
+        if Tl is not Tc or pl is not pc:
+            ql = camera_points(Tl, pl, _I4)
+            behind_l = ql[:, 2] <= 0
+        else:
+            behind_l = q[:, 2] <= 0
+        if behind_l.any():
+            Hp[behind_l] = 0.0
+            Hl[behind_l] = 0.0
+        ew = self._whiten(self._project(q))
+        Hp, Hl = self._whiten_rows(Hp), self._whiten_rows(Hl)
+        if self.robust is not None:
+            wb = _sqrt_weight(self.robust, np.sqrt(np.einsum("ij,ij->i", ew, ew)))
+            if ql is None:
+                wa = wb
+            else:
+                el = self._whiten(self._project(ql))
+                wa = _sqrt_weight(self.robust, np.sqrt(np.einsum("ij,ij->i", el, el)))
+            ew = ew * wb[:, None]
+            Hp = Hp * wa[:, None, None]
+            Hl = Hl * wa[:, None, None]
+        return ew, [Hp, Hl]
+
+
+def _pose_rows(values: gtsam.Values) -> np.ndarray:
+    """Every Pose3 of ``values`` as (n, 4, 4), in sorted key order (``gtsam.utilities.extractPose3``)."""
+    rows = np.asarray(gtsam.utilities.extractPose3(values), float).reshape(-1, 12)
+    T = np.zeros((len(rows), 4, 4))
+    T[:, :3, :3] = rows[:, :9].reshape(-1, 3, 3)
+    T[:, :3, 3] = rows[:, 9:]
+    T[:, 3, 3] = 1.0
+    return T
+
+
+class _Reader:
+    """Reads the Pose3 or Point3 of a fixed key list from ``gtsam.Values`` in one C++ call where it is safe.
+
+    ``key_types``: ``{key: (type name, dimension)}`` of every value that will be read from.
+    """
+
+    def __init__(self, keys, pose: bool, key_types: dict):
+        self.keys, self.pose = list(keys), pose
+        if pose:
+            same = sorted(k for k, (t, _) in key_types.items() if t == "Pose3")
+        else:
+            same = sorted(k for k, (t, d) in key_types.items() if t != "Pose3")
+        pos = {k: t for t, k in enumerate(same)}
+        self.rows = np.array([pos.get(k, -1) for k in self.keys], np.int64)
+        # extractPoint3 reads every vector value as a Point3 (a Point2 out of bounds), so it is used
+        # only where every value that is not a Pose3 is a 3-vector
+        self.bulk = pose or all(t == "Pose3" or d == 3 for t, d in key_types.values())
+        self.n_same = len(same)
+
+    def read(self, values: gtsam.Values) -> np.ndarray:
+        if self.pose:
+            return _pose_rows(values)[self.rows]
+        if self.bulk:
+            P = np.asarray(gtsam.utilities.extractPoint3(values), float).reshape(-1, 3)
+            if len(P) == self.n_same:
+                return P[self.rows]
+        return np.array([values.atPoint3(k) for k in self.keys], float).reshape(-1, 3)
+
+
+def _type(core, key: int) -> str:
+    return core.types.get(key) or core.type_of(key)
+
+
+def _is_point(core, key: int) -> bool:
+    """A Point3 value (GTSAM's Point3 is a 3-vector: its type reads as a vector)."""
+    return core.dims[key] == 3 and _type(core, key) in ("Point3", "Vector")
+
+
+#: signatures whose bulk evaluation passed the full probe (:func:`batch_signature`) in this process
+_VERIFIED: dict = {}
+
+
+def _signature_key(d) -> tuple:
+    kind, cal, R, robust = d
+    return kind, cal, R.tobytes(), robust
+
+
+def _measured(f, kind: str) -> np.ndarray:
+    return np.asarray(f.measured().vector() if kind == "stereo" else f.measured(), float)
+
+
+def batchable_slots(core) -> dict:
+    """``{slot: signature}`` of the window's camera factors that are evaluated in bulk (on a Pose3 and a
+    Point3 key, not a marginal prior); cached per slot while its factor stays.
+
+    A signature (calibration, noise model, robust estimator) is probed in full once
+    (:func:`batch_signature`); every further factor of it is checked against GTSAM's
+    ``unwhitenedError`` at the window's estimate, which a ``body_P_sensor`` would change (where the
+    point is behind the camera there, the factor gets the full probe).
+    """
+    cache = core.__dict__.setdefault("_batch_signatures", {})
+    out, fresh = {}, {}
+    for i, f in enumerate(core.factors):
+        hit = cache.get(i)
+        if hit is not None and hit[0] is f:
+            if hit[1] is not None:
+                out[i] = hit[1]
+            continue
+        if f is None or not isinstance(f, _TYPES) or i in core.prior_slots:
+            cache[i] = (f, None, None)
+            continue
+        keys = core.slot_keys[i]
+        d = None
+        if len(keys) == 2 and _type(core, keys[0]) == "Pose3" and _is_point(core, keys[1]):
+            d = _describe(f)
+        if d is None:
+            cache[i] = (f, None, None)
+            continue
+        key = _signature_key(d)
+        if key not in _VERIFIED:
+            _VERIFIED[key] = batch_signature(f, keys[0], keys[1]) is not None
+        if not _VERIFIED[key]:
+            cache[i] = (f, None, None)
+            continue
+        fresh.setdefault(key, []).append(i)
+    for key, slots in fresh.items():
+        kind, cal, Rb, robust = key
+        m = 3 if kind == "stereo" else 2
+        z = np.array([_measured(core.factors[i], kind) for i in slots]).reshape(-1, m)
+        T = np.array([core.values.atPose3(core.slot_keys[i][0]).matrix() for i in slots]).reshape(-1, 4, 4)
+        p = np.array([core.values.atPoint3(core.slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
+        b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z)
+        q = camera_points(T, p, _I4)
+        mine = b._project(q)
+        theirs = np.array([core.factors[i].unwhitenedError(core.values) for i in slots], float).reshape(-1, m)
+        ok = (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & (q[:, 2] > 0)
+        for n, i in enumerate(slots):
+            f = core.factors[i]
+            good = bool(ok[n]) or (q[n, 2] <= 0 and batch_signature(f, *core.slot_keys[i]) is not None)
+            cache[i] = (f, key, z[n]) if good else (f, None, None)
+            if good:
+                out[i] = key
+    return out
+
+
+class CameraBatches:
+    """The batched camera factors of a window, grouped by signature (:func:`batch_signature`).
+
+    ``slots``: the window's factor slots to batch with their signatures; ``offset_of(key)``: the
+    key's column offset in the block system (:class:`fejgraph.solve.BlockSystem`'s convention).
+    """
+
+    def __init__(self, core, slots: dict, offset_of):
+        pose_keys = sorted({core.slot_keys[i][0] for i in slots})
+        point_keys = sorted({core.slot_keys[i][1] for i in slots})
+        ppos = {k: t for t, k in enumerate(pose_keys)}
+        qpos = {k: t for t, k in enumerate(point_keys)}
+        known = core.types
+        types = {k: (known.get(k) or core.type_of(k), d) for k, d in core.dims.items()}
+        pose_off = np.array([offset_of(k) for k in pose_keys], np.int64)
+        point_off = np.array([offset_of(k) for k in point_keys], np.int64)
+        self.poses = _Reader(pose_keys, True, types)
+        self.points = _Reader(point_keys, False, types)
+        first_types = {k: types[k] for k in core.first.keys()}
+        fp = [k for k in pose_keys if core.first.exists(k)]
+        fq = [k for k in point_keys if core.first.exists(k)]
+        self.first_poses = (np.array([ppos[k] for k in fp], np.int64), _Reader(fp, True, first_types)) if fp else None
+        self.first_points = (np.array([qpos[k] for k in fq], np.int64), _Reader(fq, False, first_types)) if fq else None
+        groups: dict = {}
+        for i, sig in slots.items():
+            groups.setdefault(sig, []).append(i)
+        self.slots = set(slots)
+        self.batches = []
+        for sig, members in groups.items():
+            kind, cal, Rb, robust = sig
+            m = 3 if kind == "stereo" else 2
+            R = np.frombuffer(Rb).reshape(m, m)
+            cache = core._batch_signatures
+            z = np.array([cache[i][2] for i in members], float).reshape(-1, m)
+            pk = [core.slot_keys[i][0] for i in members]
+            qk = [core.slot_keys[i][1] for i in members]
+            b = CameraBatch(kind, cal, R, robust, np.array([ppos[k] for k in pk], np.int64),
+                            np.array([qpos[k] for k in qk], np.int64), z)
+            b.offsets = np.stack([pose_off[b.pose_idx], point_off[b.point_idx]], axis=1)
+            self.batches.append(b)
+
+    def _arrays(self, values: gtsam.Values, first: gtsam.Values | None):
+        T, p = self.poses.read(values), self.points.read(values)
+        if first is None:
+            return T, p, T, p
+        Tl, pl = T, p
+        if self.first_poses is not None:
+            Tl = T.copy()
+            Tl[self.first_poses[0]] = self.first_poses[1].read(first)
+        if self.first_points is not None:
+            pl = p.copy()
+            pl[self.first_points[0]] = self.first_points[1].read(first)
+        return T, p, Tl, pl
+
+    def blocks(self, values: gtsam.Values, first: gtsam.Values | None):
+        """Per group ``(offsets, e, [A_pose, A_point])``: residuals at ``values``, Jacobians at the mixed point."""
+        T, p, Tl, pl = self._arrays(values, first)
+        out = []
+        for b in self.batches:
+            ti, qi = b.pose_idx, b.point_idx
+            same = Tl is T and pl is p
+            Tc, pc = T[ti], p[qi]
+            e, Hs = b.whitened(Tc, pc, Tc if same else Tl[ti], pc if same else pl[qi])
+            out.append((b.offsets, e, Hs))
+        return out
+
+    def error(self, values: gtsam.Values) -> float:
+        """GTSAM's error of the batched factors at ``values``."""
+        T, p = self.poses.read(values), self.points.read(values)
+        return float(sum(b.errors(T[b.pose_idx], p[b.point_idx]).sum() for b in self.batches))

@@ -1,0 +1,296 @@
+"""The window's FEJ system with its point keys eliminated by a Schur complement (the classic BA reduction).
+
+For windows with many 3-dimensional keys that no factor shares (landmarks in visual odometry),
+GTSAM's multifrontal elimination from Python costs far more than the reduction done in blocks.
+The system is the one :mod:`fejgraph.engine.linearize` builds (FEJ: every Jacobian at the mixed
+point ``x_bar``, every residual at ``x``); only the solve differs.
+
+- *Eliminated* keys ``E``: 3-dimensional, not frozen, every factor on them in Jacobian form
+  (a ``NoiseModelFactor`` without a constrained model, not a marginal prior) and no factor on
+  two of them, so their information ``C`` is block-diagonal. Their factors (the *E-factors*) are
+  linearized by GTSAM (``NonlinearFactorGraph.linearize``, C++) and read as blocks from one
+  ``sparseJacobian_`` per graph: ``A`` at ``x_bar``, ``b`` at ``x``.
+- *Reduced* keys ``R``: all others; the factors on ``R`` only give the dense ``(H_RR, g_R)``
+  (:func:`~fejgraph.engine.dense.fej_normal_equations`).
+
+A Levenberg-Marquardt trial adds GTSAM's damping ``lambda I`` and solves, in
+:class:`fejgraph.solve.BlockSystem`'s compiled loops,
+``(S - W C^-1 W^T) dx_R = g_R - W C^-1 g_E``, ``dx_E = C^-1 (g_E - W^T dx_R)``
+(``S``, ``W``, ``C``: the blocks of ``H = A^T A`` over ``R x R``, ``R x E``, ``E x E``; ``g = A^T b``).
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fejgraph.engine.camera_batch import CameraBatches, batchable_slots
+from fejgraph.engine.dense import KeyLayout, fej_normal_equations
+from fejgraph.engine.linearize import mixed_point
+from fejgraph.errors import UnderconstrainedError
+from fejgraph.solve import BlockSystem, NotPositiveDefinite
+
+__all__ = ["SchurLayout", "SchurSystem", "schur_layout", "SCHUR_MIN_POINTS", "SCHUR_MAX_REDUCED"]
+
+#: the Schur path is taken with at least this many eliminated keys ...
+SCHUR_MIN_POINTS = 16
+#: ... and at most this many reduced dimensions (the reduced system is factored densely)
+SCHUR_MAX_REDUCED = 900
+#: reduced keys of an E-factor may have at most this many dimensions (the coupling blocks' width)
+_MAX_R_DIM = 6
+
+
+def _jacobian_form(f) -> bool:
+    if not isinstance(f, gtsam.NoiseModelFactor) or isinstance(f, gtsam.LinearContainerFactor):
+        return False
+    m = f.noiseModel()
+    return m is not None and not m.isConstrained()
+
+
+def _bad_slots(core) -> set:
+    """Slots whose factor may not touch an eliminated key: not in Jacobian form, a marginal prior, or
+    a key wider than :data:`_MAX_R_DIM` (cached per slot while its factor stays)."""
+    cache = core.__dict__.setdefault("_schur_slot_ok", {})
+    bad = set()
+    for i, f in enumerate(core.factors):
+        if f is None:
+            continue
+        hit = cache.get(i)
+        if hit is None or hit[0] is not f:
+            ok = i not in core.prior_slots and _jacobian_form(f) and all(core.dims[j] <= _MAX_R_DIM
+                                                                            for j in core.slot_keys[i])
+            hit = cache[i] = (f, ok)
+        if not hit[1]:
+            bad.add(i)
+    return bad
+
+
+def eliminable_keys(core) -> list[int]:
+    """The keys ``E`` (module docstring), in the window's key order."""
+    frozen, slots_of = core.frozen, core.key_slots
+    bad = _bad_slots(core)
+    cand = {k for k, d in core.dims.items() if d == 3 and k not in frozen and slots_of[k] and bad.isdisjoint(slots_of[k])}
+    shared = set()
+    for ks in core.slot_keys:            # no factor on two eliminated keys: drop every shared one
+        if ks is not None and len(ks) > 1:
+            n = 0
+            for j in ks:
+                if j in cand:
+                    n += 1
+            if n > 1:
+                shared.update(ks)
+    cand -= shared
+    return [k for k in core.dims if k in cand]
+
+
+class _BlockReader:
+    """Reads the whitened ``A`` blocks and ``b`` of a fixed list of E-factors from ``sparseJacobian_``.
+
+    Factors are grouped by shape (rows, key dimensions); within a factor the reduced keys come
+    first in the factor's own order, the eliminated key last (the compiled pose-point path of
+    :class:`~fejgraph.solve.BlockSystem` takes ``[6, 3]``). Each group's Jacobians are one array
+    ``(N, m, D)`` (the key blocks side by side), filled by one scatter: an entry ``(i, j, s)`` of
+    ``sparseJacobian_`` (GTSAM leaves exact zeros out, so the entries can change between calls)
+    lands at ``row_base[i] + key_start[factor(i), key(j)] + col_in[j]``.
+    """
+
+    def __init__(self, factors, keys_of, e_index: dict, r_offset: dict, dims: dict, n_r: int):
+        self.graph = gtsam.NonlinearFactorGraph()
+        for f in factors:
+            self.graph.push_back(f)
+        keys = sorted({k for ks in keys_of for k in ks})
+        col_start = np.cumsum([0] + [dims[k] for k in keys])
+        self.n_cols = int(col_start[-1])
+        self.n_keys = len(keys)
+        key_pos = {k: t for t, k in enumerate(keys)}
+        self.col_key = np.repeat(np.arange(len(keys)), [dims[k] for k in keys])
+        self.col_in = np.arange(self.n_cols) - col_start[self.col_key]
+        rows = np.array([f.dim() for f in factors], np.int64)
+        row_start = np.concatenate([[0], np.cumsum(rows)])
+        self.n_rows = int(row_start[-1])
+        row_fac = np.repeat(np.arange(len(factors)), rows)
+        groups: dict = {}
+        for n, ks in enumerate(keys_of):
+            ordered = [k for k in ks if k not in e_index] + [k for k in ks if k in e_index]
+            groups.setdefault((int(rows[n]), tuple(dims[k] for k in ordered)), []).append((n, ordered))
+        self.row_base = np.empty(self.n_rows, np.int64)
+        codes, starts = [], []
+        self.groups, base = [], 0
+        for (m, kd), members in groups.items():
+            D, N = sum(kd), len(members)
+            idx = np.array([n for n, _ in members], np.int64)
+            rs = (row_start[idx][:, None] + np.arange(m)).ravel()
+            self.row_base[rs] = base + np.arange(N * m) * D
+            kst = np.concatenate([[0], np.cumsum(kd)[:-1]])
+            for n, o in members:
+                codes += [n * self.n_keys + key_pos[k] for k in o]
+                starts += list(kst)
+            offs = np.array([[r_offset.get(k, -1) if k not in e_index else n_r + 3 * e_index[k] for k in o]
+                             for _, o in members], np.int64)
+            self.groups.append((m, kd, N, base, offs, rs))
+            base += N * m * D
+        self.size = base
+        order = np.argsort(codes)
+        self.codes = np.asarray(codes, np.int64)[order]
+        self.key_start = np.asarray(starts, np.int64)[order]
+        self.row_fac_code = row_fac * self.n_keys
+        self._cache = None
+
+    def _dest(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        c = self._cache
+        if c is not None and len(c[0]) == len(i) and np.array_equal(c[0], i) and np.array_equal(c[1], j):
+            return c[2]
+        pos = np.searchsorted(self.codes, self.row_fac_code[i] + self.col_key[j])
+        dest = self.row_base[i] + self.key_start[pos] + self.col_in[j]
+        self._cache = (i, j, dest)
+        return dest
+
+    def blocks(self, lin_A: gtsam.GaussianFactorGraph, lin_b: gtsam.GaussianFactorGraph):
+        """Per group: ``(offsets, e, [A_a])`` with ``e = -b`` (whitened residual), ``A`` from ``lin_A``."""
+        S = lin_A.sparseJacobian_()
+        i, j = S[0].astype(np.int64) - 1, S[1].astype(np.int64) - 1
+        a_ent = j < self.n_cols
+        flat = np.zeros(self.size)
+        flat[self._dest(i[a_ent], j[a_ent])] = S[2][a_ent]
+        if lin_b is not lin_A:
+            S = lin_b.sparseJacobian_()
+            i, j = S[0].astype(np.int64) - 1, S[1].astype(np.int64) - 1
+        bb = j == self.n_cols
+        b = np.zeros(self.n_rows)
+        b[i[bb]] = S[2][bb]
+        out = []
+        for m, kd, N, base, offs, rs in self.groups:
+            J = flat[base:base + N * m * sum(kd)].reshape(N, m, sum(kd))
+            Hs, o = [], 0
+            for d in kd:
+                Hs.append(J[:, :, o:o + d])
+                o += d
+            out.append((offs, -b[rs].reshape(N, m), Hs))
+        return out
+
+
+class SchurLayout:
+    """What stays fixed while the window's structure does (one per ``Smoother.version``)."""
+
+    def __init__(self, core, version: int, e_keys: list[int], batch: bool = True):
+        self.version = version
+        self.e_keys = e_keys
+        e_index = {k: t for t, k in enumerate(e_keys)}
+        self.e_index = e_index
+        self.r_all = [k for k in core.dims if k not in e_index and core.key_slots[k]]
+        self.r_free = [k for k in self.r_all if k not in core.frozen]
+        self.r_offset, o = {}, 0
+        for k in self.r_free:
+            self.r_offset[k] = o
+            o += core.dims[k]
+        self.n_r, self.n_e = o, len(e_keys)
+        self.dims = core.dims
+        self.r_layout = KeyLayout(self.r_all, core.dims)
+        keep = np.ones(self.r_layout.n, bool)
+        for k, j, d in zip(self.r_layout.keys, self.r_layout.offsets, self.r_layout.dims_list):
+            if k in core.frozen:
+                keep[j:j + d] = False
+        self.r_keep = None if keep.all() else np.nonzero(keep)[0]
+        e_slots = {i for k in e_keys for i in core.key_slots[k]}
+        sigs = batchable_slots(core) if batch else {}
+        self.batches = CameraBatches(core, sigs, self.offset_of) if sigs else None
+        free_e = sorted(i for i in e_slots if i not in core.fe_slots and i not in sigs)
+        fe_e = sorted(i for i in e_slots if i in core.fe_slots and i not in sigs)
+        self.free_e = self._reader(core, free_e)
+        self.fe_e = self._reader(core, fe_e)
+        skip = e_slots | set(sigs)
+        parts = {id(g): gtsam.NonlinearFactorGraph() for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h)}
+        rest_slots = [i for i, f in enumerate(core.factors) if f is not None and i not in skip]
+        for i in rest_slots:
+            parts[id(core._graph_of(i))].push_back(core.factors[i])
+        free_r, fe_j, fe_a, fe_h = (parts[id(g)] for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h))
+        fe_r = gtsam.NonlinearFactorGraph()
+        fe_r.push_back(fe_j)
+        fe_r.push_back(fe_a)
+        self.r_parts = (free_r, fe_r, fe_h)
+        self.rest = None
+        if self.batches is not None:                # every factor that is not batched, for the error
+            self.rest = gtsam.NonlinearFactorGraph()
+            for i, f in enumerate(core.factors):
+                if f is not None and i not in sigs:
+                    self.rest.push_back(f)
+        self.coupling_cache: dict = {}
+
+    def offset_of(self, key: int) -> int:
+        """``key``'s column in the block system: reduced, ``n_r + 3 e`` for eliminated key ``e``, ``-1`` frozen."""
+        e = self.e_index.get(key)
+        if e is not None:
+            return self.n_r + 3 * e
+        return self.r_offset.get(key, -1)
+
+    def error(self, values: gtsam.Values) -> float | None:
+        """GTSAM's nonlinear error at ``values`` with the batched factors evaluated in bulk (``None``: no batch)."""
+        if self.batches is None:
+            return None
+        return float(self.rest.error(values)) + self.batches.error(values)
+
+    def _reader(self, core, slots):
+        if not slots:
+            return None
+        return _BlockReader([core.factors[i] for i in slots], [core.slot_keys[i] for i in slots], self.e_index,
+                            self.r_offset, core.dims, self.n_r)
+
+
+def schur_layout(core, batch: bool = True) -> SchurLayout | None:
+    """The window's :class:`SchurLayout` if the Schur path applies (enough eliminated keys, a small
+    enough reduced system), else ``None``."""
+    e = eliminable_keys(core)
+    if len(e) < SCHUR_MIN_POINTS:
+        return None
+    n_r = sum(d for k, d in core.dims.items() if k not in core.frozen) - 3 * len(e)
+    if n_r > SCHUR_MAX_REDUCED:
+        return None
+    return SchurLayout(core, core.version, e, batch)
+
+
+class SchurSystem:
+    """The FEJ system at one estimate with ``E`` reduced out; ``solve(lam)`` gives a ``VectorValues`` step."""
+
+    def __init__(self, layout: SchurLayout, values: gtsam.Values, first: gtsam.Values, fallback):
+        self.layout = lay = layout
+        self.fallback = fallback           # () -> a GraphSystem, for a trial the blocks cannot factor
+        self._graph_system = None
+        free_r, fe_r, fe_h = lay.r_parts
+        H, g = fej_normal_equations(free_r, fe_r, fe_h, values, first, lay.r_layout, lay.dims)
+        if lay.r_keep is not None:
+            H, g = H[np.ix_(lay.r_keep, lay.r_keep)], g[lay.r_keep]
+        sysm = BlockSystem(lay.n_r, lay.n_e)
+        sysm.S = H
+        sysm.g_r = -g                       # BlockSystem: g = J^T e, e = -b
+        if lay.free_e is not None:
+            lin = lay.free_e.graph.linearize(values)
+            for offs, e, Hs in lay.free_e.blocks(lin, lin):
+                sysm.add_blocks(offs, e, Hs)
+        if lay.fe_e is not None:
+            mixed = mixed_point(values, first)
+            for offs, e, Hs in lay.fe_e.blocks(lay.fe_e.graph.linearize(mixed), lay.fe_e.graph.linearize(values)):
+                sysm.add_blocks(offs, e, Hs)
+        if lay.batches is not None:
+            for offs, e, Hs in lay.batches.blocks(values, first if first.size() else None):
+                sysm.add_blocks(offs, e, Hs)
+        sysm.finalize(lay.coupling_cache)
+        self.system = sysm
+
+    def solve(self, lam: float) -> gtsam.VectorValues:
+        lay = self.layout
+        try:
+            dx = self.system.factorize(lam, identity=True).solve()
+        except NotPositiveDefinite:
+            if self._graph_system is None:
+                self._graph_system = self.fallback()
+            return self._graph_system.solve(lam)     # GTSAM's elimination: its error names the key
+        if not np.all(np.isfinite(dx)):
+            raise UnderconstrainedError("the Schur-reduced system gave a non-finite step", ())
+        out = gtsam.VectorValues()
+        dims = lay.dims
+        for k in lay.r_all:
+            o = lay.r_offset.get(k)
+            out.insert(k, np.zeros(dims[k]) if o is None else dx[o:o + dims[k]])
+        base = lay.n_r
+        for t, k in enumerate(lay.e_keys):
+            out.insert(k, dx[base + 3 * t:base + 3 * t + 3])
+        return out

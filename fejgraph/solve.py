@@ -177,9 +177,9 @@ class BlockSystem:
         self._w_e = self._w_rows = self._w_blk = []
 
     # ------------------------------------------------------------ solving
-    def factorize(self, damping: float = 0.0, identity: bool = False) -> "ReducedSystem":
-        """Damp by ``damping * diag(H)`` (``identity``: by ``damping * I``, GTSAM's) and form the
-        Cholesky factor of the reduced system."""
+    def factorize(self, damping: float = 0.0, identity: bool = False, floor: float = 1e-9) -> "ReducedSystem":
+        """Damp by ``damping * max(diag(H), floor)`` (``identity``: by ``damping * I``, GTSAM's default) and
+        form the Cholesky factor of the reduced system."""
         n_r = self.n_r
         S = self.S.copy()
         C = self.C.copy()
@@ -190,8 +190,8 @@ class BlockSystem:
                 dS += damping
                 dC += damping
             else:
-                dS += damping * np.maximum(dS, 1e-9)
-                dC += damping * np.maximum(dC, 1e-9)
+                dS += damping * np.maximum(dS, floor)
+                dC += damping * np.maximum(dC, floor)
         Cinv = None
         g_r = self.g_r.copy()
         if self.n_e:

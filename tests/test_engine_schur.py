@@ -13,7 +13,7 @@ import pytest
 
 from fejgraph.engine import Smoother
 from fejgraph.engine.dense import KeyLayout, fej_normal_equations
-from fejgraph.engine.camera_batch import CameraBatch, _describe, batch_signature
+from fejgraph.engine.camera_batch import CameraBatch, describe, batch_signature
 from fejgraph.engine.schur import SchurSystem, eliminable_keys, schur_layout
 from fejgraph.variants import Variant
 
@@ -65,7 +65,7 @@ def _values(pose, p):
 
 
 def _batch(f):
-    kind, cal, R, robust = _describe(f)
+    kind, cal, R, robust = describe(f)
     z = np.asarray(f.measured().vector() if kind == "stereo" else f.measured(), float)[None]
     return CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), z)
 

@@ -24,10 +24,11 @@ import numpy as np
 
 from custom_factors._camera_jit import camera_jacobians, camera_points
 
-__all__ = ["batch_signature", "batchable_slots", "CameraBatch", "CameraBatches"]
+__all__ = ["batch_signature", "verify_bulk", "describe", "measured", "signature_key", "CAMERA_TYPES",
+           "CameraBatch", "CameraBatches"]
 
 _I4 = np.eye(4)
-_TYPES = (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2)
+CAMERA_TYPES = (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2)
 _PROBE_POSE = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 0.3), gtsam.Point3(0.2, -0.1, 0.3))
 
 
@@ -61,7 +62,7 @@ def _loss(robust, r: np.ndarray) -> np.ndarray:
     return 0.5 * k * k * np.log1p((r / k) ** 2)
 
 
-def _describe(f):
+def describe(f):
     """``(kind, calibration, R, robust)`` read from ``f``, or ``None`` if ``f`` is not a supported type."""
     if isinstance(f, gtsam.GenericStereoFactor3D):
         K = f.calibration()
@@ -86,11 +87,11 @@ def _describe(f):
 def batch_signature(f, pose_key: int, point_key: int):
     """The bulk group ``f`` belongs to (a hashable tuple) if its evaluation is verified (module docstring),
     else ``None``. ``pose_key``, ``point_key``: its keys (a Pose3 and a Point3)."""
-    d = _describe(f)
+    d = describe(f)
     if d is None:
         return None
     kind, cal, R, robust = d
-    batch = CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), _measured(f, kind)[None])
+    batch = CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), measured(f, kind)[None])
     z = batch.z[0]
     pose = _PROBE_POSE
     # a point on the measured ray at depth 4 (inlier), moved sideways (outlier), and behind the camera
@@ -237,94 +238,64 @@ class _Reader:
         return np.array([values.atPoint3(k) for k in self.keys], float).reshape(-1, 3)
 
 
-def _type(core, key: int) -> str:
-    return core.types.get(key) or core.type_of(key)
-
-
-def _is_point(core, key: int) -> bool:
-    """A Point3 value (GTSAM's Point3 is a 3-vector: its type reads as a vector)."""
-    return core.dims[key] == 3 and _type(core, key) in ("Point3", "Vector")
-
-
 #: signatures whose bulk evaluation passed the full probe (:func:`batch_signature`) in this process
 _VERIFIED: dict = {}
 
 
-def _signature_key(d) -> tuple:
+def signature_key(d) -> tuple:
+    """The hashable signature of :func:`describe`'s ``(kind, calibration, R, robust)``."""
     kind, cal, R, robust = d
     return kind, cal, R.tobytes(), robust
 
 
-def _measured(f, kind: str) -> np.ndarray:
+def measured(f, kind: str) -> np.ndarray:
+    """The factor's measurement: ``(u_L, u_R, v)`` (stereo) or ``(u, v)`` (mono)."""
     return np.asarray(f.measured().vector() if kind == "stereo" else f.measured(), float)
 
 
-def batchable_slots(core) -> dict:
-    """``{slot: signature}`` of the window's camera factors that are evaluated in bulk (on a Pose3 and a
-    Point3 key, not a marginal prior); cached per slot while its factor stays.
+def verify_bulk(core, key: tuple, slots: list) -> np.ndarray:
+    """Which of ``slots`` (camera factors of signature ``key``) are evaluated in bulk.
 
-    A signature (calibration, noise model, robust estimator) is probed in full once
-    (:func:`batch_signature`); every further factor of it is checked against GTSAM's
+    A signature (calibration, noise model, robust estimator) is probed in full once per process
+    (:func:`batch_signature`); each factor of it is then checked against GTSAM's
     ``unwhitenedError`` at the window's estimate, which a ``body_P_sensor`` would change (where the
-    point is behind the camera there, the factor gets the full probe).
+    point is behind the camera there, that factor gets the full probe).
     """
-    cache = core.__dict__.setdefault("_batch_signatures", {})
-    out, fresh = {}, {}
-    for i, f in enumerate(core.factors):
-        hit = cache.get(i)
-        if hit is not None and hit[0] is f:
-            if hit[1] is not None:
-                out[i] = hit[1]
-            continue
-        if f is None or not isinstance(f, _TYPES) or i in core.prior_slots:
-            cache[i] = (f, None, None)
-            continue
-        keys = core.slot_keys[i]
-        d = None
-        if len(keys) == 2 and _type(core, keys[0]) == "Pose3" and _is_point(core, keys[1]):
-            d = _describe(f)
-        if d is None:
-            cache[i] = (f, None, None)
-            continue
-        key = _signature_key(d)
-        if key not in _VERIFIED:
-            _VERIFIED[key] = batch_signature(f, keys[0], keys[1]) is not None
-        if not _VERIFIED[key]:
-            cache[i] = (f, None, None)
-            continue
-        fresh.setdefault(key, []).append(i)
-    for key, slots in fresh.items():
-        kind, cal, Rb, robust = key
-        m = 3 if kind == "stereo" else 2
-        z = np.array([_measured(core.factors[i], kind) for i in slots]).reshape(-1, m)
-        T = np.array([core.values.atPose3(core.slot_keys[i][0]).matrix() for i in slots]).reshape(-1, 4, 4)
-        p = np.array([core.values.atPoint3(core.slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
-        b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z)
-        q = camera_points(T, p, _I4)
-        mine = b._project(q)
-        theirs = np.array([core.factors[i].unwhitenedError(core.values) for i in slots], float).reshape(-1, m)
-        ok = (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & (q[:, 2] > 0)
-        for n, i in enumerate(slots):
-            f = core.factors[i]
-            good = bool(ok[n]) or (q[n, 2] <= 0 and batch_signature(f, *core.slot_keys[i]) is not None)
-            cache[i] = (f, key, z[n]) if good else (f, None, None)
-            if good:
-                out[i] = key
-    return out
+    factors = core.factors
+    if key not in _VERIFIED:
+        i = slots[0]
+        _VERIFIED[key] = batch_signature(factors[i], *core.slot_keys[i]) is not None
+    if not _VERIFIED[key]:
+        return np.zeros(len(slots), bool)
+    kind, cal, Rb, robust = key
+    m = 3 if kind == "stereo" else 2
+    z = np.array([measured(factors[i], kind) for i in slots]).reshape(-1, m)
+    T = np.array([core.values.atPose3(core.slot_keys[i][0]).matrix() for i in slots]).reshape(-1, 4, 4)
+    p = np.array([core.values.atPoint3(core.slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
+    b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z)
+    q = camera_points(T, p, _I4)
+    mine = b._project(q)
+    theirs = np.array([factors[i].unwhitenedError(core.values) for i in slots], float).reshape(-1, m)
+    ok = (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & (q[:, 2] > 0)
+    for n in np.nonzero(q[:, 2] <= 0)[0]:
+        i = slots[n]
+        ok[n] = batch_signature(factors[i], *core.slot_keys[i]) is not None
+    return ok
 
 
 class CameraBatches:
-    """The batched camera factors of a window, grouped by signature (:func:`batch_signature`).
+    """The batched camera factors of a window, grouped by signature (:class:`~fejgraph.engine.slot_table.SlotTable`).
 
-    ``slots``: the window's factor slots to batch with their signatures; ``offset_of(key)``: the
-    key's column offset in the block system (:class:`fejgraph.solve.BlockSystem`'s convention).
+    ``offset_of(key)``: the key's column offset in the block system (:class:`fejgraph.solve.BlockSystem`'s
+    convention).
     """
 
-    def __init__(self, core, slots: dict, offset_of):
-        pose_keys = sorted({core.slot_keys[i][0] for i in slots})
-        point_keys = sorted({core.slot_keys[i][1] for i in slots})
-        ppos = {k: t for t, k in enumerate(pose_keys)}
-        qpos = {k: t for t, k in enumerate(point_keys)}
+    def __init__(self, core, table, slots: np.ndarray, offset_of):
+        self.slots = slots
+        pk, qk = table.pose[slots], table.point[slots]
+        pose_keys, pose_inv = np.unique(pk, return_inverse=True)
+        point_keys, point_inv = np.unique(qk, return_inverse=True)
+        pose_keys, point_keys = [int(k) for k in pose_keys], [int(k) for k in point_keys]
         known = core.types
         types = {k: (known.get(k) or core.type_of(k), d) for k, d in core.dims.items()}
         pose_off = np.array([offset_of(k) for k in pose_keys], np.int64)
@@ -332,25 +303,20 @@ class CameraBatches:
         self.poses = _Reader(pose_keys, True, types)
         self.points = _Reader(point_keys, False, types)
         first_types = {k: types[k] for k in core.first.keys()}
-        fp = [k for k in pose_keys if core.first.exists(k)]
-        fq = [k for k in point_keys if core.first.exists(k)]
-        self.first_poses = (np.array([ppos[k] for k in fp], np.int64), _Reader(fp, True, first_types)) if fp else None
-        self.first_points = (np.array([qpos[k] for k in fq], np.int64), _Reader(fq, False, first_types)) if fq else None
-        groups: dict = {}
-        for i, sig in slots.items():
-            groups.setdefault(sig, []).append(i)
-        self.slots = set(slots)
+        fp = [t for t, k in enumerate(pose_keys) if core.first.exists(k)]
+        fq = [t for t, k in enumerate(point_keys) if core.first.exists(k)]
+        self.first_poses = (np.array(fp, np.int64), _Reader([pose_keys[t] for t in fp], True, first_types)) \
+            if fp else None
+        self.first_points = (np.array(fq, np.int64), _Reader([point_keys[t] for t in fq], False, first_types)) \
+            if fq else None
+        sig = table.sig[slots]
         self.batches = []
-        for sig, members in groups.items():
-            kind, cal, Rb, robust = sig
+        for sid in np.unique(sig):
+            sel = np.nonzero(sig == sid)[0]
+            kind, cal, Rb, robust = table.signatures[int(sid)]
             m = 3 if kind == "stereo" else 2
-            R = np.frombuffer(Rb).reshape(m, m)
-            cache = core._batch_signatures
-            z = np.array([cache[i][2] for i in members], float).reshape(-1, m)
-            pk = [core.slot_keys[i][0] for i in members]
-            qk = [core.slot_keys[i][1] for i in members]
-            b = CameraBatch(kind, cal, R, robust, np.array([ppos[k] for k in pk], np.int64),
-                            np.array([qpos[k] for k in qk], np.int64), z)
+            b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, pose_inv[sel], point_inv[sel],
+                            table.z[slots[sel], :m])
             b.offsets = np.stack([pose_off[b.pose_idx], point_off[b.point_idx]], axis=1)
             self.batches.append(b)
 

@@ -9,7 +9,8 @@ dense ``n x n`` system in C++/LAPACK is cheaper than GTSAM's multifrontal elimin
   ``A``, ``b = -e``), from one ``augmentedHessian`` of the linearized factors (free factors at
   ``x``, first-estimate factors at ``x_bar``) plus the linear-term correction
   ``A_m^T (b_c - b_m)`` of the first-estimate factors;
-- a Levenberg-Marquardt trial solves ``(H + lambda I) dx = g`` by Cholesky (LAPACK ``dpotrf``);
+- a Levenberg-Marquardt trial solves ``(H + lambda I) dx = g`` (diagonal damping:
+  ``(H + lambda max(diag(H), floor)) dx = g``) by Cholesky (LAPACK ``dpotrf``);
   a failed factorization (not positive definite) names the key at the failing pivot.
 Frozen keys (FIXED) are left out of the solve: ``dx_k = 0``.
 """
@@ -96,8 +97,9 @@ class DenseSystem:
     """The dense FEJ system of a window at one estimate; ``solve(lam)`` gives a ``VectorValues`` step."""
 
     def __init__(self, layout: DenseLayout, free_graph, fe_jacobian, fe_hessian, values: gtsam.Values,
-                 first: gtsam.Values):
+                 first: gtsam.Values, min_diagonal: float | None = None):
         self.layout = lay = layout
+        self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         n = lay.n
         lin = free_graph.linearize(values)
         corr: dict = {}
@@ -148,7 +150,10 @@ class DenseSystem:
         if self.free is not None:
             H, g = H[np.ix_(self.free, self.free)], g[self.free]
         A = H.copy()
-        A.flat[::len(g) + 1] += lam
+        if self.min_diagonal is None:
+            A.flat[::len(g) + 1] += lam
+        else:
+            A.flat[::len(g) + 1] += lam * np.maximum(np.diag(H), self.min_diagonal)
         c, info = dpotrf(A, lower=0, clean=0, overwrite_a=1)
         if info != 0:
             self._raise(info - 1 if info > 0 else 0)

@@ -23,7 +23,7 @@ import numpy as np
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.validation import check_numbers
 
-__all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping", "GraphSystem"]
+__all__ = ["LMSettings", "LMResult", "levenberg_marquardt", "Damping", "GraphSystem", "hessian_diagonal"]
 
 
 
@@ -39,10 +39,15 @@ class LMSettings:
     lambda_factor: float = 10.0
     lambda_upper_bound: float = 1e5
     qr: bool = False                  #: linearSolverType QR (MULTIFRONTAL_QR / SEQUENTIAL_QR)
+    #: GTSAM's ``diagonalDamping``: damp by ``lambda * max(diag(H), min_diagonal)`` instead of ``lambda I``.
+    #: GTSAM's fixed-lag smoothers always use ``lambda I`` whatever their parameters say, so
+    #: :meth:`from_gtsam` does not read it (the drop-in keeps their estimates); the studies set it.
+    diagonal_damping: bool = False
+    min_diagonal: float = 1e-6
 
     def __post_init__(self):
         check_numbers(self, positive=("max_iterations", "lambda_initial", "lambda_factor", "lambda_upper_bound"),
-                      non_negative=("relative_error_tol", "absolute_error_tol", "error_tol"))
+                      non_negative=("relative_error_tol", "absolute_error_tol", "error_tol", "min_diagonal"))
 
     @classmethod
     def from_gtsam(cls, p: gtsam.LevenbergMarquardtParams) -> "LMSettings":
@@ -61,6 +66,7 @@ class LMSettings:
         p.setlambdaUpperBound(self.lambda_upper_bound)
         if self.qr:
             p.setLinearSolverType("MULTIFRONTAL_QR")
+        p.setDiagonalDamping(self.diagonal_damping)
         return p
 
 
@@ -92,7 +98,11 @@ class Damping:
     def __init__(self):
         self._cache: dict = {}
 
-    def graph(self, dims: dict, lam: float, frozen) -> gtsam.GaussianFactorGraph:
+    def graph(self, dims: dict, lam: float, frozen, diagonal: dict | None = None) -> gtsam.GaussianFactorGraph:
+        """The damping factors; ``diagonal``: per key ``max(diag(H_k), min_diagonal)`` (diagonal damping,
+        not cached: it changes with every linearization)."""
+        if diagonal is not None:
+            return self._diagonal_graph(dims, lam, frozen, diagonal)
         out = gtsam.GaussianFactorGraph()
         cache = self._cache
         for k, d in dims.items():
@@ -103,6 +113,19 @@ class Damping:
                      else gtsam.noiseModel.Isotropic.Sigma(d, 1.0 / np.sqrt(lam)))
                 f = cache[tag] = gtsam.JacobianFactor(k, np.eye(d), np.zeros(d), m)
             out.push_back(f)
+        return out
+
+    def _diagonal_graph(self, dims: dict, lam: float, frozen, diagonal: dict) -> gtsam.GaussianFactorGraph:
+        out = gtsam.GaussianFactorGraph()
+        unit = {}
+        for k, d in dims.items():
+            if k in frozen:
+                out.push_back(self.graph({k: d}, lam, frozen).at(0))
+                continue
+            m = unit.get(d)
+            if m is None:
+                m = unit[d] = gtsam.noiseModel.Unit.Create(d)
+            out.push_back(gtsam.JacobianFactor(k, np.diag(np.sqrt(lam * diagonal[k])), np.zeros(d), m))
         return out
 
     def forget(self, keys) -> None:
@@ -117,18 +140,35 @@ class GraphSystem:
     """The window's linear system as a ``GaussianFactorGraph``, solved by GTSAM's multifrontal elimination."""
 
     def __init__(self, lin: gtsam.GaussianFactorGraph, dims: dict, frozen, damping: "Damping", ordering=None,
-                 qr: bool = False):
+                 qr: bool = False, min_diagonal: float | None = None):
         self.lin, self.dims, self.frozen, self.damping, self.qr = lin, dims, frozen, damping, qr
         self.ordering = ordering if ordering is not None else gtsam.Ordering.ColamdGaussianFactorGraph(lin)
+        self.diagonal = None if min_diagonal is None else hessian_diagonal(lin, dims, min_diagonal)
 
     def solve(self, lam: float) -> gtsam.VectorValues:
         damped = gtsam.GaussianFactorGraph()
         damped.push_back(self.lin)
-        damped.push_back(self.damping.graph(self.dims, lam, self.frozen))
+        damped.push_back(self.damping.graph(self.dims, lam, self.frozen, self.diagonal))
         with gtsam_errors():
             if self.qr:
                 return damped.optimize(self.ordering, gtsam.EliminateQR)
             return damped.optimize(self.ordering)
+
+
+def hessian_diagonal(lin: gtsam.GaussianFactorGraph, dims: dict, floor: float) -> dict:
+    """``{key: max(diag(H_k), floor)}`` of a linear graph (``H = sum_f`` information of each factor)."""
+    acc = {k: np.zeros(d) for k, d in dims.items()}
+    for i in range(lin.size()):
+        f = lin.at(i)
+        if f is None:
+            continue
+        info = np.diag(gtsam.HessianFactor(f).information())
+        o = 0
+        for k in f.keys():
+            d = dims[k]
+            acc[k] += info[o:o + d]
+            o += d
+    return {k: np.maximum(v, floor) for k, v in acc.items()}
 
 
 def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, has_work: bool = True) -> LMResult:

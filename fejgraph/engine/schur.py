@@ -13,7 +13,8 @@ point ``x_bar``, every residual at ``x``); only the solve differs.
 - *Reduced* keys ``R``: all others; the factors on ``R`` only give the dense ``(H_RR, g_R)``
   (:func:`~fejgraph.engine.dense.fej_normal_equations`).
 
-A Levenberg-Marquardt trial adds GTSAM's damping ``lambda I`` and solves, in
+A Levenberg-Marquardt trial adds GTSAM's damping ``lambda I`` (or ``lambda max(diag(H), floor)``,
+GTSAM's ``diagonalDamping``) and solves, in
 :class:`fejgraph.solve.BlockSystem`'s compiled loops,
 ``(S - W C^-1 W^T) dx_R = g_R - W C^-1 g_E``, ``dx_E = C^-1 (g_E - W^T dx_R)``
 (``S``, ``W``, ``C``: the blocks of ``H = A^T A`` over ``R x R``, ``R x E``, ``E x E``; ``g = A^T b``).
@@ -23,7 +24,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fejgraph.engine.camera_batch import CameraBatches, batchable_slots
+from fejgraph.engine.camera_batch import CameraBatches
+from fejgraph.engine.slot_table import SlotTable, slot_table
 from fejgraph.engine.dense import KeyLayout, fej_normal_equations
 from fejgraph.engine.linearize import mixed_point
 from fejgraph.errors import UnderconstrainedError
@@ -35,48 +37,28 @@ __all__ = ["SchurLayout", "SchurSystem", "schur_layout", "SCHUR_MIN_POINTS", "SC
 SCHUR_MIN_POINTS = 16
 #: ... and at most this many reduced dimensions (the reduced system is factored densely)
 SCHUR_MAX_REDUCED = 900
-#: reduced keys of an E-factor may have at most this many dimensions (the coupling blocks' width)
-_MAX_R_DIM = 6
 
 
-def _jacobian_form(f) -> bool:
-    if not isinstance(f, gtsam.NoiseModelFactor) or isinstance(f, gtsam.LinearContainerFactor):
-        return False
-    m = f.noiseModel()
-    return m is not None and not m.isConstrained()
-
-
-def _bad_slots(core) -> set:
-    """Slots whose factor may not touch an eliminated key: not in Jacobian form, a marginal prior, or
-    a key wider than :data:`_MAX_R_DIM` (cached per slot while its factor stays)."""
-    cache = core.__dict__.setdefault("_schur_slot_ok", {})
-    bad = set()
-    for i, f in enumerate(core.factors):
-        if f is None:
-            continue
-        hit = cache.get(i)
-        if hit is None or hit[0] is not f:
-            ok = i not in core.prior_slots and _jacobian_form(f) and all(core.dims[j] <= _MAX_R_DIM
-                                                                            for j in core.slot_keys[i])
-            hit = cache[i] = (f, ok)
-        if not hit[1]:
-            bad.add(i)
-    return bad
-
-
-def eliminable_keys(core) -> list[int]:
+def eliminable_keys(core, table: SlotTable | None = None) -> list[int]:
     """The keys ``E`` (module docstring), in the window's key order."""
+    table = slot_table(core) if table is None else table
+    n = len(core.factors)
     frozen, slots_of = core.frozen, core.key_slots
-    bad = _bad_slots(core)
-    cand = {k for k, d in core.dims.items() if d == 3 and k not in frozen and slots_of[k] and bad.isdisjoint(slots_of[k])}
+    active = np.array([f is not None for f in core.factors], bool) if n else np.zeros(0, bool)
+    bad = np.nonzero(active & ~table.ok_e[:n])[0]
+    bad_keys = {k for i in bad for k in core.slot_keys[i]}
+    cand = {k for k, d in core.dims.items() if d == 3 and k not in frozen and slots_of[k] and k not in bad_keys}
+    # no factor on two eliminated keys: batched camera factors have one (their pose is six-dimensional);
+    # the other multi-key factors are checked one by one
     shared = set()
-    for ks in core.slot_keys:            # no factor on two eliminated keys: drop every shared one
-        if ks is not None and len(ks) > 1:
-            n = 0
+    for i in np.nonzero(active & (table.sig[:n] < 0))[0]:
+        ks = core.slot_keys[i]
+        if len(ks) > 1:
+            c = 0
             for j in ks:
                 if j in cand:
-                    n += 1
-            if n > 1:
+                    c += 1
+            if c > 1:
                 shared.update(ks)
     cand -= shared
     return [k for k in core.dims if k in cand]
@@ -191,8 +173,10 @@ class SchurLayout:
                 keep[j:j + d] = False
         self.r_keep = None if keep.all() else np.nonzero(keep)[0]
         e_slots = {i for k in e_keys for i in core.key_slots[k]}
-        sigs = batchable_slots(core) if batch else {}
-        self.batches = CameraBatches(core, sigs, self.offset_of) if sigs else None
+        table = slot_table(core) if batch else None
+        batched = table.batched(len(core.factors)) if batch else np.zeros(0, np.int64)
+        sigs = set(batched.tolist())
+        self.batches = CameraBatches(core, table, batched, self.offset_of) if len(batched) else None
         free_e = sorted(i for i in e_slots if i not in core.fe_slots and i not in sigs)
         fe_e = sorted(i for i in e_slots if i in core.fe_slots and i not in sigs)
         self.free_e = self._reader(core, free_e)
@@ -238,7 +222,7 @@ class SchurLayout:
 def schur_layout(core, batch: bool = True) -> SchurLayout | None:
     """The window's :class:`SchurLayout` if the Schur path applies (enough eliminated keys, a small
     enough reduced system), else ``None``."""
-    e = eliminable_keys(core)
+    e = eliminable_keys(core, slot_table(core))
     if len(e) < SCHUR_MIN_POINTS:
         return None
     n_r = sum(d for k, d in core.dims.items() if k not in core.frozen) - 3 * len(e)
@@ -250,8 +234,10 @@ def schur_layout(core, batch: bool = True) -> SchurLayout | None:
 class SchurSystem:
     """The FEJ system at one estimate with ``E`` reduced out; ``solve(lam)`` gives a ``VectorValues`` step."""
 
-    def __init__(self, layout: SchurLayout, values: gtsam.Values, first: gtsam.Values, fallback):
+    def __init__(self, layout: SchurLayout, values: gtsam.Values, first: gtsam.Values, fallback,
+                 min_diagonal: float | None = None):
         self.layout = lay = layout
+        self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         self.fallback = fallback           # () -> a GraphSystem, for a trial the blocks cannot factor
         self._graph_system = None
         free_r, fe_r, fe_h = lay.r_parts
@@ -278,7 +264,10 @@ class SchurSystem:
     def solve(self, lam: float) -> gtsam.VectorValues:
         lay = self.layout
         try:
-            dx = self.system.factorize(lam, identity=True).solve()
+            if self.min_diagonal is None:
+                dx = self.system.factorize(lam, identity=True).solve()
+            else:
+                dx = self.system.factorize(lam, floor=self.min_diagonal).solve()
         except NotPositiveDefinite:
             if self._graph_system is None:
                 self._graph_system = self.fallback()

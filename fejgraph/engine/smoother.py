@@ -261,10 +261,12 @@ class Smoother:
         if self.dense() and not qr:
             if self._dense_layout is None or self._dense_layout.version != self.version:
                 self._dense_layout = DenseLayout(self, self.version)
-            return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first)
+            return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first,
+                               self._min_diagonal())
         lay = None if qr else self._schur()
         if lay is not None:
-            return SchurSystem(lay, values, self.first, lambda: self._graph_system(values, False))
+            return SchurSystem(lay, values, self.first, lambda: self._graph_system(values, False),
+                               self._min_diagonal())
         return self._graph_system(values, qr)
 
     def _schur(self):
@@ -287,7 +289,11 @@ class Smoother:
         if self._ordering is None or self._ordering_keys != len(self.dims):
             self._ordering = gtsam.Ordering.ColamdGaussianFactorGraph(lin)
             self._ordering_keys = len(self.dims)
-        return GraphSystem(lin, self.dims, self.frozen, self._damping, self._ordering, qr)
+        return GraphSystem(lin, self.dims, self.frozen, self._damping, self._ordering, qr, self._min_diagonal())
+
+    def _min_diagonal(self) -> float | None:
+        """The diagonal damping's floor (``LMSettings.diagonal_damping``), ``None`` for GTSAM's ``lambda I``."""
+        return self.lm.min_diagonal if self.lm.diagonal_damping else None
 
     def linearize_exact(self, values: gtsam.Values | None = None, graphs=None) -> gtsam.GaussianFactorGraph:
         """The FEJ linear system with every factor in Jacobian form ``(A(x_bar), b(x))``, for QR

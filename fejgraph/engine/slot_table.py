@@ -1,0 +1,110 @@
+"""What the Schur path needs to know of every factor slot, kept in arrays and updated only where a slot changed.
+
+Per slot: whether its factor may touch an eliminated key (Jacobian form, no constrained model,
+no marginal prior, no key wider than six dimensions) and, for GTSAM camera factors evaluated in
+bulk (:mod:`fejgraph.engine.camera_batch`), their signature, keys and measurement. A window of
+thousands of factors changes by a few dozen slots per step; :meth:`SlotTable.sync` finds them by
+identity and recomputes only those rows, so building a Schur layout costs no Python pass per factor.
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fejgraph.engine.camera_batch import CAMERA_TYPES, describe, measured, signature_key, verify_bulk
+
+__all__ = ["SlotTable", "slot_table", "MAX_R_DIM"]
+
+#: keys of a factor on an eliminated key may have at most this many dimensions (the coupling blocks' width)
+MAX_R_DIM = 6
+
+
+def _jacobian_form(f) -> bool:
+    if not isinstance(f, gtsam.NoiseModelFactor) or isinstance(f, gtsam.LinearContainerFactor):
+        return False
+    m = f.noiseModel()
+    return m is not None and not m.isConstrained()
+
+
+class SlotTable:
+    """Per-slot arrays (``ok_e``, ``sig``, ``pose``, ``point``, ``z``) of one core; see the module docstring."""
+
+    def __init__(self):
+        self.obj: list = []
+        self.ok_e = np.zeros(0, bool)
+        self.sig = np.zeros(0, np.int64)          # index into ``signatures``, -1: not batched
+        self.pose = np.zeros(0, np.uint64)
+        self.point = np.zeros(0, np.uint64)
+        self.z = np.zeros((0, 3))
+        self.signatures: list = []
+        self._sig_index: dict = {}
+
+    def _grow(self, n: int) -> None:
+        old = len(self.obj)
+        if n <= old:
+            return
+        extra = n - old
+        self.obj.extend([None] * extra)
+        self.ok_e = np.concatenate([self.ok_e, np.zeros(extra, bool)])
+        self.sig = np.concatenate([self.sig, np.full(extra, -1, np.int64)])
+        self.pose = np.concatenate([self.pose, np.zeros(extra, np.uint64)])
+        self.point = np.concatenate([self.point, np.zeros(extra, np.uint64)])
+        self.z = np.concatenate([self.z, np.zeros((extra, 3))])
+
+    def sync(self, core) -> None:
+        """Recompute the rows of the slots whose factor changed since the last call."""
+        factors = core.factors
+        self._grow(len(factors))
+        obj = self.obj
+        changed = [i for i, f in enumerate(factors) if f is not obj[i]]
+        fresh: dict = {}
+        for i in changed:
+            f = factors[i]
+            obj[i] = f
+            self.sig[i] = -1
+            if f is None:
+                self.ok_e[i] = False
+                continue
+            keys = core.slot_keys[i]
+            self.ok_e[i] = i not in core.prior_slots and _jacobian_form(f) and all(core.dims[k] <= MAX_R_DIM
+                                                                                     for k in keys)
+            if isinstance(f, CAMERA_TYPES) and len(keys) == 2 and _type(core, keys[0]) == "Pose3" \
+                    and _is_point(core, keys[1]):
+                d = describe(f)
+                if d is not None:
+                    fresh.setdefault(signature_key(d), []).append(i)
+        for key, slots in fresh.items():
+            good = verify_bulk(core, key, slots)
+            sid = self._sig_index.get(key)
+            if sid is None and good.any():
+                sid = self._sig_index[key] = len(self.signatures)
+                self.signatures.append(key)
+            m = 3 if key[0] == "stereo" else 2
+            for n, i in enumerate(slots):
+                if good[n]:
+                    f = factors[i]
+                    self.sig[i] = sid
+                    self.pose[i], self.point[i] = core.slot_keys[i]
+                    self.z[i, :m] = measured(f, key[0])
+
+    def batched(self, n: int) -> np.ndarray:
+        """The batched slots among the first ``n`` (sorted)."""
+        return np.nonzero(self.sig[:n] >= 0)[0]
+
+
+def _type(core, key: int) -> str:
+    return core.types.get(key) or core.type_of(key)
+
+
+def _is_point(core, key: int) -> bool:
+    """A Point3 value (GTSAM's Point3 is a 3-vector: its type reads as a vector)."""
+    return core.dims[key] == 3 and _type(core, key) in ("Point3", "Vector")
+
+
+def slot_table(core) -> SlotTable:
+    """The core's :class:`SlotTable`, synced to its factors."""
+    t = core.__dict__.get("_slot_table")
+    if t is None:
+        t = core.__dict__["_slot_table"] = SlotTable()
+    t.sync(core)
+    return t

@@ -273,3 +273,29 @@ def test_optimize_same_with_and_without_schur():
 def test_few_points_take_gtsam_path():
     core = _window(np.random.default_rng(25), n_points=20)
     assert 0 < len(eliminable_keys(core)) < 16 and schur_layout(core) is None
+
+
+def test_diagonal_damping_same_step_on_every_solve_path():
+    """GTSAM's diagonal damping ``lambda max(diag(H), floor)``: the Schur path, GTSAM's elimination
+    and the dense reference give the same step."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(26)
+    core = _window(rng)
+    core.lm = replace(core.lm, diagonal_damping=True, min_diagonal=1e-9)
+    vals = _perturbed(core, rng)
+    lay = schur_layout(core)
+    a = SchurSystem(lay, vals, core.first, None, core._min_diagonal()).solve(0.3)
+    b = core._graph_system(vals, False).solve(0.3)
+    keys = list(core.dims)
+    kl = KeyLayout(keys, core.dims)
+    fe = gtsam.NonlinearFactorGraph()
+    fe.push_back(core._fe_j)
+    fe.push_back(core._fe_a)
+    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl, core.dims)
+    dx = np.linalg.solve(H + 0.3 * np.diag(np.maximum(np.diag(H), 1e-9)), g)
+    for sol in (a, b):
+        mine = np.concatenate([sol.at(k) for k in keys])
+        assert np.abs(mine - dx).max() <= 1e-8 * np.abs(dx).max()
+    plain = SchurSystem(lay, vals, core.first, None).solve(0.3)
+    assert np.abs(np.concatenate([plain.at(k) for k in keys]) - dx).max() > 1e-3 * np.abs(dx).max()

@@ -150,16 +150,38 @@ def test_signature_refuses_what_it_cannot_reproduce():
     body = gtsam.Pose3(gtsam.Rot3.Rz(0.1), gtsam.Point3(0.1, 0.0, 0.0))
     z = (330.0, 300.0, 250.0)
     assert batch_signature(_factor("stereo", iso, z), 1, 2) is not None
-    assert batch_signature(_factor("stereo", iso, z, body=body), 1, 2) is None           # body_P_sensor
     tukey = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Tukey.Create(2.0), iso)
     assert batch_signature(_factor("stereo", tukey, z), 1, 2) is None                     # unsupported estimator
     assert batch_signature(_factor("stereo", gtsam.noiseModel.Constrained.All(3), z), 1, 2) is None
-    assert batch_signature(_factor("mono", gtsam.noiseModel.Isotropic.Sigma(2, 1.0), (310.0, 190.0), body=body),
-                           1, 2) is None
+
+
+@pytest.mark.parametrize("kind", ["stereo", "mono"])
+def test_body_p_sensor_found_and_reproduced(kind):
+    """GTSAM's Python API hides ``body_P_sensor``; the probe finds it and the bulk path reproduces GTSAM."""
+    rng = np.random.default_rng(9)
+    body = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.3, -1.2, 0.4), gtsam.Point3(0.1, -0.05, 0.2))
+    m = 3 if kind == "stereo" else 2
+    model = _models(m)["huber"]
+    z = (330.0, 300.0, 250.0) if kind == "stereo" else (310.0, 190.0)
+    f = _factor(kind, model, z, body=body)
+    sig = batch_signature(f, 1, 2)
+    assert sig is not None and np.allclose(np.frombuffer(sig[4]).reshape(4, 4), body.matrix())
+    wrong = batch_signature(f, 1, 2, body=np.eye(4))
+    assert wrong is None
+    pose = _random_pose(rng)
+    p = pose.compose(body).transformFrom(np.array([0.3, -0.2, 4.0]))
+    vals = _values(pose, p)
+    kind_, cal, R, robust = describe(f)
+    b = CameraBatch(kind_, cal, R, robust, None, None, np.asarray(z, float)[None], body.matrix())
+    T = pose.matrix()[None]
+    e, Hs = b.whitened(T, p[None], T, p[None])
+    Ab = np.asarray(f.linearize(vals).augmentedJacobian())
+    assert np.allclose(np.concatenate(Hs, axis=2)[0], Ab[:, :-1], rtol=1e-9, atol=1e-9)
+    assert np.allclose(-e[0], Ab[:, -1], rtol=1e-9, atol=1e-9)
 
 
 # ---------------------------------------------------------------- the Schur path in a window
-def _window(rng, variant=Variant.FEJ, n_poses=6, n_points=90, mono_share=0.3):
+def _window(rng, variant=Variant.FEJ, n_poses=6, n_points=90, mono_share=0.3, body=None):
     """A stereo+mono window on a circle, one pose marginalized (a marginal prior, first estimates)."""
     core = Smoother(variant)
     models = {"stereo": gtsam.noiseModel.Isotropic.Sigma(3, 1.0),
@@ -176,17 +198,21 @@ def _window(rng, variant=Variant.FEJ, n_poses=6, n_points=90, mono_share=0.3):
     for i in range(1, n_poses):
         fs.append(gtsam.BetweenFactorPose3(X(i - 1), X(i), poses[i - 1].between(poses[i]),
                                            gtsam.noiseModel.Isotropic.Sigma(6, 0.05)))
+    extra = () if body is None else (body,)
     for i, P in enumerate(poses):
-        cam = gtsam.StereoCamera(P, K_STEREO)
+        Pc = P if body is None else P.compose(body)
+        cam = gtsam.StereoCamera(Pc, K_STEREO)
         for j, p in enumerate(points):
             if (i + j) % 3 == 0 or (i == 0 and j >= 12):
                 continue
             if rng.random() < mono_share:
-                uv = gtsam.PinholeCameraCal3_S2(P, K_MONO).project(p) + rng.standard_normal(2)
-                fs.append(gtsam.GenericProjectionFactorCal3_S2(gtsam.Point2(*uv), models["mono"], X(i), L(j), K_MONO))
+                uv = gtsam.PinholeCameraCal3_S2(Pc, K_MONO).project(p) + rng.standard_normal(2)
+                fs.append(gtsam.GenericProjectionFactorCal3_S2(gtsam.Point2(*uv), models["mono"], X(i), L(j), K_MONO,
+                                                               *extra))
             else:
                 z = cam.project(p).vector() + 0.5 * rng.standard_normal(3)
-                fs.append(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(*z), models["stereo"], X(i), L(j), K_STEREO))
+                fs.append(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(*z), models["stereo"], X(i), L(j), K_STEREO,
+                                                      *extra))
     fs.append(gtsam.PriorFactorPoint3(L(n_points - 1), gtsam.Point3(*points[-1]), gtsam.noiseModel.Isotropic.Sigma(3, 0.5)))
     core.add_factors(fs)
     core.optimize()
@@ -201,12 +227,18 @@ def _perturbed(core, rng, scale=1e-2):
     return core.values.retract(d)
 
 
-@pytest.mark.parametrize("variant", [Variant.FEJ, Variant.STANDARD])
-def test_schur_solve_equals_gtsam_elimination(variant):
+BODY = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.05, -0.03, 0.02), gtsam.Point3(0.05, 0.0, 0.02))
+
+
+@pytest.mark.parametrize("variant,body", [(Variant.FEJ, None), (Variant.STANDARD, None), (Variant.FEJ, BODY)])
+def test_schur_solve_equals_gtsam_elimination(variant, body):
     rng = np.random.default_rng(21)
-    core = _window(rng, variant)
+    core = _window(rng, variant, body=body)
     lay = schur_layout(core)
     assert lay is not None and lay.batches is not None and lay.n_e >= 16
+    n_camera = sum(isinstance(f, (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2))
+                   for f in core.factors)
+    assert len(lay.batches.slots) == n_camera    # every camera factor is evaluated in bulk
     assert L(89) in lay.e_index                  # a point with a factor that is not batched is still eliminated
     if variant is Variant.FEJ:
         assert core.first.size() and core.fe_slots

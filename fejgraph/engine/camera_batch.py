@@ -19,15 +19,18 @@ point ``x_bar``, the residual (and its weight) at ``x`` (:mod:`fejgraph.engine.l
 """
 from __future__ import annotations
 
+import re
+
 import gtsam
 import numpy as np
 
 from custom_factors._camera_jit import camera_jacobians, camera_points
 
-__all__ = ["batch_signature", "verify_bulk", "describe", "measured", "signature_key", "CAMERA_TYPES",
+__all__ = ["batch_signature", "body_candidates", "verify_bulk", "describe", "measured", "signature_key", "CAMERA_TYPES",
            "CameraBatch", "CameraBatches"]
 
 _I4 = np.eye(4)
+_FLOAT = re.compile(r"[-+]?\d\.\d+e[-+]\d+")
 CAMERA_TYPES = (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2)
 _PROBE_POSE = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 0.3), gtsam.Point3(0.2, -0.1, 0.3))
 
@@ -84,20 +87,45 @@ def describe(f):
     return kind, tuple(float(c) for c in cal), np.asarray(base.R(), float), robust
 
 
-def batch_signature(f, pose_key: int, point_key: int):
+def body_candidates(f) -> list:
+    """Candidates for the factor's ``body_P_sensor`` (4x4), read from its serialization: GTSAM's Python
+    API has no accessor, the archive ends with the optional pose's rotation and translation. Each
+    candidate is only a guess; the probes decide (:func:`batch_signature`, :func:`verify_bulk`)."""
+    nums = [float(x) for x in _FLOAT.findall(f.serialize())]
+    if len(nums) < 12:
+        return []
+    r, t = np.array(nums[-12:-3]), np.array(nums[-3:])
+    out = []
+    for R in (r.reshape(3, 3), r.reshape(3, 3).T):
+        if np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0:
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, t
+            out.append(T)
+    return out
+
+
+def batch_signature(f, pose_key: int, point_key: int, body: np.ndarray | None = None):
     """The bulk group ``f`` belongs to (a hashable tuple) if its evaluation is verified (module docstring),
-    else ``None``. ``pose_key``, ``point_key``: its keys (a Pose3 and a Point3)."""
+    else ``None``. ``pose_key``, ``point_key``: its keys (a Pose3 and a Point3); ``body``: the
+    ``body_P_sensor`` to test (default: none, then the candidates of :func:`body_candidates`)."""
     d = describe(f)
     if d is None:
         return None
+    if body is None:
+        for B in [_I4] + body_candidates(f):
+            sig = batch_signature(f, pose_key, point_key, B)
+            if sig is not None:
+                return sig
+        return None
     kind, cal, R, robust = d
-    batch = CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), measured(f, kind)[None])
+    batch = CameraBatch(kind, cal, R, robust, np.zeros(1, np.int64), np.zeros(1, np.int64), measured(f, kind)[None],
+                        body)
     z = batch.z[0]
-    pose = _PROBE_POSE
+    pose = _PROBE_POSE.compose(gtsam.Pose3(body).inverse())     # the camera at _PROBE_POSE
     # a point on the measured ray at depth 4 (inlier), moved sideways (outlier), and behind the camera
     ray = np.array([(z[0] - cal[3]) / cal[0], (z[-1] - cal[4]) / cal[1], 1.0])
     for q in (4.0 * ray + np.array([1e-3, -2e-3, 0.0]), 4.0 * ray + np.array([0.7, 0.4, 0.0]), -ray):
-        p = pose.transformFrom(q)
+        p = _PROBE_POSE.transformFrom(q)
         vals = gtsam.Values()
         vals.insert(pose_key, pose)
         vals.insert(point_key, gtsam.Point3(*p))
@@ -116,15 +144,16 @@ def batch_signature(f, pose_key: int, point_key: int):
                 and np.allclose(-e[0], Ab[:, -1], rtol=1e-9, atol=1e-9 * scale)
                 and abs(batch.errors(T, p[None]).sum() - err) <= 1e-9 * (1.0 + abs(err))):
             return None
-    return kind, cal, R.tobytes(), robust
+    return kind, cal, R.tobytes(), robust, np.ascontiguousarray(body, float).tobytes()
 
 
 class CameraBatch:
     """``N`` camera factors of one signature; poses and points given per factor as arrays."""
 
     def __init__(self, kind: str, cal: tuple, R: np.ndarray, robust, pose_idx: np.ndarray, point_idx: np.ndarray,
-                 z: np.ndarray):
+                 z: np.ndarray, body: np.ndarray | None = None):
         self.kind, self.cal, self.R, self.robust = kind, cal, R, robust
+        self.body = _I4 if body is None else np.ascontiguousarray(body, float)   # body_P_sensor
         self.mode = 1 if kind == "stereo" else 0
         self.m = 3 if kind == "stereo" else 2
         self.pose_idx, self.point_idx, self.z = pose_idx, point_idx, z
@@ -164,20 +193,20 @@ class CameraBatch:
 
     def errors(self, T: np.ndarray, p: np.ndarray) -> np.ndarray:
         """GTSAM's ``error`` of every factor at poses ``T`` (N, 4, 4) and points ``p`` (N, 3)."""
-        ew = self._whiten(self._project(camera_points(T, p, _I4)))
+        ew = self._whiten(self._project(camera_points(T, p, self.body)))
         return _loss(self.robust, np.sqrt(np.einsum("ij,ij->i", ew, ew)))
 
     def whitened(self, Tc, pc, Tl, pl):
         """``(e, [A_pose, A_point])``: the whitened (robust-weighted) error at ``(Tc, pc)`` and Jacobians at
         ``(Tl, pl)``, as GTSAM's ``linearize`` gives them (``e = -b``)."""
         fx, fy, _, _, _, b = self.cal
-        q, Hp, Hl = camera_jacobians(Tc, pc, Tl, pl, _I4, self.mode, fx, fy, b)
+        q, Hp, Hl = camera_jacobians(Tc, pc, Tl, pl, self.body, self.mode, fx, fy, b)
         if self.mode == 0:
             Hp, Hl = self._calibrate(Hp), self._calibrate(Hl)
         ql = None
         behind_l = None
         if Tl is not Tc or pl is not pc:
-            ql = camera_points(Tl, pl, _I4)
+            ql = camera_points(Tl, pl, self.body)
             behind_l = ql[:, 2] <= 0
         else:
             behind_l = q[:, 2] <= 0
@@ -253,34 +282,61 @@ def measured(f, kind: str) -> np.ndarray:
     return np.asarray(f.measured().vector() if kind == "stereo" else f.measured(), float)
 
 
-def verify_bulk(core, key: tuple, slots: list) -> np.ndarray:
-    """Which of ``slots`` (camera factors of signature ``key``) are evaluated in bulk.
-
-    A signature (calibration, noise model, robust estimator) is probed in full once per process
-    (:func:`batch_signature`); each factor of it is then checked against GTSAM's
-    ``unwhitenedError`` at the window's estimate, which a ``body_P_sensor`` would change (where the
-    point is behind the camera there, that factor gets the full probe).
-    """
+def _matches(core, key: tuple, body: np.ndarray, slots: list) -> tuple[np.ndarray, np.ndarray]:
+    """``(ok, in_front)`` per slot: the bulk ``unwhitenedError`` with ``body`` equals GTSAM's at the estimate."""
     factors = core.factors
-    if key not in _VERIFIED:
-        i = slots[0]
-        _VERIFIED[key] = batch_signature(factors[i], *core.slot_keys[i]) is not None
-    if not _VERIFIED[key]:
-        return np.zeros(len(slots), bool)
     kind, cal, Rb, robust = key
     m = 3 if kind == "stereo" else 2
     z = np.array([measured(factors[i], kind) for i in slots]).reshape(-1, m)
     T = np.array([core.values.atPose3(core.slot_keys[i][0]).matrix() for i in slots]).reshape(-1, 4, 4)
     p = np.array([core.values.atPoint3(core.slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
-    b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z)
-    q = camera_points(T, p, _I4)
-    mine = b._project(q)
+    q = camera_points(T, p, body)
+    mine = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z, body)._project(q)
     theirs = np.array([factors[i].unwhitenedError(core.values) for i in slots], float).reshape(-1, m)
-    ok = (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & (q[:, 2] > 0)
-    for n in np.nonzero(q[:, 2] <= 0)[0]:
+    front = q[:, 2] > 0
+    return (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & front, front
+
+
+def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
+    """The bulk signature of each of ``slots`` (camera factors described by ``key``), ``None`` where the
+    factor stays on GTSAM's linearization.
+
+    Each factor is checked against GTSAM's ``unwhitenedError`` at the window's estimate with the
+    ``body_P_sensor`` candidates in ``bodies`` (identity first; the list learns the ones found), then
+    alone with its own serialized candidates (:func:`batch_signature`), as is a factor whose point
+    is behind the camera there. Each signature (calibration, noise model, robust estimator,
+    ``body_P_sensor``) is probed in full once per process, on a factor that matched it.
+    """
+    factors = core.factors
+    out: list = [None] * len(slots)
+    todo = list(range(len(slots)))
+    if not any(np.array_equal(b, _I4) for b in bodies):
+        bodies.insert(0, _I4)
+    for body in list(bodies):
+        if not todo:
+            break
+        ok, _ = _matches(core, key, body, [slots[n] for n in todo])
+        hit = [n for n, good in zip(todo, ok) if good]
+        if not hit:
+            continue
+        sig = key + (np.ascontiguousarray(body, float).tobytes(),)
+        if sig not in _VERIFIED:
+            i = slots[hit[0]]
+            _VERIFIED[sig] = batch_signature(factors[i], *core.slot_keys[i], body=body) is not None
+        if _VERIFIED[sig]:
+            for n in hit:
+                out[n] = sig
+            todo = [n for n, good in zip(todo, ok) if not good]
+    for n in todo:                               # a new body_P_sensor, or the point behind the camera
         i = slots[n]
-        ok[n] = batch_signature(factors[i], *core.slot_keys[i]) is not None
-    return ok
+        sig = batch_signature(factors[i], *core.slot_keys[i])
+        if sig is not None and sig[:4] == key:
+            body = np.frombuffer(sig[4]).reshape(4, 4)
+            if not any(np.array_equal(body, b) for b in bodies):
+                bodies.append(body.copy())
+            _VERIFIED[sig] = True
+            out[n] = sig
+    return out
 
 
 class CameraBatches:
@@ -313,10 +369,10 @@ class CameraBatches:
         self.batches = []
         for sid in np.unique(sig):
             sel = np.nonzero(sig == sid)[0]
-            kind, cal, Rb, robust = table.signatures[int(sid)]
+            kind, cal, Rb, robust, Bb = table.signatures[int(sid)]
             m = 3 if kind == "stereo" else 2
             b = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, pose_inv[sel], point_inv[sel],
-                            table.z[slots[sel], :m])
+                            table.z[slots[sel], :m], np.frombuffer(Bb).reshape(4, 4))
             b.offsets = np.stack([pose_off[b.pose_idx], point_off[b.point_idx]], axis=1)
             self.batches.append(b)
 

@@ -38,6 +38,7 @@ class SlotTable:
         self.z = np.zeros((0, 3))
         self.signatures: list = []
         self._sig_index: dict = {}
+        self._bodies: dict = {}                   # body_P_sensor candidates seen per description
 
     def _grow(self, n: int) -> None:
         old = len(self.obj)
@@ -74,18 +75,18 @@ class SlotTable:
                 if d is not None:
                     fresh.setdefault(signature_key(d), []).append(i)
         for key, slots in fresh.items():
-            good = verify_bulk(core, key, slots)
-            sid = self._sig_index.get(key)
-            if sid is None and good.any():
-                sid = self._sig_index[key] = len(self.signatures)
-                self.signatures.append(key)
+            sigs = verify_bulk(core, key, slots, self._bodies.setdefault(key, []))
             m = 3 if key[0] == "stereo" else 2
-            for n, i in enumerate(slots):
-                if good[n]:
-                    f = factors[i]
-                    self.sig[i] = sid
-                    self.pose[i], self.point[i] = core.slot_keys[i]
-                    self.z[i, :m] = measured(f, key[0])
+            for i, sig in zip(slots, sigs):
+                if sig is None:
+                    continue
+                sid = self._sig_index.get(sig)
+                if sid is None:
+                    sid = self._sig_index[sig] = len(self.signatures)
+                    self.signatures.append(sig)
+                self.sig[i] = sid
+                self.pose[i], self.point[i] = core.slot_keys[i]
+                self.z[i, :m] = measured(factors[i], key[0])
 
     def batched(self, n: int) -> np.ndarray:
         """The batched slots among the first ``n`` (sorted)."""

@@ -33,22 +33,26 @@ from fejgraph.cli._args import check_save, positive_float
 VARIANT_PROVIDERS: tuple[str, ...] = ("fejgraph.cli.euroc:register_sims_vio_variants",)
 
 
-def sims_vio_kit():
+def sims_vio_kit(core: str = "kernels"):
     """The :class:`~fejgraph.realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends (``sims``):
-    our smoother (fej / standard / fixed, any policy), GTSAM's fixed-lag smoothers (lock-batch /
-    lock-incremental) and iSAM2 over the whole history (batch)."""
+    our smoother (fej / standard / fixed, any policy) on the estimator ``core`` (:mod:`sims.cores`),
+    GTSAM's fixed-lag smoothers (lock-batch / lock-incremental) and iSAM2 over the whole history (batch)."""
     import numpy as np
 
     from custom_factors.imu import ImuKeys
     from fejgraph.realdata.euroc_vio import VioBackendKit
     from sims.measurements import MonoObs
     from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
-    from sims.vins_run import ImuObs, SmootherVinsBackend, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
+    from sims.cores import check_core
+    from sims.vins_run import (EngineVinsBackend, ImuObs, SmootherVinsBackend, StatePrior, VelocityPrior, VinsCamera,
+                               WindowSchedule)
+
+    ours = EngineVinsBackend if check_core(core) == "engine" else SmootherVinsBackend
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
         if variant in ("fej", "standard", "fixed"):
-            return SmootherVinsBackend(variant == "fej", policy, cam, sched, variant=variant)
+            return ours(variant == "fej", policy, cam, sched, variant=variant)
         if variant == "lock-batch":
             return LockBatchVinsBackend(cam, sched)
         if variant == "lock-incremental":
@@ -61,11 +65,11 @@ def sims_vio_kit():
                          lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))
 
 
-def register_sims_vio_variants() -> None:
+def register_sims_vio_variants(core: str = "kernels") -> None:
     """Register the EuRoC VIO variants (:mod:`fejgraph.realdata.euroc_vio`) on :func:`sims_vio_kit`."""
     from fejgraph.realdata.euroc_vio import register_euroc_vio_variants
 
-    register_euroc_vio_variants(sims_vio_kit())
+    register_euroc_vio_variants(sims_vio_kit(core))
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -81,6 +85,9 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--variants", default="eqvio", metavar="V1,V2,...", help="comma-separated variants (default: eqvio)")
     p.add_argument("--policies", default="keep", metavar="P1,P2,...",
                    help="marginalization policies for the smoother variants, of keep, drop, marg, cklam (default: keep)")
+    p.add_argument("--core", choices=("kernels", "engine"), default="kernels",
+                   help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
+                        "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother (engine) (default: kernels)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",
                    help="use only the first SECONDS of the data (default: all of it)")
     p.add_argument("--out", type=Path, default=Path("results/euroc"), metavar="DIR",
@@ -115,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.realdata import euroc_run as er
 
     load_providers()
+    register_sims_vio_variants(args.core)     # the providers registered the default core
     try:
         variants = er.parse_names(args.variants, er.euroc_variant_names(), "variant")
         policies = er.parse_names(args.policies, er.POLICIES, "policy")
@@ -138,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     data = read_eqvio_csv(args.data, max_duration=args.duration)
     er.check_ground_truth(data, gt, f"--gt {args.gt}")  # before anything runs
     print(f"fejgraph euroc: {len(data.imu)} IMU samples, {len(data.frames)} frames, variants {','.join(variants)}, "
-          f"policies {','.join(policies)} -> {args.out}", file=sys.stderr)
+          f"policies {','.join(policies)}, core {args.core} -> {args.out}", file=sys.stderr)
     rlog, on_result = None, None
     if args.rerun or args.save:
         from fejgraph.cli.view import _rerun_log

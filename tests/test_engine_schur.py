@@ -250,6 +250,17 @@ def test_schur_solve_equals_gtsam_elimination(variant, body):
         assert max(np.abs(a.at(k) - b.at(k)).max() for k in core.dims) <= 1e-8 * scale
 
 
+def _dense_reference(core, vals):
+    """``(keys, layout, H, g)``: the window's dense FEJ normal equations at ``vals`` over all keys."""
+    keys = list(core.dims)
+    kl = KeyLayout(keys, core.dims)
+    fe = gtsam.NonlinearFactorGraph()
+    fe.push_back(core._fe_j)
+    fe.push_back(core._fe_a)
+    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl, core.dims)
+    return keys, kl, H, g
+
+
 def test_schur_with_frozen_keys_and_error():
     rng = np.random.default_rng(22)
     core = _window(rng)
@@ -261,12 +272,7 @@ def test_schur_with_frozen_keys_and_error():
     a = SchurSystem(lay, vals, core.first, None).solve(1e-3)
     assert not a.at(X(2)).any() and not a.at(L(3)).any()
     # reference: the dense FEJ normal equations without the frozen columns, (H + lambda I) dx = g
-    keys = list(core.dims)
-    kl = KeyLayout(keys, core.dims)
-    fe = gtsam.NonlinearFactorGraph()
-    fe.push_back(core._fe_j)
-    fe.push_back(core._fe_a)
-    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl, core.dims)
+    keys, kl, H, g = _dense_reference(core, vals)
     free = np.concatenate([np.arange(o, o + d) for k, o, d in zip(keys, kl.offsets, kl.dims_list)
                            if k not in core.frozen])
     dx = np.zeros(kl.n)
@@ -319,12 +325,7 @@ def test_diagonal_damping_same_step_on_every_solve_path():
     lay = schur_layout(core)
     a = SchurSystem(lay, vals, core.first, None, core._min_diagonal()).solve(0.3)
     b = core._graph_system(vals, False).solve(0.3)
-    keys = list(core.dims)
-    kl = KeyLayout(keys, core.dims)
-    fe = gtsam.NonlinearFactorGraph()
-    fe.push_back(core._fe_j)
-    fe.push_back(core._fe_a)
-    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl, core.dims)
+    keys, _, H, g = _dense_reference(core, vals)
     dx = np.linalg.solve(H + 0.3 * np.diag(np.maximum(np.diag(H), 1e-9)), g)
     for sol in (a, b):
         mine = np.concatenate([sol.at(k) for k in keys])

@@ -26,9 +26,10 @@ def study_lm_settings(params: SmootherParams = SmootherParams()) -> LMSettings:
     tolerances and lambda schedule; the absolute tolerance is halved because GTSAM's error is
     ``0.5 sum ||e||^2`` and the study smoother's cost ``sum ||e||^2``. The damping differs: the
     core adds ``lambda I`` (GTSAM's), the study smoother added ``lambda diag(H)``
-    (``LMSettings(diagonal_damping=True, min_diagonal=1e-9)`` gives the latter; measured on the
-    30 s stereo run, seed 0, it moves FEJ's mean NEES by 0.02 % and leaves STANDARD's difference
-    between the cores, so the engine-core figures keep ``lambda I``)."""
+    (``LMSettings(diagonal_damping=True, min_diagonal=1e-9)`` gives the latter; on the 30 s stereo
+    run, seed 0, it moved FEJ's mean NEES by 0.02 % and STANDARD's from 10.20 to 7.71, further from
+    the kernels core's 10.86, so damping is not what separates the cores and the engine keeps
+    GTSAM's ``lambda I``; docs/figures/engine_schur.md)."""
     return LMSettings(max_iterations=params.max_iterations, relative_error_tol=params.relative_tol,
                       absolute_error_tol=0.5 * params.absolute_tol, lambda_initial=params.lambda_initial,
                       lambda_factor=params.lambda_factor, lambda_upper_bound=params.lambda_max)

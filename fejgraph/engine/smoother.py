@@ -2,7 +2,10 @@
 
 Everything numerical is GTSAM's C++: values and charts (``gtsam.Values``), linearization
 (``NonlinearFactorGraph.linearize``), elimination, marginal factors
-(``LinearContainerFactor``), covariances (``gtsam.Marginals``). Python keeps the bookkeeping:
+(``LinearContainerFactor``), covariances (``gtsam.Marginals``); except where a window holds many
+landmark-like keys: there the solve and the covariances use a Schur complement on them
+(:mod:`~fejgraph.engine.schur`) and GTSAM's camera factors are evaluated in bulk
+(:mod:`~fejgraph.engine.camera_batch`), both checked against GTSAM's. Python keeps the bookkeeping:
 factor slots (GTSAM's layout: a removed factor leaves a hole; holes are reused first-in
 first-out), the first estimates, and which factors touch a first-estimate key.
 

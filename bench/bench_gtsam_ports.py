@@ -22,7 +22,7 @@ defaults, ``relativeErrorTol = absoluteErrorTol = --lm-tol`` (default 1e-5, GTSA
 the like are set below before numpy is imported (GTSAM's wheel links no BLAS and no TBB).
 
 Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a ``TypeError``,
-``failed at step k: ...`` otherwise), median and p95 ``update`` time (per step the minimum
+``failed at step k: ...`` otherwise), median and p95 ``update`` process CPU time (per step the minimum
 over ``--repeat`` runs, so a second run drops first-call costs such as JIT compilation;
 ``calculateEstimate`` not included), the mean LM iterations per update (``getIterations()``;
 IFLS reports 1: iSAM2 takes one Gauss-Newton step per update), fejgraph's median ratio against
@@ -223,7 +223,8 @@ def main(argv=None) -> int:
     print(f"bench_gtsam_ports: gtsam {gtsam.__version__ if hasattr(gtsam, '__version__') else '4.3'}, "
           f"python {platform.python_version()}, {platform.machine()}; OPENBLAS_NUM_THREADS="
           f"{os.environ['OPENBLAS_NUM_THREADS']} ({capped} OpenBLAS capped at 1 thread)")
-    print(f"steps {args.steps}, lag {args.lag} states, repeat {args.repeat}, seed {args.seed}, LM tol {args.lm_tol:g}"
+    print(f"update times: process CPU [ms]; steps {args.steps}, lag {args.lag} states, repeat {args.repeat}, "
+          f"seed {args.seed}, LM tol {args.lm_tol:g}"
           f"; command: {' '.join(sys.argv)}")
     rows = []
     t_all = time.perf_counter()

@@ -22,7 +22,7 @@ __all__ = ["Replay", "replay", "compare"]
 class Replay:
     """One smoother over one port's steps."""
 
-    times_ms: np.ndarray                       #: wall time of each completed ``update`` [ms]
+    times_ms: np.ndarray                       #: process CPU time of each completed ``update`` [ms]
     iterations: np.ndarray                     #: ``getIterations()`` of each completed update's result
     estimates: list = field(repr=False)        #: ``calculateEstimate()`` after each completed update
     status: str = "ok"                         #: ``ok``, ``refused at step k: ...`` or ``failed at step k: ...``
@@ -50,9 +50,9 @@ def replay(make_smoother, steps: list, keep_estimates: bool = True) -> Replay:
         return Replay(np.zeros(0), np.zeros(0), [], f"{kind} at construction: {_one_line(exc)}")
     for k, step in enumerate(steps):
         try:
-            t0 = time.perf_counter()
+            t0 = time.process_time()    # CPU, not wall: a loaded machine leaves it (nearly) unchanged
             result = smoother.update(step.factors, step.values, step.stamps)
-            times.append((time.perf_counter() - t0) * 1e3)
+            times.append((time.process_time() - t0) * 1e3)
             iters.append(result.getIterations())
             if keep_estimates:
                 estimates.append(smoother.calculateEstimate())

@@ -15,6 +15,7 @@ from fejgraph.engine import Smoother
 from fejgraph.engine.dense import KeyLayout, fej_normal_equations
 from fejgraph.engine.camera_batch import CameraBatch, describe, batch_signature
 from fejgraph.engine.schur import SchurSystem, eliminable_keys, schur_layout
+from fejgraph.errors import UnknownKeyError
 from fejgraph.variants import Variant
 
 X = gtsam.symbol_shorthand.X
@@ -264,9 +265,10 @@ def _dense_reference(core, vals):
 def test_schur_with_frozen_keys_and_error():
     rng = np.random.default_rng(22)
     core = _window(rng)
-    core.frozen.update({X(2), L(3)})
-    core._changed()
-    lay = schur_layout(core)
+    lay0 = core._schur()
+    core.freeze([X(2), L(3)])
+    lay = core._schur()
+    assert lay is not lay0                      # freezing invalidates the cached layout
     assert L(3) not in lay.e_index
     vals = _perturbed(core, rng)
     a = SchurSystem(lay, vals, core.first, None).solve(1e-3)
@@ -280,6 +282,10 @@ def test_schur_with_frozen_keys_and_error():
     mine = np.concatenate([a.at(k) for k in keys])
     assert np.abs(mine - dx).max() <= 1e-8 * np.abs(dx).max()
     assert lay.error(vals) == pytest.approx(core.error(vals), rel=1e-10)
+    core.thaw([X(2)])
+    assert core.frozen == {L(3)} and X(2) in core._schur().r_offset
+    with pytest.raises(UnknownKeyError):
+        core.freeze([X(99)])
 
 
 def test_schur_covariance_equals_gtsam_marginals():

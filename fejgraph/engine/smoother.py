@@ -220,6 +220,20 @@ class Smoother:
         self._changed()
         return slots
 
+    def freeze(self, keys) -> None:
+        """Hold ``keys`` at their estimate (``dx = 0`` in every step: the FIXED variant's rule); the
+        window's cached layouts follow. Unknown keys raise :class:`~fejgraph.errors.UnknownKeyError`."""
+        ks = [int(k) for k in keys]
+        for k in ks:
+            self._check_key(k)
+        self.frozen.update(ks)
+        self._changed()
+
+    def thaw(self, keys) -> None:
+        """Let ``keys`` move again (the inverse of :meth:`freeze`; keys not frozen are ignored)."""
+        self.frozen.difference_update(int(k) for k in keys)
+        self._changed()
+
     def remove_factors(self, slots) -> list[int]:
         """Remove the factors at ``slots`` (holes ignored); returns the slots removed."""
         done = []

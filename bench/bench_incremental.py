@@ -12,6 +12,9 @@ and :class:`fejgraph.incremental.IncrementalFEJSmoother` in these settings:
   at every update too);
 - ``inc FEJ thr0 x3``: that, with 3 Gauss-Newton steps per update;
 - ``inc FEJ thr0 x3 r.05``: residuals refreshed only for keys whose estimate moved more than 0.05;
+- ``inc FEJ x3 skip10``: the example's threshold, relinearizeSkip 10, 3 steps (iSAM2's
+  relinearization settings apply to the keys without a first estimate only: the first-estimate
+  keys are iSAM2's fixed variables, their residuals follow ``refresh``);
 - ``iSAM2 thr0 x3``: the ``thr0 x3`` loop with no refresh (``refresh=None``): plain iSAM2, whose
   fixed variables already hold the Jacobians at the first estimates; its distance to
   ``inc FEJ thr0 x3`` is what re-evaluating the residual changes.
@@ -113,6 +116,7 @@ def smoothers(port, args, qr: bool) -> dict:
         "inc FEJ thr0 x3": lambda: IncrementalFEJSmoother(port.lag, isam2(port, qr, 0.0, 1), iterations=3),
         "inc FEJ thr0 x3 r.05": lambda: IncrementalFEJSmoother(port.lag, isam2(port, qr, 0.0, 1), refresh=0.05,
                                                                iterations=3),
+        "inc FEJ x3 skip10": lambda: IncrementalFEJSmoother(port.lag, isam2(port, qr, None, 10), iterations=3),
         "iSAM2 thr0 x3": lambda: IncrementalFEJSmoother(port.lag, isam2(port, qr, 0.0, 1), refresh=None, iterations=3),
     }
     return out

@@ -53,8 +53,8 @@ from fejgraph.keep_sparse import supports as _sparse_keep_applies
 from fejgraph.smoother import MarginalizationResult, SlidingWindowSmoother
 from fejgraph.state import POINT, POSE
 
-__all__ = ["Policy", "PolicyMarginalization", "marginalize_clones", "prune_weak_landmarks", "keep_marginalize",
-           "landmarks_of",
+__all__ = ["Policy", "PolicySteps", "PolicyMarginalization", "PolicyOps", "under_constrained", "PolicyPlan", "apply_policy", "KERNEL_OPS",
+           "marginalize_clones", "prune_weak_landmarks", "keep_marginalize", "landmarks_of",
            "landmark_observers", "landmark_information", "discard_landmarks", "DUPLICATE_SYMBOL"]
 
 #: Symbol character of CKLAM's duplicate landmarks (``d0, d1, ...`` per smoother).
@@ -79,9 +79,9 @@ class Policy(Enum):
             raise ValueError(f"unknown policy {name!r}; choose from {', '.join(p.value for p in cls)}") from None
 
 
-@dataclass
-class PolicyMarginalization(MarginalizationResult):
-    """The smoother's :class:`MarginalizationResult` plus what the policy did around it."""
+@dataclass(kw_only=True)
+class PolicySteps:
+    """What a policy did around the core's marginalization (either core's result type adds these)."""
 
     policy: Policy = Policy.KEEP
     landmarks_marginalized: tuple = ()   #: landmark keys that left the state by marginalization
@@ -94,6 +94,11 @@ class PolicyMarginalization(MarginalizationResult):
     def landmarks_removed(self) -> tuple:
         """Every landmark key that left the state: later observations must start a new landmark."""
         return tuple(self.landmarks_marginalized) + tuple(self.landmarks_discarded)
+
+
+@dataclass
+class PolicyMarginalization(MarginalizationResult, PolicySteps):
+    """The smoother's :class:`MarginalizationResult` plus what the policy did around it."""
 
 
 # ---------------------------------------------------------------------------- vision bookkeeping
@@ -158,15 +163,19 @@ def landmark_information(smoother: SlidingWindowSmoother, landmarks, poses=None)
     return dict(zip(lms, total))
 
 
-def _weak(smoother, landmarks, max_sigma: float, poses=None, rank_rtol: float = 0.0) -> set[int]:
-    """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``
-    (or below ``rank_rtol`` times its largest: numerically rank deficient)."""
-    info = landmark_information(smoother, landmarks, poses)
-    thr = 1.0 / max_sigma**2
+def under_constrained(info: dict, max_sigma: float, rank_rtol: float = 0.0) -> set[int]:
+    """The landmarks of ``info`` (landmark -> 3x3 information) whose smallest eigenvalue lies below
+    ``1 / max_sigma^2`` (or below ``rank_rtol`` times the largest: numerically rank deficient)."""
     if not info:
         return set()
+    thr = 1.0 / max_sigma**2
     w = np.linalg.eigvalsh(np.stack(list(info.values())))  # one batched call (same LAPACK routine per matrix)
     return {lm for lm, lo, hi in zip(info, w[:, 0], w[:, -1]) if lo < thr or lo < rank_rtol * hi}
+
+
+def _weak(smoother, landmarks, max_sigma: float, poses=None, rank_rtol: float = 0.0) -> set[int]:
+    """:func:`under_constrained` of the landmarks' vision information (only factors on ``poses`` if given)."""
+    return under_constrained(landmark_information(smoother, landmarks, poses), max_sigma, rank_rtol)
 
 
 def _prior_keys(smoother: SlidingWindowSmoother) -> set[int]:
@@ -259,6 +268,114 @@ def _duplicate_all(smoother, poses, pairs) -> int:
 
 # ---------------------------------------------------------------------------- policies
 
+@dataclass(frozen=True)
+class PolicyOps:
+    """The operations a policy needs from one estimator core (the same decisions on either core):
+    ``observers(core, poses)`` (landmark -> observing poses), ``tied(core, landmarks)`` (those tied
+    to a marginal prior or native factor: never discarded), ``weak(core, landmarks, max_sigma,
+    poses=None)`` (under-constrained ones), ``new_duplicate(core)`` (an unused key),
+    ``duplicate(core, poses, pairs)`` (CKLAM's copies; returns factors copied),
+    ``remove_pairs(core, poses, landmarks)`` and ``discard(core, landmarks)`` (return factors removed)."""
+
+    observers: object
+    tied: object
+    weak: object
+    new_duplicate: object
+    duplicate: object
+    remove_pairs: object
+    discard: object
+
+
+@dataclass
+class PolicyPlan:
+    """What :func:`apply_policy` did besides the core's marginalization ``result``."""
+
+    result: object
+    landmarks_marginalized: tuple
+    landmarks_discarded: tuple
+    duplicates: tuple
+    dropped_measurements: int
+    fallback: bool
+
+
+def apply_policy(core, ops: PolicyOps, policy: Policy, clone_keys, max_landmark_sigma_m: float,
+                 tracking=None) -> PolicyPlan:
+    """The policy's steps (module docstring) on ``core`` through ``ops``, then ``core.marginalize``."""
+    clones = [tuple(int(k) for k in c) for c in clone_keys]
+    flat = [k for c in clones for k in c]
+    poses = [c[0] for c in clones]
+    pset = set(poses)
+    obs = ops.observers(core, poses)
+    lms = sorted(obs)
+    tied = ops.tied(core, lms)
+    tset = None if tracking is None else {int(p) for p in tracking}
+    ended = set() if tset is None else {lm for lm in lms if not obs[lm] & tset}
+    marg: list[int] = []
+    discard: set[int] = set()
+    dups: list[tuple[int, int]] = []
+    dropped = moved = 0
+
+    if policy in (Policy.KEEP, Policy.MARG):
+        leaving = lms if policy is Policy.MARG else [lm for lm in lms if obs[lm] <= pset]
+        discard = ops.weak(core, [lm for lm in leaving if lm not in tied], max_landmark_sigma_m)
+        marg = [lm for lm in leaving if lm not in discard]
+    else:  # DROP and CKLAM share one code path: with one clone CKLAM duplicates nothing
+        if policy is Policy.CKLAM:
+            multi = [lm for lm in lms if len(obs[lm] & pset) >= 2]
+            weak = ops.weak(core, multi, max_landmark_sigma_m, poses=pset)
+            for lm in multi:
+                if lm in weak:
+                    continue
+                if (obs[lm] <= pset or lm in ended) and lm not in tied:
+                    marg.append(lm)  # nothing remains: marginalize the landmark itself
+                else:
+                    dups.append((lm, ops.new_duplicate(core)))
+            moved += ops.duplicate(core, pset, dups)
+        if policy is Policy.DROP:
+            # a feature seen only by the leaving clones, or whose track has ended, does not remain:
+            # it is marginalized with them (DESIGN.md), unless its measurements leave it under-constrained
+            only = [lm for lm in lms if (obs[lm] <= pset or lm in ended) and len(obs[lm]) >= 2 and lm not in tied]
+            weak = ops.weak(core, only, max_landmark_sigma_m)
+            marg += [lm for lm in only if lm not in weak]
+        if policy is Policy.CKLAM and ended:
+            # an ended track does not remain: marginalized itself with all its measurements
+            done = set(marg) | {lm for lm, _ in dups}
+            cand = [lm for lm in sorted(ended) if lm not in done and len(obs[lm]) >= 2 and lm not in tied]
+            weak = ops.weak(core, cand, max_landmark_sigma_m)
+            marg += [lm for lm in cand if lm not in weak]
+        mset = set(marg)
+        rest = [lm for lm in lms if lm not in mset]
+        dropped = ops.remove_pairs(core, poses, rest) - moved  # the duplicated ones were moved, not dropped
+        orphans = [lm for lm in rest if obs[lm] <= pset]
+        marg += [lm for lm in orphans if lm in tied]
+        discard = {lm for lm in orphans if lm not in tied}
+        survivors = [lm for lm in rest if not obs[lm] <= pset and lm not in tied]
+        discard |= ops.weak(core, survivors, max_landmark_sigma_m)
+    dropped += ops.discard(core, discard)
+    dup_keys = [d for _, d in dups]
+    fallback = False
+    try:
+        res = core.marginalize(flat + dup_keys + marg)
+    except UnderconstrainedError:
+        fallback = True
+        extra = [k for k in dup_keys + marg if k not in tied]
+        dropped += ops.discard(core, extra)
+        discard |= {k for k in marg if k not in tied}
+        marg = [k for k in marg if k in tied]
+        dups = []
+        res = core.marginalize(flat + marg)
+    return PolicyPlan(res, tuple(marg), tuple(sorted(discard)), tuple(dups), int(dropped), fallback)
+
+
+def _tied(smoother, landmarks) -> set[int]:
+    keys = _prior_keys(smoother)
+    return {lm for lm in landmarks if lm in keys}
+
+
+KERNEL_OPS = PolicyOps(observers=landmark_observers, tied=_tied, weak=_weak, new_duplicate=_new_duplicate_key,
+                       duplicate=_duplicate_all, remove_pairs=_remove_pairs, discard=discard_landmarks)
+
+
 def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
                        max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M, tracking=None) -> PolicyMarginalization:
     """Marginalize the clones ``clone_keys`` (tuples of keys, pose first) under ``policy``.
@@ -272,74 +389,12 @@ def marginalize_clones(smoother: SlidingWindowSmoother, policy, clone_keys,
     """
     t0 = time.perf_counter()
     policy = Policy.parse(policy)
-    clones = [tuple(int(k) for k in c) for c in clone_keys]
-    flat = [k for c in clones for k in c]
-    poses = [c[0] for c in clones]
-    pset = set(poses)
-    obs = landmark_observers(smoother, poses)
-    lms = sorted(obs)
-    tied = _prior_keys(smoother)
-    tset = None if tracking is None else {int(p) for p in tracking}
-    ended = set() if tset is None else {lm for lm in lms if not obs[lm] & tset}
-    marg: list[int] = []
-    discard: set[int] = set()
-    dups: list[tuple[int, int]] = []
-    dropped = moved = 0
-
-    if policy in (Policy.KEEP, Policy.MARG):
-        leaving = lms if policy is Policy.MARG else [lm for lm in lms if obs[lm] <= pset]
-        discard = _weak(smoother, [lm for lm in leaving if lm not in tied], max_landmark_sigma_m)
-        marg = [lm for lm in leaving if lm not in discard]
-    else:  # DROP and CKLAM share one code path: with one clone CKLAM duplicates nothing
-        if policy is Policy.CKLAM:
-            multi = [lm for lm in lms if len(obs[lm] & pset) >= 2]
-            weak = _weak(smoother, multi, max_landmark_sigma_m, poses=pset)
-            for lm in multi:
-                if lm in weak:
-                    continue
-                if (obs[lm] <= pset or lm in ended) and lm not in tied:
-                    marg.append(lm)  # nothing remains: marginalize the landmark itself
-                else:
-                    dups.append((lm, _new_duplicate_key(smoother)))
-            moved += _duplicate_all(smoother, pset, dups)
-        if policy is Policy.DROP:
-            # a feature seen only by the leaving clones, or whose track has ended, does not remain:
-            # it is marginalized with them (DESIGN.md), unless its measurements leave it under-constrained
-            only = [lm for lm in lms if (obs[lm] <= pset or lm in ended) and len(obs[lm]) >= 2 and lm not in tied]
-            weak = _weak(smoother, only, max_landmark_sigma_m)
-            marg += [lm for lm in only if lm not in weak]
-        if policy is Policy.CKLAM and ended:
-            # an ended track does not remain: marginalized itself with all its measurements
-            done = set(marg) | {lm for lm, _ in dups}
-            cand = [lm for lm in sorted(ended) if lm not in done and len(obs[lm]) >= 2 and lm not in tied]
-            weak = _weak(smoother, cand, max_landmark_sigma_m)
-            marg += [lm for lm in cand if lm not in weak]
-        mset = set(marg)
-        rest = [lm for lm in lms if lm not in mset]
-        dropped = _remove_pairs(smoother, poses, rest) - moved  # the duplicated ones were moved, not dropped
-        orphans = [lm for lm in rest if obs[lm] <= pset]
-        marg += [lm for lm in orphans if lm in tied]
-        discard = {lm for lm in orphans if lm not in tied}
-        survivors = [lm for lm in rest if not obs[lm] <= pset and lm not in tied]
-        discard |= _weak(smoother, survivors, max_landmark_sigma_m)
-    dropped += discard_landmarks(smoother, discard)
-    dup_keys = [d for _, d in dups]
-    fallback = False
-    try:
-        res = smoother.marginalize(flat + dup_keys + marg)
-    except UnderconstrainedError:
-        fallback = True
-        extra = [k for k in dup_keys + marg if k not in tied]
-        dropped += discard_landmarks(smoother, extra)
-        discard |= {k for k in marg if k not in tied}
-        marg = [k for k in marg if k in tied]
-        dups = []
-        res = smoother.marginalize(flat + marg)
-    base = {f.name: getattr(res, f.name) for f in fields(MarginalizationResult)}
+    plan = apply_policy(smoother, KERNEL_OPS, policy, clone_keys, max_landmark_sigma_m, tracking)
+    base = {f.name: getattr(plan.result, f.name) for f in fields(MarginalizationResult)}
     base["wall_ms"] = (time.perf_counter() - t0) * 1e3
-    return PolicyMarginalization(**base, policy=policy, landmarks_marginalized=tuple(marg),
-                                 landmarks_discarded=tuple(sorted(discard)), duplicates=tuple(dups),
-                                 dropped_measurements=int(dropped), fallback=fallback)
+    return PolicyMarginalization(**base, policy=policy, landmarks_marginalized=plan.landmarks_marginalized,
+                                 landmarks_discarded=plan.landmarks_discarded, duplicates=plan.duplicates,
+                                 dropped_measurements=plan.dropped_measurements, fallback=plan.fallback)
 
 
 def prune_weak_landmarks(smoother: SlidingWindowSmoother, max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M,

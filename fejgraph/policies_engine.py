@@ -1,37 +1,13 @@
 """Marginalization policies on :class:`fejgraph.engine.Smoother` (Chen et al. 2023, Sec. 3; DESIGN.md).
 
-A policy turns "marginalize these clones" into smoother operations. A clone is a tuple of
-keys, pose first (VINS: ``(X(i), V(i), B(i))``; VO: ``(X(i),)``). Landmarks are the point keys
-of vision factors (:mod:`fejgraph.landmarks`).
-
-With ``x_M`` the clones to marginalize and ``F`` the landmarks their poses observe:
-
-- **KEEP** (Fig. 3): marginalize ``x_M`` and the landmarks of ``F`` no remaining clone
-  observes; the others stay, so the prior reaches them (they get first estimates, FEJ).
-- **DROP** (Fig. 4): as :mod:`fejgraph.policies`: the landmarks of ``F`` that do not remain (seen
-  only by clones of ``x_M``, or, given ``tracking``, unseen by the newest frame) are marginalized
-  with ``x_M``; the others lose their measurements from ``x_M``. No landmark reaches the prior.
-- **MARG** (Fig. 5): marginalize ``F`` with ``x_M``; the prior reaches every remaining clone
-  that observed ``F``. Later observations of those features must start a new landmark.
-- **CKLAM** (Fig. 6): each landmark seen by two or more clones of ``x_M`` is duplicated under
-  a new key with exactly those measurements, and the duplicate is marginalized with ``x_M``
-  (when the landmark does not remain, as under DROP, the landmark itself is marginalized with
-  all its measurements: the same thing without a copy; so is an ended track seen by one clone
-  of ``x_M``); the other ``x_M``-landmark measurements are dropped. The prior stays on the
-  next clone (and the clones of ended tracks). With one clone nothing is duplicated and CKLAM
-  is DROP, operation for operation.
-
-Dropping measurements removes their factors (``Smoother.remove_factors``); a duplicate is a new
-key at the landmark's estimate with copies of its factors on the new key.
-
-Degeneracies are handled, not raised: a landmark left without measurements after dropping
-is discarded (removed without marginalization); so is any landmark about to be marginalized,
-duplicated or kept whose position is under-constrained by its vision factors, i.e. whose
-3x3 information (:func:`fejgraph.landmarks.landmark_information`, at the current estimate)
-has a smallest eigenvalue below ``1 / max_landmark_sigma_m^2`` (one observation left, or no
-parallax, as when the platform rests). Landmarks tied to a marginal prior are never discarded.
-Should the elimination still find ``x_M`` under-constrained, the landmarks of ``x_M`` are
-discarded and the clones marginalized alone (``fallback=True``).
+KEEP, DROP, MARG and CKLAM, their handling of degenerate landmarks and the fallback are those of
+:mod:`fejgraph.policies`, by the same procedure (:func:`fejgraph.policies.apply_policy`) on this
+core's operations (:data:`ENGINE_OPS`). A clone is a tuple of keys, pose first (VINS:
+``(X(i), V(i), B(i))``; VO: ``(X(i),)``). Landmarks are the point keys of vision factors
+(:mod:`fejgraph.landmarks`); dropping measurements removes their factors
+(``Smoother.remove_factors``); a CKLAM duplicate is a new key at the landmark's estimate with
+copies of its factors on the new key; a landmark's position information is
+:func:`fejgraph.landmarks.landmark_information` at the current estimate.
 """
 from __future__ import annotations
 
@@ -39,19 +15,16 @@ import time
 import weakref
 from dataclasses import dataclass
 
-import numpy as np
-
-from fejgraph.errors import UnderconstrainedError
 from fejgraph.landmarks import (all_landmarks, discard_landmarks, duplicate_landmarks, landmark_information,
                                 landmark_observers, new_duplicate_key, tied, vision_slots)
-from fejgraph.policies import MAX_LANDMARK_SIGMA_M, Policy
+from fejgraph.policies import MAX_LANDMARK_SIGMA_M, Policy, PolicyOps, PolicySteps, apply_policy, under_constrained
 
-__all__ = ["Policy", "PolicyMarginalization", "marginalize_clones", "prune_weak_landmarks", "keep_marginalize",
-           "weak_landmarks"]
+__all__ = ["Policy", "PolicyMarginalization", "ENGINE_OPS", "marginalize_clones", "prune_weak_landmarks",
+           "keep_marginalize", "weak_landmarks"]
 
 
 @dataclass
-class PolicyMarginalization:
+class PolicyMarginalization(PolicySteps):
     """What :func:`marginalize_clones` did: the smoother's marginalization and the policy's steps around it."""
 
     keys_M: tuple
@@ -59,29 +32,13 @@ class PolicyMarginalization:
     new_first_estimates: tuple
     prior_slots: tuple                   #: slots of the new marginal factors
     wall_ms: float
-    policy: Policy = Policy.KEEP
-    landmarks_marginalized: tuple = ()   #: landmark keys that left the state by marginalization
-    landmarks_discarded: tuple = ()      #: landmark keys removed without marginalization (degenerate)
-    duplicates: tuple = ()               #: CKLAM: (landmark, duplicate) key pairs marginalized as copies
-    dropped_measurements: int = 0        #: vision factors removed without marginalization
-    fallback: bool = False               #: the elimination failed once; x_M's landmarks were discarded
-
-    @property
-    def landmarks_removed(self) -> tuple:
-        """Every landmark key that left the state: later observations must start a new landmark."""
-        return tuple(self.landmarks_marginalized) + tuple(self.landmarks_discarded)
 
 
 def weak_landmarks(core, landmarks, max_sigma: float = MAX_LANDMARK_SIGMA_M, poses=None,
                    rank_rtol: float = 0.0) -> set[int]:
-    """Landmarks whose position information has a smallest eigenvalue below ``1 / max_sigma^2``
-    (or below ``rank_rtol`` times its largest: numerically rank deficient)."""
-    info = landmark_information(core, landmarks, poses)
-    if not info:
-        return set()
-    thr = 1.0 / max_sigma**2
-    w = np.linalg.eigvalsh(np.stack(list(info.values())))
-    return {lm for lm, lo, hi in zip(info, w[:, 0], w[:, -1]) if lo < thr or lo < rank_rtol * hi}
+    """:func:`fejgraph.policies.under_constrained` of the landmarks' vision information (only factors on
+    ``poses`` if given): smallest eigenvalue below ``1 / max_sigma^2`` or ``rank_rtol`` times the largest."""
+    return under_constrained(landmark_information(core, landmarks, poses), max_sigma, rank_rtol)
 
 
 _dup_counters: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -100,6 +57,14 @@ def _remove_pairs(core, poses, landmarks) -> int:
     return len(core.remove_factors([i for p in poses for i, _, lm in vision_slots(core, p) if lm in lset]))
 
 
+def _tied(core, landmarks) -> set[int]:
+    return {lm for lm in landmarks if tied(core, lm)}
+
+
+ENGINE_OPS = PolicyOps(observers=landmark_observers, tied=_tied, weak=weak_landmarks, new_duplicate=_next_duplicate,
+                       duplicate=duplicate_landmarks, remove_pairs=_remove_pairs, discard=discard_landmarks)
+
+
 def marginalize_clones(core, policy, clone_keys,
                        max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M, tracking=None) -> PolicyMarginalization:
     """Marginalize the clones ``clone_keys`` (tuples of keys, pose first) under ``policy`` (module docstring).
@@ -113,74 +78,13 @@ def marginalize_clones(core, policy, clone_keys,
     """
     t0 = time.perf_counter()
     policy = Policy.parse(policy)
-    clones = [tuple(int(k) for k in c) for c in clone_keys]
-    flat = [k for c in clones for k in c]
-    poses = [c[0] for c in clones]
-    pset = set(poses)
-    obs = landmark_observers(core, poses)
-    lms = sorted(obs)
-    tie = {lm for lm in lms if tied(core, lm)}
-    tset = None if tracking is None else {int(p) for p in tracking}
-    ended = set() if tset is None else {lm for lm in lms if not obs[lm] & tset}
-    marg: list[int] = []
-    discard: set[int] = set()
-    dups: list[tuple[int, int]] = []
-    dropped = moved = 0
-
-    if policy in (Policy.KEEP, Policy.MARG):
-        leaving = lms if policy is Policy.MARG else [lm for lm in lms if obs[lm] <= pset]
-        discard = weak_landmarks(core, [lm for lm in leaving if lm not in tie], max_landmark_sigma_m)
-        marg = [lm for lm in leaving if lm not in discard]
-    else:  # DROP and CKLAM share one code path: with one clone CKLAM duplicates nothing
-        if policy is Policy.CKLAM:
-            multi = [lm for lm in lms if len(obs[lm] & pset) >= 2]
-            weak = weak_landmarks(core, multi, max_landmark_sigma_m, poses=pset)
-            for lm in multi:
-                if lm in weak:
-                    continue
-                if (obs[lm] <= pset or lm in ended) and lm not in tie:
-                    marg.append(lm)  # nothing remains: marginalize the landmark itself
-                else:
-                    dups.append((lm, _next_duplicate(core)))
-            moved += duplicate_landmarks(core, pset, dups)
-        if policy is Policy.DROP:
-            # a feature seen only by the leaving clones, or whose track has ended, does not remain:
-            # it is marginalized with them (DESIGN.md), unless its measurements leave it under-constrained
-            only = [lm for lm in lms if (obs[lm] <= pset or lm in ended) and len(obs[lm]) >= 2 and lm not in tie]
-            weak = weak_landmarks(core, only, max_landmark_sigma_m)
-            marg += [lm for lm in only if lm not in weak]
-        if policy is Policy.CKLAM and ended:
-            # an ended track does not remain: marginalized itself with all its measurements
-            done = set(marg) | {lm for lm, _ in dups}
-            cand = [lm for lm in sorted(ended) if lm not in done and len(obs[lm]) >= 2 and lm not in tie]
-            weak = weak_landmarks(core, cand, max_landmark_sigma_m)
-            marg += [lm for lm in cand if lm not in weak]
-        mset = set(marg)
-        rest = [lm for lm in lms if lm not in mset]
-        dropped = _remove_pairs(core, poses, rest) - moved  # the duplicated ones were moved, not dropped
-        orphans = [lm for lm in rest if obs[lm] <= pset]
-        marg += [lm for lm in orphans if lm in tie]
-        discard = {lm for lm in orphans if lm not in tie}
-        survivors = [lm for lm in rest if not obs[lm] <= pset and lm not in tie]
-        discard |= weak_landmarks(core, survivors, max_landmark_sigma_m)
-    dropped += discard_landmarks(core, discard)
-    dup_keys = [d for _, d in dups]
-    fallback = False
-    try:
-        res = core.marginalize(flat + dup_keys + marg)
-    except UnderconstrainedError:
-        fallback = True
-        extra = [k for k in dup_keys + marg if k not in tie]
-        dropped += discard_landmarks(core, extra)
-        discard |= {k for k in marg if k not in tie}
-        marg = [k for k in marg if k in tie]
-        dups = []
-        res = core.marginalize(flat + marg)
+    plan = apply_policy(core, ENGINE_OPS, policy, clone_keys, max_landmark_sigma_m, tracking)
+    res = plan.result
     return PolicyMarginalization(res.keys_M, res.keys_R, res.new_first_estimates, res.prior_slots,
-                                 (time.perf_counter() - t0) * 1e3,
-                                 policy=policy, landmarks_marginalized=tuple(marg),
-                                 landmarks_discarded=tuple(sorted(discard)), duplicates=tuple(dups),
-                                 dropped_measurements=int(dropped), fallback=fallback)
+                                 (time.perf_counter() - t0) * 1e3, policy=policy,
+                                 landmarks_marginalized=plan.landmarks_marginalized,
+                                 landmarks_discarded=plan.landmarks_discarded, duplicates=plan.duplicates,
+                                 dropped_measurements=plan.dropped_measurements, fallback=plan.fallback)
 
 
 def prune_weak_landmarks(core, max_landmark_sigma_m: float = MAX_LANDMARK_SIGMA_M, rank_rtol: float = 0.0) -> tuple:

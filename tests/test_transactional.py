@@ -171,9 +171,12 @@ def test_snapshot_restore_roundtrip_and_independence():
 def test_policy_fallback_starts_from_a_clean_state(monkeypatch):
     """marginalize_clones retries without x_M's landmarks when the elimination fails; thanks to the atomic
     marginalize the failed attempt leaves no first estimates behind."""
+    from dataclasses import replace
+
     import fejgraph.policies as policies
 
-    monkeypatch.setattr(policies, "_weak", lambda *a, **k: set())  # let the weak landmark reach the elimination
+    # let the weak landmark reach the elimination
+    monkeypatch.setattr(policies, "KERNEL_OPS", replace(policies.KERNEL_OPS, weak=lambda *a, **k: set()))
     sm, poses, pts = windowed_smoother()
     add_weak_landmark(sm, pts)
     sm.optimize()

@@ -8,8 +8,8 @@ covariances and LM iteration count (``save``), or compares them with a saved fil
 covariance, LM iterations before -> after. Run ``save`` on the old code (e.g. a
 ``git worktree`` of the old commit with ``PYTHONPATH`` pointing at it) and ``cmp`` on the new.
 
-    python bench/compare_estimates.py save /tmp/before.pkl --duration 10
-    python bench/compare_estimates.py cmp /tmp/before.pkl --duration 10
+    python bench/compare_estimates.py save results/before.pkl --duration 10
+    python bench/compare_estimates.py cmp results/before.pkl --duration 10
 
 Expected for a pure speed change: poses to ~1e-11 relative and identical iteration counts.
 DROP's covariance is far more sensitive (its normal equations lose the information on global
@@ -28,6 +28,7 @@ import numpy as np
 
 from fejgraph.fixed_lag import FixedLagSmoother
 from fejgraph import data
+from fejgraph.io.results import atomic_write
 from fejgraph.gtsam_smoothers import make_lm_params
 from fejgraph.variants import Variant
 from sims.trajectory import SplineTrajectory
@@ -87,8 +88,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     out = runs(args.duration, tuple(args.policies.split(",")), not args.no_vo)
     if args.mode == "save":
-        with open(args.path, "wb") as f:
-            pickle.dump(out, f)
+        atomic_write(args.path, lambda f: pickle.dump(out, f), binary=True)
     else:
         with open(args.path, "rb") as f:
             compare(pickle.load(f), out)

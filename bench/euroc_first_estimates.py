@@ -8,12 +8,11 @@ clone at that moment (frames since it was created), the distance first-vs-final 
 rotation [deg], velocity [m/s]) and both against the ground truth after one position+yaw alignment
 of the online estimates; ``--out`` also keeps the per-clone rows and the online positions. Usage::
 
-    python bench/euroc_first_estimates.py --runs fej/marg/10 standard/marg/10 fej/marg/20 --out /tmp/fe.json
+    python bench/euroc_first_estimates.py --runs fej/marg/10 standard/marg/10 fej/marg/20 --out results/first_estimates.json
 """
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -25,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fejgraph.data import path as data_path  # noqa: E402
 from fejgraph.cli.euroc import sims_vio_kit  # noqa: E402
 from fejgraph.io.eqvio_csv import read_eqvio_csv  # noqa: E402
+from fejgraph.io.results import write_json  # noqa: E402
 from fejgraph.io.trajectory import read_tum  # noqa: E402
 from fejgraph.realdata.euroc_vio import EurocVioParams, run_vio  # noqa: E402
 from fejgraph.trajectory_metrics import align_pos_yaw, associate  # noqa: E402
@@ -132,7 +132,7 @@ def main(argv=None):
               f"median {f['first_vs_final_vel_mps']['median']:.4f} m/s; err to GT first {f['first_err_to_gt_m']['median']:.4f}"
               f" final {f['final_err_to_gt_m']['median']:.4f} m (median)", flush=True)
     if a.out:
-        a.out.write_text(json.dumps(res, indent=1))
+        write_json(a.out, res)
 
 
 if __name__ == "__main__":

@@ -1,1 +1,42 @@
-"""Simulators, estimator back ends for them, Monte-Carlo runner and experiment configs."""
+"""Simulators, estimator back ends for them, Monte-Carlo runner and experiment configs.
+
+The public names below are re-exported here (imported from their modules on first use)::
+
+    from sims import VoRoomConfig, build_vo_room, SmootherVoBackend, run_vo, run_vo_study
+"""
+from fejgraph._exports import lazy_exports
+
+_EXPORTS = {
+    # simulators
+    "SplineTrajectory": "sims.trajectory",
+    "CameraModel": "sims.measurements",
+    "FrameObservations": "sims.measurements",
+    "VoRoomConfig": "sims.vo_room",
+    "VoDataset": "sims.vo_room",
+    "build_vo_room": "sims.vo_room",
+    "VinsSimConfig": "sims.vins",
+    "VinsDataset": "sims.vins",
+    "build_vins_sim": "sims.vins",
+    # back ends and drivers
+    "SmootherVoBackend": "sims.vo_run",
+    "EngineVoBackend": "sims.vo_run",
+    "FrontEndParams": "sims.vo_run",
+    "run_vo": "sims.vo_run",
+    "SmootherVinsBackend": "sims.vins_run",
+    "EngineVinsBackend": "sims.vins_run",
+    "VinsCamera": "sims.vins_run",
+    "WindowSchedule": "sims.vins_run",
+    "VinsFrontEndParams": "sims.vins_run",
+    "run_vins": "sims.vins_run",
+    # studies
+    "run_vo_study": "sims.vo_experiment",
+    "write_vo_report": "sims.vo_experiment",
+    "format_table": "sims.vo_experiment",
+    "VinsStudyConfig": "sims.vins_experiment",
+    "run_vins_study": "sims.vins_experiment",
+    "write_vins_report": "sims.vins_experiment",
+    "format_table1": "sims.vins_experiment",
+    "run_seeds": "sims.montecarlo",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

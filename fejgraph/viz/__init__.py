@@ -1,4 +1,5 @@
-"""Figures (matplotlib, headless-safe). The rerun viewer, when present, is imported from its own module."""
+"""Figures (matplotlib, headless-safe) and the rerun viewer's loggers (rerun itself is imported only when
+a recording is opened)."""
 from fejgraph.viz.plots import (
     figure_consistency,
     figure_grouped_bars,
@@ -9,6 +10,16 @@ from fejgraph.viz.plots import (
     plot_series_on_axes,
     plot_trajectories_top_side,
     variant_style,
+)
+from fejgraph.viz.rerun_log import (
+    RerunLogger,
+    RerunOptions,
+    RerunUnavailableError,
+    load_results_run,
+    log_aligned_run,
+    log_live,
+    log_results_dir,
+    open_recording,
 )
 
 __all__ = [
@@ -21,4 +32,12 @@ __all__ = [
     "plot_series_on_axes",
     "plot_trajectories_top_side",
     "variant_style",
+    "RerunLogger",
+    "RerunOptions",
+    "RerunUnavailableError",
+    "load_results_run",
+    "log_aligned_run",
+    "log_live",
+    "log_results_dir",
+    "open_recording",
 ]

@@ -108,3 +108,16 @@ def test_an_unobserved_landmark_and_an_indefinite_system_are_refused():
     free.finalize()
     with pytest.raises(NotPositiveDefinite):
         free.factorize()
+
+
+def test_identity_damping_is_lambda_times_the_identity():
+    """``identity=True``: GTSAM's ``lambda I`` instead of ``lambda max(diag(H), floor)``."""
+    groups, J, e = _problem(2)
+    bs = _system(groups)
+    H, g = J.T @ J, J.T @ e
+    for lam in (1e-4, 0.3):
+        np.testing.assert_allclose(bs.factorize(lam, identity=True).solve(),
+                                   -np.linalg.solve(H + lam * np.eye(len(H)), g), rtol=1e-9, atol=1e-11)
+    big = 10 * np.diag(H).max()                          # a floor above every diagonal entry: lambda * floor I
+    np.testing.assert_allclose(bs.factorize(0.1, floor=big).solve(), -np.linalg.solve(H + 0.1 * big * np.eye(len(H)), g),
+                               rtol=1e-9, atol=1e-11)

@@ -203,13 +203,8 @@ class CameraBatch:
         q, Hp, Hl = camera_jacobians(Tc, pc, Tl, pl, self.body, self.mode, fx, fy, b)
         if self.mode == 0:
             Hp, Hl = self._calibrate(Hp), self._calibrate(Hl)
-        ql = None
-        behind_l = None
-        if Tl is not Tc or pl is not pc:
-            ql = camera_points(Tl, pl, self.body)
-            behind_l = ql[:, 2] <= 0
-        else:
-            behind_l = q[:, 2] <= 0
+        ql = None if (Tl is Tc and pl is pc) else camera_points(Tl, pl, self.body)   # the linearization point
+        behind_l = (q if ql is None else ql)[:, 2] <= 0
         if behind_l.any():
             Hp[behind_l] = 0.0
             Hl[behind_l] = 0.0

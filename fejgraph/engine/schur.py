@@ -181,7 +181,7 @@ class SchurLayout:
         fe_e = sorted(i for i in e_slots if i in core.fe_slots and i not in sigs)
         self.free_e = self._reader(core, free_e)
         self.fe_e = self._reader(core, fe_e)
-        skip = e_slots | set(sigs)
+        skip = e_slots | sigs
         parts = {id(g): gtsam.NonlinearFactorGraph() for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h)}
         rest_slots = [i for i, f in enumerate(core.factors) if f is not None and i not in skip]
         for i in rest_slots:

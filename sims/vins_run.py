@@ -52,7 +52,7 @@ from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_facto
 from custom_factors.kernels import MonoProjection
 from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
-from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
+from fejgraph.frontend.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
 from fejgraph.progress import frames as progress_frames
 from fejgraph.covariance import recover_covariance

@@ -46,7 +46,7 @@ from gtsam.symbol_shorthand import L, X
 
 from custom_factors.kernels import MonoProjection, PoseDistance, PosePrior, StereoProjection
 from fejgraph.errors import FejgraphError, TriangulationError
-from fejgraph.gating import gate_observations
+from fejgraph.frontend.gating import gate_observations
 from fejgraph.metrics import RunRecord
 from fejgraph.policies import keep_marginalize
 from fejgraph.progress import frames as progress_frames
@@ -58,7 +58,7 @@ from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
 from fejgraph.policies_engine import keep_marginalize as keep_marginalize_engine
 from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
-from fejgraph.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
+from fejgraph.frontend.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
 from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as PosePriorObs, StereoObs
 from sims.cores import optimize as optimize_core, study_lm_settings

@@ -8,7 +8,7 @@ import pytest
 gtsam_unstable = pytest.importorskip("gtsam_unstable")
 
 from fejgraph import data
-from fejgraph.eqvio_peer import (buffered_imu_propagation, eqvio_initial_covariance, eqvio_measurement_variance,
+from fejgraph.backends.eqvio import (buffered_imu_propagation, eqvio_initial_covariance, eqvio_measurement_variance,
                                  eqvio_params, run_eqvio)
 from fejgraph.io import read_eqvio_csv, read_tum
 from fejgraph.realdata import euroc_run

@@ -219,7 +219,7 @@ def test_bad_robust_and_gate_options():
         robust_kernel("tukey", 3)
     with pytest.raises(TypeError, match="robust must be"):
         robust_kernel(1.345, 3)
-    from fejgraph.gating import chi2_threshold
+    from fejgraph.frontend.gating import chi2_threshold
     from fejgraph.robust import Huber
 
     with pytest.raises(ValueError, match="gate probability"):

@@ -1,8 +1,8 @@
-"""fejgraph.mono_tracker: gate, triangulation and restarts of the shared monocular front end."""
+"""fejgraph.frontend.mono_tracker: gate, triangulation and restarts of the shared monocular front end."""
 import numpy as np
 import pytest
 
-from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts, camera_point
+from fejgraph.frontend.mono_tracker import MonoFeatureTracker, TrackerCounts, camera_point
 
 P = np.array([0.3, -0.2, 6.0])  # a feature 6 m ahead
 

@@ -1,5 +1,5 @@
 """Outliers: robust kernels (fejgraph.robust) against GTSAM's robust noise models, IRLS
-with FEJ, the chi-square gate (fejgraph.gating), the simulator's outlier option and the VO front end's gate."""
+with FEJ, the chi-square gate (fejgraph.frontend.gating), the simulator's outlier option and the VO front end's gate."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +12,7 @@ from scipy.stats import chi2
 
 from custom_factors.factors import kernel_factor
 from custom_factors.kernels import StereoProjection
-from fejgraph.gating import chi2_threshold, gate, gate_observations, refine_pose
+from fejgraph.frontend.gating import chi2_threshold, gate, gate_observations, refine_pose
 from fejgraph.linearize import FactorGroup
 from fejgraph.policies import keep_marginalize
 from fejgraph.robust import Cauchy, Huber, robust_kernel

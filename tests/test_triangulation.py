@@ -1,10 +1,10 @@
-"""Two-view geometry of normalized observations (fejgraph.triangulation): the DLT recovers a point
+"""Two-view geometry of normalized observations (fejgraph.frontend.triangulation): the DLT recovers a point
 exactly from noiseless views and to the noise from noisy ones, NaN at infinity, and the ray angle."""
 import numpy as np
 import pytest
 
 from custom_factors.lie import se3_exp
-from fejgraph.triangulation import ray_angle_deg, triangulate_dlt
+from fejgraph.frontend.triangulation import ray_angle_deg, triangulate_dlt
 
 
 def _views(rng, p, n):

@@ -139,7 +139,7 @@ def _check_available(variants: Sequence[str]) -> None:
 
 # ---------------------------------------------------------------------------- the eqvio peer
 def _run_eqvio_variant(dataset, policy, options) -> VariantOutput:
-    from fejgraph.eqvio_peer import run_eqvio
+    from fejgraph.backends.eqvio import run_eqvio
 
     r = run_eqvio(dataset)
     return VariantOutput(positions_trajectory(r.t, r.positions), r.wall_s, r.cpu_s, has_orientation=False,

@@ -64,9 +64,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fejgraph.errors import FejgraphError
-from fejgraph.gating import chi2_threshold
+from fejgraph.frontend.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
-from fejgraph.mono_tracker import MonoFeatureTracker, TrackerCounts
+from fejgraph.frontend.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.progress import frames as progress_frames
 
 __all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",

@@ -11,7 +11,7 @@ Per frame, for each observed feature (id, normalized ``z = (x/z, y/z)``):
   (``rejected_chi2``); otherwise the observation is kept;
 - a feature without one is kept *pending* with its views of clones still in the window; once it
   has ``min_obs`` views whose rays span ``min_parallax_deg`` it is triangulated (linear DLT,
-  :func:`fejgraph.triangulation.triangulate_dlt`) and every view must pass the same test; then it
+  :func:`fejgraph.frontend.triangulation.triangulate_dlt`) and every view must pass the same test; then it
   becomes a new landmark with all its views, else the track restarts from the newest view
   (``rejected_triangulation``).
 
@@ -26,7 +26,9 @@ from typing import Callable, Iterable
 import numpy as np
 from gtsam.symbol_shorthand import L
 
-from fejgraph.triangulation import ray_angle_deg, triangulate_dlt
+from fejgraph.frontend.triangulation import ray_angle_deg, triangulate_dlt
+
+__all__ = ["TrackerCounts", "camera_point", "MonoFeatureTracker"]
 
 
 @dataclass

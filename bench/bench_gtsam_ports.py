@@ -35,6 +35,11 @@ after it (informative: FEJ and GTSAM's linearization of the marginal differ by d
     python bench/bench_gtsam_ports.py                 # all ports, 100 steps, lag 10 states, 2 runs each
     python bench/bench_gtsam_ports.py --quick         # under a minute
     python bench/bench_gtsam_ports.py --ports Pose2ISAM2Example --lag 6 --steps 300 --repeat 5
+    python bench/bench_gtsam_ports.py --save before.json ...; python bench/bench_gtsam_ports.py --compare before.json ...
+
+``--save FILE`` writes every fejgraph row's per-step estimates (:mod:`sims.gtsam_ports.saved`);
+``--compare FILE`` prints, per fejgraph row, the max difference of its per-step estimates against
+those saved (another branch's, after marginalization too), over the steps both completed.
 """
 from __future__ import annotations
 
@@ -57,6 +62,7 @@ from fejgraph.fixed_lag import FixedLagSmoother  # noqa: E402
 from fejgraph.variants import Variant  # noqa: E402
 from sims.gtsam_ports import PORTS, build_port, first_marginalization  # noqa: E402
 from sims.gtsam_ports.replay import Replay, compare, replay  # noqa: E402
+from sims.gtsam_ports.saved import estimates_difference, load_estimates, save_estimates  # noqa: E402
 
 TARGET_PRE = 1e-6
 
@@ -202,6 +208,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="LM relative and absolute error tolerance (GTSAM's default 1e-5)")
     ap.add_argument("--standard", action="store_true", help="also run fejgraph's STANDARD variant")
     ap.add_argument("--quick", action="store_true", help="25 steps, lag 6, one run: under a minute")
+    ap.add_argument("--save", metavar="FILE", help="write the fejgraph rows' per-step estimates to FILE (JSON)")
+    ap.add_argument("--compare", metavar="FILE", help="compare the fejgraph rows' per-step estimates with FILE's")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.lag, args.repeat = 25, 6, 1
@@ -214,7 +222,23 @@ def parse_args(argv=None) -> argparse.Namespace:
     if not args.lm_tol > 0:
         ap.error("--lm-tol must be > 0")
     args.ports = names
+    if args.compare:
+        try:
+            args.compare_data = load_estimates(args.compare)
+        except (OSError, ValueError) as exc:
+            ap.error(f"--compare {args.compare}: {exc}")
     return args
+
+
+def compare_saved(saved: dict, estimates: dict, source: str) -> None:
+    print(f"\n== per-step estimates against {source} (max over the steps both completed, GTSAM's chart)")
+    print(f"   {'port / smoother':<58} {'steps':>5} {'max diff':>10}")
+    for name, est in estimates.items():
+        if name not in saved:
+            print(f"   {name:<58}     -          -  (not in {source})")
+            continue
+        d, n = estimates_difference(saved[name], est)
+        print(f"   {name:<58} {n:5d} {_diff(d)}")
 
 
 def main(argv=None) -> int:
@@ -227,13 +251,21 @@ def main(argv=None) -> int:
           f"seed {args.seed}, LM tol {args.lm_tol:g}"
           f"; command: {' '.join(sys.argv)}")
     rows = []
+    estimates: dict = {}
     t_all = time.perf_counter()
     for name in args.ports:
         t0 = time.perf_counter()
         port = build_port(name, n_steps=args.steps, lag_steps=args.lag, seed=args.seed)
         build_s = time.perf_counter() - t0
-        rows += report_port(port, run_port(port, args), build_s)
+        runs = run_port(port, args)
+        rows += report_port(port, runs, build_s)
+        estimates.update({f"{name} / {n}": r.estimates for n, r in runs.items() if n.startswith("fejgraph")})
     summary(rows)
+    if args.save:
+        save_estimates(args.save, estimates)
+        print(f"\nestimates of {len(estimates)} fejgraph rows written to {args.save}")
+    if args.compare:
+        compare_saved(args.compare_data, estimates, args.compare)
     print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
     return 0
 

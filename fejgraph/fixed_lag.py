@@ -246,6 +246,7 @@ class FixedLagSmoother:
         else:
             self._core = Smoother(self._variant, self._settings, has_first_estimate or default_has_first_estimate)
             self._core.monitor = monitor
+            self._core.fold_priors = True
 
     # ------------------------------------------------------------------ basics
     @property

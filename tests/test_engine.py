@@ -90,7 +90,7 @@ def _ordering(keys) -> gtsam.Ordering:
     return o
 
 
-@pytest.mark.parametrize("bulk", [False, True], ids=["per-factor", "bulk"])
+@pytest.mark.parametrize("bulk", [False, True], ids=["dense", "sparse"])
 @pytest.mark.parametrize("type_name", sorted(TYPES))
 def test_fej_jacobian_at_first_estimate_residual_at_current(type_name, bulk, monkeypatch):
     """The window's linear system has the Jacobians at the first estimates, the residuals at the estimate."""

@@ -61,6 +61,7 @@ def _columns_of(lay) -> None:
     lay.index = dict(zip(lay.keys, lay.offsets))
     lay.all_cols = np.arange(lay.n)
     lay.key_cols = [lay.all_cols[j:j + d] for j, d in zip(lay.offsets, lay.dims_list)]
+    lay.slices = [(k, slice(j, j + d)) for k, j, d in zip(lay.keys, lay.offsets, lay.dims_list)]
 
 
 class DenseLayout:
@@ -124,7 +125,7 @@ class DenseSystem:
         Hl = lin.augmentedHessian(lay.lin_cols.ordering)
         m = len(lay.lin_cols.cols)
         if lay.lin_cols.full:
-            self.H = Hl[:m, :m]
+            self.H = np.ascontiguousarray(Hl[:m, :m])
             self.g = Hl[:m, m] + g_extra
         else:
             c = lay.lin_cols.cols
@@ -149,12 +150,13 @@ class DenseSystem:
         H, g = self.H, self.g
         if self.free is not None:
             H, g = H[np.ix_(self.free, self.free)], g[self.free]
-        A = H.copy()
+        A = H.copy()                 # C order; H is exactly symmetric, so A.T (Fortran order) is A for LAPACK
+        diag = A.reshape(-1)[::len(g) + 1]
         if self.min_diagonal is None:
-            A.flat[::len(g) + 1] += lam
+            diag += lam
         else:
-            A.flat[::len(g) + 1] += lam * np.maximum(np.diag(H), self.min_diagonal)
-        c, info = dpotrf(A, lower=0, clean=0, overwrite_a=1)
+            diag += lam * np.maximum(np.diag(H), self.min_diagonal)
+        c, info = dpotrf(A.T, lower=0, clean=0, overwrite_a=1)
         if info != 0:
             self._raise(info - 1 if info > 0 else 0)
         x, info = dpotrs(c, g, lower=0)
@@ -163,8 +165,8 @@ class DenseSystem:
             full[self.free] = x
             x = full
         out = gtsam.VectorValues()
-        for k, j, d in zip(self.keys, self.offsets, self.dims_list):
-            out.insert(k, x[j:j + d])
+        for k, sl in self.layout.slices:
+            out.insert(k, x[sl])
         return out
 
     def _raise(self, col: int) -> None:

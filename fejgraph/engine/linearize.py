@@ -30,8 +30,8 @@ import numpy as np
 __all__ = ["linearize_window", "mixed_point"]
 
 _ZEROS: dict[int, np.ndarray] = {}
-#: below this many factors the correction is computed factor by factor (fewer numpy calls)
-SMALL_GRAPH = 24
+#: up to this many factors the correction is computed from dense ``[A | b]`` (fewer calls than the sparse pass)
+SMALL_GRAPH = 64
 
 
 def _zeros(d: int) -> np.ndarray:
@@ -63,17 +63,25 @@ def _scatter(corr: dict, keys, dims: dict, dg: np.ndarray) -> None:
 
 
 def jacobian_correction(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorGraph, dims: dict, corr: dict) -> None:
-    """Add ``A_m^T (b_c - b_m)`` per key to ``corr``, for graphs of Jacobian factors (one sparse pass each).
+    """Add ``A_m^T (b_c - b_m)`` per key to ``corr``, for graphs of Jacobian factors.
 
-    ``sparseJacobian_`` gives ``[i, j, s]`` triplets (1-based) of the whitened ``[A | b]`` with the
-    columns of the keys in sorted order; the rows of ``jm`` and ``jc`` are the same factors' rows.
+    Up to :data:`SMALL_GRAPH` factors from the dense ``[A | b]`` of each graph (``augmentedJacobian``,
+    columns in sorted key order); beyond, from ``sparseJacobian_``'s ``[i, j, s]`` triplets (1-based)
+    of the whitened ``[A | b]``, columns in sorted key order too. The rows of ``jm`` and ``jc`` are
+    the same factors' rows.
     """
     if jm.size() <= SMALL_GRAPH:
-        for i in range(jm.size()):
-            fm = jm.at(i)
-            if fm is not None:
-                Am = fm.augmentedJacobian()
-                _scatter(corr, fm.keys(), dims, Am[:, :-1].T @ (jc.at(i).augmentedJacobian()[:, -1] - Am[:, -1]))
+        keys = jm.keyVector()
+        if not len(keys):
+            return
+        Am = jm.augmentedJacobian()
+        g = Am[:, :-1].T @ (jc.augmentedJacobian()[:, -1] - Am[:, -1])
+        o = 0
+        for k in keys:
+            d = dims[k]
+            acc = corr.get(k)
+            corr[k] = g[o:o + d] if acc is None else acc + g[o:o + d]
+            o += d
         return
     keys = sorted(int(k) for k in jm.keyVector())
     if not keys:

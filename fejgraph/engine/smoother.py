@@ -38,7 +38,7 @@ from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, leven
 from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
-from fejgraph.engine.value_types import default_has_first_estimate, value_type
+from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, value_type
 from fejgraph.errors import UnknownKeyError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.variants import Variant
@@ -85,6 +85,8 @@ class Smoother:
         self._schur_layout = None
         self.schur = True                          #: reduce point keys by a Schur complement (engine.schur)
         self.monitor = None                        #: an ObservabilityMonitor (fejgraph.observability) or None
+        #: FEJ: fold the older marginal priors on vector-space keys of a new prior into it (exact, see _fold)
+        self.fold_priors = False
         self._rebuild_graphs()
 
     # ------------------------------------------------------------------ graphs
@@ -101,10 +103,12 @@ class Smoother:
         self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(5))
         for g in self._graph_list():
             g.resize(n)
+        self._slot_graph = [None] * n
         for i, f in enumerate(self.factors):
             if f is not None:
                 self._all.replace(i, f)
-                self._graph_of(i).replace(i, f)
+                g = self._slot_graph[i] = self._classify(i)
+                g.replace(i, f)
         self._changed()
 
     def _changed(self) -> None:
@@ -113,6 +117,10 @@ class Smoother:
         self.version = getattr(self, "version", 0) + 1
 
     def _graph_of(self, i: int) -> gtsam.NonlinearFactorGraph:
+        """The graph slot ``i``'s factor is held in (kept per slot by :meth:`_place`)."""
+        return self._slot_graph[i]
+
+    def _classify(self, i: int) -> gtsam.NonlinearFactorGraph:
         if i not in self.fe_slots:
             return self._free_g
         if not isinstance(self.factors[i], gtsam.NoiseModelFactor):
@@ -123,10 +131,13 @@ class Smoother:
         if i >= self._all.size():
             for g in self._graph_list():
                 g.resize(i + 1)
+        if i >= len(self._slot_graph):
+            self._slot_graph.extend([None] * (i + 1 - len(self._slot_graph)))
         if self._touches_first_estimate(i):
             self.fe_slots.add(i)
         self._all.replace(i, f)
-        self._graph_of(i).replace(i, f)
+        g = self._slot_graph[i] = self._classify(i)
+        g.replace(i, f)
 
     def _touches_first_estimate(self, i: int) -> bool:
         """Factor ``i`` has a key with a first estimate (marginal priors never: their Jacobian is constant)."""
@@ -245,8 +256,8 @@ class Smoother:
             for k in self.slot_keys[i]:
                 self.key_slots[k].discard(i)
             self._all.remove(i)
-            self._graph_of(i).remove(i)
-            self.factors[i] = self.slot_keys[i] = None
+            self._slot_graph[i].remove(i)
+            self.factors[i] = self.slot_keys[i] = self._slot_graph[i] = None
             self.fe_slots.discard(i)
             self.prior_slots.discard(i)
             self._holes.append(i)
@@ -350,7 +361,7 @@ class Smoother:
         for i, old in moves.items():
             if self._touches_first_estimate(i):
                 self.fe_slots.add(i)
-            g = self._graph_of(i)
+            g = self._slot_graph[i] = self._classify(i)
             if g is not old:
                 old.remove(i)
                 g.replace(i, self.factors[i])
@@ -401,6 +412,9 @@ class Smoother:
                     priors = eliminate_to_priors(lin, keys_Me, self.values, qr)
         if self.variant is Variant.FIXED:
             self.frozen.update(keys_R)
+        if priors and self.fold_priors and self.variant is Variant.FEJ and not self.lm.qr:
+            priors, folded = self._fold(priors)
+            slots = sorted(set(slots) | set(folded))
         removed = self.remove_factors(slots)
         self._drop_keys(keys_M)
         prior_slots = self.add_factors(priors)
@@ -408,6 +422,28 @@ class Smoother:
         if self.monitor is not None:
             self.monitor.after(self, prior_slots)
         return Marginalization(tuple(keys_M), tuple(keys_R), tuple(new_fe), tuple(removed), tuple(prior_slots))
+
+    def _fold(self, priors: list) -> tuple[list, list[int]]:
+        """The new prior with every older marginal prior whose keys it holds, all of a vector-space type,
+        added into it (one ``HessianFactor``, GTSAM's sum: information, linear term and constant).
+
+        A ``LinearContainerFactor`` is a quadratic in ``x (-) x_a`` (its anchor ``x_a``); on a vector
+        space ``x (-) x_a = (x - x_n) + (x_n - x_a)``, so the older prior, linearized at the new prior's
+        anchor ``x_n``, is the same function of ``x``: the sum's error equals the separate errors' sum."""
+        keys = {int(k) for k in priors[0].keys()}
+        cand = set()
+        for k in keys:
+            cand |= self.key_slots[k] & self.prior_slots
+        fold = sorted(i for i in cand if set(self.slot_keys[i]) <= keys
+                      and all(self.type_of(k) in VECTOR_SPACE_TYPES for k in self.slot_keys[i]))
+        if not fold:
+            return priors, []
+        g = gtsam.GaussianFactorGraph()
+        g.push_back(priors[0].linearize(self.values))
+        for i in fold:
+            g.push_back(self.factors[i].linearize(self.values))
+        f = gtsam.HessianFactor(g)
+        return [gtsam.LinearContainerFactor(f, self.values.extract([int(k) for k in f.keys()]))], fold
 
     def discard(self, keys) -> list[int]:
         """Remove ``keys`` and every factor on them without marginalizing (their information is dropped);

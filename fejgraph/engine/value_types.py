@@ -16,7 +16,7 @@ import re
 
 import gtsam
 
-__all__ = ["value_type", "typed_value", "default_has_first_estimate", "NO_FIRST_ESTIMATE_TYPES"]
+__all__ = ["value_type", "typed_value", "default_has_first_estimate", "NO_FIRST_ESTIMATE_TYPES", "VECTOR_SPACE_TYPES"]
 
 _STORED = re.compile(r"type stored in Values is gtsam::GenericValue<(.+?)\s*> but requested")
 _EIGEN = re.compile(r"Eigen::Matrix<double, (-?\d+), (-?\d+)")
@@ -24,6 +24,10 @@ _EIGEN = re.compile(r"Eigen::Matrix<double, (-?\d+), (-?\d+)")
 #: Types that never get a first estimate: IMU biases and camera calibrations.
 NO_FIRST_ESTIMATE_TYPES = frozenset({"ConstantBias", "Cal3_S2", "Cal3DS2", "Cal3Bundler", "Cal3_S2Stereo",
                                      "Cal3Fisheye", "Cal3Unified", "Cal3f"})
+
+#: Types whose chart is the vector difference (``a.localCoordinates(b) = b - a``): a linear factor on
+#: them anchored at one point equals, exactly, one anchored at any other.
+VECTOR_SPACE_TYPES = frozenset({"Double", "Point2", "Point3", "Vector", "ConstantBias"})
 
 
 def _name_of(cpp: str) -> str:

@@ -15,6 +15,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.value_types import typed_value, value_type
+from fejgraph.io.results import write_json
 from sims.gtsam_ports.common import values_difference
 
 __all__ = ["encode_values", "decode_values", "save_estimates", "load_estimates", "estimates_difference"]
@@ -79,7 +80,7 @@ def decode_values(items: list) -> gtsam.Values:
 def save_estimates(path, runs: dict) -> None:
     """``runs``: name -> list of per-step ``gtsam.Values``; written as JSON."""
     data = {name: [encode_values(v) for v in estimates] for name, estimates in runs.items()}
-    Path(path).write_text(json.dumps(data))
+    write_json(path, data)
 
 
 def load_estimates(path) -> dict:

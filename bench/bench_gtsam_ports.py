@@ -24,7 +24,7 @@ the like are set below before numpy is imported (GTSAM's wheel links no BLAS and
 Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a ``TypeError``,
 ``failed at step k: ...`` otherwise), median and p95 ``update`` process CPU time (per step the minimum
 over ``--repeat`` runs, so a second run drops first-call costs such as JIT compilation;
-``calculateEstimate`` not included), the mean LM iterations per update (``getIterations()``;
+``calculateEstimate`` not included; the repeats of a port's smoothers interleaved), the mean LM iterations per update (``getIterations()``;
 IFLS reports 1: iSAM2 takes one Gauss-Newton step per update), fejgraph's median ratio against
 BFLS on the same solver where that got at least as far, else against the reference BFLS
 (``BFLS`` if it completed, else ``BFLS[QR]``), and against IFLS (likewise); and the max
@@ -82,16 +82,21 @@ def isam2_qr(make_params) -> gtsam.ISAM2Params:
     return p
 
 
-def timed(make, steps, repeat: int) -> Replay:
-    """The first run's estimates and status; per step the minimum time over ``repeat`` runs."""
-    first = replay(make, steps)
-    times = [first.times_ms]
+def timed(makers: dict, steps, repeat: int) -> dict:
+    """Each smoother's first run (estimates, status), then ``repeat - 1`` more runs of all of them in
+    turn (interleaved, so a load spike on the machine falls on every smoother alike); per step the
+    minimum time over the runs."""
+    runs = {name: replay(make, steps) for name, make in makers.items()}
+    times = {name: [r.times_ms] for name, r in runs.items()}
     for _ in range(repeat - 1):
-        again = replay(make, steps, keep_estimates=False)
-        if len(again.times_ms) == len(first.times_ms):
-            times.append(again.times_ms)
-    first.times_ms = np.min(np.vstack(times), axis=0) if len(first.times_ms) else first.times_ms
-    return first
+        for name, make in makers.items():
+            again = replay(make, steps, keep_estimates=False)
+            if len(again.times_ms) == len(runs[name].times_ms):
+                times[name].append(again.times_ms)
+    for name, r in runs.items():
+        if len(r.times_ms):
+            r.times_ms = np.min(np.vstack(times[name]), axis=0)
+    return runs
 
 
 def run_port(port, args) -> dict:
@@ -103,21 +108,21 @@ def run_port(port, args) -> dict:
     def fej(v, p):
         return lambda: FixedLagSmoother(port.lag, p, variant=v)
 
-    runs: dict[str, Replay] = {}
-    runs["BFLS"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm), port.steps, args.repeat)
-    runs["IFLS"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, port.isam2_params()), port.steps,
-                         args.repeat)
-    for v in variants:
-        runs[f"fejgraph {v.name}"] = timed(fej(v, lm), port.steps, args.repeat)
+    makers = {"BFLS": lambda: gtsam.BatchFixedLagSmoother(port.lag, lm),
+              "IFLS": lambda: gtsam.IncrementalFixedLagSmoother(port.lag, port.isam2_params())}
+    makers.update({f"fejgraph {v.name}": fej(v, lm) for v in variants})
+    runs: dict[str, Replay] = timed(makers, port.steps, args.repeat)
     failed = {n for n, r in runs.items() if r.status.startswith("failed")}
     fej_failed = [v for v in variants if f"fejgraph {v.name}" in failed]
+    more = {}
     if "BFLS" in failed or fej_failed:
-        runs["BFLS[QR]"] = timed(lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_qr), port.steps, args.repeat)
+        more["BFLS[QR]"] = lambda: gtsam.BatchFixedLagSmoother(port.lag, lm_qr)
     for v in fej_failed:
-        runs[f"fejgraph {v.name}[QR]"] = timed(fej(v, lm_qr), port.steps, args.repeat)
+        more[f"fejgraph {v.name}[QR]"] = fej(v, lm_qr)
     if "IFLS" in failed:
         qr = isam2_qr(port.isam2_params)
-        runs["IFLS[QR]"] = timed(lambda: gtsam.IncrementalFixedLagSmoother(port.lag, qr), port.steps, args.repeat)
+        more["IFLS[QR]"] = lambda: gtsam.IncrementalFixedLagSmoother(port.lag, qr)
+    runs.update(timed(more, port.steps, args.repeat))
     order = ["BFLS", "BFLS[QR]", "IFLS", "IFLS[QR]"] + [f"fejgraph {v.name}{q}" for v in variants for q in ("", "[QR]")]
     return {n: runs[n] for n in order if n in runs}
 

@@ -366,6 +366,15 @@ class FixedLagSmoother:
         else:
             vals = gtsam.Values(self._core.values)
         vals.insert(theta)
+        if all(_noise_sigmas_valid(f) for f in factors):
+            graph = gtsam.NonlinearFactorGraph()
+            for f in factors:
+                graph.push_back(f)
+            try:
+                if math.isfinite(graph.error(vals)):    # errors are >= 0: a finite sum has finite terms
+                    return
+            except RuntimeError:
+                pass                                    # named below, factor by factor
         for i, f in enumerate(factors):
             try:
                 e = float(f.error(vals))

@@ -405,3 +405,28 @@ def test_value_type_names_the_stored_type(make, name):
     v = gtsam.Values()
     v.insert(1, make())
     assert value_type(v, 1, v.dims()[1]) == name == value_type(v, 1)
+
+
+def test_type_of_guesses_from_the_symbol_and_confirms():
+    """A key's type is guessed from earlier keys of its symbol and dimension, and confirmed by its accessor."""
+    from gtsam.symbol_shorthand import V
+    core = Smoother(Variant.FEJ)
+    vals = gtsam.Values()
+    vals.insert(V(0), np.array([1.0, 2.0, 3.0]))
+    vals.insert(V(1), np.array([4.0, 5.0, 6.0]))
+    vals.insert(V(2), gtsam.Pose2(1.0, 2.0, 0.3))           # same symbol and dimension, another type
+    vals.insert(V(3), gtsam.Rot3.Rz(0.4))
+    core.insert(vals)
+    assert [core.type_of(V(i)) for i in range(4)] == ["Vector", "Vector", "Pose2", "Rot3"]
+
+
+def test_min_norm_solution_is_the_pseudo_inverse():
+    from fejgraph.engine.exact_jacobian import _min_norm_solution
+    rng = np.random.default_rng(3)
+    A, r = rng.normal(size=(9, 21)), rng.normal(size=9)
+    np.testing.assert_allclose(_min_norm_solution(A, r), np.linalg.pinv(A) @ r, atol=1e-12)
+    A[4] = A[2]                                              # rank deficient: least squares
+    np.testing.assert_allclose(_min_norm_solution(A, r), np.linalg.lstsq(A, r, rcond=None)[0], atol=1e-10)
+    tall = rng.normal(size=(12, 5))
+    np.testing.assert_allclose(_min_norm_solution(tall, np.ones(12)),
+                               np.linalg.lstsq(tall, np.ones(12), rcond=None)[0], atol=1e-12)

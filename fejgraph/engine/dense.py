@@ -62,29 +62,28 @@ def _columns_of(lay) -> None:
     lay.all_cols = np.arange(lay.n)
     lay.key_cols = [lay.all_cols[j:j + d] for j, d in zip(lay.offsets, lay.dims_list)]
     lay.slices = [(k, slice(j, j + d)) for k, j, d in zip(lay.keys, lay.offsets, lay.dims_list)]
+    lay.pos = {k: t for t, k in enumerate(lay.keys)}
+
+
+_FULL = object()       # the linear graph holds every key of the layout
 
 
 class DenseLayout:
     """What stays fixed while the window's structure does (one per ``Smoother.version``): the key
-    order and offsets, and the factors with every key at its first estimate, whose Jacobians are
-    constant: linearized once, at the first estimates, into ``A_a`` (system columns) and ``H_a = A_a^T A_a``."""
+    order and offsets, the system's ordering, and the first-estimate factors in Jacobian form as one
+    graph (``fe``: those with some key at its estimate and those with all keys at first estimates)."""
 
     def __init__(self, core, version: int):
         self.version = version
         self.keys = [k for k in core.dims if core.key_slots[k]]
+        self.dims = core.dims
         self.dims_list = [core.dims[k] for k in self.keys]
         _columns_of(self)
         self.frozen = set(core.frozen)
-        self.fe_a = core._fe_a
-        self.A_a = None
-        self.lin_cols = None        # filled on first use (needs a linear graph)
-        if core._fe_a.nrFactors():
-            jm = core._fe_a.linearize(core.first)
-            self.a_cols = _Columns(jm.keyVector(), self)
-            Ab = jm.augmentedJacobian(self.a_cols.ordering)
-            self.A_a, self.b_a = Ab[:, :-1], Ab[:, -1]
-            self.H_a = self.A_a.T @ self.A_a
-        self.j_cols = None
+        self.fe = core._fe_both()
+        self.has_fe = bool(self.fe.nrFactors())
+        self.fe_map = None          # _assemble's caches (first use)
+        self.lin_cols = None
         self.free = None
         if self.frozen:
             keep = np.ones(self.n, bool)
@@ -95,55 +94,19 @@ class DenseLayout:
 
 
 class DenseSystem:
-    """The dense FEJ system of a window at one estimate; ``solve(lam)`` gives a ``VectorValues`` step."""
+    """The dense FEJ system of a window at one estimate; ``solve(lam)`` gives a ``VectorValues`` step.
 
-    def __init__(self, layout: DenseLayout, free_graph, fe_jacobian, fe_hessian, values: gtsam.Values,
+    ``H, g`` from one ``augmentedHessian`` of the free factors at ``x`` and the first-estimate ones at
+    ``x_bar`` (in the layout's key order), plus ``A_m^T (b_c - b_m)`` from the dense ``[A | b]`` of the
+    first-estimate factors at ``x_bar`` and ``x`` (module docstring).
+    """
+
+    def __init__(self, layout: DenseLayout, free_graph, fe_hessian, values: gtsam.Values,
                  first: gtsam.Values, min_diagonal: float | None = None):
         self.layout = lay = layout
         self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         n = lay.n
-        lin = free_graph.linearize(values)
-        corr: dict = {}
-        g_extra = np.zeros(n)
-        if fe_jacobian.nrFactors() or fe_hessian.nrFactors():
-            mixed = mixed_point(values, first)
-            if fe_jacobian.nrFactors():
-                jm = fe_jacobian.linearize(mixed)
-                lin.push_back(jm)
-                if lay.j_cols is None:
-                    lay.j_cols = _Columns(jm.keyVector(), lay)
-                Am = jm.augmentedJacobian(lay.j_cols.ordering)
-                bc = fe_jacobian.linearize(values).augmentedJacobian(lay.j_cols.ordering)[:, -1]
-                g_extra[lay.j_cols.cols] += Am[:, :-1].T @ (bc - Am[:, -1])
-            if fe_hessian.nrFactors():
-                hm = fe_hessian.linearize(mixed)
-                lin.push_back(hm)
-                hessian_correction(hm, fe_hessian.linearize(values), {k: d for k, d in
-                                                                         zip(lay.keys, lay.dims_list)}, corr)
-        if lay.lin_cols is None:
-            lay.lin_cols = _Columns(lin.keyVector(), lay)
-        Hl = lin.augmentedHessian(lay.lin_cols.ordering)
-        m = len(lay.lin_cols.cols)
-        if lay.lin_cols.full:
-            self.H = np.ascontiguousarray(Hl[:m, :m])
-            self.g = Hl[:m, m] + g_extra
-        else:
-            c = lay.lin_cols.cols
-            self.H = np.zeros((n, n))
-            self.H[lay.lin_cols.grid] = Hl[:m, :m]
-            self.g = g_extra
-            self.g[c] += Hl[:m, m]
-        if lay.A_a is not None:
-            c = lay.a_cols.cols
-            if lay.a_cols.full:
-                self.H = self.H + lay.H_a
-            else:
-                self.H[lay.a_cols.grid] += lay.H_a
-            bc = lay.fe_a.linearize(values).augmentedJacobian(lay.a_cols.ordering)[:, -1]
-            self.g[c] += lay.A_a.T @ bc
-        for k, gk in corr.items():
-            j = lay.index[k]
-            self.g[j:j + len(gk)] += gk
+        self.H, self.g = _assemble(free_graph, lay.fe if lay.has_fe else None, fe_hessian, values, first, lay)
         self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, n, lay.free
 
     def solve(self, lam: float) -> gtsam.VectorValues:
@@ -195,40 +158,88 @@ class KeyLayout:
 
     def __init__(self, keys, dims: dict):
         self.keys = list(keys)
+        self.dims = dims
         self.dims_list = [dims[k] for k in self.keys]
         _columns_of(self)
+        self.fe_map = self.lin_cols = None
 
 
 def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
                          layout: KeyLayout, dims: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Dense ``(H, g)`` of the FEJ system of these factor graphs, in ``layout``'s columns."""
+    """Dense ``(H, g)`` of the FEJ system of these factor graphs, in ``layout``'s columns (keys of the
+    graphs outside ``layout`` are left out)."""
+    return _assemble(free_graph, fe_jacobian if fe_jacobian.nrFactors() else None, fe_hessian, values, first, layout)
+
+
+def _ordering(layout) -> gtsam.Ordering:
+    o = layout.__dict__.get("ordering")
+    if o is None:
+        o = layout.ordering = gtsam.Ordering()
+        for k in layout.keys:
+            o.push_back(k)
+    return o
+
+
+def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray]:
+    """(columns of ``[A | b]`` in sorted key order, their system columns) for the keys in ``layout``."""
+    src, dst, o = [], [], 0
+    for k in fe_keys:
+        k = int(k)
+        d = dims[k]
+        t = layout.pos.get(k)
+        if t is not None:
+            src.append(np.arange(o, o + d))
+            dst.append(layout.key_cols[t])
+        o += d
+    if not src:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(src), np.concatenate(dst)
+
+
+def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gtsam.Values, layout):
+    """``(H, g)`` in ``layout``'s columns (module docstring): one ``augmentedHessian`` of the free factors
+    at ``x`` and the first-estimate ones at ``x_bar``, and ``A_m^T (b_c - b_m)`` from the dense
+    ``[A | b]`` of the first-estimate Jacobian factors (``fe_graph``, None: none) at ``x_bar`` and ``x``.
+    What depends on the graphs' keys only is kept on ``layout`` (``lin_cols``, ``fe_map``)."""
     n = layout.n
     lin = free_graph.linearize(values)
-    g = np.zeros(n)
     corr: dict = {}
-    if fe_jacobian.nrFactors() or fe_hessian.nrFactors():
+    gc = None
+    has_h = bool(fe_hessian.nrFactors())
+    if fe_graph is not None or has_h:
         mixed = mixed_point(values, first)
-        if fe_jacobian.nrFactors():
-            jm = fe_jacobian.linearize(mixed)
+        if fe_graph is not None:
+            jm = fe_graph.linearize(mixed)
             lin.push_back(jm)
-            cols = _Columns(jm.keyVector(), layout)
-            Am = jm.augmentedJacobian(cols.ordering)
-            bc = fe_jacobian.linearize(values).augmentedJacobian(cols.ordering)[:, -1]
-            g[cols.cols] += Am[:, :-1].T @ (bc - Am[:, -1])
-        if fe_hessian.nrFactors():
+            Am = jm.augmentedJacobian()
+            gc = Am[:, :-1].T @ (fe_graph.linearize(values).augmentedJacobian()[:, -1] - Am[:, -1])
+            if layout.fe_map is None:
+                layout.fe_map = _fe_map(layout, jm.keyVector(), layout.dims)
+        if has_h:
             hm = fe_hessian.linearize(mixed)
             lin.push_back(hm)
-            hessian_correction(hm, fe_hessian.linearize(values), dims, corr)
-    cols = _Columns(lin.keyVector(), layout)
-    Hl = lin.augmentedHessian(cols.ordering)
-    m = len(cols.cols)
-    if cols.full:
-        H = Hl[:m, :m].copy()
+            hessian_correction(hm, fe_hessian.linearize(values), layout.dims, corr)
+    if layout.lin_cols is None:
+        lk = lin.keyVector()
+        layout.lin_cols = _FULL if len(lk) == len(layout.keys) else _Columns(lk, layout)
+    if layout.lin_cols is _FULL:
+        Hl = lin.augmentedHessian(_ordering(layout))
+        H = np.ascontiguousarray(Hl[:n, :n])
+        g = Hl[:n, n].copy()
     else:
+        cols = layout.lin_cols
+        Hl = lin.augmentedHessian(cols.ordering)
+        m = len(cols.cols)
         H = np.zeros((n, n))
         H[cols.grid] = Hl[:m, :m]
-    g[cols.cols] += Hl[:m, m]
+        g = np.zeros(n)
+        g[cols.cols] = Hl[:m, m]
+    if gc is not None:
+        src, dst = layout.fe_map
+        g[dst] += gc[src]
     for k, gk in corr.items():
-        j = layout.index[k]
-        g[j:j + len(gk)] += gk
+        t = layout.pos.get(k)
+        if t is not None:
+            j = layout.offsets[t]
+            g[j:j + len(gk)] += gk
     return H, g

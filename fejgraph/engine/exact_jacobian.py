@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 __all__ = ["exact_fej_graph"]
 
@@ -27,6 +28,17 @@ def _shift(keys, dims: dict, delta: np.ndarray) -> gtsam.VectorValues:
     return out
 
 
+def _min_norm_solution(A: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``A^+ r``: ``A^T (A A^T)^-1 r`` by Cholesky when ``A`` (wide) has full row rank, else least squares."""
+    m, n = A.shape
+    if m <= n:
+        G = A @ A.T
+        c, info = dpotrf(G, lower=0, clean=0)
+        if info == 0 and np.all(np.diagonal(c) ** 2 > 1e-12 * np.diagonal(G)):
+            return A.T @ dpotrs(c, r, lower=0)[0]
+    return np.linalg.lstsq(A, r, rcond=None)[0]
+
+
 def exact_fej_graph(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorGraph, values: gtsam.Values,
                     dims: dict) -> gtsam.GaussianFactorGraph:
     """One Jacobian factor ``(A_m, b_c)`` per factor of ``jm`` (mixed point) / ``jc`` (estimate)."""
@@ -39,7 +51,7 @@ def exact_fej_graph(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorGraph
         Am = fm.augmentedJacobian()
         bc = jc.at(i).augmentedJacobian()[:, -1]
         A, bm = Am[:, :-1], Am[:, -1]
-        delta = np.linalg.lstsq(A, bm - bc, rcond=None)[0]
+        delta = _min_norm_solution(A, bm - bc)
         sub = values.extract(keys)
         anchor = sub.retract(_shift(keys, dims, delta))
         out.push_back(gtsam.LinearContainerFactor(gtsam.JacobianFactor(fm), anchor).linearize(sub))

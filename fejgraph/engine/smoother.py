@@ -70,6 +70,7 @@ class Smoother:
         self.values = gtsam.Values()
         self.first = gtsam.Values()
         self.types: dict[int, str] = {}
+        self._type_hints: dict = {}              # (symbol character, dim) -> the type its last new key had
         self.dims: dict[int, int] = {}
         self.frozen: set[int] = set()
         self.marginalized: set[int] = set()
@@ -184,11 +185,27 @@ class Smoother:
         return out
 
     def type_of(self, key: int) -> str:
-        """The GTSAM type name of ``key``'s value (read once, on first use)."""
+        """The GTSAM type name of ``key``'s value (read once, on first use).
+
+        A key's type is first guessed from the keys of the same symbol character and dimension seen
+        before, and confirmed by its typed accessor (a type-mismatch exception from GTSAM costs far
+        more than a read); a 2- or 3-vector confirmed this way keeps the guessed name (``Point3`` or
+        ``Vector``: GTSAM reads either as the other)."""
         t = self.types.get(key)
         if t is None:
             self._check_key(key)
-            t = self.types[key] = value_type(self.values, key, self.dims[key])
+            d = self.dims[key]
+            hint = self._type_hints.get((key >> 56, d))
+            if hint is not None:
+                try:
+                    getattr(self.values, f"at{hint}")(key)
+                    t = hint
+                except (RuntimeError, AttributeError, TypeError):
+                    pass
+            if t is None:
+                t = value_type(self.values, key, d)
+                self._type_hints[(key >> 56, d)] = t
+            self.types[key] = t
         return t
 
     def _check_key(self, key: int) -> None:
@@ -289,7 +306,7 @@ class Smoother:
         if self.dense() and not qr:
             if self._dense_layout is None or self._dense_layout.version != self.version:
                 self._dense_layout = DenseLayout(self, self.version)
-            return DenseSystem(self._dense_layout, self._free_g, self._fe_j, self._fe_h, values, self.first,
+            return DenseSystem(self._dense_layout, self._free_g, self._fe_h, values, self.first,
                                self._min_diagonal())
         lay = None if qr else self._schur()
         if lay is not None:
@@ -335,9 +352,15 @@ class Smoother:
         return lin
 
     def _fe_both(self) -> gtsam.NonlinearFactorGraph:
+        """The first-estimate factors in Jacobian form in slot order, without holes (cached per structure)."""
+        cached = self.__dict__.get("_fe_compact")
+        if cached is not None and cached[0] == self.version:
+            return cached[1]
         g = gtsam.NonlinearFactorGraph()
-        g.push_back(self._fe_j)
-        g.push_back(self._fe_a)
+        for i in sorted(self.fe_slots):
+            if self._slot_graph[i] is not self._fe_h:
+                g.push_back(self.factors[i])
+        self._fe_compact = (self.version, g)
         return g
 
     def optimize(self) -> LMResult:

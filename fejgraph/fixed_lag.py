@@ -35,7 +35,8 @@ Where fejgraph is stricter on purpose (each error names the key or factor; the s
 - a key inserted twice -> :class:`~fejgraph.errors.DuplicateKeyError`; a factor or timestamp on a
   key with no value -> :class:`~fejgraph.errors.UnknownKeyError`;
 - a lag that is not a number, NaN or negative, LM settings that are not finite or out of range,
-  ``blas_threads`` not an int >= 1 or None -> :class:`~fejgraph.errors.ConfigError` (a ``ValueError``).
+  ``blas_threads`` not an int >= 1 or None, a factor with a constrained (hard) noise model (FEJ and
+  STANDARD; GTSAM's elimination handles it by QR) -> :class:`~fejgraph.errors.ConfigError` (a ``ValueError``).
 
 Every ``update`` is all-or-nothing: if it raises, the smoother is as before the call.
 """
@@ -200,6 +201,17 @@ def _noise_sigmas_valid(f) -> bool:
     ok = _sigmas_valid(model)
     _VALID_MODELS[id(model)] = (model, ok)
     return ok
+
+
+def _constrained(f) -> bool:
+    """``f`` has a ``noiseModel.Constrained`` (possibly inside a robust model)."""
+    try:
+        model = f.noiseModel()
+    except AttributeError:
+        return False
+    while isinstance(model, gtsam.noiseModel.Robust):
+        model = model.noise()
+    return isinstance(model, gtsam.noiseModel.Constrained)
 
 
 def _sigmas_valid(model) -> bool:
@@ -386,6 +398,11 @@ class FixedLagSmoother:
                 raise InvalidMeasurementError(
                     f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
                     f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
+            if not self.is_lock and _constrained(f):
+                raise ConfigError(
+                    f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: a "
+                    "constrained (hard) noise model is not supported by the FEJ core (its solve and marginalization "
+                    "are weighted least squares); use a small sigma, e.g. gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
 
     def _due(self) -> list[int]:
         """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""

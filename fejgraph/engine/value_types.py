@@ -20,6 +20,10 @@ __all__ = ["value_type", "typed_value", "default_has_first_estimate", "NO_FIRST_
 
 _STORED = re.compile(r"type stored in Values is gtsam::GenericValue<(.+?)\s*> but requested")
 _EIGEN = re.compile(r"Eigen::Matrix<double, (-?\d+), (-?\d+)")
+_TEMPLATE = re.compile(r"^(\w+)<(\w+)>$")
+#: GTSAM's templated C++ names whose ``Values`` accessor is named otherwise
+_TEMPLATE_NAMES = {"SO<3>": "SO3", "SO<4>": "SO4", "SO<-1>": "SOn", "ExtendedPose3<-1, void>": "ExtendedPose3d",
+                   "ExtendedPose3<2, void>": "Se23"}
 
 #: Types that never get a first estimate: IMU biases and camera calibrations.
 NO_FIRST_ESTIMATE_TYPES = frozenset({"ConstantBias", "Cal3_S2", "Cal3DS2", "Cal3Bundler", "Cal3_S2Stereo",
@@ -37,7 +41,11 @@ def _name_of(cpp: str) -> str:
         if cols == 1:
             return {2: "Point2", 3: "Point3"}.get(rows, "Vector")
         return "Matrix"
-    name = cpp.split("::")[-1]
+    name = cpp.replace("gtsam::", "").replace("imuBias::", "")
+    name = _TEMPLATE_NAMES.get(name, name)
+    m = _TEMPLATE.match(name)
+    if m:      # PinholeCamera<Cal3_S2> -> PinholeCameraCal3_S2, PinholePose<Cal3DS2> -> PinholePoseCal3DS2
+        name = m.group(1) + m.group(2)
     return name
 
 

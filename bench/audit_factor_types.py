@@ -903,6 +903,84 @@ def _(rng):
     return steps
 
 
+# ---------------------------------------------------------------------------- more factor types
+@case("PseudorangeFactor (GNSS: Point3 receiver, Double clock bias)", "gnss")
+def _(rng):
+    sats = [2.0e7 * np.array([np.cos(a) * np.cos(e), np.sin(a) * np.cos(e), np.sin(e)])
+            for a, e in ((0.1, 0.9), (1.3, 0.6), (2.5, 0.8), (3.7, 0.5), (4.9, 1.1), (5.8, 0.4))]
+    pos = lambda k: np.array([10.0 * k, 2.0 * np.sin(k), 0.1 * k])  # noqa: E731
+    clock = lambda k: 1e-6 + 1e-8 * k  # noqa: E731
+
+    def extra(k, rng, g, v, ts):
+        v.insert(B(k), clock(k) + rng.normal(0, 1e-9))
+        ts[B(k)] = float(k)
+        g.add(gtsam.BetweenFactorDouble(B(k - 1), B(k), 1e-8, iso(1, 1e-9)) if k else
+              gtsam.PriorFactorDouble(B(0), clock(0), iso(1, 1e-8)))
+        vals = truth_values([(X(k), pos(k)), (B(k), clock(k))])
+        for sat in sats:
+            g.add(measure(lambda z, sat=sat: gtsam.PseudorangeFactor(X(k), B(k), float(z[0]), sat, 0.0, iso(1, 1.0)),
+                          vals, rng, 1.0, 1))
+    return chain(rng, pos, 3, lambda k, x: gtsam.PriorFactorPoint3(k, x, iso(3, 10.0)),
+                 lambda a, b, z: gtsam.BetweenFactorPoint3(a, b, z, iso(3, 0.5)), init_s=1.0, meas_s=0.5, extra=extra,
+                 skip=False)
+
+
+@case("FrobeniusBetweenFactorPose3", "pose3")
+def _(rng):
+    return chain(rng, pose3_truth, 6, lambda k, x: gtsam.PriorFactorPose3(k, x, iso(6, 0.01)),
+                 lambda a, b, z: gtsam.FrobeniusBetweenFactorPose3(a, b, z, iso(16, 0.02)))
+
+
+@case("Robust Cauchy loop closures (BetweenFactorPose3, Diagonal inside)", "pose3")
+def _(rng):
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(1.0),
+                                           diag(0.01, 0.01, 0.01, 0.05, 0.05, 0.05))
+
+    def extra(k, rng, g, v, ts):
+        if k >= 3:
+            z = between(pose3_truth(k - 3), pose3_truth(k)).retract(rng.normal(0, 0.02, 6))
+            if k == 6:
+                z = z.retract(np.array([0.3, 0.0, 0.0, 1.0, 0.0, 0.0]))     # a false loop closure
+            g.add(gtsam.BetweenFactorPose3(X(k - 3), X(k), z, noise))
+    return pose3_chain(rng, extra)
+
+
+@case("OrientedPlane3DirectionPrior (+ OrientedPlane3Factor)", "pose3")
+def _(rng):
+    plane = gtsam.OrientedPlane3(gtsam.Unit3(np.array([0.3, 0.2, -1.0])), -6.0)
+
+    def extra(k, rng, g, v, ts):
+        if k == 0:
+            v.insert(P(0), plane.retract(rng.normal(0, 0.02, 3)))
+            g.add(gtsam.OrientedPlane3DirectionPrior(P(0), plane.planeCoefficients(),
+                                                     gtsam.noiseModel.Gaussian.Covariance(np.eye(2) * 0.01 ** 2)))
+        z = plane.transform(pose3_truth(k)).retract(rng.normal(0, 0.005, 3)).planeCoefficients()
+        g.add(gtsam.OrientedPlane3Factor(z, gtsam.noiseModel.Gaussian.Covariance(np.eye(3) * 0.005 ** 2), X(k), P(0)))
+        ts[P(0)] = float(k)
+    return pose3_chain(rng, extra)
+
+
+@case("GeneralSFMFactor2Cal3Bundler (Cal3Bundler variable, re-stamped)", "vision")
+def _(rng):
+    def calib(k, rng, g, v, ts):
+        if k == 0:
+            v.insert(K(0), gtsam.Cal3Bundler(505.0, -0.09, 0.01, 320.0, 240.0))
+            g.add(gtsam.PriorFactorCal3Bundler(K(0), K_BUNDLER, diag(10.0, 0.01, 0.001)))
+        ts[K(0)] = float(k)
+    return pose3_landmarks(rng, lambda x, l, p, q, rng: gtsam.GeneralSFMFactor2Cal3Bundler(
+        gtsam.PinholeCameraCal3Bundler(p, K_BUNDLER).project(q) + rng.normal(0, PIX, 2), iso(2, PIX), x, l, K(0)),
+        per_frame=4, extra_values=calib)
+
+
+@case("KarcherMeanFactorPose3 gauge (a NonlinearFactor, not a NoiseModelFactor)", "user")
+def _(rng):
+    steps = pose3_chain(rng)
+    g0 = gtsam.NonlinearFactorGraph()
+    g0.add(gtsam.KarcherMeanFactorPose3([X(0)], 6, 1e4))
+    steps[0].graph = g0
+    return steps
+
+
 # ---------------------------------------------------------------------------- noise models
 OUTLIER_STEPS = (3, 6)
 

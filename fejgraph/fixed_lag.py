@@ -378,6 +378,14 @@ class FixedLagSmoother:
         else:
             vals = gtsam.Values(self._core.values)
         vals.insert(theta)
+        if not self.is_lock:
+            for i, f in enumerate(factors):
+                if _constrained(f):
+                    raise ConfigError(
+                        f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: a "
+                        "constrained (hard) noise model is not supported by the FEJ core (its solve and "
+                        "marginalization are weighted least squares); use a small sigma, e.g. "
+                        "gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
         if all(_noise_sigmas_valid(f) for f in factors):
             graph = gtsam.NonlinearFactorGraph()
             for f in factors:
@@ -398,11 +406,6 @@ class FixedLagSmoother:
                 raise InvalidMeasurementError(
                     f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
                     f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
-            if not self.is_lock and _constrained(f):
-                raise ConfigError(
-                    f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: a "
-                    "constrained (hard) noise model is not supported by the FEJ core (its solve and marginalization "
-                    "are weighted least squares); use a small sigma, e.g. gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
 
     def _due(self) -> list[int]:
         """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""

@@ -127,7 +127,7 @@ def test_chart_conversion_imu_numeric():
     f = p.natives[1].factor
     keys = [int(k) for k in f.keys()]
     pt = {k: p.new[k] for k in keys}
-    from fejgraph.nullspace import _to_values
+    from fejgraph.nullspace.problem import _to_values
     A, _ = f.linearize(_to_values(pt, p.kinds)).jacobian()
     c = 0
     for k in keys:

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["fejgraph", "fejgraph.frontend", "fejgraph.backends", "fejgraph.nullspace", "fejgraph.viz", "custom_factors", "sims"]
+PACKAGES = ["fejgraph", "fejgraph.frontend", "fejgraph.backends", "fejgraph.nullspace", "fejgraph.viz", "custom_factors",
+            "sims", "sims.montecarlo"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

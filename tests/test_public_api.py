@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["fejgraph", "fejgraph.frontend", "fejgraph.backends", "fejgraph.nullspace", "fejgraph.viz", "custom_factors",
-            "sims", "sims.montecarlo"]
+PACKAGES = ["fejgraph", "fejgraph.frontend", "fejgraph.backends", "fejgraph.nullspace", "fejgraph.viz",
+            "fejgraph.viz.viewer", "custom_factors", "sims", "sims.montecarlo"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -19,8 +19,8 @@ from rerun.chunk import RrdReader  # noqa: E402
 from fejgraph.cli.main import main  # noqa: E402
 from fejgraph.metrics import nees, pose_errors  # noqa: E402
 from fejgraph.variants import Variant  # noqa: E402
-from fejgraph.viz.rerun_log import (RerunLogger, StateClass, load_results_run, log_live,  # noqa: E402
-                                    log_results_dir, open_recording)
+from fejgraph.viz.viewer import (RerunLogger, StateClass, load_results_run, log_live,  # noqa: E402
+                                 log_results_dir, open_recording)
 from sims.vo_experiment import vo_task  # noqa: E402
 from sims.vo_room import VoRoomConfig, build_vo_room  # noqa: E402
 from sims.vo_run import SmootherVoBackend, run_vo  # noqa: E402

@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
                      bias_walk=args.bias_walk, max_epochs=args.max_epochs, solver=args.solver)
     check_save(args)
     if args.save is not None:
-        from fejgraph.viz.rerun_log import _rr
+        from fejgraph.viz.viewer.recording import _rr
 
         _rr()  # the missing extra is reported before anything runs
     check_study_folder(args.out, EXPERIMENT)

@@ -1,6 +1,6 @@
 """'fejgraph view DIR': replay a saved run of a results folder in the rerun viewer (extra 'viz').
 
-Wraps fejgraph.viz.rerun_log.log_results_dir. Logs run K (default 0) of every variant in
+Wraps fejgraph.viz.viewer.log_results_dir. Logs run K (default 0) of every variant in
 DIR/runs (or only --variant V) on the time lines 'step' and 't': true and estimated
 trajectories, the latest pose's 3-sigma position ellipsoid, and the NEES, position-error,
 rotation-error and step-time series (entity paths world/..., metrics/<variant>/...).
@@ -30,13 +30,14 @@ def register(sub) -> argparse.ArgumentParser:
 
 def _rerun_log():
     from fejgraph.cli.main import CliError
-    from fejgraph.viz import rerun_log
+    from fejgraph.viz import viewer
+    from fejgraph.viz.viewer.recording import _rr
 
     try:
-        rerun_log._rr()
-    except rerun_log.RerunUnavailableError as exc:
+        _rr()
+    except viewer.RerunUnavailableError as exc:
         raise CliError(str(exc)) from None
-    return rerun_log
+    return viewer
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,7 +59,7 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     """The hook behind 'fejgraph vo --rerun [--save FILE.rrd]': run ``run_index`` of the study
     (its seeds from :func:`sims.montecarlo.run_seeds`, so it is the same run as
     ``runs/<variant>/run_<k>.npz``) once more in this process, every variant on the same
-    measurements, logging each step live (:func:`fejgraph.viz.rerun_log.log_live`): to a spawned
+    measurements, logging each step live (:func:`fejgraph.viz.viewer.log_live`): to a spawned
     viewer, or to ``save``. ``settings`` holds ``camera, seed, duration_s, window, batch_backend``
     and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields).
 

@@ -169,7 +169,7 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
     """The hook behind 'fejgraph vins --rerun [--save FILE.rrd]': run ``run_index`` of the study
     (seeds :func:`sims.montecarlo.run_seeds`, so the same run as ``runs/<variant>/run_<k>.npz``)
     once more in this process, every variant of ``cfg`` (a ``VinsStudyConfig``) on the same
-    measurements, logging each step live (:func:`fejgraph.viz.rerun_log.log_live`) to a spawned
+    measurements, logging each step live (:func:`fejgraph.viz.viewer.log_live`) to a spawned
     viewer, or to ``save``. Returns ``{variant: steps logged}``; a failing variant is reported on
     stderr and skipped.
     """

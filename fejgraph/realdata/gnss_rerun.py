@@ -35,7 +35,7 @@ def _ellipsoid(S: np.ndarray, sigma: float):
 def log_gnss_runs(save: str | Path, runs: Mapping[str, GnssRun], sigma: float = 3.0) -> int:
     """Write every run of ``runs`` into one ``.rrd`` recording at ``save``; returns the steps logged."""
     from fejgraph.viz.plots import variant_style
-    from fejgraph.viz.rerun_log import _rgb, _rr, open_recording
+    from fejgraph.viz.viewer.recording import _rgb, _rr, open_recording
 
     rr = _rr()
     rec = open_recording(save=save, application_id="fejgraph-gnss")

@@ -11,7 +11,7 @@ from fejgraph.viz.plots import (
     plot_trajectories_top_side,
     variant_style,
 )
-from fejgraph.viz.rerun_log import (
+from fejgraph.viz.viewer import (
     RerunLogger,
     RerunOptions,
     RerunUnavailableError,

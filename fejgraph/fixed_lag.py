@@ -179,7 +179,7 @@ def _check_blas_threads(n):
 def _check_values_finite(theta: gtsam.Values, keys) -> None:
     """Every new value is finite (``x (-) x`` in its own chart is finite only then)."""
     d = theta.localCoordinates(theta)
-    if np.all(np.isfinite(d.vector())):
+    if np.isfinite(d.vector()).all():
         return
     bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
     raise InvalidMeasurementError(f"value of new key {key_name(bad)} is not finite (NaN or inf)")
@@ -337,15 +337,16 @@ class FixedLagSmoother:
 
     def _validate(self, factors, theta, new_keys, stamps, remove) -> None:
         new = set(new_keys)
+        active = self._order
         for k in new_keys:
-            if self._active(k):
+            if k in active:
                 raise DuplicateKeyError(f"key {key_name(k)} is already in the smoother; a key is inserted once "
                                         "(give it a new timestamp to keep it in the window)")
             if k in self._ever:
                 raise MarginalizedKeyError(f"key {key_name(k)} was marginalized out of the window and cannot be "
                                            "inserted again; use a new key")
         for k in stamps:
-            if k not in new and not self._active(k):
+            if k not in new and k not in active:
                 if k in self._ever:
                     raise MarginalizedKeyError(f"timestamp for key {key_name(k)}, which was already marginalized")
                 raise UnknownKeyError(f"timestamp for key {key_name(k)}, which has no value in the smoother "
@@ -354,9 +355,9 @@ class FixedLagSmoother:
             if not isinstance(f, gtsam.NonlinearFactor):
                 raise TypeError(f"new factor {i} is a {type(f).__name__}, not a gtsam.NonlinearFactor")
             for k in f.keys():
-                k = int(k)
-                if k in new or self._active(k):
+                if k in new or k in active:
                     continue
+                k = int(k)
                 if k in self._ever:
                     raise MarginalizedKeyError(f"new factor {i} ({type(f).__name__}) is on key {key_name(k)}, "
                                                "which was already marginalized")

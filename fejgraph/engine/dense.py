@@ -49,8 +49,8 @@ class _Columns:
                 self.ordering.push_back(k)
                 pos.append(t)
         self.full = len(pos) == len(layout.keys)
-        self.cols = layout.all_cols if self.full else (
-            np.concatenate([layout.key_cols[t] for t in pos]) if pos else np.zeros(0, np.int64))
+        self.cols = np.arange(layout.n) if self.full else (
+            np.concatenate([_key_cols(layout, t) for t in pos]) if pos else np.zeros(0, np.int64))
         self.grid = None if self.full else np.ix_(self.cols, self.cols)
 
 
@@ -59,10 +59,14 @@ def _columns_of(lay) -> None:
     lay.offsets = _offsets(lay.dims_list)
     lay.n = sum(lay.dims_list)
     lay.index = dict(zip(lay.keys, lay.offsets))
-    lay.all_cols = np.arange(lay.n)
-    lay.key_cols = [lay.all_cols[j:j + d] for j, d in zip(lay.offsets, lay.dims_list)]
     lay.slices = [(k, slice(j, j + d)) for k, j, d in zip(lay.keys, lay.offsets, lay.dims_list)]
     lay.pos = {k: t for t, k in enumerate(lay.keys)}
+
+
+def _key_cols(lay, t: int) -> np.ndarray:
+    """The system columns of the ``t``-th key of a layout."""
+    j = lay.offsets[t]
+    return np.arange(j, j + lay.dims_list[t])
 
 
 _FULL = object()       # the linear graph holds every key of the layout
@@ -114,11 +118,10 @@ class DenseSystem:
         if self.free is not None:
             H, g = H[np.ix_(self.free, self.free)], g[self.free]
         A = H.copy()                 # C order; H is exactly symmetric, so A.T (Fortran order) is A for LAPACK
-        diag = A.reshape(-1)[::len(g) + 1]
         if self.min_diagonal is None:
-            diag += lam
+            A.flat[::len(g) + 1] += lam
         else:
-            diag += lam * np.maximum(np.diag(H), self.min_diagonal)
+            A.flat[::len(g) + 1] += lam * np.maximum(np.diag(H), self.min_diagonal)
         c, info = dpotrf(A.T, lower=0, clean=0, overwrite_a=1)
         if info != 0:
             self._raise(info - 1 if info > 0 else 0)
@@ -128,8 +131,9 @@ class DenseSystem:
             full[self.free] = x
             x = full
         out = gtsam.VectorValues()
+        insert = out.insert
         for k, sl in self.layout.slices:
-            out.insert(k, x[sl])
+            insert(k, x[sl])
         return out
 
     def _raise(self, col: int) -> None:
@@ -189,7 +193,7 @@ def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray]:
         t = layout.pos.get(k)
         if t is not None:
             src.append(np.arange(o, o + d))
-            dst.append(layout.key_cols[t])
+            dst.append(_key_cols(layout, t))
         o += d
     if not src:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)

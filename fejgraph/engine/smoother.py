@@ -295,7 +295,10 @@ class Smoother:
 
     def dense(self) -> bool:
         """Solve densely (:mod:`fejgraph.engine.dense`, Cholesky): at most ``DENSE_MAX_DIM`` dimensions."""
-        return sum(self.dims.values()) <= DENSE_MAX_DIM
+        cached = self.__dict__.get("_dense_at")
+        if cached is None or cached[0] != self.version:
+            cached = self._dense_at = (self.version, sum(self.dims.values()) <= DENSE_MAX_DIM)
+        return cached[1]
 
     def system_at(self, values: gtsam.Values):
         """The FEJ linear system at ``values``, dense or as a factor graph (see :meth:`dense`)."""
@@ -325,7 +328,9 @@ class Smoother:
 
     def _lm_error(self, values: gtsam.Values) -> float:
         """:meth:`error`, with the batched camera factors of the Schur path evaluated in bulk."""
-        lay = None if self.lm.qr else self._schur()
+        if self.lm.qr or self.dense():
+            return float(self._all.error(values))
+        lay = self._schur()
         e = None if lay is None else lay.error(values)
         return self.error(values) if e is None else e
 
@@ -382,7 +387,7 @@ class Smoother:
         moves = {i: self._graph_of(i) for k in new for i in self.key_slots[k]}
         self.first.insert(self.values.extract(new))
         for i, old in moves.items():
-            if self._touches_first_estimate(i):
+            if not isinstance(self.factors[i], gtsam.LinearContainerFactor):   # it now touches a first estimate
                 self.fe_slots.add(i)
             g = self._slot_graph[i] = self._classify(i)
             if g is not old:

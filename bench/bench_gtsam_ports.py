@@ -19,7 +19,8 @@ defaults, ``relativeErrorTol = absoluteErrorTol = --lm-tol`` (default 1e-5, GTSA
 ``TypeError``), it is run again with multifrontal QR (``BFLS[QR]``, ``IFLS[QR]``,
 ``fejgraph FEJ[QR]``: ``lm`` with ``linearSolverType = MULTIFRONTAL_QR``), and a fejgraph
 ``[QR]`` row is compared with ``BFLS[QR]``. One BLAS thread: ``OPENBLAS_NUM_THREADS=1`` and
-the like are set below before numpy is imported (GTSAM's wheel links no BLAS and no TBB).
+the like are set below before numpy is imported (GTSAM's wheel links no BLAS and no TBB); with
+``--native-blas`` they are not, and what is measured is fejgraph's own cap inside ``update``.
 
 Printed per port and smoother: status (``ok``, ``refused at step k: ...`` for a ``TypeError``,
 ``failed at step k: ...`` otherwise), median and p95 ``update`` process CPU time (per step the minimum
@@ -44,14 +45,16 @@ those saved (another branch's, after marginalization too), over the steps both c
 from __future__ import annotations
 
 import os
+import sys
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+NATIVE_BLAS = "--native-blas" in sys.argv       # leave the process's BLAS threads alone (read before numpy loads)
+if not NATIVE_BLAS:
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[_var] = "1"
 os.environ.setdefault("MPLBACKEND", "Agg")      # CombinedImuFactorExample's constructor opens a figure
 
 import argparse  # noqa: E402
 import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 
 import gtsam  # noqa: E402
@@ -213,6 +216,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="LM relative and absolute error tolerance (GTSAM's default 1e-5)")
     ap.add_argument("--standard", action="store_true", help="also run fejgraph's STANDARD variant")
     ap.add_argument("--quick", action="store_true", help="25 steps, lag 6, one run: under a minute")
+    ap.add_argument("--native-blas", action="store_true",
+                    help="do not set OPENBLAS_NUM_THREADS=1 nor cap BLAS threads (fejgraph's own cap inside update only)")
     ap.add_argument("--save", metavar="FILE", help="write the fejgraph rows' per-step estimates to FILE (JSON)")
     ap.add_argument("--compare", metavar="FILE", help="compare the fejgraph rows' per-step estimates with FILE's")
     args = ap.parse_args(argv)
@@ -248,10 +253,11 @@ def compare_saved(saved: dict, estimates: dict, source: str) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    capped = limit_blas_threads(1)
+    blas = ("BLAS threads left alone (--native-blas; fejgraph caps its own inside update), OPENBLAS_NUM_THREADS="
+            f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}" if args.native_blas else
+            f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']} ({limit_blas_threads(1)} OpenBLAS capped at 1 thread)")
     print(f"bench_gtsam_ports: gtsam {gtsam.__version__ if hasattr(gtsam, '__version__') else '4.3'}, "
-          f"python {platform.python_version()}, {platform.machine()}; OPENBLAS_NUM_THREADS="
-          f"{os.environ['OPENBLAS_NUM_THREADS']} ({capped} OpenBLAS capped at 1 thread)")
+          f"python {platform.python_version()}, {platform.machine()}; {blas}")
     print(f"update times: process CPU [ms]; steps {args.steps}, lag {args.lag} states, repeat {args.repeat}, "
           f"seed {args.seed}, LM tol {args.lm_tol:g}"
           f"; command: {' '.join(sys.argv)}")

@@ -413,6 +413,7 @@ class Smoother:
         if self.variant is Variant.FEJ:
             new_fe = self.record_first_estimates(keys_R)
         priors: list = []
+        lin = None
         if slots:
             subs = {id(g): gtsam.NonlinearFactorGraph() for g in (self._free_g, self._fe_j, self._fe_h)}
             subs[id(self._fe_a)] = subs[id(self._fe_j)]
@@ -432,6 +433,13 @@ class Smoother:
             elif qr:
                 lin = self.linearize_exact(self.values, (subs[id(self._free_g)], subs[id(self._fe_j)]))
             else:
+                if self._folding():
+                    # older priors on the blanket pass through the elimination untouched and are summed
+                    # into the new prior with it (eliminate_to_priors): the fold of _fold, in GTSAM's C++
+                    folded = self._foldable(keys_R)
+                    for i in folded:
+                        subs[id(self._free_g)].push_back(self.factors[i])
+                    slots = sorted(set(slots) | set(folded))
                 lin = linearize_window(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
                                        self.values, self.first, self.dims)
             if lin is not None:
@@ -440,7 +448,7 @@ class Smoother:
                     priors = eliminate_to_priors(lin, keys_Me, self.values, qr)
         if self.variant is Variant.FIXED:
             self.frozen.update(keys_R)
-        if priors and self.fold_priors and self.variant is Variant.FEJ and not self.lm.qr:
+        if priors and lin is None and self._folding():
             priors, folded = self._fold(priors)
             slots = sorted(set(slots) | set(folded))
         removed = self.remove_factors(slots)
@@ -451,6 +459,18 @@ class Smoother:
             self.monitor.after(self, prior_slots)
         return Marginalization(tuple(keys_M), tuple(keys_R), tuple(new_fe), tuple(removed), tuple(prior_slots))
 
+    def _folding(self) -> bool:
+        return self.fold_priors and self.variant is Variant.FEJ and not self.lm.qr
+
+    def _foldable(self, keys) -> list[int]:
+        """The marginal priors on ``keys`` only, every key of a vector-space type (see :meth:`_fold`)."""
+        keys = set(keys)
+        cand = set()
+        for k in keys:
+            cand |= self.key_slots[k] & self.prior_slots
+        return sorted(i for i in cand if set(self.slot_keys[i]) <= keys
+                      and all(self.type_of(k) in VECTOR_SPACE_TYPES for k in self.slot_keys[i]))
+
     def _fold(self, priors: list) -> tuple[list, list[int]]:
         """The new prior with every older marginal prior whose keys it holds, all of a vector-space type,
         added into it (one ``HessianFactor``, GTSAM's sum: information, linear term and constant).
@@ -458,12 +478,7 @@ class Smoother:
         A ``LinearContainerFactor`` is a quadratic in ``x (-) x_a`` (its anchor ``x_a``); on a vector
         space ``x (-) x_a = (x - x_n) + (x_n - x_a)``, so the older prior, linearized at the new prior's
         anchor ``x_n``, is the same function of ``x``: the sum's error equals the separate errors' sum."""
-        keys = {int(k) for k in priors[0].keys()}
-        cand = set()
-        for k in keys:
-            cand |= self.key_slots[k] & self.prior_slots
-        fold = sorted(i for i in cand if set(self.slot_keys[i]) <= keys
-                      and all(self.type_of(k) in VECTOR_SPACE_TYPES for k in self.slot_keys[i]))
+        fold = self._foldable(int(k) for k in priors[0].keys())
         if not fold:
             return priors, []
         g = gtsam.GaussianFactorGraph()

@@ -192,12 +192,11 @@ def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray]:
         d = dims[k]
         t = layout.pos.get(k)
         if t is not None:
-            src.append(np.arange(o, o + d))
-            dst.append(_key_cols(layout, t))
+            j = layout.offsets[t]
+            src.extend(range(o, o + d))
+            dst.extend(range(j, j + d))
         o += d
-    if not src:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(src), np.concatenate(dst)
+    return np.asarray(src, np.int64), np.asarray(dst, np.int64)
 
 
 def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gtsam.Values, layout):

@@ -16,8 +16,10 @@ same tight ``LevenbergMarquardtParams``. Compared per step:
   marginalization (``cov_pre``) against GTSAM's ``Marginals`` of the same factors at fejgraph's
   estimate, after it (``cov_post``) against BFLS's (:func:`fejgraph.gtsam_smoothers.batch_fixed_lag_covariance`:
   the wheel's BFLS has no ``marginalCovariance``);
+- ``cov_all``: the same for every key (landmarks, biases, calibrations), the step before;
 - ``getters``: every typed ``calculateEstimate<Type>`` BFLS offers exists on fejgraph and returns
-  the same value (1e-6, at the last step); fejgraph's equals its own ``calculateEstimate()`` entry;
+  the same value (1e-6, the step before the first marginalization); fejgraph's, and its
+  ``calculateEstimate(key)``, equal its own ``calculateEstimate()`` entry (also at the last step);
 - ``timestamps()`` equal at every step; ``getFactors()``: same size and holes before the first
   marginalization, with the same error at the same values.
 
@@ -1115,6 +1117,7 @@ class Record:
     post: float = 0.0                  #: after it
     post_sigma: float = 0.0            #: newest key's difference / its marginal sigma (BFLS), after
     cov_pre: float = 0.0
+    cov_all: float = 0.0               #: every key's covariance, the step before the first marginalization
     cov_post: float = 0.0
     getters: list = field(default_factory=list)      #: problems with typed getters
     timestamps_ok: bool = True
@@ -1159,6 +1162,9 @@ def _check_getters(ours, ref, rec: Record, cross: bool) -> None:
             continue
         t = value_type(est_ref, k)
         getter = f"calculateEstimate{t}"
+        own = getattr(est_ours, f"at{t}")(k)
+        if not _same(ours.calculateEstimate(k), own, 1e-12):      # calculateEstimate(key): the typed value
+            rec.getters.append(f"calculateEstimate({t} key)")
         if not hasattr(ref, getter):
             t_ours = getattr(ours, getter)(k)          # fejgraph has one for every Values accessor
             if not _same(t_ours, getattr(est_ours, f"at{t}")(k), 1e-12):
@@ -1198,6 +1204,17 @@ def _marginal(ref, values: gtsam.Values, key: int) -> np.ndarray:
     stopping points)."""
     C = np.asarray(gtsam.Marginals(smoother_graph(ref), values).marginalCovariance(key))
     return 0.5 * (C + C.T)
+
+
+def _all_covariances(ours, ref, values: gtsam.Values) -> float:
+    """Max relative difference of ``marginalCovariance`` over every key against GTSAM's ``Marginals``."""
+    M = gtsam.Marginals(smoother_graph(ref), values)
+    worst = 0.0
+    for k in values.keys():
+        C_ref = np.asarray(M.marginalCovariance(k))
+        C = ours.marginalCovariance(k)
+        worst = max(worst, float(np.linalg.norm(C - 0.5 * (C_ref + C_ref.T)) / max(np.linalg.norm(C_ref), 1e-300)))
+    return worst
 
 
 def run_case(c: Case, variant: str = "fej", seed: int = SEED, covariances: bool = True) -> Record:
@@ -1244,6 +1261,8 @@ def run_case(c: Case, variant: str = "fej", seed: int = SEED, covariances: bool 
                 rec.layout_post = False
         if s == FIRST_MARG_STEP - 1:
             _check_getters(ours, ref, rec, True)
+            if covariances:
+                rec.cov_all = _all_covariances(ours, ref, est_ours)
         if pre:
             rec.pre = max(rec.pre, d)
         else:
@@ -1280,8 +1299,8 @@ def verdict(r: Record) -> str:
     bad = []
     if r.pre > 1e-6:
         bad.append(f"pre {r.pre:.1e}")
-    if r.cov_pre > 1e-6:
-        bad.append(f"cov {r.cov_pre:.1e}")
+    if r.cov_pre > 1e-6 or r.cov_all > 1e-6:
+        bad.append(f"cov {max(r.cov_pre, r.cov_all):.1e}")
     if r.getters:
         bad.append("getters")
     if not r.timestamps_ok:

@@ -26,6 +26,7 @@ def _check(r: audit.Record) -> None:
     assert r.steps == audit.N_STATES and r.marginalized
     assert r.pre < 1e-6, f"{r.name}: estimates differ from BFLS's by {r.pre:.2e} before marginalization"
     assert r.cov_pre < 1e-6, f"{r.name}: marginalCovariance differs from BFLS's by {r.cov_pre:.2e} (relative)"
+    assert r.cov_all < 1e-6, f"{r.name}: some key's marginalCovariance differs by {r.cov_all:.2e} (relative)"
     assert r.finite
     assert r.post_sigma < 1.0, f"{r.name}: after marginalization {r.post_sigma:.2f} sigma from BFLS"
     assert not r.getters, f"{r.name}: {r.getters[:3]}"

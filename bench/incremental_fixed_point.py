@@ -7,7 +7,9 @@ step only when the nonlinear error decreases (the engine's, GTSAM's) can stop be
 of a port this prints, for ``fejgraph.FixedLagSmoother`` (FEJ) and for
 :class:`fejgraph.incremental.IncrementalFEJSmoother` (relinearize threshold 0, residual refresh,
 ``--iterations`` Gauss-Newton steps): the inf-norm of each one's FEJ gradient at its own estimate,
-and the distance between the two estimates::
+how far the engine stopped from the fixed point in the window's own information
+(``sqrt(2 * decrement)`` standard deviations, :func:`newton_decrement`), and the distance
+between the two estimates::
 
     python bench/incremental_fixed_point.py --port Pose3ISAM2Example --steps 14 --lag 6
 """
@@ -52,6 +54,13 @@ def isam2_fej_gradient(s: IncrementalFEJSmoother) -> float:
     return max(float(np.abs(v).max()) for v in g.values())
 
 
+def newton_decrement(lin: gtsam.GaussianFactorGraph) -> float:
+    """``g^T H^-1 g / 2`` of a linear system: the decrease a full Gauss-Newton step would still make,
+    i.e. half the squared Mahalanobis distance (in the window's information) to the FEJ fixed point."""
+    H, eta = lin.hessian()
+    return 0.5 * float(eta @ np.linalg.solve(H, eta))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--port", default="Pose3ISAM2Example", choices=sorted(PORTS))
@@ -73,12 +82,14 @@ def main(argv=None) -> int:
     inc = IncrementalFEJSmoother(port.lag, p, iterations=args.iterations)
     print(f"{args.port}, lag {args.lag}, LM tol {args.lm_tol:g}, iSAM2 {args.iterations} Gauss-Newton steps per update; "
           f"command: python bench/incremental_fixed_point.py {' '.join(sys.argv[1:])}")
-    print(f"   {'step':>4} {'engine |g|':>11} {'LM iter':>7} {'iSAM2 |g|':>11} {'est diff':>9}")
+    print(f"   {'step':>4} {'engine |g|':>11} {'to fixed [sd]':>14} {'LM iter':>7} {'iSAM2 |g|':>11} {'est diff':>9}")
     for k, st in enumerate(port.steps):
         res = eng.update(st.factors, st.values, st.stamps)
         inc.update(st.factors, st.values, st.stamps)
-        g_eng = float(np.abs(eng.core.linearize().gradientAtZero().vector()).max())
-        print(f"   {k:>4} {g_eng:11.2e} {res.iterations:7d} {isam2_fej_gradient(inc):11.2e} "
+        lin = eng.core.linearize()
+        g_eng = float(np.abs(lin.gradientAtZero().vector()).max())
+        print(f"   {k:>4} {g_eng:11.2e} {np.sqrt(2.0 * max(newton_decrement(lin), 0.0)):14.1e} "
+              f"{res.iterations:7d} {isam2_fej_gradient(inc):11.2e} "
               f"{values_difference(eng.calculateEstimate(), inc.calculateEstimate()):9.1e}")
     return 0
 

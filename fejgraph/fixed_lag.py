@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from fejgraph.covariance import recover_covariance
 from fejgraph.engine.blas import blas_limit
 from fejgraph.engine.lm import LMSettings
 from fejgraph.engine.lock import GTSAM_BATCH, GTSAM_INCREMENTAL
@@ -246,6 +247,8 @@ class FixedLagSmoother:
         self._ever: set[int] = set()
         self._inner = None
         self._core = None
+        #: how many covariances each step of :func:`~fejgraph.covariance.recover_covariance` gave
+        self.covariance_recoveries: dict[int, int] = {}
         if monitor is not None and self._variant in (Variant.LOCK_BATCH, Variant.LOCK_INCREMENTAL):
             raise ConfigError(f"monitor: {self._variant.value} runs GTSAM's own smoother, which the observability "
                               "monitor cannot see into; use fej, standard or fixed")
@@ -515,7 +518,12 @@ class FixedLagSmoother:
         return typed_value(self._core.first, key, self._core.type_of(key))
 
     def marginalCovariance(self, key) -> np.ndarray:
-        """Marginal covariance of ``key`` in its type's chart at the estimate (Pose2: x, y, theta)."""
+        """Marginal covariance of ``key`` in its type's chart at the estimate (Pose2: x, y, theta).
+
+        FEJ / STANDARD / FIXED / BATCH: :func:`fejgraph.covariance.recover_covariance`, the studies'
+        recovery (GTSAM's ``Marginals``; where its Cholesky fails, a square-root elimination; then
+        without numerically rank-deficient landmarks). ``covariance_recoveries`` counts the step
+        that gave each covariance (``{1: n1, 2: n2, 3: n3}``)."""
         key = int(key)
         self._check_key(key)
         if self._variant is Variant.LOCK_BATCH:
@@ -525,7 +533,9 @@ class FixedLagSmoother:
                 C = np.asarray(self._inner.marginalCovariance(key))
             return 0.5 * (C + C.T)
         with blas_limit(self._blas):
-            return self._core.covariance(key)
+            C, how = recover_covariance(self._core, key)
+        self.covariance_recoveries[how.step] = self.covariance_recoveries.get(how.step, 0) + 1
+        return C
 
     def getLinearizationPoint(self) -> gtsam.Values:
         """Where the Jacobians are evaluated: the first estimate of each key that has one, else the estimate."""

@@ -116,3 +116,25 @@ def test_rank_rtol_flags_the_landmark_seen_once_and_no_well_observed_one():
     assert near in weak_landmarks(core, [near], 100.0, rank_rtol=1e-12)
     well = [L(j) for j in range(5) if core.exists(L(j))]
     assert well and not weak_landmarks(core, well, 100.0, rank_rtol=1e-12)
+
+
+def test_the_drop_in_recovers_covariances_the_same_way(monkeypatch):
+    from fejgraph.fixed_lag import FixedLagSmoother
+    sm = FixedLagSmoother(2.5)
+    noise = gtsam.noiseModel.Isotropic.Sigma(6, 0.1)
+    for i in range(6):
+        graph, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        T = gtsam.Pose3(gtsam.Rot3.Rz(0.1 * i), np.array([0.5 * i, 0.0, 0.0]))
+        vals.insert(X(i), T)
+        if i == 0:
+            graph.push_back(gtsam.PriorFactorPose3(X(0), T, noise))
+        else:
+            graph.push_back(gtsam.BetweenFactorPose3(X(i - 1), X(i), gtsam.Pose3(gtsam.Rot3.Rz(0.1), np.array([0.5, 0, 0])), noise))
+        sm.update(graph, vals, {X(i): float(i)})
+    assert sm.core.prior_slots
+    C1 = sm.marginalCovariance(X(5))
+    assert sm.covariance_recoveries == {1: 1}
+    monkeypatch.setattr(sm.core, "covariance", _refuse)
+    C2 = sm.marginalCovariance(X(5))
+    assert sm.covariance_recoveries == {1: 1, 2: 1}
+    np.testing.assert_allclose(C2, C1, rtol=1e-7, atol=1e-14)

@@ -1,18 +1,19 @@
 """Which estimator core the study back ends drive, and the study's Levenberg-Marquardt settings on the engine.
 
-``"kernels"`` (default): :class:`fejgraph.smoother.SlidingWindowSmoother` with the batched numpy
-kernels; ``"engine"``: :class:`fejgraph.engine.Smoother` (the core of ``fejgraph.FixedLagSmoother``)
-on GTSAM's native factors. Both take the same measurements and the same policies.
+``"engine"`` (default): :class:`fejgraph.engine.Smoother`, the core of ``fejgraph.FixedLagSmoother``,
+on GTSAM's native factors; ``"kernels"``: :class:`fejgraph.smoother.SlidingWindowSmoother` with the
+batched numpy kernels, the core the published tables were computed on (docs/results.md names it in
+their commands). Both take the same measurements and the same policies.
 """
 from __future__ import annotations
 
-from fejgraph.engine import LMSettings
-from fejgraph.smoother import SmootherParams
-
-__all__ = ["CORES", "DEFAULT_CORE", "check_core", "study_lm_settings", "optimize"]
+__all__ = ["CORES", "DEFAULT_CORE", "LEGACY_CORE", "check_core", "study_lm_settings", "optimize"]
 
 CORES = ("kernels", "engine")
-DEFAULT_CORE = "kernels"
+DEFAULT_CORE = "engine"
+#: the core of a saved sweep whose settings name none (sweeps record the core unless it is this one,
+#: the default when they were started)
+LEGACY_CORE = "kernels"
 
 
 def check_core(core: str) -> str:
@@ -21,7 +22,7 @@ def check_core(core: str) -> str:
     return core
 
 
-def study_lm_settings(params: SmootherParams = SmootherParams()) -> LMSettings:
+def study_lm_settings(params=None):
     """The core's settings equal to the study smoother's ``params``: the same iteration cap (10),
     tolerances and lambda schedule; the absolute tolerance is halved because GTSAM's error is
     ``0.5 sum ||e||^2`` and the study smoother's cost ``sum ||e||^2``. The damping differs: the
@@ -29,7 +30,13 @@ def study_lm_settings(params: SmootherParams = SmootherParams()) -> LMSettings:
     (``LMSettings(diagonal_damping=True, min_diagonal=1e-9)`` gives the latter; on the 30 s stereo
     run, seed 0, it moved FEJ's mean NEES by 0.02 % and STANDARD's from 10.20 to 7.71, further from
     the kernels core's 10.86, so damping is not what separates the cores and the engine keeps
-    GTSAM's ``lambda I``; docs/figures/engine_schur.md)."""
+    GTSAM's ``lambda I``; docs/figures/engine_schur.md). ``params``: a
+    :class:`fejgraph.smoother.SmootherParams` (default: its defaults); returns an
+    :class:`fejgraph.engine.LMSettings`."""
+    from fejgraph.engine import LMSettings
+    from fejgraph.smoother import SmootherParams
+
+    params = SmootherParams() if params is None else params
     return LMSettings(max_iterations=params.max_iterations, relative_error_tol=params.relative_tol,
                       absolute_error_tol=0.5 * params.absolute_tol, lambda_initial=params.lambda_initial,
                       lambda_factor=params.lambda_factor, lambda_upper_bound=params.lambda_max)

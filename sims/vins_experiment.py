@@ -43,6 +43,7 @@ from typing import Sequence
 import numpy as np
 
 from fejgraph.blas_threads import limit_blas_threads
+from sims.cores import DEFAULT_CORE, LEGACY_CORE
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
@@ -86,7 +87,7 @@ class VinsStudyConfig:
     #: whose information is far below ``lambda diag(H)`` (DROP with N = 1: the prior is IMU dead
     #: reckoning) hardly moves within one ``optimize``; see README "DROP with one clone".
     lm_lambda_initial: float | None = None
-    core: str = "kernels"                             #: our smoothers' estimator core (sims.cores)
+    core: str = DEFAULT_CORE                             #: our smoothers' estimator core (sims.cores)
     #: DROP and CKLAM: a landmark whose track has ended is "marginalize"d with the leaving clone that
     #: sees it, or "remain"s while a clone observes it (sims.vins_run, "ended tracks"; sweeps made
     #: before the setting existed used "remain")
@@ -186,7 +187,7 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
 
 
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
-                 core: str = "kernels", ended_tracks: str = "remain"):
+                 core: str = DEFAULT_CORE, ended_tracks: str = "remain"):
     """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
     initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``core``: our
     smoothers' estimator core, :mod:`sims.cores`; ``ended_tracks``: DROP's and CKLAM's ended tracks,
@@ -262,7 +263,7 @@ def saved_study_settings(out_dir: str | Path) -> dict:
     mc = cfg["montecarlo"]
     out = {k: cfg[k] for k in VinsStudyConfig.__dataclass_fields__ if k in cfg}
     out.update(runs=mc.get("n_runs"), seed=mc.get("seed"))
-    out.setdefault("core", "kernels")
+    out.setdefault("core", LEGACY_CORE)
     out.setdefault("ended_tracks", "remain")
     return {k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items() if k in ("duration_s", "lm_lambda_initial") or v is not None}
 
@@ -275,7 +276,7 @@ def sweep_params(cfg: VinsStudyConfig) -> dict:
     d = asdict(cfg)
     if d["lm_lambda_initial"] is None:
         del d["lm_lambda_initial"]
-    if d["core"] == "kernels":
+    if d["core"] == LEGACY_CORE:
         del d["core"]
     if d["ended_tracks"] == "remain":
         del d["ended_tracks"]

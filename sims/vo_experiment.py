@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from fejgraph.blas_threads import limit_blas_threads
+from sims.cores import DEFAULT_CORE, LEGACY_CORE
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.progress import run_label
@@ -125,13 +126,13 @@ def resolve_batch_backend(batch_backend: str = "lm") -> str:
 
 
 def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "lm", core: str = "kernels", fixed_definition: str = "blanket",
+                    batch_backend: str = "lm", core: str = DEFAULT_CORE, fixed_definition: str = "blanket",
                     landmark_exit: str = "last-observer"):
     """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
 
-    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother, KEEP policy,
-      ``window`` poses), or with ``core="engine"`` :class:`sims.vo_run.EngineVoBackend` (the same on
-      the estimator core :class:`fejgraph.engine.Smoother`, :mod:`sims.cores`);
+    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.EngineVoBackend` (the estimator core
+      :class:`fejgraph.engine.Smoother`, KEEP policy, ``window`` poses), or with ``core="kernels"``
+      :class:`sims.vo_run.SmootherVoBackend` (the same on the batched-kernel smoother; :mod:`sims.cores`);
     - BATCH: ``batch_backend="lm"`` (default): :class:`sims.vo_backends_gtsam.LmBatchBackend`,
       GTSAM's Levenberg-Marquardt over the whole history, warm-started every step (a
       ``BatchFixedLagSmoother`` with infinite lag: the same LM code as LOCK-batch, so the two
@@ -201,7 +202,7 @@ def check_study_options(core: str, fixed_definition: str, landmark_exit: str) ->
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
             room: Mapping | None = None, only: Sequence[str] | None = None,
-            core: str = "kernels", fixed_definition: str = "blanket",
+            core: str = DEFAULT_CORE, fixed_definition: str = "blanket",
             landmark_exit: str = "last-observer") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
@@ -269,7 +270,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
                  overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True,
-                 core: str = "kernels", fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
+                 core: str = DEFAULT_CORE, fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -310,13 +311,13 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
               "batch_backend": batch}
     if room:  # only when set, so that sweeps started without it resume with the same params
         params["room"] = room
-    from sims.cores import DEFAULT_CORE, check_core
+    from sims.cores import check_core
 
     try:
         check_core(core)
     except ValueError as exc:
         raise ExperimentError(str(exc)) from None
-    if core != DEFAULT_CORE:  # likewise
+    if core != LEGACY_CORE:  # likewise
         params["core"] = core
     check_study_options(core, fixed_definition, landmark_exit)
     if fixed_definition != "blanket":  # likewise
@@ -369,7 +370,7 @@ def saved_study_settings(out_dir: str | Path) -> dict:
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
            "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room"),
-           "core": (mc.get("params") or {}).get("core", "kernels"),
+           "core": (mc.get("params") or {}).get("core", LEGACY_CORE),
            "fixed_definition": (mc.get("params") or {}).get("fixed_definition", "blanket"),
            "landmark_exit": (mc.get("params") or {}).get("landmark_exit", "last-observer")}
     return {k: v for k, v in out.items() if v is not None}

@@ -196,7 +196,7 @@ def test_missing_gtsam_backends(monkeypatch, tmp_path):
     with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
         ve.make_vo_backend(Variant.LOCK_BATCH, cam, False, 40)
     with pytest.warns(UserWarning, match="falls back"):
-        b = ve.make_vo_backend(Variant.BATCH, cam, False, 40)
+        b = ve.make_vo_backend(Variant.BATCH, cam, False, 40, core="kernels")  # the engine needs those back ends' factors
     assert isinstance(b, SmootherVoBackend) and b.window is None
     with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
         ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", out_dir=tmp_path / "unused", workers=1)

@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from sims.cores import DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
@@ -32,7 +33,7 @@ DEFAULT_OUT = Path("results/vins")
 #: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"trajectory": "builtin", "policies": ("keep", "drop", "marg", "cklam"), "fej": (True, False),
             "clones": (1, 3, 6), "noise_px": (1.0,), "references": ("lock-batch", "lock-incremental", "batch"),
-            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": "kernels",
+            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": DEFAULT_CORE,
             "ended_tracks": "marginalize"}
 #: Settings a resumed sweep keeps; the variant lists and --runs may change (each run depends on its seeds alone).
 RESUME_FIXED = {"trajectory": "--trajectory", "window": "--window", "lm_lambda_initial": "--lm-lambda-initial",

@@ -18,12 +18,13 @@ import sys
 import time
 from pathlib import Path
 
+from sims.cores import DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
-            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": "kernels",
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": DEFAULT_CORE,
             "fixed_definition": "blanket", "landmark_exit": "last-observer"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"

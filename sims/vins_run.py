@@ -355,20 +355,16 @@ class EngineVinsBackend(_VinsWindowBackend):
         return self.core.exists(key)
 
     def pose(self, key: int) -> gtsam.Pose3:
-        self.core._check_key(key)
-        return self.core.values.atPose3(key)
+        return self.core.estimate(key)
 
     def velocity(self, key: int) -> np.ndarray:
-        self.core._check_key(key)
-        return np.asarray(self.core.values.atVector(key), float)
+        return np.asarray(self.core.estimate(key), float)
 
     def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
-        self.core._check_key(key)
-        return self.core.values.atConstantBias(key)
+        return self.core.estimate(key)
 
     def landmark(self, key: int) -> np.ndarray:
-        self.core._check_key(key)
-        return np.asarray(self.core.values.atPoint3(key), float)
+        return np.asarray(self.core.estimate(key), float)
 
     def covariance(self, key: int) -> np.ndarray:
         """:func:`fejgraph.covariance.recover_covariance`; its recoveries counted in ``stats.covariance_fallbacks``

@@ -42,11 +42,6 @@ FIXED_DEFINITIONS = Choices("FIXED definition", {
 }, default="blanket")
 
 
-def _structure_changed(core) -> None:
-    """Tell the core its frozen set changed (its dense layout caches it per structure version)."""
-    core.remove_factors(())
-
-
 class FixedBlanketPriorBackend(EngineVoBackend):
     """FIXED, ``"blanket-prior"``: FEJ marginalization, then ``x_R`` frozen; covariance with ``x_R`` free."""
 
@@ -59,11 +54,9 @@ class FixedBlanketPriorBackend(EngineVoBackend):
         if self.window is not None and len(self.poses) > self.window:
             core, pose = self.core, self.poses.pop(0)
             gone = [lm for lm, obs in landmark_observers(core, [pose]).items() if obs <= {pose}]
-            core.frozen.difference_update(gone)  # leaving states are marginalized, not conditioned on
-            _structure_changed(core)
+            core.thaw(gone)  # leaving states are marginalized, not conditioned on
             res = core.marginalize([pose] + gone)
-            core.frozen.update(k for k in res.keys_R if core.exists(k))
-            _structure_changed(core)
+            core.freeze(k for k in res.keys_R if core.exists(k))
 
     def covariance(self, key) -> np.ndarray:
         """Marginal covariance of ``key`` from the window's whole information, frozen states included
@@ -88,7 +81,7 @@ def retire(core, poses) -> list[int]:
     for lm, obs in landmark_observers(core, poses).items():
         if not obs & active:
             out.add(lm)
-    core.frozen.update(out)
+    core.freeze(out)
     const = [i for i in core.slots_touching(out) if all(k in core.frozen for k in core.slot_keys[i])]
     core.remove_factors(const)
     empty = sorted(k for k in core.frozen if not core.key_slots[k])

@@ -229,12 +229,10 @@ class EngineVoBackend:
             keep_marginalize_engine(self.core, [self.poses.pop(0)])
 
     def pose(self, key) -> gtsam.Pose3:
-        self.core._check_key(key)
-        return self.core.values.atPose3(key)
+        return self.core.estimate(key)
 
     def point(self, key) -> np.ndarray:
-        self.core._check_key(key)
-        return np.asarray(self.core.values.atPoint3(key), float)
+        return np.asarray(self.core.estimate(key), float)
 
     def covariance(self, key) -> np.ndarray:
         cached = self._cov

@@ -10,7 +10,7 @@ from gtsam.symbol_shorthand import B, L, V, X
 import fejgraph.engine.linearize as lin_mod
 from fejgraph import FixedLagSmoother
 from fejgraph.engine import Smoother
-from fejgraph.errors import InvalidMeasurementError, UnderconstrainedError
+from fejgraph.errors import InvalidMeasurementError, UnderconstrainedError, UnknownKeyError
 from fejgraph.variants import Variant
 
 RNG = np.random.default_rng(7)
@@ -430,3 +430,21 @@ def test_min_norm_solution_is_the_pseudo_inverse():
     tall = rng.normal(size=(12, 5))
     np.testing.assert_allclose(_min_norm_solution(tall, np.ones(12)),
                                np.linalg.lstsq(tall, np.ones(12), rcond=None)[0], atol=1e-12)
+
+
+def test_estimate_gives_each_value_in_its_gtsam_type():
+    core = Smoother(Variant.FEJ)
+    v = gtsam.Values()
+    T = gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([1.0, 2.0, 3.0]))
+    nav = gtsam.NavState(T, np.array([0.5, 0.0, -0.1]))
+    v.insert(X(0), T)
+    v.insert(X(1), nav)
+    v.insert(L(0), np.array([4.0, 5.0, 6.0]))
+    v.insert(X(2), np.arange(7.0))
+    core.insert(v)
+    assert isinstance(core.estimate(X(0)), gtsam.Pose3) and core.estimate(X(0)).equals(T, 0.0)
+    assert isinstance(core.estimate(X(1)), gtsam.NavState) and core.estimate(X(1)).equals(nav, 0.0)
+    np.testing.assert_array_equal(core.estimate(L(0)), [4.0, 5.0, 6.0])
+    np.testing.assert_array_equal(core.estimate(X(2)), np.arange(7.0))
+    with pytest.raises(UnknownKeyError, match="x9"):
+        core.estimate(X(9))

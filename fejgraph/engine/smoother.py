@@ -38,7 +38,7 @@ from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, leven
 from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
-from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, value_type
+from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, typed_value, value_type
 from fejgraph.errors import UnknownKeyError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.variants import Variant
@@ -207,6 +207,13 @@ class Smoother:
                 self._type_hints[(key >> 56, d)] = t
             self.types[key] = t
         return t
+
+    def estimate(self, key: int):
+        """The estimate of ``key`` as its GTSAM type (``Pose3``, ``NavState``, a numpy vector for
+        ``Point3`` and ``Vector``, ...); an unknown key raises :class:`~fejgraph.errors.UnknownKeyError`."""
+        key = int(key)
+        self._check_key(key)
+        return typed_value(self.values, key, self.type_of(key))
 
     def _check_key(self, key: int) -> None:
         if key not in self.dims:

@@ -7,19 +7,23 @@ their commands). Both take the same measurements and the same policies.
 """
 from __future__ import annotations
 
+from fejgraph.validation import Choices
+
 __all__ = ["CORES", "DEFAULT_CORE", "LEGACY_CORE", "check_core", "study_lm_settings", "optimize"]
 
-CORES = ("kernels", "engine")
-DEFAULT_CORE = "engine"
+CORES = Choices("estimator core", {
+    "engine": "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother, on GTSAM's native factors",
+    "kernels": "fejgraph.SlidingWindowSmoother on batched numpy kernels (the published tables' core)",
+}, default="engine")
+DEFAULT_CORE = CORES.default
 #: the core of a saved sweep whose settings name none (sweeps record the core unless it is this one,
 #: the default when they were started)
 LEGACY_CORE = "kernels"
 
 
 def check_core(core: str) -> str:
-    if core not in CORES:
-        raise ValueError(f"core must be one of {', '.join(CORES)}, got {core!r}")
-    return core
+    """``core`` if it names a core, else ``ValueError`` naming them."""
+    return CORES.check(core)
 
 
 def study_lm_settings(params=None):

@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import DEFAULT_CORE
+from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import check_save, positive_float
 
 #: Modules imported before a run, each registering EuRoC variants when it is importable
@@ -86,7 +86,7 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--variants", default="eqvio", metavar="V1,V2,...", help="comma-separated variants (default: eqvio)")
     p.add_argument("--policies", default="keep", metavar="P1,P2,...",
                    help="marginalization policies for the smoother variants, of keep, drop, marg, cklam (default: keep)")
-    p.add_argument("--core", choices=("kernels", "engine"), default=DEFAULT_CORE,
+    p.add_argument("--core", choices=tuple(CORES), default=DEFAULT_CORE,
                    help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
                         "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother (engine) " f"(default: {DEFAULT_CORE})")
     p.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",

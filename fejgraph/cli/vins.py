@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import DEFAULT_CORE
+from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
@@ -83,7 +83,7 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float,
                    metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
                    "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
-    p.add_argument("--core", choices=("kernels", "engine"),
+    p.add_argument("--core", choices=tuple(CORES),
                    help="estimator core of the sliding-window smoothers: the batched-kernel smoother (kernels) or "
                         f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--ended-tracks", dest="ended_tracks", choices=("remain", "marginalize"),

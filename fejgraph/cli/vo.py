@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import DEFAULT_CORE
+from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
@@ -57,7 +57,7 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
-    p.add_argument("--core", choices=("kernels", "engine"),
+    p.add_argument("--core", choices=tuple(CORES),
                    help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
                         f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--fixed-definition", dest="fixed_definition", choices=("blanket", "blanket-prior", "removed"),

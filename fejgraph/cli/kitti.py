@@ -53,7 +53,8 @@ def sims_backend_kit(batch_backend: str = "smoother"):
 
     def make(variant: str, cal, sigma_px: float, window: int):
         cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
-        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend)
+        # the kernel smoother: KITTI's sparse KEEP (fejgraph.keep_sparse, retired poses) is built on it
+        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend, core="kernels")
 
     return BackendKit(make, lambda pk, lk, z: StereoObs(pk, lk, z), lambda k, pose, s: PosePrior(k, pose, s))
 

@@ -238,6 +238,7 @@ def _config_from_dict(d: dict) -> VinsStudyConfig:
     keys = {f for f in VinsStudyConfig.__dataclass_fields__}
     d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in keys}
     d.setdefault("ended_tracks", "remain")  # sweep_params leaves out "remain", the rule before the setting
+    d.setdefault("core", LEGACY_CORE)       # and the core the sweeps had before the setting existed
     return VinsStudyConfig(**d)
 
 

@@ -202,12 +202,13 @@ def check_study_options(core: str, fixed_definition: str, landmark_exit: str) ->
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
             room: Mapping | None = None, only: Sequence[str] | None = None,
-            core: str = DEFAULT_CORE, fixed_definition: str = "blanket",
+            core: str = LEGACY_CORE, fixed_definition: str = "blanket",
             landmark_exit: str = "last-observer") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
     :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``);
-    ``only``: run just these of ``variants`` (a per-variant work unit of :func:`sims.montecarlo.run_sweep`).
+    ``only``: run just these of ``variants`` (a per-variant work unit of :func:`sims.montecarlo.run_sweep`);
+    ``core``: :mod:`sims.cores`, whose legacy core a sweep's parameters leave out, hence the default.
 
     Returns ``{variant.value: RunRecord | RunFailure}``; a variant that raises becomes a
     :class:`sims.montecarlo.RunFailure` and the others still run.

@@ -210,3 +210,25 @@ def test_version_prints_the_installed_version(capsys):
         main(["--version"])
     assert e.value.code == 0
     assert capsys.readouterr().out.strip() == f"fejgraph {version('fejgraph')}"
+
+
+@pytest.mark.parametrize("core", ["kernels", "engine"])
+def test_sweeps_run_on_the_core_they_name(core, tmp_path, monkeypatch):
+    """A sweep's saved parameters leave out the legacy core; its runs must still use the core asked for."""
+    import sims.vins_run as vir
+    import sims.vo_experiment as ve
+    import sims.vo_run as vr
+    from sims.vins_experiment import VinsStudyConfig, run_vins_study
+
+    made = []
+    for cls in (vr.SmootherVoBackend, vr.EngineVoBackend, vir.SmootherVinsBackend, vir.EngineVinsBackend):
+        def init(self, *a, _orig=cls.__init__, _name=cls.__name__, **k):
+            made.append(_name)
+            _orig(self, *a, **k)
+        monkeypatch.setattr(cls, "__init__", init)
+    ve.run_vo_study(runs=1, duration_s=0.6, variants="fej", out_dir=tmp_path / "vo", workers=1, progress=False,
+                    core=core)
+    cfg = VinsStudyConfig(policies=("keep",), fej=(True,), clones=(1,), duration_s=0.6, references=(), core=core)
+    run_vins_study(cfg, 1, 0, tmp_path / "vins", workers=1, progress=False)
+    prefix = "Smoother" if core == "kernels" else "Engine"
+    assert made == [prefix + "VoBackend", prefix + "VinsBackend"]

@@ -61,10 +61,12 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     ``runs/<variant>/run_<k>.npz``) once more in this process, every variant on the same
     measurements, logging each step live (:func:`fejgraph.viz.viewer.log_live`): to a spawned
     viewer, or to ``save``. ``settings`` holds ``camera, seed, duration_s, window, batch_backend``
-    and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields).
+    and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields) and ``core``
+    (:mod:`sims.cores`; missing: the legacy core, as in a sweep's saved parameters).
 
     Returns ``{variant: steps logged}``; a variant that fails is reported on stderr and skipped.
     """
+    from sims.cores import LEGACY_CORE
     from sims.montecarlo import run_seeds
     from sims.vo_experiment import make_vo_backend, parse_variants
     from sims.vo_room import VoRoomConfig, build_vo_room
@@ -80,7 +82,7 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     try:
         for v in parse_variants(variants):
             backend = make_vo_backend(v, ds.camera_model, s["camera"] == "mono", s["window"],
-                                      s.get("batch_backend", "lm"), s.get("core", "kernels"))
+                                      s.get("batch_backend", "lm"), s.get("core", LEGACY_CORE))
             try:
                 run_vo(ds, rl.log_live(ds, backend, log, v.value))
             except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others

@@ -203,8 +203,12 @@ def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the
     tuned = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",),
                             lm_lambda_initial=1e-12)
     smoother_spec, lock_spec = variant_specs(tuned)
-    assert make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial).smoother.params.lambda_initial == 1e-12
-    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial).smoother.params.lambda_initial
+    assert (make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial, "kernels").smoother.params.lambda_initial
+            == 1e-12)
+    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial, "kernels").smoother.params.lambda_initial
+            == SmootherParams().lambda_initial)
+    assert make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial, "engine").lm.lambda_initial == 1e-12
+    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial, "engine").lm.lambda_initial
             == SmootherParams().lambda_initial)
     assert isinstance(make_backend(lock_spec, short_ds, 4, 1e-12), LockBatchVinsBackend)  # GTSAM's own LM
     # sweeps begun before the option existed resume without a params warning; a set value is compared

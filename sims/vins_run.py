@@ -10,7 +10,7 @@ Front end (the same for all back ends, so all see the same measurements):
   current bias estimate of clone ``k-1``; the new clone's guess is that clone's estimate
   propagated through them (``pim.predict``); its bias guess is the previous bias. A
   ``CombinedImuFactor`` joins the two clones.
-- **features** (:class:`fejgraph.mono_tracker.MonoFeatureTracker`, shared with the EuRoC front
+- **features** (:class:`fejgraph.frontend.mono_tracker.MonoFeatureTracker`, shared with the EuRoC front
   door): a feature waits until it has ``min_obs`` observations from active clones
   and a ray angle of at least ``min_parallax_deg`` between its first and last; it is then
   triangulated (linear DLT) from the back end's current clone estimates (the new clone at

@@ -24,7 +24,7 @@ Front end (the same for all variants, so all see the same measurements):
   back end's pose estimates and added together with all their observations so far.
 - stereo observations of existing landmarks with a disparity ``uL - uR <= 0`` are rejected and
   counted (``rejected_disparity``); the smoother raises on them.
-- optional outlier gate (``gate_prob``, off by default; :mod:`fejgraph.gating`): the observations
+- optional outlier gate (``gate_prob``, off by default; :mod:`fejgraph.frontend.gating`): the observations
   of existing landmarks in a frame are tested together, ``e^T S^-1 e <= chi2.ppf(gate_prob, m)``
   at the predicted pose refined against them (pose-only Huber Gauss-Newton, landmarks held), with
   ``S = R + H_p P_p H_p^T`` and ``P_p`` the back end's ``landmark_covariances`` (conditional on

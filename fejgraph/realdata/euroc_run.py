@@ -3,7 +3,7 @@ through one registry, one ``summary.json``.
 
 A variant is a function ``run(dataset, policy, options) -> VariantOutput`` registered under its
 name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
-:mod:`fejgraph.eqvio_peer`) is registered here; it has no marginalization policy and runs once
+:mod:`fejgraph.backends.eqvio`) is registered here; it has no marginalization policy and runs once
 whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
 ``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`fejgraph.realdata.euroc_vio`,
 registered by ``fejgraph.cli.euroc.register_sims_vio_variants`` (the VINS simulation's back ends).

@@ -24,7 +24,7 @@ One clone per camera frame (20 Hz), keys ``X(k), V(k), B(k)``; the world frame i
   variances (sigma = sqrt: 2.4e-4 rad/s/sqrt(Hz), 1.2e-2 m/s^2/sqrt(Hz), 1.3e-4, 4.5e-3 here), the
   values GTSAM's EqVIO example tuned for this sequence; ``"datasheet"``: EuRoC's ADIS16448
   values (gyro 1.6968e-4, accel 2.0e-3, bias walks 1.9393e-5, 3.0e-3).
-- **features** (ids tracked by the file's front end; :class:`fejgraph.mono_tracker.MonoFeatureTracker`,
+- **features** (ids tracked by the file's front end; :class:`fejgraph.frontend.mono_tracker.MonoFeatureTracker`,
   shared with the VINS simulation): a feature waits until it has ``min_obs`` = 3
   observations from active clones and a ray angle of ``min_parallax_deg`` = 1 deg between its
   first and last; it is then triangulated by linear DLT from the back end's current clone

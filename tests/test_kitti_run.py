@@ -73,6 +73,30 @@ def test_sparse_keep_matches_the_dense_prior(data, fe):
     np.testing.assert_allclose(r_sp.T_est, r_de.T_est, atol=1e-4)
 
 
+def test_engine_retired_keep_matches_the_dense_prior(data, fe):
+    """The same on the engine core (fejgraph.engine.marginalize.keep_retire): KEEP's information without a
+    prior on the landmarks; the estimates and covariances of KEEP's elimination to round-off, and those of
+    the kernels core to its different damping."""
+    from fejgraph.engine.marginalize import retired_keys
+    from fejgraph.realdata.kitti_run import BackendKit
+
+    kit = sims_backend_kit("smoother", "engine")
+    made = []
+    own = BackendKit(lambda *a: made.append(kit.make_backend(*a)) or made[-1], kit.stereo_obs, kit.pose_prior)
+    r_re = run_kitti_variant(fe, data, "fej", own, window=3)
+    r_de = run_kitti_variant(fe, data, "fej", own, window=3, sparse_keep=False)
+    assert r_re.error is None and r_de.error is None
+    re_, de = made[0].smoother, made[1].smoother
+    assert retired_keys(re_) and not retired_keys(de)
+    points = lambda c, i: [k for k in c.slot_keys[i] if c.dims[k] == 3]  # noqa: E731
+    assert not any(points(re_, i) for i in re_.prior_slots)
+    assert any(len(points(de, i)) > 1 for i in de.prior_slots)
+    np.testing.assert_allclose(r_re.T_est, r_de.T_est, atol=1e-7)
+    np.testing.assert_allclose(r_re.P, r_de.P, rtol=1e-5, atol=1e-12)
+    r_k = run_kitti_variant(fe, data, "fej", sims_backend_kit("smoother"), window=3)
+    np.testing.assert_allclose(r_re.T_est, r_k.T_est, atol=1e-4)
+
+
 def test_summary_files(data, tmp_path):
     s = run_kitti(data, ["fej", "standard", "batch"], sims_backend_kit("smoother"), tmp_path, window=40)
     disk = json.loads((tmp_path / "summary.json").read_text())

@@ -36,6 +36,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help="disparity gate [px] (default: 1)")
     p.add_argument("--chi2-level", dest="chi2_level", type=finite_float, default=0.99, metavar="P",
                    help="chi-square gate level, 3 dof (default: 0.99)")
+    p.add_argument("--core", choices=("kernels", "engine"), default="kernels",
+                   help="estimator core of fej/standard/fixed/batch: the batched-kernel smoother (kernels) or "
+                        "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother (engine) (default: kernels)")
     p.add_argument("--dense-keep", dest="sparse_keep", action="store_false",
                    help="KEEP's marginal prior dense over the landmarks (default: leaving poses retired, "
                         "fejgraph.keep_sparse: the same information, no dense prior)")
@@ -44,8 +47,9 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-def sims_backend_kit(batch_backend: str = "smoother"):
-    """The :class:`~fejgraph.realdata.kitti_run.BackendKit` of the VO room's back ends (``sims``)."""
+def sims_backend_kit(batch_backend: str = "smoother", core: str = "kernels"):
+    """The :class:`~fejgraph.realdata.kitti_run.BackendKit` of the VO room's back ends (``sims``) on the
+    estimator ``core`` (:mod:`sims.cores`)."""
     from fejgraph.realdata.kitti_run import BackendKit
     from fejgraph.variants import Variant
     from sims.measurements import CameraModel, PosePrior, StereoObs
@@ -53,8 +57,8 @@ def sims_backend_kit(batch_backend: str = "smoother"):
 
     def make(variant: str, cal, sigma_px: float, window: int):
         cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
-        # the kernel smoother: KITTI's sparse KEEP (fejgraph.keep_sparse, retired poses) is built on it
-        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend, core="kernels")
+        # KEEP by retired poses on either core (fejgraph.keep_sparse, fejgraph.engine.marginalize.keep_retire)
+        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend, core=core)
 
     return BackendKit(make, lambda pk, lk, z: StereoObs(pk, lk, z), lambda k, pose, s: PosePrior(k, pose, s))
 
@@ -82,10 +86,11 @@ def run(args: argparse.Namespace) -> int:
     data = read_kitti_vo(max_pose=args.max_pose)
     print(f"fejgraph kitti: {len(data.poses)} poses, {len(data.factors)} stereo rows, variants {','.join(variants)}, "
           f"window {args.window} -> {args.out}", file=sys.stderr)
-    summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend), args.out, args.window, fe,
+    summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend, args.core), args.out, args.window, fe,
                         figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True),
                         sparse_keep=args.sparse_keep)
     summary["config"]["batch_backend"] = args.batch_backend
+    summary["config"]["core"] = args.core
     from fejgraph.realdata.report import write_json
 
     write_json(Path(args.out) / "summary.json", summary)

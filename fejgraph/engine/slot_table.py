@@ -1,7 +1,9 @@
 """What the Schur path needs to know of every factor slot, kept in arrays and updated only where a slot changed.
 
 Per slot: whether its factor may touch an eliminated key (Jacobian form, no constrained model,
-no marginal prior, no key wider than six dimensions) and, for GTSAM camera factors evaluated in
+no marginal prior, no key wider than six dimensions; a ``LinearContainerFactor`` holding an
+unconstrained ``JacobianFactor`` counts as Jacobian form: its linearization is that factor with
+``b`` shifted, e.g. the linear rows of a retired pose, :func:`fejgraph.engine.marginalize.retire_and_marginalize`) and, for GTSAM camera factors evaluated in
 bulk (:mod:`fejgraph.engine.camera_batch`), their signature, keys and measurement. A window of
 thousands of factors changes by a few dozen slots per step; :meth:`SlotTable.sync` finds them by
 identity and recomputes only those rows, so building a Schur layout costs no Python pass per factor.
@@ -20,7 +22,9 @@ MAX_R_DIM = 6
 
 
 def _jacobian_form(f) -> bool:
-    if not isinstance(f, gtsam.NoiseModelFactor) or isinstance(f, gtsam.LinearContainerFactor):
+    if isinstance(f, gtsam.LinearContainerFactor):
+        return bool(f.isJacobian()) and not f.toJacobian().isConstrained()
+    if not isinstance(f, gtsam.NoiseModelFactor):
         return False
     m = f.noiseModel()
     return m is not None and not m.isConstrained()

@@ -63,6 +63,8 @@ from scipy import stats
 
 from custom_factors.kernels import StereoProjection
 from custom_factors.lie import se3_exp, se3_inv, se3_log
+from fejgraph.engine import Smoother as EngineSmoother
+from fejgraph.engine.marginalize import keep_retire
 from fejgraph.errors import ConfigError, FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
@@ -300,17 +302,40 @@ class KittiVariantRun:
     T_final: np.ndarray | None = None   #: BATCH only: every pose at the end
 
 
+def _engine_keep(backend, retire: bool) -> None:
+    """A back end on :class:`fejgraph.engine.Smoother` (``smoother``, ``poses``, ``window``, ``slide(k)``):
+    no observability monitor (KITTI reports none) and, with ``retire``, KEEP by retired poses
+    (:func:`fejgraph.engine.marginalize.keep_retire`: KEEP's information without a prior dense over the
+    landmarks; KEEP's elimination where it does not apply)."""
+    core = backend.smoother
+    core.monitor = None
+    if not retire or not hasattr(backend, "slide"):
+        return
+    from fejgraph.policies_engine import keep_marginalize
+
+    def slide(k: int) -> None:
+        if backend.window is not None and len(backend.poses) > backend.window:
+            clone = backend.poses.pop(0)
+            if keep_retire(core, [clone]) is None:
+                keep_marginalize(core, [clone])
+
+    backend.slide = slide
+
+
 def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, window: int = 40,
                       progress: Callable[[int, int], None] | None = None, sparse_keep: bool = True) -> KittiVariantRun:
     """Run one variant over the front end's frames (module docstring). A failure stops the run and is
     recorded in ``error``; what ran so far is kept. ``sparse_keep``: a back end on our smoother
-    retires its leaving poses (:mod:`fejgraph.keep_sparse`: KEEP's information without a prior
+    retires its leaving poses (:mod:`fejgraph.keep_sparse` on the kernels core,
+    :func:`fejgraph.engine.marginalize.keep_retire` on the engine: KEEP's information without a prior
     dense over ~550 landmarks); ``False``: KEEP's dense prior."""
     cal, fac = data.calibration, data.factors
     sigma = fe.params.sigma_px
     backend = kit.make_backend(variant, cal, sigma, window)
     if sparse_keep and isinstance(getattr(backend, "smoother", None), SlidingWindowSmoother):
         enable_sparse_keep(backend.smoother)
+    elif isinstance(getattr(backend, "smoother", None), EngineSmoother):
+        _engine_keep(backend, sparse_keep)
     lag = None if variant == "batch" else window
     n = len(fe.frames)
     ids = [f.pose_id for f in fe.frames]

@@ -297,40 +297,56 @@ def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
     factor stays on GTSAM's linearization.
 
     Each factor is checked against GTSAM's ``unwhitenedError`` at the window's estimate with the
-    ``body_P_sensor`` candidates in ``bodies`` (identity first; the list learns the ones found), then
-    alone with its own serialized candidates (:func:`batch_signature`), as is a factor whose point
-    is behind the camera there. Each signature (calibration, noise model, robust estimator,
-    ``body_P_sensor``) is probed in full once per process, on a factor that matched it.
+    ``body_P_sensor`` candidates in ``bodies`` (the last one that matched first, identity if none has;
+    the list learns the ones found), then alone with its own serialized candidates
+    (:func:`batch_signature`), as is a factor whose point is behind the camera there; a candidate
+    found that way is tried at once on the factors still unchecked. Each signature (calibration,
+    noise model, robust estimator, ``body_P_sensor``) is probed in full once per process, on a
+    factor that matched it.
     """
     factors = core.factors
     out: list = [None] * len(slots)
     todo = list(range(len(slots)))
     if not any(np.array_equal(b, _I4) for b in bodies):
-        bodies.insert(0, _I4)
-    for body in list(bodies):
-        if not todo:
-            break
+        bodies.append(_I4)
+
+    def try_body(body, todo):
         ok, _ = _matches(core, key, body, [slots[n] for n in todo])
         hit = [n for n, good in zip(todo, ok) if good]
         if not hit:
-            continue
+            return todo
         sig = key + (np.ascontiguousarray(body, float).tobytes(),)
         if sig not in _VERIFIED:
             i = slots[hit[0]]
             _VERIFIED[sig] = batch_signature(factors[i], *core.slot_keys[i], body=body) is not None
-        if _VERIFIED[sig]:
-            for n in hit:
-                out[n] = sig
-            todo = [n for n, good in zip(todo, ok) if not good]
-    for n in todo:                               # a new body_P_sensor, or the point behind the camera
+        if not _VERIFIED[sig]:
+            return todo
+        for n in hit:
+            out[n] = sig
+        for j, b in enumerate(bodies):           # the body that matched is tried first next time
+            if b is body:
+                bodies.insert(0, bodies.pop(j))
+                break
+        return [n for n, good in zip(todo, ok) if not good]
+
+    for body in list(bodies):
+        if not todo:
+            break
+        todo = try_body(body, todo)
+    while todo:                                  # a new body_P_sensor, or the point behind the camera
+        n = todo.pop(0)
         i = slots[n]
         sig = batch_signature(factors[i], *core.slot_keys[i])
-        if sig is not None and sig[:4] == key:
-            body = np.frombuffer(sig[4]).reshape(4, 4)
-            if not any(np.array_equal(body, b) for b in bodies):
-                bodies.append(body.copy())
-            _VERIFIED[sig] = True
-            out[n] = sig
+        if sig is None or sig[:4] != key:
+            continue
+        _VERIFIED[sig] = True
+        out[n] = sig
+        body = np.frombuffer(sig[4]).reshape(4, 4)
+        if not any(np.array_equal(body, b) for b in bodies):
+            body = body.copy()
+            bodies.append(body)
+            if todo:
+                todo = try_body(body, todo)
     return out
 
 

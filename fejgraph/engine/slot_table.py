@@ -10,6 +10,8 @@ identity and recomputes only those rows, so building a Schur layout costs no Pyt
 """
 from __future__ import annotations
 
+import operator
+
 import gtsam
 import numpy as np
 
@@ -61,7 +63,8 @@ class SlotTable:
         factors = core.factors
         self._grow(len(factors))
         obj = self.obj
-        changed = [i for i, f in enumerate(factors) if f is not obj[i]]
+        # identity test in C (map) and the changed indices by numpy: no Python pass over the slots
+        changed = np.flatnonzero(np.fromiter(map(operator.is_not, factors, obj), bool, len(factors))).tolist()
         fresh: dict = {}
         for i in changed:
             f = factors[i]

@@ -3,7 +3,7 @@
 Wraps sims.vo_experiment.run_vo_study. Prints the per-variant table (ANEES, RMSE, step
 time, runs ok/failed) and writes DIR/summary.json, summary.md, summary.csv, consistency.png,
 nees_components.png, trajectories.png and DIR/runs/<variant>/run_<k>.npz. The defaults are a
-short stereo comparison (4 runs of 30 s, FEJ / STANDARD / BATCH), about 1.5 minutes on two idle cores;
+short stereo comparison (4 runs of 30 s, FEJ / STANDARD / BATCH; 3.2 minutes measured on two shared cores);
 the paper's study is '--runs 50 --duration 60' (or longer) for mono and stereo.
 
 '--resume [DIR]' continues the sweep in DIR (or --out): finished runs are skipped, and every

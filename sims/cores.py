@@ -46,7 +46,19 @@ def study_lm_settings(params=None):
                       lambda_factor=params.lambda_factor, lambda_upper_bound=params.lambda_max)
 
 
-def optimize(core, lm: LMSettings):
+def _retry_settings(lm):
+    """The settings :func:`optimize` retries with, in order (built only when a first try failed)."""
+    from dataclasses import replace
+
+    if not lm.qr:
+        yield replace(lm, qr=True)
+    lam = lm.lambda_initial * lm.lambda_factor
+    while lam <= lm.lambda_upper_bound:
+        yield replace(lm, lambda_initial=lam)
+        lam *= lm.lambda_factor
+
+
+def optimize(core, lm):
     """``core.optimize()``, and where GTSAM refuses a trial's linear system (``IndeterminantLinearSystem``,
     an :class:`~fejgraph.errors.UnderconstrainedError`), again from the same estimate: first on GTSAM's
     multifrontal QR (``lm.qr``), then with ``lambda_initial`` raised by ``lambda_factor`` up to
@@ -57,21 +69,14 @@ def optimize(core, lm: LMSettings):
     beside 1e10 on the bias random walk) although the damped information is positive definite; QR has no
     such test, but converting a Cholesky-made marginal prior for it can fail the same way. Returns the
     core's result and the number of repeated optimizations."""
-    from dataclasses import replace
-
     from fejgraph.errors import UnderconstrainedError
 
-    tries = [replace(lm, qr=True)] if not lm.qr else []
-    lam = lm.lambda_initial * lm.lambda_factor
-    while lam <= lm.lambda_upper_bound:
-        tries.append(replace(lm, lambda_initial=lam))
-        lam *= lm.lambda_factor
     try:
         try:
             return core.optimize(), 0
         except UnderconstrainedError as exc:
             last = exc
-        for n, s in enumerate(tries, 1):
+        for n, s in enumerate(_retry_settings(lm), 1):
             core.lm = s
             try:
                 return core.optimize(), n

@@ -22,11 +22,11 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fejgraph.data import path as data_path  # noqa: E402
-from fejgraph.cli.euroc import sims_vio_kit  # noqa: E402
+from realdata.backends import sims_vio_kit  # noqa: E402
 from fejgraph.io.eqvio_csv import read_eqvio_csv  # noqa: E402
 from fejgraph.io.results import write_json  # noqa: E402
 from fejgraph.io.trajectory import read_tum  # noqa: E402
-from fejgraph.realdata.euroc_vio import EurocVioParams, run_vio  # noqa: E402
+from realdata.euroc_vio import EurocVioParams, run_vio  # noqa: E402
 from fejgraph.trajectory_metrics import align_pos_yaw, associate  # noqa: E402
 
 GT = data_path("euroc-v1_01-gt")

@@ -11,8 +11,8 @@ from fejgraph import data
 from fejgraph.backends.eqvio import (buffered_imu_propagation, eqvio_initial_covariance, eqvio_measurement_variance,
                                  eqvio_params, run_eqvio)
 from fejgraph.io import read_eqvio_csv, read_tum
-from fejgraph.realdata import euroc_run
-from fejgraph.realdata.report import positions_trajectory
+from realdata import euroc_run
+from realdata.report import positions_trajectory
 from fejgraph.trajectory_metrics import Alignment, ate
 
 EUROC_GT = data.path("euroc-v1_01-gt")

@@ -1,9 +1,9 @@
-"""Real-data NEES against a ground truth in the first-pose gauge (fejgraph.realdata.euroc_nees)."""
+"""Real-data NEES against a ground truth in the first-pose gauge (realdata.euroc_nees)."""
 import gtsam
 import numpy as np
 import pytest
 
-from fejgraph.realdata.euroc_nees import first_pose_gauge, nees_4dof, nees_series, nees_summary, yaw_of
+from realdata.euroc_nees import first_pose_gauge, nees_4dof, nees_series, nees_summary, yaw_of
 
 
 def _pose(yaw, pitch, roll, p):

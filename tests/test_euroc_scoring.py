@@ -74,7 +74,7 @@ def test_an_implausible_or_disjoint_ground_truth_is_refused_before_running(kind,
 
 
 def test_evaluate_trajectory_reports_pairing(gt):
-    from fejgraph.realdata.report import evaluate_trajectory
+    from realdata.report import evaluate_trajectory
 
     est = _cut(gt, gt.stamps[0], gt.stamps[0] + 30.0)
     ref = _cut(gt, gt.stamps[0], gt.stamps[0] + 10.0)

@@ -1,4 +1,4 @@
-"""EuRoC VIO front door (fejgraph.realdata.euroc_vio) on the first seconds of the wheel's replay CSV."""
+"""EuRoC VIO front door (realdata.euroc_vio) on the first seconds of the wheel's replay CSV."""
 from dataclasses import replace
 
 import numpy as np
@@ -6,11 +6,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fejgraph import data
-from fejgraph.cli.euroc import register_sims_vio_variants, sims_vio_kit
+from realdata.backends import register_sims_vio_variants, sims_vio_kit
 from fejgraph.io.eqvio_csv import read_eqvio_csv
 from fejgraph.io.trajectory import read_tum
-from fejgraph.realdata import euroc_run
-from fejgraph.realdata.euroc_vio import (DATASHEET_NOISE, EurocVioParams, VioInputError, imu_noise, init_from_rest,
+from realdata import euroc_run
+from realdata.euroc_vio import (DATASHEET_NOISE, EurocVioParams, VioInputError, imu_noise, init_from_rest,
                                          run_vio)
 
 EUROC_GT = data.path("euroc-v1_01-gt")

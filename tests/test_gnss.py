@@ -8,10 +8,10 @@ import pytest
 from fejgraph import FixedLagSmoother
 from fejgraph.cli.main import main
 from fejgraph.errors import ConfigError
-from fejgraph.realdata.gnss_holdout import (Outage, nis_position, nis_summary, outage_end_errors, plan_outages,
+from realdata.gnss_holdout import (Outage, nis_position, nis_summary, outage_end_errors, plan_outages,
                                             position_covariance_world, withheld_mask)
-from fejgraph.realdata.gnss_kitti import GnssConfig, gnss_outages, load_kitti_gnss, run_gnss_variant
-from fejgraph.realdata.gnss_report import build_summary, load_run, save_run
+from realdata.gnss_kitti import GnssConfig, gnss_outages, load_kitti_gnss, run_gnss_variant
+from realdata.gnss_report import build_summary, load_run, save_run
 
 SHORT = GnssConfig(max_epochs=45, n_outages=1, outage_s=8.0)
 

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from fejgraph.cli.kitti import sims_backend_kit
+from realdata.backends import sims_backend_kit
 from fejgraph.io import read_kitti_vo, read_tum
-from fejgraph.realdata.kitti_run import (FLU_FROM_CAMERA, KittiFrontEndParams, kitti_front_end, run_kitti,
+from realdata.kitti_run import (FLU_FROM_CAMERA, KittiFrontEndParams, kitti_front_end, run_kitti,
                                          run_kitti_variant, write_kitti_report)
 
 SUMMARY_KEYS = ("ate_pos_m", "ate_rot_deg", "alignment", "rpe", "wall_s", "realtime_factor", "gated_fraction",
@@ -61,7 +61,7 @@ def test_sparse_keep_matches_the_dense_prior(data, fe):
     made = []
     record = lambda *a: made.append(kit.make_backend(*a)) or made[-1]  # noqa: E731
     from fejgraph.keep_sparse import retired_keys
-    from fejgraph.realdata.kitti_run import BackendKit
+    from realdata.kitti_run import BackendKit
     own = BackendKit(record, kit.stereo_obs, kit.pose_prior)
     r_sp = run_kitti_variant(fe, data, "fej", own, window=3)
     r_de = run_kitti_variant(fe, data, "fej", own, window=3, sparse_keep=False)
@@ -78,7 +78,7 @@ def test_engine_retired_keep_matches_the_dense_prior(data, fe):
     prior on the landmarks; the estimates and covariances of KEEP's elimination to round-off, and those of
     the kernels core to its different damping."""
     from fejgraph.engine.marginalize import retired_keys
-    from fejgraph.realdata.kitti_run import BackendKit
+    from realdata.kitti_run import BackendKit
 
     kit = sims_backend_kit("smoother", "engine")
     made = []

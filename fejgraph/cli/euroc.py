@@ -1,11 +1,11 @@
 """'fejgraph euroc': EuRoC V1_01 visual-inertial odometry (the gtsam wheel's eqvio_processed_30s.csv)
-scored against a ground truth (fejgraph.realdata.euroc_run).
+scored against a ground truth (realdata.euroc_run).
 
 Writes DIR/summary.json (per variant and policy: ate_pos_m after position+yaw alignment, the SE(3)
 ATE, ate_rot_deg, rpe, wall_s, realtime_factor, gated_fraction), DIR/trajectories/*.tum,
 trajectories.png and errors.png, and prints the table. Variant 'eqvio' is GTSAM's equivariant
 filter replayed as GTSAM's EqVIOFilterExample does (no policy; positions only). The smoother
-variants run on the VIO front end of fejgraph.realdata.euroc_vio (initialization from the
+variants run on the VIO front end of realdata.euroc_vio (initialization from the
 resting first second, zero-velocity updates until take-off, DLT feature initialization, a
 chi-square gate; window 10 clones, 1 marginalized per frame): fej, standard and fixed (our
 smoother, once per policy; fixed holds each marginalization's Markov blanket at its value then),
@@ -21,57 +21,12 @@ world/estimate/<variant>[/<policy>]/trajectory, position) and its position error
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
 from pathlib import Path
 
 from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import check_save, positive_float
-
-#: Modules imported before a run, each registering EuRoC variants when it is importable
-#: (``module:function`` called with no arguments). The VIO front end adds itself here.
-VARIANT_PROVIDERS: tuple[str, ...] = ("fejgraph.cli.euroc:register_sims_vio_variants",)
-
-
-def sims_vio_kit(core: str = "kernels"):
-    """The :class:`~fejgraph.realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends (``sims``):
-    our smoother (fej / standard / fixed, any policy) on the estimator ``core`` (:mod:`sims.cores`),
-    GTSAM's fixed-lag smoothers (lock-batch / lock-incremental) and iSAM2 over the whole history (batch)."""
-    import numpy as np
-
-    from custom_factors.imu import ImuKeys
-    from fejgraph.realdata.euroc_vio import VioBackendKit
-    from sims.measurements import MonoObs
-    from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
-    from sims.cores import check_core
-    from sims.vins_run import (EngineVinsBackend, ImuObs, SmootherVinsBackend, StatePrior, VelocityPrior, VinsCamera,
-                               WindowSchedule)
-
-    ours = EngineVinsBackend if check_core(core) == "engine" else SmootherVinsBackend
-
-    def make(variant, policy, T_body_cam, sigma_norm, window, clones):
-        cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
-        if variant in ("fej", "standard", "fixed"):
-            return ours(variant == "fej", policy, cam, sched, variant=variant)
-        if variant == "lock-batch":
-            return LockBatchVinsBackend(cam, sched)
-        if variant == "lock-incremental":
-            return LockIncrementalVinsBackend(cam, sched)
-        if variant == "batch":
-            return Isam2BatchVinsBackend(cam)
-        raise ValueError(f"no VIO back end for variant {variant!r}")
-
-    return VioBackendKit(make, MonoObs, ImuObs, StatePrior, ImuKeys.at,
-                         lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))
-
-
-def register_sims_vio_variants(core: str = "kernels") -> None:
-    """Register the EuRoC VIO variants (:mod:`fejgraph.realdata.euroc_vio`) on :func:`sims_vio_kit`."""
-    from fejgraph.realdata.euroc_vio import register_euroc_vio_variants
-
-    register_euroc_vio_variants(sims_vio_kit(core))
-
 
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("euroc", help="EuRoC V1_01 VIO against ground truth (fej, standard, fixed, lock, batch smoothers; eqvio peer)",
@@ -103,27 +58,15 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-def load_providers() -> None:
-    """Call every importable provider of :data:`VARIANT_PROVIDERS` (silently skip missing modules)."""
-    for spec in VARIANT_PROVIDERS:
-        mod, _, fn = spec.partition(":")
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        if fn:
-            getattr(m, fn)()
-
-
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from fejgraph.io.eqvio_csv import read_eqvio_csv
     from fejgraph.io.results import check_study_folder
     from fejgraph.io.trajectory import read_euroc_csv, read_tum
-    from fejgraph.realdata import euroc_run as er
+    from realdata import euroc_run as er
+    from realdata.backends import register_sims_vio_variants
 
-    load_providers()
-    register_sims_vio_variants(args.core)     # the providers registered the default core
+    register_sims_vio_variants(args.core)
     try:
         variants = er.parse_names(args.variants, er.euroc_variant_names(), "variant")
         policies = er.parse_names(args.policies, er.POLICIES, "policy")
@@ -132,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     missing = [v for v in variants if v not in er.available_euroc_variants()]
     if missing:
         raise CliError(f"variant(s) {', '.join(missing)} not available on EuRoC (not registered: the VIO back ends "
-                       f"of fejgraph.cli.euroc.register_sims_vio_variants did not load); "
+                       f"of realdata.backends.register_sims_vio_variants did not load); "
                        f"available now: {', '.join(er.available_euroc_variants())}")
     if args.gt is None:
         from fejgraph.data import path as data_path

@@ -22,7 +22,7 @@ from fejgraph.cli._args import check_save, non_negative_int, positive_float, pos
 
 
 def register(sub) -> argparse.ArgumentParser:
-    from fejgraph.realdata.gnss_kitti import DEFAULT_VARIANTS, GnssConfig
+    from realdata.gnss_kitti import DEFAULT_VARIANTS, GnssConfig
 
     d = GnssConfig()
     p = sub.add_parser("gnss", help="GNSS/INS on KITTI's IMU and GPS: every variant, GPS outages as ground truth",
@@ -54,8 +54,8 @@ def register(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from fejgraph.io.results import check_study_folder, write_json, write_text
-    from fejgraph.realdata.gnss_kitti import GnssConfig, check_variants, gnss_outages, load_kitti_gnss, run_gnss_variant
-    from fejgraph.realdata.gnss_report import (EXPERIMENT, build_summary, format_gnss_markdown, format_gnss_table,
+    from realdata.gnss_kitti import GnssConfig, check_variants, gnss_outages, load_kitti_gnss, run_gnss_variant
+    from realdata.gnss_report import (EXPERIMENT, build_summary, format_gnss_markdown, format_gnss_table,
                                                save_run, write_gnss_figures)
 
     variants = check_variants(args.variants.split(","))
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if args.figures:
         write_gnss_figures(args.out, runs, summary["config"]["outages"])
     if args.save is not None:
-        from fejgraph.realdata.gnss_rerun import log_gnss_runs
+        from realdata.gnss_rerun import log_gnss_runs
 
         log_gnss_runs(args.save, runs)
     print(format_gnss_table(summary), end="")

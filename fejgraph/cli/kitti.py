@@ -1,5 +1,5 @@
 """'fejgraph kitti': every VO variant on KITTI 00's real stereo measurements (the gtsam wheel's files),
-compared with the full bundle adjustment (fejgraph.realdata.kitti_run).
+compared with the full bundle adjustment (realdata.kitti_run).
 
 Writes DIR/summary.json (per variant: ate_pos_m = RMS distance to the BA, ate_rot_deg, alignment,
 rpe, final distance, elevation drift, NEES against the BA, wall_s, realtime_factor at 10 Hz,
@@ -47,27 +47,12 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-def sims_backend_kit(batch_backend: str = "smoother", core: str = "kernels"):
-    """The :class:`~fejgraph.realdata.kitti_run.BackendKit` of the VO room's back ends (``sims``) on the
-    estimator ``core`` (:mod:`sims.cores`)."""
-    from fejgraph.realdata.kitti_run import BackendKit
-    from fejgraph.variants import Variant
-    from sims.measurements import CameraModel, PosePrior, StereoObs
-    from sims.vo_experiment import make_vo_backend
-
-    def make(variant: str, cal, sigma_px: float, window: int):
-        cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
-        # KEEP by retired poses on either core (fejgraph.keep_sparse, fejgraph.engine.marginalize.keep_retire)
-        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend, core=core)
-
-    return BackendKit(make, lambda pk, lk, z: StereoObs(pk, lk, z), lambda k, pose, s: PosePrior(k, pose, s))
-
-
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from fejgraph.io.kitti_vo import read_kitti_vo
     from fejgraph.io.results import check_study_folder
-    from fejgraph.realdata.kitti_run import VARIANTS, KittiFrontEndParams, format_kitti_table, run_kitti
+    from realdata.backends import sims_backend_kit
+    from realdata.kitti_run import VARIANTS, KittiFrontEndParams, format_kitti_table, run_kitti
 
     variants = []
     for v in args.variants.split(","):
@@ -91,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                         sparse_keep=args.sparse_keep)
     summary["config"]["batch_backend"] = args.batch_backend
     summary["config"]["core"] = args.core
-    from fejgraph.realdata.report import write_json
+    from realdata.report import write_json
 
     write_json(Path(args.out) / "summary.json", summary)
     print(format_kitti_table(summary), end="")

@@ -10,12 +10,12 @@ from pathlib import Path
 REPORTERS = {
     "vo-room": "sims.vo_experiment:write_vo_report",
     "vins-marginalization": "sims.vins_experiment:write_vins_report",
-    "gnss-kitti": "fejgraph.realdata.gnss_report:write_gnss_report",
+    "gnss-kitti": "realdata.gnss_report:write_gnss_report",
 }
 _TABLES = {
     "vo-room": "sims.vo_experiment:format_table",
     "vins-marginalization": "sims.vins_experiment:format_table",
-    "gnss-kitti": "fejgraph.realdata.gnss_report:format_gnss_table",
+    "gnss-kitti": "realdata.gnss_report:format_gnss_table",
 }
 
 

@@ -17,7 +17,7 @@ projected (landmark depth errors dominate: a stereo point at 8 m has a depth sig
 from one measurement). :func:`refine_pose` first fits the predicted pose to the gated
 observations (pose-only IRLS Gauss-Newton with a Cauchy kernel on the innovation whitened by
 ``S``; landmarks held), then :func:`gate` tests every observation at the refined pose. This is the
-KITTI front end's tracker (:mod:`fejgraph.realdata.kitti_run`, which uses Huber) with a
+KITTI front end's tracker (:mod:`realdata.kitti_run`, which uses Huber) with a
 redescending kernel.
 
 Everything is batched: one kernel call per iteration for all observations.

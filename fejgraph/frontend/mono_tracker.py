@@ -1,7 +1,7 @@
 """Monocular feature bookkeeping of a VIO front end: which feature is which landmark.
 
 One tracker serves the simulated VINS study (:func:`sims.vins_run.run_vins`) and the EuRoC
-front door (:func:`fejgraph.realdata.euroc_vio.run_vio`), so both gate and triangulate alike.
+front door (:func:`realdata.euroc_vio.run_vio`), so both gate and triangulate alike.
 
 Per frame, for each observed feature (id, normalized ``z = (x/z, y/z)``):
 

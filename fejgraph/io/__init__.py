@@ -1,4 +1,5 @@
-"""File I/O of fejgraph: trajectories (TUM, EuRoC CSV, KITTI), the data sets shipped in the gtsam wheel, and
+"""File I/O of fejgraph: trajectories (TUM, EuRoC CSV, KITTI), the data sets shipped in the gtsam wheel
+(EqVIO's EuRoC CSV, KITTI stereo VO, KITTI IMU/GPS), and
 results folders (:mod:`fejgraph.io.results`: atomic writers, validated readers).
 
 Every reader raises :class:`fejgraph.errors.DataFormatError` naming file, line
@@ -12,6 +13,7 @@ from fejgraph.io.eqvio_csv import (
     eqvio_example_path,
     read_eqvio_csv,
 )
+from fejgraph.io.kitti_gnss import KittiGnssData, kitti_example_records, load_kitti_gnss
 from fejgraph.io.kitti_vo import (
     KittiVoData,
     StereoCalibration,
@@ -36,13 +38,16 @@ __all__ = [
     "EqvioDataset",
     "FeatureFrame",
     "ImuSamples",
+    "KittiGnssData",
     "KittiVoData",
     "PinholeIntrinsics",
     "StereoCalibration",
     "StereoObservations",
     "Trajectory",
     "eqvio_example_path",
+    "kitti_example_records",
     "kitti_vo_example_paths",
+    "load_kitti_gnss",
     "read_eqvio_csv",
     "read_euroc_csv",
     "read_kitti_poses",

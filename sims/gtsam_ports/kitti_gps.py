@@ -30,9 +30,9 @@ _DATA = {}
 
 def load_kitti():
     """``(kitti_calibration, imu_measurements, gps_measurements)`` via the example's loader (cached;
-    :func:`fejgraph.realdata.gnss_kitti.kitti_example_records`, which ``fejgraph gnss`` reads too)."""
+    :func:`fejgraph.io.kitti_gnss.kitti_example_records`, which ``fejgraph gnss`` reads too)."""
     if not _DATA:
-        from fejgraph.realdata.gnss_kitti import kitti_example_records, load_kitti_gnss
+        from fejgraph.io.kitti_gnss import kitti_example_records, load_kitti_gnss
 
         _DATA["data"] = kitti_example_records()
         _DATA["params"] = load_kitti_gnss().imu_params

@@ -86,7 +86,7 @@ def log_aligned_run(logger: RerunLogger, variant: str, series: Mapping, ref_stam
                     t0: float = 0.0, max_dt: float = 0.01) -> int:
     """Log a finished run scored against a reference, one step per associated pose; returns the steps logged.
 
-    ``series``: :func:`fejgraph.realdata.report.evaluate_trajectory`'s (``t`` reference stamps of
+    ``series``: :func:`realdata.report.evaluate_trajectory`'s (``t`` reference stamps of
     the pairs, ``aligned`` (m, 3) estimated positions after the alignment, ``ref`` (m, 3),
     ``pos_err_m``, ``rot_err_deg`` or ``None``). Time lines: ``step`` = index of the pair's stamp
     in ``ref_stamps`` counted from the first stamp at or after ``t0 - max_dt`` (so runs of several

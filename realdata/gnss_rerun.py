@@ -18,7 +18,7 @@ from typing import Mapping
 
 import numpy as np
 
-from fejgraph.realdata.gnss_kitti import GnssRun
+from realdata.gnss_kitti import GnssRun
 
 __all__ = ["log_gnss_runs"]
 

@@ -5,11 +5,11 @@ A variant is a function ``run(dataset, policy, options) -> VariantOutput`` regis
 name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
 :mod:`fejgraph.backends.eqvio`) is registered here; it has no marginalization policy and runs once
 whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
-``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`fejgraph.realdata.euroc_vio`,
-registered by ``fejgraph.cli.euroc.register_sims_vio_variants`` (the VINS simulation's back ends).
+``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`realdata.euroc_vio`,
+registered by ``realdata.backends.register_sims_vio_variants`` (the VINS simulation's back ends).
 Asking for a variant nobody registered raises :class:`VariantNotAvailable` naming it. A variant is registered like::
 
-    from fejgraph.realdata.euroc_run import VariantOutput, register_euroc_variant
+    from realdata.euroc_run import VariantOutput, register_euroc_variant
 
     def run_fej(dataset, policy, options) -> VariantOutput: ...
     register_euroc_variant("fej", run_fej)               # uses_policy=True: once per policy
@@ -36,7 +36,7 @@ import numpy as np
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.progress import run_label
-from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
+from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, positions_trajectory,
                                       write_json)
 from fejgraph.trajectory_metrics import Alignment
@@ -133,7 +133,7 @@ def _check_available(variants: Sequence[str]) -> None:
     if missing:
         raise VariantNotAvailable(
             f"variant(s) {', '.join(missing)} not available on EuRoC: not registered (the smoother variants "
-            f"come from fejgraph.realdata.euroc_vio via fejgraph.cli.euroc.register_sims_vio_variants); "
+            f"come from realdata.euroc_vio via realdata.backends.register_sims_vio_variants); "
             f"available now: {', '.join(available_euroc_variants())}")
 
 
@@ -198,7 +198,7 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
     alignment, against the ground truth) and ``errors.png`` (position error over time).
     Returns the summary dict. Unavailable variants raise before anything runs. ``on_result(key,
     entry, series)``, if given, is called as soon as each run is scored (``series`` of
-    :func:`~fejgraph.realdata.report.evaluate_trajectory`: ``t``, ``aligned``, ``ref``, ``pos_err_m``,
+    :func:`~realdata.report.evaluate_trajectory`: ``t``, ``aligned``, ``ref``, ``pos_err_m``,
     ...), e.g. to stream it to the rerun viewer (``fejgraph euroc --rerun``). To run on the first
     seconds only, slice the data when reading it: ``read_eqvio_csv(max_duration=SECONDS)``.
 
@@ -231,7 +231,7 @@ def run_euroc(dataset, gt: Trajectory, variants: Sequence[str], policies: Sequen
             res, ser = evaluate_trajectory(out.trajectory, gt, Alignment.POS_YAW, [Alignment.SE3], RPE_DELTAS_M,
                                            has_orientation=out.has_orientation)
             if out.covariances is not None and out.has_orientation:
-                from fejgraph.realdata.euroc_nees import nees_series, nees_summary
+                from realdata.euroc_nees import nees_series, nees_summary
 
                 ns = nees_series(out.trajectory.stamps, out.trajectory.poses(), out.covariances, gt.stamps,
                                  gt.poses())

@@ -50,8 +50,8 @@ Output: the latest clone's pose after each step (the online estimate) and its ma
 (GTSAM's Pose3 chart), at the frame stamps. ``wall_s`` / ``cpu_s`` time the whole loop
 (preintegration, front end and back end; loading and the covariance queries excluded).
 
-This module does not import ``sims``: the back end and its measurement records come from a
-:class:`VioBackendKit` (``fejgraph.cli.euroc`` wires the VINS simulation's back ends).
+The back end and its measurement records come from a
+:class:`VioBackendKit` (:func:`realdata.backends.sims_vio_kit` wires the VINS simulation's back ends).
 """
 from __future__ import annotations
 
@@ -324,7 +324,7 @@ VIO_VARIANTS: dict[str, bool] = {"fej": True, "standard": True, "fixed": True, "
 
 
 def _variant_fn(kit: VioBackendKit, variant: str):
-    from fejgraph.realdata.euroc_run import VariantOutput
+    from realdata.euroc_run import VariantOutput
 
     def run(dataset, policy, options) -> VariantOutput:
         p = EurocVioParams.from_options(options)
@@ -355,7 +355,7 @@ def _variant_fn(kit: VioBackendKit, variant: str):
 
 def register_euroc_vio_variants(kit: VioBackendKit, variants=tuple(VIO_VARIANTS)) -> None:
     """Register ``variants`` (of :data:`VIO_VARIANTS`) in :mod:`.euroc_run` on this front end (idempotent)."""
-    from fejgraph.realdata.euroc_run import register_euroc_variant
+    from realdata.euroc_run import register_euroc_variant
 
     for v in variants:
         register_euroc_variant(v, _variant_fn(kit, v), uses_policy=VIO_VARIANTS[v], replace=True)

@@ -74,7 +74,7 @@ from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
 from fejgraph.smoother import SlidingWindowSmoother
-from fejgraph.realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
+from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
 from fejgraph.trajectory_metrics import Alignment
 from fejgraph.validation import check_numbers

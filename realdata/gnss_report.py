@@ -4,13 +4,13 @@ Layout of ``DIR``::
 
     summary.json        config (experiment ``gnss-kitti``, GnssConfig, outages), one entry per variant
     summary.md          the tables of summary.json
-    runs/<variant>.npz  per-update arrays of :class:`~fejgraph.realdata.gnss_kitti.GnssRun` and its status
+    runs/<variant>.npz  per-update arrays of :class:`~realdata.gnss_kitti.GnssRun` and its status
     trajectory.png      top view: GPS fixes (withheld ones marked), each variant's latest-pose path
     errors.png          distance of the latest position to its GPS fix over time, outages shaded
     nis.png             NIS of each withheld fix over time, chi-square bands
 
 Per variant: ``status``; ``outages`` (end error against the last withheld fix, max error);
-``nis_withheld`` (:func:`~fejgraph.realdata.gnss_holdout.nis_summary`); ``used_fix_residual``
+``nis_withheld`` (:func:`~realdata.gnss_holdout.nis_summary`); ``used_fix_residual``
 (RMS per axis of ``z - p`` at the fixes the smoother used, after their update: a fix that
 agrees with the IMU has a residual below ``gps_sigma_m``); update process time (median, p95,
 total) and ``realtime_factor`` = total update process time / drive time covered; ``speed``:
@@ -27,8 +27,8 @@ import numpy as np
 
 from fejgraph.errors import DataFormatError
 from fejgraph.io.results import read_json, read_npz, write_json, write_npz, write_text
-from fejgraph.realdata.gnss_holdout import Outage, nis_summary, outage_end_errors
-from fejgraph.realdata.gnss_kitti import GnssRun
+from realdata.gnss_holdout import Outage, nis_summary, outage_end_errors
+from realdata.gnss_kitti import GnssRun
 
 __all__ = ["EXPERIMENT", "save_run", "load_run", "summarize_run", "build_summary", "format_gnss_table",
            "format_gnss_markdown", "write_gnss_figures", "write_gnss_report"]

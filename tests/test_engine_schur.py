@@ -251,6 +251,49 @@ def test_schur_solve_equals_gtsam_elimination(variant, body):
         assert max(np.abs(a.at(k) - b.at(k)).max() for k in core.dims) <= 1e-8 * scale
 
 
+def _linear_custom(keys, rows, seed):
+    """A ``CustomFactor`` on ``keys`` (Pose3 and Point3 keys) with fixed random Jacobians: its residual is
+    linear in each point and in each pose's translation."""
+    rng = np.random.default_rng(seed)
+    n_keys = len(keys)
+    Js = [rng.standard_normal((rows, 6 if gtsam.symbolChr(k) == ord("x") else 3)) for k in keys]
+    c = rng.standard_normal(rows)
+
+    def err(this, values, H):
+        e = -c.copy()
+        for a, k in enumerate(keys):
+            v = values.atPose3(k).translation() if gtsam.symbolChr(k) == ord("x") else values.atPoint3(k)
+            e += Js[a][:, 3:] @ v if Js[a].shape[1] == 6 else Js[a] @ v
+            if H is not None:
+                H[a] = Js[a]
+        return e
+
+    assert n_keys == len(Js)
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(rows, 0.5), list(keys), err)
+
+
+@pytest.mark.parametrize("variant", [Variant.FEJ, Variant.STANDARD])
+def test_schur_blocks_of_factors_of_every_shape(variant):
+    """Factors on an eliminated key that are not batched, of several shapes (the eliminated key first, in
+    the middle, alone; two and three keys; different row counts), interleaved in slot order: the blocks
+    read for the Schur path give GTSAM's step."""
+    rng = np.random.default_rng(27)
+    core = _window(rng, variant)
+    shapes = [((L(20), X(2)), 2), ((X(1), L(21), X(3)), 3), ((L(22),), 4), ((X(4), L(23)), 2), ((L(24), X(5)), 2),
+              ((X(2), L(25), X(4)), 1)]
+    core.add_factors([_linear_custom(keys, rows, t) for t, (keys, rows) in enumerate(shapes)])
+    lay = schur_layout(core)
+    assert lay is not None and all(L(j) in lay.e_index for j in range(20, 26))
+    readers = [r for r in (lay.free_e, lay.fe_e) if r is not None]
+    assert sum(len(r.groups) for r in readers) >= 5       # one group per (rows, key dimensions) pattern
+    vals = _perturbed(core, rng)
+    for lam in (1e-6, 1e-2):
+        a = SchurSystem(lay, vals, core.first, None).solve(lam)
+        b = core._graph_system(vals, False).solve(lam)
+        scale = max(np.abs(b.at(k)).max() for k in core.dims)
+        assert max(np.abs(a.at(k) - b.at(k)).max() for k in core.dims) <= 1e-8 * scale
+
+
 def _dense_reference(core, vals):
     """``(keys, layout, H, g)``: the window's dense FEJ normal equations at ``vals`` over all keys."""
     keys = list(core.dims)

@@ -233,23 +233,48 @@ def _pose_rows(values: gtsam.Values) -> np.ndarray:
     return T
 
 
+class KeyTypes:
+    """Every key of a window with whether its value is a Pose3 and its dimension, as sorted arrays."""
+
+    def __init__(self, keys, is_pose, dims):
+        keys = np.asarray(keys, np.uint64)
+        order = np.argsort(keys, kind="stable")
+        self.keys = keys[order]
+        self.is_pose = np.asarray(is_pose, bool)[order]
+        self.dims = np.asarray(dims, np.int64)[order]
+
+    @classmethod
+    def of(cls, core) -> "KeyTypes":
+        keys = list(core.dims)
+        known = core.types
+        names = [known.get(k) or core.type_of(k) for k in keys]
+        return cls(keys, np.fromiter(map("Pose3".__eq__, names), bool, len(keys)),
+                   np.fromiter(core.dims.values(), np.int64, len(keys)))
+
+    def subset(self, keys) -> "KeyTypes":
+        """The entries of ``keys`` (all of them known)."""
+        keys = np.asarray(keys, np.uint64)
+        pos = np.searchsorted(self.keys, keys)
+        return KeyTypes(keys, self.is_pose[pos], self.dims[pos])
+
+
 class _Reader:
     """Reads the Pose3 or Point3 of a fixed key list from ``gtsam.Values`` in one C++ call where it is safe.
 
-    ``key_types``: ``{key: (type name, dimension)}`` of every value that will be read from.
+    ``key_types``: a :class:`KeyTypes` of every value that will be read from.
     """
 
-    def __init__(self, keys, pose: bool, key_types: dict):
-        self.keys, self.pose = list(keys), pose
-        if pose:
-            same = sorted(k for k, (t, _) in key_types.items() if t == "Pose3")
-        else:
-            same = sorted(k for k, (t, d) in key_types.items() if t != "Pose3")
-        pos = {k: t for t, k in enumerate(same)}
-        self.rows = np.array([pos.get(k, -1) for k in self.keys], np.int64)
+    def __init__(self, keys, pose: bool, key_types: KeyTypes):
+        keys = np.asarray(keys, np.uint64)
+        self.keys, self.pose = keys.tolist(), pose
+        same = key_types.keys[key_types.is_pose if pose else ~key_types.is_pose]
+        rows = np.searchsorted(same, keys)
+        if len(same):
+            rows = np.where(same[np.minimum(rows, len(same) - 1)] == keys, rows, -1)
+        self.rows = np.asarray(rows, np.int64) if len(same) else np.full(len(keys), -1, np.int64)
         # extractPoint3 reads every vector value as a Point3 (a Point2 out of bounds), so it is used
         # only where every value that is not a Pose3 is a 3-vector
-        self.bulk = pose or all(t == "Pose3" or d == 3 for t, d in key_types.values())
+        self.bulk = pose or bool(np.all(key_types.is_pose | (key_types.dims == 3)))
         self.n_same = len(same)
 
     def read(self, values: gtsam.Values) -> np.ndarray:
@@ -353,29 +378,26 @@ def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
 class CameraBatches:
     """The batched camera factors of a window, grouped by signature (:class:`~fejgraph.engine.slot_table.SlotTable`).
 
-    ``offset_of(key)``: the key's column offset in the block system (:class:`fejgraph.solve.BlockSystem`'s
-    convention).
+    ``offsets_of(keys)``: the keys' column offsets in the block system (:class:`fejgraph.solve.BlockSystem`'s
+    convention), for an array of keys.
     """
 
-    def __init__(self, core, table, slots: np.ndarray, offset_of):
+    def __init__(self, core, table, slots: np.ndarray, offsets_of):
         self.slots = slots
         pk, qk = table.pose[slots], table.point[slots]
         pose_keys, pose_inv = np.unique(pk, return_inverse=True)
         point_keys, point_inv = np.unique(qk, return_inverse=True)
-        pose_keys, point_keys = [int(k) for k in pose_keys], [int(k) for k in point_keys]
-        known = core.types
-        types = {k: (known.get(k) or core.type_of(k), d) for k, d in core.dims.items()}
-        pose_off = np.array([offset_of(k) for k in pose_keys], np.int64)
-        point_off = np.array([offset_of(k) for k in point_keys], np.int64)
+        pose_inv, point_inv = pose_inv.ravel(), point_inv.ravel()
+        types = KeyTypes.of(core)
+        pose_off, point_off = offsets_of(pose_keys), offsets_of(point_keys)
         self.poses = _Reader(pose_keys, True, types)
         self.points = _Reader(point_keys, False, types)
-        first_types = {k: types[k] for k in core.first.keys()}
-        fp = [t for t, k in enumerate(pose_keys) if core.first.exists(k)]
-        fq = [t for t, k in enumerate(point_keys) if core.first.exists(k)]
-        self.first_poses = (np.array(fp, np.int64), _Reader([pose_keys[t] for t in fp], True, first_types)) \
-            if fp else None
-        self.first_points = (np.array(fq, np.int64), _Reader([point_keys[t] for t in fq], False, first_types)) \
-            if fq else None
+        first_keys = np.asarray(core.first.keys(), np.uint64) if core.first.size() else np.zeros(0, np.uint64)
+        first_types = types.subset(first_keys)
+        fp = np.flatnonzero(np.isin(pose_keys, first_keys))
+        fq = np.flatnonzero(np.isin(point_keys, first_keys))
+        self.first_poses = (fp, _Reader(pose_keys[fp], True, first_types)) if len(fp) else None
+        self.first_points = (fq, _Reader(point_keys[fq], False, first_types)) if len(fq) else None
         sig = table.sig[slots]
         self.batches = []
         for sid in np.unique(sig):

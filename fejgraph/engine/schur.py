@@ -21,6 +21,9 @@ GTSAM's ``diagonalDamping``) and solves, in
 """
 from __future__ import annotations
 
+from collections import deque
+from itertools import chain
+
 import gtsam
 import numpy as np
 
@@ -43,25 +46,36 @@ def eliminable_keys(core, table: SlotTable | None = None) -> list[int]:
     """The keys ``E`` (module docstring), in the window's key order."""
     table = slot_table(core) if table is None else table
     n = len(core.factors)
-    frozen, slots_of = core.frozen, core.key_slots
-    active = np.array([f is not None for f in core.factors], bool) if n else np.zeros(0, bool)
-    bad = np.nonzero(active & ~table.ok_e[:n])[0]
-    bad_keys = {k for i in bad for k in core.slot_keys[i]}
+    frozen, slots_of, slot_keys = core.frozen, core.key_slots, core.slot_keys
+    active = table.active[:n]
+    bad = np.flatnonzero(active & ~table.ok_e[:n]).tolist()
+    bad_keys = {k for i in bad for k in slot_keys[i]}
     cand = {k for k, d in core.dims.items() if d == 3 and k not in frozen and slots_of[k] and k not in bad_keys}
     # no factor on two eliminated keys: batched camera factors have one (their pose is six-dimensional);
     # the other multi-key factors are checked one by one
     shared = set()
-    for i in np.nonzero(active & (table.sig[:n] < 0))[0]:
-        ks = core.slot_keys[i]
-        if len(ks) > 1:
-            c = 0
-            for j in ks:
-                if j in cand:
-                    c += 1
-            if c > 1:
-                shared.update(ks)
+    for i in np.flatnonzero(active & (table.sig[:n] < 0) & (table.n_keys[:n] > 1)).tolist():
+        ks = slot_keys[i]
+        if sum(map(cand.__contains__, ks)) > 1:
+            shared.update(ks)
     cand -= shared
     return [k for k in core.dims if k in cand]
+
+
+class _Offsets:
+    """``offset_of`` for arrays of keys: each key's column in the block system (``-1``: none)."""
+
+    def __init__(self, keys, offsets):
+        keys = np.asarray(keys, np.uint64)
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.offsets = keys[order], np.asarray(offsets, np.int64)[order]
+
+    def __call__(self, keys: np.ndarray) -> np.ndarray:
+        keys = np.asarray(keys, np.uint64)
+        if not len(self.keys):
+            return np.full(keys.shape, -1, np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return np.where(self.keys[pos] == keys, self.offsets[pos], -1)
 
 
 class _BlockReader:
@@ -75,45 +89,59 @@ class _BlockReader:
     lands at ``row_base[i] + key_start[factor(i), key(j)] + col_in[j]``.
     """
 
-    def __init__(self, factors, keys_of, e_index: dict, r_offset: dict, dims: dict, n_r: int):
+    def __init__(self, factors, keys_of, e_index: dict, offsets_of, dims: dict):
         self.graph = gtsam.NonlinearFactorGraph()
         for f in factors:
             self.graph.push_back(f)
-        keys = sorted({k for ks in keys_of for k in ks})
-        col_start = np.cumsum([0] + [dims[k] for k in keys])
+        nf = len(factors)
+        nk = np.fromiter(map(len, keys_of), np.int64, nf)
+        flat = np.fromiter(chain.from_iterable(keys_of), np.uint64, int(nk.sum()))
+        keys, kinv = np.unique(flat, return_inverse=True)            # the graph's keys, sorted (GTSAM's columns)
+        kdim = np.fromiter(map(dims.__getitem__, keys.tolist()), np.int64, len(keys))
+        col_start = np.concatenate([[0], np.cumsum(kdim)])
         self.n_cols = int(col_start[-1])
         self.n_keys = len(keys)
-        key_pos = {k: t for t, k in enumerate(keys)}
-        self.col_key = np.repeat(np.arange(len(keys)), [dims[k] for k in keys])
+        self.col_key = np.repeat(np.arange(len(keys)), kdim)
         self.col_in = np.arange(self.n_cols) - col_start[self.col_key]
-        rows = np.array([f.dim() for f in factors], np.int64)
+        rows = np.fromiter((f.dim() for f in factors), np.int64, nf)
         row_start = np.concatenate([[0], np.cumsum(rows)])
         self.n_rows = int(row_start[-1])
-        row_fac = np.repeat(np.arange(len(factors)), rows)
-        groups: dict = {}
-        for n, ks in enumerate(keys_of):
-            ordered = [k for k in ks if k not in e_index] + [k for k in ks if k in e_index]
-            groups.setdefault((int(rows[n]), tuple(dims[k] for k in ordered)), []).append((n, ordered))
+        row_fac = np.repeat(np.arange(nf), rows)
+        # within a factor its reduced keys first (in the factor's order), the eliminated one last
+        fac = np.repeat(np.arange(nf), nk)
+        is_e = np.fromiter(map(e_index.__contains__, flat.tolist()), bool, len(flat))
+        order = np.lexsort((is_e, fac))
+        ent_key = kinv.ravel()[order]                                    # index into keys, per ordered entry
+        ent_start = np.concatenate([[0], np.cumsum(nk)[:-1]])
+        pos = np.arange(len(flat)) - np.repeat(ent_start, nk)
+        sig = np.full((nf, 2 + int(nk.max(initial=0))), -1, np.int64)   # (rows, key count, key dims...)
+        sig[:, 0], sig[:, 1] = rows, nk
+        sig[fac, 2 + pos] = kdim[ent_key]
+        _, first, ginv = np.unique(sig, axis=0, return_index=True, return_inverse=True)
+        ginv = ginv.ravel()
+        ent_off = offsets_of(keys[ent_key])
         self.row_base = np.empty(self.n_rows, np.int64)
         codes, starts = [], []
         self.groups, base = [], 0
-        for (m, kd), members in groups.items():
+        for g in np.argsort(first).tolist():              # groups in order of first appearance
+            members = np.flatnonzero(ginv == g)
+            n0 = int(members[0])
+            m, k = int(rows[n0]), int(nk[n0])
+            kd = tuple(int(d) for d in sig[n0, 2:2 + k])
             D, N = sum(kd), len(members)
-            idx = np.array([n for n, _ in members], np.int64)
-            rs = (row_start[idx][:, None] + np.arange(m)).ravel()
+            rs = (row_start[members][:, None] + np.arange(m)).ravel()
             self.row_base[rs] = base + np.arange(N * m) * D
-            kst = np.concatenate([[0], np.cumsum(kd)[:-1]])
-            for n, o in members:
-                codes += [n * self.n_keys + key_pos[k] for k in o]
-                starts += list(kst)
-            offs = np.array([[r_offset.get(k, -1) if k not in e_index else n_r + 3 * e_index[k] for k in o]
-                             for _, o in members], np.int64)
-            self.groups.append((m, kd, N, base, offs, rs))
+            ent = ent_start[members][:, None] + np.arange(k)
+            codes.append((members[:, None] * self.n_keys + ent_key[ent]).ravel())
+            starts.append(np.tile(np.concatenate([[0], np.cumsum(kd)[:-1]]), N))
+            self.groups.append((m, kd, N, base, ent_off[ent], rs))
             base += N * m * D
         self.size = base
+        codes = np.concatenate(codes) if codes else np.zeros(0, np.int64)
+        starts = np.concatenate(starts) if starts else np.zeros(0, np.int64)
         order = np.argsort(codes)
-        self.codes = np.asarray(codes, np.int64)[order]
-        self.key_start = np.asarray(starts, np.int64)[order]
+        self.codes = codes[order]
+        self.key_start = starts.astype(np.int64)[order]
         self.row_fac_code = row_fac * self.n_keys
         self._cache = None
 
@@ -156,7 +184,7 @@ class SchurLayout:
     def __init__(self, core, version: int, e_keys: list[int], batch: bool = True):
         self.version = version
         self.e_keys = e_keys
-        e_index = {k: t for t, k in enumerate(e_keys)}
+        e_index = dict(zip(e_keys, range(len(e_keys))))
         self.e_index = e_index
         self.r_all = [k for k in core.dims if k not in e_index and core.key_slots[k]]
         self.r_free = [k for k in self.r_all if k not in core.frozen]
@@ -172,20 +200,24 @@ class SchurLayout:
             if k in core.frozen:
                 keep[j:j + d] = False
         self.r_keep = None if keep.all() else np.nonzero(keep)[0]
-        e_slots = {i for k in e_keys for i in core.key_slots[k]}
-        table = slot_table(core) if batch else None
-        batched = table.batched(len(core.factors)) if batch else np.zeros(0, np.int64)
-        sigs = set(batched.tolist())
-        self.batches = CameraBatches(core, table, batched, self.offset_of) if len(batched) else None
-        free_e = sorted(i for i in e_slots if i not in core.fe_slots and i not in sigs)
-        fe_e = sorted(i for i in e_slots if i in core.fe_slots and i not in sigs)
-        self.free_e = self._reader(core, free_e)
-        self.fe_e = self._reader(core, fe_e)
-        skip = e_slots | sigs
+        self.offsets_of = _Offsets(e_keys + self.r_free,
+                                   np.concatenate([self.n_r + 3 * np.arange(self.n_e, dtype=np.int64),
+                                                   np.fromiter(self.r_offset.values(), np.int64, len(self.r_free))]))
+        table = slot_table(core)
+        n = len(core.factors)
+        in_batch = (table.sig[:n] >= 0) if batch else np.zeros(n, bool)
+        batched = np.flatnonzero(in_batch)
+        self.batches = CameraBatches(core, table, batched, self.offsets_of) if len(batched) else None
+        # the factors that are not batched, in slot order: on an eliminated key (read in blocks) or not
+        others = np.flatnonzero(table.active[:n] & ~in_batch).tolist()
+        slot_keys, fe_slots = core.slot_keys, core.fe_slots
+        on_e = [any(map(e_index.__contains__, slot_keys[i])) for i in others]
+        self.free_e = self._reader(core, [i for i, t in zip(others, on_e) if t and i not in fe_slots])
+        self.fe_e = self._reader(core, [i for i, t in zip(others, on_e) if t and i in fe_slots])
         parts = {id(g): gtsam.NonlinearFactorGraph() for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h)}
-        rest_slots = [i for i, f in enumerate(core.factors) if f is not None and i not in skip]
-        for i in rest_slots:
-            parts[id(core._graph_of(i))].push_back(core.factors[i])
+        for i, t in zip(others, on_e):
+            if not t:
+                parts[id(core._graph_of(i))].push_back(core.factors[i])
         free_r, fe_j, fe_a, fe_h = (parts[id(g)] for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h))
         fe_r = gtsam.NonlinearFactorGraph()
         fe_r.push_back(fe_j)
@@ -194,9 +226,8 @@ class SchurLayout:
         self.rest = None
         if self.batches is not None:                # every factor that is not batched, for the error
             self.rest = gtsam.NonlinearFactorGraph()
-            for i, f in enumerate(core.factors):
-                if f is not None and i not in sigs:
-                    self.rest.push_back(f)
+            for i in others:
+                self.rest.push_back(core.factors[i])
         self.coupling_cache: dict = {}
 
     def offset_of(self, key: int) -> int:
@@ -216,7 +247,7 @@ class SchurLayout:
         if not slots:
             return None
         return _BlockReader([core.factors[i] for i in slots], [core.slot_keys[i] for i in slots], self.e_index,
-                            self.r_offset, core.dims, self.n_r)
+                            self.offsets_of, core.dims)
 
 
 def schur_layout(core, batch: bool = True) -> SchurLayout | None:
@@ -279,7 +310,6 @@ class SchurSystem:
         for k in lay.r_all:
             o = lay.r_offset.get(k)
             out.insert(k, np.zeros(dims[k]) if o is None else dx[o:o + dims[k]])
-        base = lay.n_r
-        for t, k in enumerate(lay.e_keys):
-            out.insert(k, dx[base + 3 * t:base + 3 * t + 3])
+        if lay.n_e:       # one insert per landmark, its row of the step (a view), looped in C
+            deque(map(out.insert, lay.e_keys, dx[lay.n_r:].reshape(-1, 3)), maxlen=0)
         return out

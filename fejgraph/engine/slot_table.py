@@ -33,10 +33,13 @@ def _jacobian_form(f) -> bool:
 
 
 class SlotTable:
-    """Per-slot arrays (``ok_e``, ``sig``, ``pose``, ``point``, ``z``) of one core; see the module docstring."""
+    """Per-slot arrays (``active``, ``n_keys``, ``ok_e``, ``sig``, ``pose``, ``point``, ``z``) of one core; see
+    the module docstring."""
 
     def __init__(self):
         self.obj: list = []
+        self.active = np.zeros(0, bool)           # a factor (not a hole)
+        self.n_keys = np.zeros(0, np.int64)
         self.ok_e = np.zeros(0, bool)
         self.sig = np.zeros(0, np.int64)          # index into ``signatures``, -1: not batched
         self.pose = np.zeros(0, np.uint64)
@@ -52,6 +55,8 @@ class SlotTable:
             return
         extra = n - old
         self.obj.extend([None] * extra)
+        self.active = np.concatenate([self.active, np.zeros(extra, bool)])
+        self.n_keys = np.concatenate([self.n_keys, np.zeros(extra, np.int64)])
         self.ok_e = np.concatenate([self.ok_e, np.zeros(extra, bool)])
         self.sig = np.concatenate([self.sig, np.full(extra, -1, np.int64)])
         self.pose = np.concatenate([self.pose, np.zeros(extra, np.uint64)])
@@ -70,10 +75,13 @@ class SlotTable:
             f = factors[i]
             obj[i] = f
             self.sig[i] = -1
+            self.active[i] = f is not None
             if f is None:
                 self.ok_e[i] = False
+                self.n_keys[i] = 0
                 continue
             keys = core.slot_keys[i]
+            self.n_keys[i] = len(keys)
             self.ok_e[i] = i not in core.prior_slots and _jacobian_form(f) and all(core.dims[k] <= MAX_R_DIM
                                                                                      for k in keys)
             if isinstance(f, CAMERA_TYPES) and len(keys) == 2 and _type(core, keys[0]) == "Pose3" \

@@ -16,6 +16,13 @@ with the instances' default (1 deg, 3 cm, 5 cm) its singular values sit near 1e-
 (VINS, whose weakest genuine direction is 3e-7) of the largest, far above the round-off of the
 true null directions (1e-17). They shrink linearly with that difference: scaled down 1e4 times,
 VINS's fall under ``DEFAULT_RTOL`` and STANDARD reads as 4, so read a count with its gap.
+
+The linearization points are read from the real estimator: :meth:`NullspaceProblem.smoother` puts
+the instance into a :class:`fejgraph.engine.Smoother` of the variant at ``x(k)`` and lets it
+marginalize ``x_M`` (BATCH never does), which records the first estimates by its own rule; ``S_m``
+is then taken at the smoother's linearization point of that marginalization, every other factor at
+``x(k')`` with those first estimates written over it (:func:`fejgraph.engine.linearize.mixed_point`).
+:meth:`NullspaceProblem.information` is that smoother's information matrix over the states left.
 """
 from __future__ import annotations
 
@@ -25,14 +32,25 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from custom_factors.factors import kernel_factor
+from fejgraph.engine import Smoother
+from fejgraph.engine.linearize import mixed_point
 from fejgraph.nullspace.analytic import BIAS, POSE, analytic_nullspace
 from fejgraph.nullspace.charts import CHARTS, pose_jacobian_to_world
 from fejgraph.nullspace.rank import DEFAULT_RTOL, NullspaceReport, nullspace_report, stack_jacobian
+from fejgraph.variants import Variant
 
 __all__ = ["VARIANTS", "NullspaceProblem", "KernelGroup", "NativeFactor"]
 
 #: The estimators whose Jacobians :meth:`NullspaceProblem.jacobian` builds.
-VARIANTS = ("batch", "standard", "fej")
+VARIANTS = (Variant.BATCH, Variant.STANDARD, Variant.FEJ)
+
+
+def _variant(variant: Variant | str) -> Variant:
+    v = variant if isinstance(variant, Variant) else Variant.parse(variant)
+    if v not in VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(x.value for x in VARIANTS)}, got {v.value!r}")
+    return v
 
 
 @dataclass
@@ -75,31 +93,65 @@ class NullspaceProblem:
     natives: list
     directions: tuple
     info: dict = field(default_factory=dict)
+    _points: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
-    # which estimate each (factor, key) uses
-    def _use_old(self, variant: str, in_marg: bool, key: int) -> bool:
-        if variant == "batch":
-            return False
-        if in_marg:
-            return True
-        if variant == "fej":
-            return key in self.blanket and self.kinds[key] != BIAS
-        if variant == "standard":
-            return False
-        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    def factors(self) -> list:
+        """Every measurement as a GTSAM factor (kernel groups as :func:`custom_factors.factors.kernel_factor`)."""
+        out = []
+        for g in self.groups:
+            noise = gtsam.noiseModel.Gaussian.SqrtInformation(g.sqrt_info)
+            for i, keys in enumerate(g.keys):
+                out.append(kernel_factor(g.kernel, {name: z[i] for name, z in g.meas.items()}, keys, noise))
+        return out + [nf.factor for nf in self.natives]
 
-    def state_point(self, variant: str) -> dict:
-        """The estimate of each state that the variant's Jacobians use (x_M at ``old``; FEJ: x_R too)."""
-        pt = {}
-        for k in self.ordering:
-            old = variant != "batch" and (k in self.marginalized or
-                                          (variant == "fej" and k in self.blanket and self.kinds[k] != BIAS))
-            pt[k] = self.old[k] if old else self.new[k]
-        return pt
+    def smoother(self, variant: Variant | str) -> tuple[Smoother, gtsam.Values]:
+        """A :class:`fejgraph.engine.Smoother` of ``variant`` holding every state at ``x(k)`` and every
+        measurement, after it marginalized ``x_M`` (BATCH: kept); and its linearization point of that
+        marginalization (BATCH: ``x(k')``, nothing was linearized early)."""
+        v = _variant(variant)
+        s = Smoother(v)
+        if v is Variant.BATCH:
+            s.insert(_to_values(self.new, self.kinds))
+            s.add_factors(self.factors())
+            return s, s.linearization_point()
+        s.insert(_to_values(self.old, self.kinds))
+        s.add_factors(self.factors())
+        at_marginalization = s.linearization_point()
+        s.marginalize(sorted(self.marginalized))
+        return s, at_marginalization
 
-    def blocks(self, variant: str, chart: str = "gtsam") -> list:
+    def points(self, variant: Variant | str) -> tuple[dict, dict]:
+        """``(at_marginalization, window)``: the estimate of each state the variant linearizes ``S_m`` at,
+        and the one it linearizes every other measurement at (``x(k')`` with the smoother's first
+        estimates written over it), both read from :meth:`smoother`."""
+        v = _variant(variant)
+        if v not in self._points:
+            s, at_marg = self.smoother(v)
+            window = _to_values({k: self.new[k] for k in self.ordering if s.exists(k)}, self.kinds)
+            self._points[v] = (_from_values(at_marg, self.kinds), _from_values(mixed_point(window, s.first), self.kinds))
+        return self._points[v]
+
+    def state_point(self, variant: Variant | str) -> dict:
+        """The estimate of each state that the variant's Jacobians use (x_M at the marginalization's point)."""
+        at_marg, window = self.points(variant)
+        return {k: at_marg[k] if k in self.marginalized else window[k] for k in self.ordering}
+
+    def information(self, variant: Variant | str) -> tuple[list, np.ndarray]:
+        """``(keys, Lambda)``: the information matrix of :meth:`smoother` over the states it keeps, at
+        ``x(k')`` (GTSAM's chart, ``keys`` in instance order)."""
+        s, _ = self.smoother(variant)
+        keys = [k for k in self.ordering if s.exists(k)]
+        ordering = gtsam.Ordering()
+        for k in keys:
+            ordering.push_back(k)
+        Lam, _ = s.linearize(_to_values({k: self.new[k] for k in keys}, self.kinds)).hessian(ordering)
+        return keys, Lam
+
+    def blocks(self, variant: Variant | str, chart: str = "gtsam") -> list:
+        """Whitened Jacobian blocks of every measurement, each at the variant's point (:meth:`points`)."""
         if chart not in CHARTS:
             raise ValueError(f"chart must be one of {CHARTS}, got {chart!r}")
+        at_marg, window = self.points(variant)
         out = []
         for g in self.groups:
             n_keys = g.keys.shape[1]
@@ -107,8 +159,7 @@ class NullspaceProblem:
             for j in range(n_keys):
                 ks = g.keys[:, j]
                 cur.append(np.stack([self.new[int(k)] for k in ks]))
-                lin.append(np.stack([(self.old if self._use_old(variant, bool(m), int(k)) else self.new)[int(k)]
-                                     for k, m in zip(ks, g.in_marg)]))
+                lin.append(np.stack([(at_marg if m else window)[int(k)] for k, m in zip(ks, g.in_marg)]))
             _, Hs = g.kernel.evaluate(g.meas, tuple(cur), tuple(lin))
             Hs = [g.sqrt_info @ H for H in Hs]
             if chart == "world":
@@ -117,7 +168,7 @@ class NullspaceProblem:
             out.append((g.keys, Hs))
         for nf in self.natives:
             keys = [int(k) for k in nf.factor.keys()]
-            pt = {k: (self.old if self._use_old(variant, nf.in_marg, k) else self.new)[k] for k in keys}
+            pt = {k: (at_marg if nf.in_marg else window)[k] for k in keys}
             A, _ = nf.factor.linearize(_to_values(pt, self.kinds)).jacobian()
             blk, c = {}, 0
             for k in keys:
@@ -130,16 +181,17 @@ class NullspaceProblem:
             out.append(blk)
         return out
 
-    def jacobian(self, variant: str, chart: str = "gtsam") -> np.ndarray:
+    def jacobian(self, variant: Variant | str, chart: str = "gtsam") -> np.ndarray:
         """Stacked whitened Jacobian of every measurement for ``variant`` in ``chart``."""
         return stack_jacobian(self.blocks(variant, chart), self.key_dims, self.ordering)
 
-    def nullspace(self, variant: str, chart: str = "gtsam") -> dict:
+    def nullspace(self, variant: Variant | str, chart: str = "gtsam") -> dict:
         """Analytic nullspace columns at :meth:`state_point` in ``chart``."""
         return analytic_nullspace(self.state_point(variant), self.kinds, self.key_dims, self.ordering,
                                   chart, self.directions)
 
-    def report(self, variant: str, chart: str = "gtsam", rtol: float = DEFAULT_RTOL) -> NullspaceReport:
+    def report(self, variant: Variant | str, chart: str = "gtsam", rtol: float = DEFAULT_RTOL) -> NullspaceReport:
+        """Rank of :meth:`jacobian` and the residual of each analytic direction (:func:`nullspace_report`)."""
         return nullspace_report(self.jacobian(variant, chart), self.nullspace(variant, chart), rtol)
 
 
@@ -154,3 +206,16 @@ def _to_values(pt: Mapping[int, object], kinds: Mapping[int, str]) -> gtsam.Valu
         else:
             v.insert(k, np.asarray(x, dtype=float))
     return v
+
+
+def _from_values(values: gtsam.Values, kinds: Mapping[int, str]) -> dict:
+    out = {}
+    for k in values.keys():
+        kind = kinds[k]
+        if kind == POSE:
+            out[k] = np.ascontiguousarray(values.atPose3(k).matrix())
+        elif kind == BIAS:
+            out[k] = np.ascontiguousarray(values.atConstantBias(k).vector(), dtype=float)
+        else:
+            out[k] = np.asarray(values.atVector(k), dtype=float)
+    return out

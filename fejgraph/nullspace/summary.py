@@ -24,8 +24,8 @@ def nullspace_summary(problem: str, seed: int = 0, rtol: float = DEFAULT_RTOL) -
     for chart, dst in (("gtsam", out), ("world", world)):
         for v in VARIANTS:
             rep = prob.report(v, chart, rtol)
-            dst[v] = rep.nullity
-            details[chart][v] = rep.as_dict()
+            dst[v.value] = rep.nullity
+            details[chart][v.value] = rep.as_dict()
     out["world"] = world
     out["details"] = details
     return out

@@ -17,6 +17,7 @@ from custom_factors.lie import se3_exp, so3_exp, so3_log
 from fejgraph.nullspace import (CHARTS, PROBLEMS, VARIANTS, analytic_nullspace, make_problem, nullspace_report,
                                 nullspace_summary, numerical_rank, pose_jacobian_to_world, pose_tangent_to_gtsam,
                                 pose_tangent_to_world, stack_jacobian)
+from fejgraph.variants import Variant
 
 EXPECTED = {
     "vo-stereo": {"gtsam": (6, 3, 6), "world": (6, 3, 6)},
@@ -44,7 +45,7 @@ def test_counts_both_charts(name):
     json.dumps(s, allow_nan=False)          # what the CLI prints
     for chart in CHARTS:
         for v in VARIANTS:
-            d = s["details"][chart][v]
+            d = s["details"][chart][v.value]
             assert d["rank"] + d["nullity"] == d["dim"]
             assert d["rank"] == d["rank_svd"], (chart, v)          # pivoted QR agrees with the SVD
             assert d["gap"] is None or d["gap"] > 1e6, (chart, v, d["gap"])
@@ -60,6 +61,52 @@ def test_analytic_directions_null_for_batch_and_fej(name):
             for direction, r in d["relative_residuals"].items():
                 assert r < 1e-8, (chart, v, direction, r)
             assert sum(d["in_nullspace"].values()) == d["nullity"]
+
+
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_jacobians_are_the_real_smoothers(name):
+    """fejgraph.engine.Smoother of each variant, after marginalizing x_M: its information matrix over the
+    states left is the Schur complement of ``J^T J`` (J = NullspaceProblem.jacobian) on x_M, its null space
+    has the expected dimension and holds the analytic directions for BATCH and FEJ."""
+    p = problem(name)
+    off = np.cumsum([0] + [p.key_dims[k] for k in p.ordering])
+    cols = {k: np.arange(off[i], off[i + 1]) for i, k in enumerate(p.ordering)}
+    for v, expected in zip(VARIANTS, EXPECTED[name]["gtsam"]):
+        keys, Lam = p.information(v)
+        J = p.jacobian(v)
+        A = J.T @ J
+        r = np.concatenate([cols[k] for k in keys])
+        if v is Variant.BATCH:
+            assert keys == p.ordering
+            S = A
+        else:
+            assert set(keys) == set(p.ordering) - p.marginalized
+            m = np.concatenate([cols[k] for k in p.ordering if k in p.marginalized])
+            S = A[np.ix_(r, r)] - A[np.ix_(r, m)] @ np.linalg.solve(A[np.ix_(m, m)], A[np.ix_(m, r)])
+        assert np.abs(Lam - S).max() < 1e-12 * np.abs(S).max(), v
+        w = np.linalg.eigvalsh(Lam)
+        assert int(np.sum(w < 1e-15 * w[-1])) == expected, (v, w[:expected + 1] / w[-1])
+        N = analytic_nullspace(p.state_point(v), p.kinds, p.key_dims, keys, "gtsam", p.directions)
+        for direction, n in N.items():
+            rel = np.linalg.norm(Lam @ n, axis=0) / (np.linalg.norm(Lam, 2) * np.linalg.norm(n, axis=0))
+            if v is not Variant.STANDARD:
+                assert rel.max() < 1e-12, (v, direction, rel)
+
+
+def test_first_estimates_come_from_the_smoother():
+    """FEJ: every blanket state but the biases gets a first estimate at x(k) (DESIGN, "FEJ semantics");
+    STANDARD and BATCH none; S_m is linearized at x(k) unless nothing is marginalized (BATCH)."""
+    p = problem("vins")
+    fej, _ = p.smoother(Variant.FEJ)
+    assert {int(k) for k in fej.first.keys()} == {k for k in p.blanket if p.kinds[k] != "bias"}
+    for k in fej.first.keys():
+        np.testing.assert_array_equal(p.points(Variant.FEJ)[1][k], p.old[k])
+    assert not p.smoother(Variant.STANDARD)[0].first.size() and not p.smoother(Variant.BATCH)[0].first.size()
+    x0 = min(p.marginalized)
+    np.testing.assert_array_equal(p.points("standard")[0][x0], p.old[x0])
+    np.testing.assert_array_equal(p.points("batch")[0][x0], p.new[x0])
+    with pytest.raises(ValueError, match="variant must be one of"):
+        p.jacobian(Variant.FIXED)
 
 
 def test_standard_loses_the_right_directions():

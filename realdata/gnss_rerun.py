@@ -35,14 +35,14 @@ def _ellipsoid(S: np.ndarray, sigma: float):
 def log_gnss_runs(save: str | Path, runs: Mapping[str, GnssRun], sigma: float = 3.0) -> int:
     """Write every run of ``runs`` into one ``.rrd`` recording at ``save``; returns the steps logged."""
     from fejgraph.viz.plots import variant_style
-    from fejgraph.viz.viewer.recording import _rgb, _rr, open_recording
+    from fejgraph.viz.viewer import hex_to_rgb, open_recording, require_rerun
 
-    rr = _rr()
+    rr = require_rerun()
     rec = open_recording(save=save, application_id="fejgraph-gnss")
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     runs = {k: r for k, r in runs.items() if r.t.size}
     ref = max(runs.values(), key=lambda r: r.t.size) if runs else None
-    colors = {name: _rgb(variant_style(name, i)["color"]) for i, name in enumerate(runs)}
+    colors = {name: hex_to_rgb(variant_style(name, i)["color"]) for i, name in enumerate(runs)}
     for name, col in colors.items():
         for m in ("err_m", "nis", "update_ms"):
             rec.log(f"metrics/{name}/{m}", rr.SeriesLines(colors=[col], names=[f"{name} {m}"]), static=True)

@@ -63,9 +63,9 @@ def run(args: argparse.Namespace) -> int:
                      bias_walk=args.bias_walk, max_epochs=args.max_epochs, solver=args.solver)
     check_save(args)
     if args.save is not None:
-        from fejgraph.viz.viewer.recording import _rr
+        from fejgraph.viz.viewer import require_rerun
 
-        _rr()  # the missing extra is reported before anything runs
+        require_rerun()  # the missing extra is reported before anything runs
     check_study_folder(args.out, EXPERIMENT)
     data = load_kitti_gnss()
     _, outages = gnss_outages(data, cfg)

@@ -31,10 +31,10 @@ def register(sub) -> argparse.ArgumentParser:
 def _rerun_log():
     from fejgraph.cli.main import CliError
     from fejgraph.viz import viewer
-    from fejgraph.viz.viewer.recording import _rr
+    from fejgraph.viz.viewer import require_rerun
 
     try:
-        _rr()
+        require_rerun()
     except viewer.RerunUnavailableError as exc:
         raise CliError(str(exc)) from None
     return viewer

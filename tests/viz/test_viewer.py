@@ -229,3 +229,10 @@ def test_euroc_command_saves_aligned_trajectories(tmp_path):
     err = np.array([x[0] for x in column(got["/metrics/fej/keep/pos_err_m"], "Scalars:scalars")])
     assert np.sqrt(np.mean(err ** 2)) == pytest.approx(res["ate_pos_m"], rel=1e-6)
     assert not any("/nees" in e for e in got)  # no covariances on EuRoC
+
+
+def test_public_helpers():
+    from fejgraph.viz.viewer import hex_to_rgb, require_rerun
+
+    assert hex_to_rgb("#1f77b4") == (31, 119, 180) and hex_to_rgb("ff0000") == (255, 0, 0)
+    assert require_rerun() is rr

@@ -41,7 +41,7 @@ Entity paths (``<v>`` the variant's name, e.g. ``fej``)::
 """
 from fejgraph.viz.viewer.live import LiveLoggingBackend, log_aligned_run, log_live
 from fejgraph.viz.viewer.logger import RerunLogger, RerunOptions, StateClass
-from fejgraph.viz.viewer.recording import RerunUnavailableError, open_recording
+from fejgraph.viz.viewer.recording import RerunUnavailableError, hex_to_rgb, open_recording, require_rerun
 from fejgraph.viz.viewer.replay import ReplayResult, load_results_run, log_results_dir
 
 __all__ = [
@@ -52,6 +52,8 @@ __all__ = [
     "LiveLoggingBackend",
     "ReplayResult",
     "open_recording",
+    "require_rerun",
+    "hex_to_rgb",
     "log_live",
     "log_aligned_run",
     "log_results_dir",

@@ -16,7 +16,7 @@ import numpy as np
 
 from fejgraph.errors import key_name
 from fejgraph.metrics import chi2_band, nees, nees_pos_world, nees_rot, pose_errors
-from fejgraph.viz.viewer.recording import _rgb, _rr
+from fejgraph.viz.viewer.recording import hex_to_rgb, require_rerun
 
 __all__ = ["StateClass", "RerunOptions", "RerunLogger"]
 
@@ -83,7 +83,7 @@ class RerunLogger:
     """
 
     def __init__(self, recording, options: RerunOptions = RerunOptions()):
-        self.rr = _rr()
+        self.rr = require_rerun()
         self.rec = recording
         self.options = options
         self._tracks: dict[str, _VariantTrack] = {}
@@ -106,7 +106,7 @@ class RerunLogger:
         if variant not in self._tracks:
             from fejgraph.viz.plots import variant_style
 
-            color = _rgb(variant_style(variant, len(self._tracks))["color"])
+            color = hex_to_rgb(variant_style(variant, len(self._tracks))["color"])
             self._tracks[variant] = _VariantTrack(color)
             for m in metrics:
                 self.rec.log(f"metrics/{variant}/{m}", self.rr.SeriesLines(colors=[color], names=[f"{variant} {m}"]),

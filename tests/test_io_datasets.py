@@ -1,5 +1,4 @@
 """Loaders of the data sets in the gtsam wheel (EuRoC V1_01 eqvio CSV, KITTI 00 stereo VO) and a fuzz test of all readers."""
-import time
 from pathlib import Path
 
 import numpy as np
@@ -54,11 +53,18 @@ def test_eqvio_full_file(eqvio):
     assert read_tum(EUROC_GT).stamps[0] == pytest.approx(d.t0, abs=1e-4)
 
 
-def test_eqvio_slice_is_fast():
-    t = time.perf_counter()
+def test_eqvio_slice_stops_reading_at_its_end(monkeypatch):
+    """A 1 s slice of the 30 s file splits only the rows up to the first one past its end."""
+    import fejgraph.io.eqvio_csv as eqvio_csv
+
+    split, rows = eqvio_csv.split_fields, []
+    monkeypatch.setattr(eqvio_csv, "split_fields", lambda s, sep: rows.append(s) or split(s, sep))
     d = read_eqvio_csv(max_duration=1.0)
-    assert time.perf_counter() - t < 1.0
     assert len(d.imu) == 201 and len(d.frames) == 21 and d.imu.t[-1] - d.t0 <= 1.0
+    n_file = len(Path(eqvio_example_path()).read_text().splitlines())
+    n_slice = len(d.imu) + sum(len(f.ids) for f in d.frames)
+    meta = sum(r.startswith("meta") for r in rows)
+    assert len(rows) == 1 + meta + n_slice + 1 < n_file / 10     # header, meta rows, the slice, the row past it
 
 
 def _corrupt_line(src: Path, dst: Path, lineno: int, fn) -> str:
@@ -104,11 +110,16 @@ def test_kitti_vo_files():
     assert d.calibration.to_gtsam().baseline() == pytest.approx(c.baseline)
 
 
-def test_kitti_vo_slice_is_fast():
-    t = time.perf_counter()
+def test_kitti_vo_slice_parses_only_its_rows(monkeypatch):
+    """``max_pose`` filters rows by their first field; only the kept rows are parsed as numbers."""
+    import fejgraph.io.kitti_vo as kitti_vo
+
+    table, parsed = kitti_vo.numeric_table, []
+    monkeypatch.setattr(kitti_vo, "numeric_table", lambda path, lines, *a, **k: parsed.append(len(lines))
+                        or table(path, lines, *a, **k))
     d = read_kitti_vo(max_pose=5)
-    assert time.perf_counter() - t < 2.0
     assert sorted(d.poses) == list(range(6)) and d.factors.pose_id.max() == 5 and len(d.factors) > 1000
+    assert len(d.factors) in parsed and sum(parsed) < 88781 / 10
 
 
 def test_kitti_vo_malformed_copies(tmp_path):

@@ -66,6 +66,7 @@ from custom_factors.lie import se3_exp, se3_inv, se3_log
 from fejgraph.engine import Smoother as EngineSmoother
 from fejgraph.engine.marginalize import keep_retire
 from fejgraph.errors import ConfigError, FejgraphError
+from fejgraph.frontend.gating import gate_observations
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
 from fejgraph.keep_sparse import enable as enable_sparse_keep
@@ -73,6 +74,7 @@ from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
+from fejgraph.robust import Huber
 from fejgraph.smoother import SlidingWindowSmoother
 from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
@@ -186,7 +188,6 @@ def kitti_front_end(data, params: KittiFrontEndParams = KittiFrontEndParams()) -
     bounds = np.searchsorted(fac.pose_id[order], ids + [ids[-1] + 1])
     z_all = np.stack([fac.uL, fac.uR, fac.v], 1)
     s2 = params.sigma_px**2
-    thr = params.chi2_threshold
     # map: landmark id -> slot; fused information form (Lambda, Lambda p)
     slot: dict[int, int] = {}
     lam = np.zeros((len(np.unique(fac.landmark_id)), 3, 3))
@@ -214,36 +215,10 @@ def kitti_front_end(data, params: KittiFrontEndParams = KittiFrontEndParams()) -
             sl = np.array([slot[int(l)] for l in lms[ki]])
             Sig = np.linalg.inv(lam[sl])
             p_w = np.einsum("nij,nj->ni", Sig, eta[sl])
-            zk = z[ki]
-            meas = {"z": zk}
-
-            def whitened(Tc, jac=True):
-                Tb = np.broadcast_to(Tc, (len(ki), 4, 4))
-                e, H = kern.evaluate(meas, (Tb, p_w), jacobians=True)
-                Hp = H[1]
-                S = s2 * np.eye(3) + Hp @ Sig @ np.swapaxes(Hp, 1, 2)
-                Lc = np.linalg.cholesky(S)
-                Li = np.linalg.inv(Lc)
-                ew = np.einsum("nij,nj->ni", Li, e)
-                valid = kern.camera_points((Tb, p_w))[:, 2] > 0
-                return ew, Li @ H[0], valid
-
-            for _ in range(params.iterations):
-                ew, Aw, valid = whitened(T)
-                r = np.linalg.norm(ew, axis=1)
-                w = np.where(r <= params.huber_k, 1.0, params.huber_k / np.maximum(r, 1e-12)) * valid
-                Hm = np.einsum("n,nki,nkj->ij", w, Aw, Aw)
-                g = np.einsum("n,nki,nk->i", w, Aw, ew)
-                try:
-                    dx = -np.linalg.solve(Hm, g)
-                except np.linalg.LinAlgError:
-                    break
-                T = T @ se3_exp(dx)
-                if np.abs(dx).max() < 1e-8:
-                    break
-            ew, _, valid = whitened(T)
-            chi2 = np.sum(ew**2, axis=1)
-            bad = ~valid | (chi2 > thr)
+            res = gate_observations(kern, z[ki], T, p_w, params.sigma_px, point_covs=Sig, prob=params.chi2_level,
+                                    robust=Huber(params.huber_k), iterations=params.iterations, tol=1e-8)
+            T = res.T_refined
+            bad = ~res.accept
             accept[ki[bad]] = False
             n_chi2 = int(np.count_nonzero(bad))
         T_track[k] = T

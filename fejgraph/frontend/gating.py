@@ -15,10 +15,9 @@ on the side of keeping inliers.
 The VO front ends predict the new pose by constant velocity; its error is several pixels when
 projected (landmark depth errors dominate: a stereo point at 8 m has a depth sigma of about 1.5 m
 from one measurement). :func:`refine_pose` first fits the predicted pose to the gated
-observations (pose-only IRLS Gauss-Newton with a Cauchy kernel on the innovation whitened by
-``S``; landmarks held), then :func:`gate` tests every observation at the refined pose. This is the
-KITTI front end's tracker (:mod:`realdata.kitti_run`, which uses Huber) with a
-redescending kernel.
+observations (pose-only IRLS Gauss-Newton on the innovation whitened by ``S``, landmarks held;
+a Cauchy kernel by default, Huber in the KITTI front end :mod:`realdata.kitti_run`), then
+:func:`gate` tests every observation at the refined pose.
 
 Everything is batched: one kernel call per iteration for all observations.
 """
@@ -103,7 +102,7 @@ def gate(kernel, meas: dict, cur: tuple, sqrt_info, covs=None, prob: float = 0.9
 
 
 def refine_pose(kernel, meas: dict, T_pred: np.ndarray, points: np.ndarray, sqrt_info, point_covs=None,
-                robust=None, iterations: int = 8) -> np.ndarray:
+                robust=None, iterations: int = 8, tol: float = 1e-9) -> np.ndarray:
     """Pose-only IRLS Gauss-Newton of ``T_pred`` against fixed points, on the ``S``-whitened innovation.
 
     ``robust``: a :mod:`fejgraph.robust` kernel, default ``Cauchy(2)``. A redescending kernel is
@@ -111,8 +110,9 @@ def refine_pose(kernel, meas: dict, T_pred: np.ndarray, points: np.ndarray, sqrt
     along the yaw / sideways-translation ambiguity, and the bounded but non-vanishing pull of a
     few gross outliers under Huber slid the pose 0.7 m along it in the VO room.
 
-    Kernel keys must be (Pose3, Point3). Returns the refined (4, 4) pose; ``T_pred`` if there are
-    fewer than three valid observations or the normal equations are singular.
+    Kernel keys must be (Pose3, Point3). Stops after ``iterations`` or when ``max |dx| < tol``.
+    Returns the refined (4, 4) pose; ``T_pred`` if there are fewer than three valid observations or
+    the normal equations are singular.
     """
     T = np.asarray(T_pred, dtype=float).copy()
     n = len(points)
@@ -135,17 +135,19 @@ def refine_pose(kernel, meas: dict, T_pred: np.ndarray, points: np.ndarray, sqrt
         if not np.all(np.isfinite(dx)):
             break
         T = T @ se3_exp(dx[None])[0]
-        if np.abs(dx).max() < 1e-9:
+        if np.abs(dx).max() < tol:
             break
     return T
 
 
 def gate_observations(kernel, z: np.ndarray, T_pred: np.ndarray, points: np.ndarray, sigma, point_covs=None,
-                      pose_cov=None, prob: float = 0.99, refine: bool = True) -> GateResult:
+                      pose_cov=None, prob: float = 0.99, refine: bool = True, robust=None, iterations: int = 8,
+                      tol: float = 1e-9) -> GateResult:
     """Gate N observations ``z`` (N, m) of known points (N, 3) from one predicted camera pose.
 
-    With ``refine`` the pose is first fitted to the observations (:func:`refine_pose`) and the
-    gate runs there without a pose term; otherwise at ``T_pred`` with ``pose_cov`` (6, 6) in ``S``.
+    With ``refine`` the pose is first fitted to the observations (:func:`refine_pose` with ``robust``,
+    ``iterations``, ``tol``) and the gate runs there without a pose term; otherwise at ``T_pred`` with
+    ``pose_cov`` (6, 6) in ``S``.
     """
     z = np.asarray(z, dtype=float)
     points = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -154,7 +156,8 @@ def gate_observations(kernel, z: np.ndarray, T_pred: np.ndarray, points: np.ndar
         m = int(getattr(kernel, "residual_dim", z.shape[1] if z.ndim == 2 else 0))
         return GateResult(np.zeros(0, bool), np.zeros(0), chi2_threshold(max(m, 1), prob), m)
     meas = {"z": z}
-    T = refine_pose(kernel, meas, T_pred, points, sigma, point_covs) if refine else np.asarray(T_pred, float)
+    T = (refine_pose(kernel, meas, T_pred, points, sigma, point_covs, robust, iterations, tol) if refine
+         else np.asarray(T_pred, float))
     res = gate(kernel, meas, (np.broadcast_to(T, (n, 4, 4)), points), sigma,
                [None if refine else pose_cov, point_covs], prob)
     return GateResult(res.accept, res.d2, res.threshold, res.dof, T if refine else None)

@@ -118,6 +118,18 @@ def evaluate_trajectory(est: Trajectory, ref: Trajectory, alignment: Alignment |
 
 
 # ---------------------------------------------------------------------------- figures
+#: the matplotlib settings of every real-data figure
+_STYLE = {"font.size": 10, "legend.fontsize": 8, "axes.grid": True, "grid.alpha": 0.3}
+
+
+def _save(fig, path: str | Path, title: str | None) -> None:
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path, dpi=150)
+
+
 def _figure(nrows: int, ncols: int, size):
     from matplotlib.figure import Figure
 
@@ -140,7 +152,7 @@ def figure_trajectories_vs_reference(path: str | Path, ref_positions: np.ndarray
     from fejgraph.viz.plots import plot_trajectories_top_side
 
     Rf = np.eye(3) if frame is None else np.asarray(frame, float)
-    with matplotlib.rc_context({"font.size": 10, "legend.fontsize": 8, "axes.grid": True, "grid.alpha": 0.3}):
+    with matplotlib.rc_context(_STYLE):
         fig, ax = _figure(1, 2, (11.0, 4.8))
         plot_trajectories_top_side(ax[0, 0], ax[0, 1], np.asarray(ref_positions, float) @ Rf.T,
                                    {k: np.asarray(v, float) @ Rf.T for k, v in estimates.items()}, legend=False)
@@ -151,11 +163,7 @@ def figure_trajectories_vs_reference(path: str | Path, ref_positions: np.ndarray
         if not side_equal_aspect:
             ax[0, 1].set_aspect("auto")
             ax[0, 1].set_title("side view (z stretched)")
-        if title:
-            fig.suptitle(title)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_figure(fig, path, dpi=150)
+        _save(fig, path, title)
 
 
 def figure_errors_over_time(path: str | Path, panels: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
@@ -165,18 +173,14 @@ def figure_errors_over_time(path: str | Path, panels: Mapping[str, Mapping[str, 
 
     from fejgraph.viz.plots import plot_series_on_axes
 
-    with matplotlib.rc_context({"font.size": 10, "legend.fontsize": 8, "axes.grid": True, "grid.alpha": 0.3}):
+    with matplotlib.rc_context(_STYLE):
         fig, ax = _figure(len(panels), 1, (7.0, 2.4 * len(panels) + 0.6))
         for i, (ylabel, series) in enumerate(panels.items()):
             series = {k: v for k, v in series.items() if v is not None and v[1] is not None}
             plot_series_on_axes(ax[i, 0], {k: v[0] for k, v in series.items()}, {k: v[1] for k, v in series.items()},
                                 ylabel, log=(log or {}).get(ylabel, False), legend=i == 0)
         ax[-1, 0].set_xlabel("time [s]")
-        if title:
-            fig.suptitle(title)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_figure(fig, path, dpi=150)
+        _save(fig, path, title)
 
 
 def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: Mapping[str, np.ndarray],
@@ -187,18 +191,14 @@ def figure_nees_over_time(path: str | Path, t: Mapping[str, np.ndarray], nees: M
 
     from fejgraph.viz.plots import plot_nees_on_axes
 
-    with matplotlib.rc_context({"font.size": 10, "legend.fontsize": 8, "axes.grid": True, "grid.alpha": 0.3}):
+    with matplotlib.rc_context(_STYLE):
         fig, ax = _figure(1, 1, (7.0, 3.6))
         plot_nees_on_axes(ax[0, 0], dict(t), dict(nees), dof, 1, log=True,
                           ylabel=f"NEES vs reference ({dof} dof)")
         if ylim_bottom is not None:
             ax[0, 0].set_ylim(bottom=ylim_bottom)
         ax[0, 0].set_xlabel("time [s]")
-        if title:
-            fig.suptitle(title)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_figure(fig, path, dpi=150)
+        _save(fig, path, title)
 
 
 # ---------------------------------------------------------------------------- table

@@ -83,13 +83,24 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
         for v in parse_variants(variants):
             backend = make_vo_backend(v, ds.camera_model, s["camera"] == "mono", s["window"],
                                       s.get("batch_backend", "lm"), s.get("core", LEGACY_CORE))
-            try:
-                run_vo(ds, rl.log_live(ds, backend, log, v.value))
-            except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others
-                print(f"fejgraph vo: --rerun: {v.value} failed: {' '.join(str(exc).split())}", file=sys.stderr)
-            out[v.value] = log.steps_logged(v.value)
+            live_variant("vo", log, v.value, lambda: run_vo(ds, rl.log_live(ds, backend, log, v.value)), out)
     finally:
         log.close()
-    print(f"fejgraph vo: --rerun: run {run_index} logged ({', '.join(f'{k} {n}' for k, n in out.items())} steps)"
-          f"{f' to {save}' if save else ''}", file=sys.stderr)
+    report_logged("vo", run_index, out, save)
     return out
+
+
+def live_variant(command: str, log, name: str, run, out: dict) -> None:
+    """``run()`` one variant of a live recording; ``out[name]`` its steps logged. A variant that
+    raises is reported on stderr (one line) and the others go on."""
+    try:
+        run()
+    except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others
+        print(f"fejgraph {command}: --rerun: {name} failed: {' '.join(str(exc).split())}", file=sys.stderr)
+    out[name] = log.steps_logged(name)
+
+
+def report_logged(command: str, run_index: int, out: dict, save) -> None:
+    """The closing line of a live recording on stderr: the run and each variant's steps logged."""
+    print(f"fejgraph {command}: --rerun: run {run_index} logged ({', '.join(f'{k} {n}' for k, n in out.items())} "
+          f"steps){f' to {save}' if save else ''}", file=sys.stderr)

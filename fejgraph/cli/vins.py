@@ -176,7 +176,7 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
     """
     import numpy as np
 
-    from fejgraph.cli.view import _rerun_log
+    from fejgraph.cli.view import _rerun_log, live_variant, report_logged
     from sims.montecarlo import run_seeds
     from sims.vins import VinsSimConfig, build_vins_sim
     from sims.vins_experiment import _trajectory, make_backend, variant_specs
@@ -196,13 +196,8 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
                 live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core,
                                                 cfg.ended_tracks), log, s.name, T_true=T_true,
                                    times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
-                try:
-                    run_vins(ds, live)
-                except Exception as exc:  # noqa: BLE001 - one variant failing must not stop the others
-                    print(f"fejgraph vins: --rerun: {s.name} failed: {' '.join(str(exc).split())}", file=sys.stderr)
-                out[s.name] = log.steps_logged(s.name)
+                live_variant("vins", log, s.name, lambda: run_vins(ds, live), out)
     finally:
         log.close()
-    print(f"fejgraph vins: --rerun: run {run_index} logged ({', '.join(f'{k} {n}' for k, n in out.items())} steps)"
-          f"{f' to {save}' if save else ''}", file=sys.stderr)
+    report_logged("vins", run_index, out, save)
     return out

@@ -11,7 +11,7 @@ from fejgraph.cli.main import main
 from fejgraph.errors import DataFormatError
 from sims.montecarlo import load_failures, load_runs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _truncate(path: Path, n: int = 100) -> None:

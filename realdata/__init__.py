@@ -3,5 +3,43 @@ EuRoC V1_01 VIO (:mod:`.euroc_run`, front end :mod:`.euroc_vio`), KITTI GNSS/INS
 and their shared evaluation and report plumbing (:mod:`.report`).
 
 The runs take their back ends as a kit (:class:`.kitti_run.BackendKit`, :class:`.euroc_vio.VioBackendKit`);
-:mod:`.backends` builds the kits of ``sims``' back ends, which the CLI uses.
+:mod:`.backends` builds the kits of ``sims``' back ends, which the CLI uses. The public names below are
+re-exported here (imported from their modules on first use)::
+
+    from realdata import kitti_front_end, run_kitti, sims_backend_kit
 """
+from fejgraph._exports import lazy_exports
+
+_EXPORTS = {
+    # KITTI 00 stereo VO
+    "KittiFrontEndParams": "realdata.kitti_run",
+    "BackendKit": "realdata.kitti_run",
+    "kitti_front_end": "realdata.kitti_run",
+    "run_kitti_variant": "realdata.kitti_run",
+    "run_kitti": "realdata.kitti_run",
+    "format_kitti_table": "realdata.kitti_run",
+    # EuRoC V1_01 VIO
+    "VariantOutput": "realdata.euroc_run",
+    "VariantNotAvailable": "realdata.euroc_run",
+    "register_euroc_variant": "realdata.euroc_run",
+    "run_euroc": "realdata.euroc_run",
+    "format_euroc_table": "realdata.euroc_run",
+    "EurocVioParams": "realdata.euroc_vio",
+    "VioBackendKit": "realdata.euroc_vio",
+    "run_vio": "realdata.euroc_vio",
+    # KITTI GNSS/INS
+    "GnssConfig": "realdata.gnss_kitti",
+    "GnssRun": "realdata.gnss_kitti",
+    "gnss_outages": "realdata.gnss_kitti",
+    "run_gnss_variant": "realdata.gnss_kitti",
+    "build_summary": "realdata.gnss_report",
+    "format_gnss_table": "realdata.gnss_report",
+    "write_gnss_report": "realdata.gnss_report",
+    # back ends and evaluation
+    "sims_backend_kit": "realdata.backends",
+    "sims_vio_kit": "realdata.backends",
+    "register_sims_vio_variants": "realdata.backends",
+    "evaluate_trajectory": "realdata.report",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -24,7 +24,8 @@ import numpy as np  # noqa: E402
 from realdata.backends import sims_backend_kit  # noqa: E402
 from fejgraph.io.kitti_vo import read_kitti_vo  # noqa: E402
 from fejgraph.keep_sparse import retired_keys  # noqa: E402
-from realdata.kitti_run import BackendKit, kitti_front_end, run_kitti_variant  # noqa: E402
+from realdata.kitti_frontend import kitti_front_end  # noqa: E402
+from realdata.kitti_run import BackendKit, run_kitti_variant  # noqa: E402
 from fejgraph.state import POINT  # noqa: E402
 
 

@@ -1,6 +1,6 @@
-"""Real-data runs beside the simulations, on the same back ends: KITTI 00 stereo VO (:mod:`.kitti_run`),
-EuRoC V1_01 VIO (:mod:`.euroc_run`, front end :mod:`.euroc_vio`), KITTI GNSS/INS (:mod:`.gnss_kitti`),
-and their shared evaluation and report plumbing (:mod:`.report`).
+"""Real-data runs beside the simulations, on the same back ends: KITTI 00 stereo VO (:mod:`.kitti_run`,
+front end :mod:`.kitti_frontend`), EuRoC V1_01 VIO (:mod:`.euroc_run`, front end :mod:`.euroc_vio`),
+KITTI GNSS/INS (:mod:`.gnss_kitti`), and their shared evaluation and report plumbing (:mod:`.report`).
 
 The runs take their back ends as a kit (:class:`.kitti_run.BackendKit`, :class:`.euroc_vio.VioBackendKit`);
 :mod:`.backends` builds the kits of ``sims``' back ends, which the CLI uses. The public names below are
@@ -12,9 +12,9 @@ from fejgraph._exports import lazy_exports
 
 _EXPORTS = {
     # KITTI 00 stereo VO
-    "KittiFrontEndParams": "realdata.kitti_run",
+    "KittiFrontEndParams": "realdata.kitti_frontend",
     "BackendKit": "realdata.kitti_run",
-    "kitti_front_end": "realdata.kitti_run",
+    "kitti_front_end": "realdata.kitti_frontend",
     "run_kitti_variant": "realdata.kitti_run",
     "run_kitti": "realdata.kitti_run",
     "format_kitti_table": "realdata.kitti_run",

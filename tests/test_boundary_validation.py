@@ -93,8 +93,8 @@ def test_a_sweep_refuses_absurd_run_and_worker_counts(tmp_path):
     ("sims.vo_room:VoRoomConfig", "room_m", (24.0, math.nan, 5.0)),
     ("sims.vins:VinsSimConfig", "noise_px", math.nan), ("sims.vins:VinsSimConfig", "noise_px", -1.0),
     ("sims.vins:VinsSimConfig", "duration_s", math.inf), ("sims.vins:VinsSimConfig", "gravity", math.nan),
-    ("realdata.kitti_run:KittiFrontEndParams", "chi2_level", 1.0),
-    ("realdata.kitti_run:KittiFrontEndParams", "min_disparity_px", math.nan),
+    ("realdata.kitti_frontend:KittiFrontEndParams", "chi2_level", 1.0),
+    ("realdata.kitti_frontend:KittiFrontEndParams", "min_disparity_px", math.nan),
 ])
 def test_the_simulator_and_front_end_configs_refuse_them(cls, field, value):
     import importlib

@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.io.kitti_vo import read_kitti_vo
     from fejgraph.io.results import check_study_folder
     from realdata.backends import sims_backend_kit
-    from realdata.kitti_run import VARIANTS, KittiFrontEndParams, format_kitti_table, run_kitti
+    from realdata.kitti_frontend import KittiFrontEndParams
+    from realdata.kitti_run import VARIANTS, format_kitti_table, run_kitti
 
     variants = []
     for v in args.variants.split(","):

@@ -16,7 +16,7 @@ The VO front ends predict the new pose by constant velocity; its error is severa
 projected (landmark depth errors dominate: a stereo point at 8 m has a depth sigma of about 1.5 m
 from one measurement). :func:`refine_pose` first fits the predicted pose to the gated
 observations (pose-only IRLS Gauss-Newton on the innovation whitened by ``S``, landmarks held;
-a Cauchy kernel by default, Huber in the KITTI front end :mod:`realdata.kitti_run`), then
+a Cauchy kernel by default, Huber in the KITTI front end :mod:`realdata.kitti_frontend`), then
 :func:`gate` tests every observation at the refined pose.
 
 Everything is batched: one kernel call per iteration for all observations.

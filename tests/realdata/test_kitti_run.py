@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from realdata.backends import sims_backend_kit
 from fejgraph.io import read_kitti_vo, read_tum
-from realdata.kitti_run import (FLU_FROM_CAMERA, KittiFrontEndParams, kitti_front_end, run_kitti,
-                                         run_kitti_variant, write_kitti_report)
+from realdata.backends import sims_backend_kit
+from realdata.kitti_frontend import KittiFrontEndParams, kitti_front_end
+from realdata.kitti_run import FLU_FROM_CAMERA, run_kitti, run_kitti_variant, write_kitti_report
 
 SUMMARY_KEYS = ("ate_pos_m", "ate_rot_deg", "alignment", "rpe", "wall_s", "realtime_factor", "gated_fraction",
                 "final_dist_m", "elevation_final_m", "nees_mean")

@@ -5,9 +5,10 @@ the engine (``fejgraph.engine.Smoother``, the core of ``fejgraph.FixedLagSmoothe
 landmarks, ``GenericStereoFactor3D`` in bulk, KEEP by retired poses,
 :func:`fejgraph.engine.marginalize.keep_retire`); ``--dense-keep`` adds the engine with KEEP's dense
 landmark prior (slow: use a short prefix). Printed per core: process time of the back end's steps
-(optimization plus marginalization, no covariance recovery) per step (median, p95, max) and in total,
+(optimization, marginalization and the latest pose's covariance where the back end takes it inside the
+step, its median printed apart) per step (median, p95, max) and in total,
 the wall time of the steps against the sequence time (10 Hz; the real-time factor is sequence time /
-wall time), the covariance recovery's CPU per step, the largest marginal prior (columns, landmark
+wall time), the largest marginal prior (columns, landmark
 columns), the most retired poses, and the largest difference of the online positions from the first core.
 
     python bench/bench_kitti_engine.py --max-pose 200     # all 135 frames (ids 0..153)
@@ -49,27 +50,41 @@ def _prior_stats(sm) -> tuple[int, int, int]:
 
 def run(fe, data, window: int, core: str, sparse: bool) -> dict:
     kit = sims_backend_kit("smoother", core)
-    cpu, wall, stats = [], [], []
+    cpu, wall, stats, cov = [], [], [], []
+    acc = [0.0]
 
     def make(*a):
         b = kit.make_backend(*a)
         step = b.step
+        sm = b.smoother
+        covariance = getattr(sm, "covariance", None)
+
+        def timed_cov(*args, **kw):      # the covariance recovery taken inside a step
+            c = time.process_time()
+            try:
+                return covariance(*args, **kw)
+            finally:
+                acc[0] += time.process_time() - c
 
         def timed(*args):
+            acc[0] = 0.0
             c, w = time.process_time(), time.perf_counter()
             out = step(*args)
             cpu.append(time.process_time() - c)
             wall.append(time.perf_counter() - w)
+            cov.append(acc[0])
             stats.append(_prior_stats(b.smoother))
             return out
 
+        if covariance is not None:
+            sm.covariance = timed_cov
         b.step = timed
         return b
 
     r = run_kitti_variant(fe, data, "fej", BackendKit(make, kit.stereo_obs, kit.pose_prior), window,
                           sparse_keep=sparse)
     s = np.array(stats).reshape(-1, 3)
-    return {"T": r.T_est, "cpu": np.asarray(cpu), "wall": np.asarray(wall), "seq": float(r.t[-1] - r.t[0]) + 0.1,
+    return {"T": r.T_est, "cpu": np.asarray(cpu), "cov": np.asarray(cov), "wall": np.asarray(wall), "seq": float(r.t[-1] - r.t[0]) + 0.1,
             "cov_cpu": (r.wall_total_s, r.cpu_s), "stats": s.max(axis=0) if len(s) else (0, 0, 0), "error": r.error,
             "run": r}
 
@@ -96,7 +111,8 @@ def main() -> None:
             n = min(len(first[1]), len(o["T"]))
             diff = (f"; online positions vs {first[0]} <= "
                     f"{np.linalg.norm(first[1][:n, :3, 3] - o['T'][:n, :3, 3], axis=1).max():.2e} m")
-        print(f"{name}: {len(c)} steps, step CPU median {1e3 * np.median(c):.0f} ms, p95 {1e3 * np.percentile(c, 95):.0f} "
+        print(f"{name}: {len(c)} steps, step CPU median {1e3 * np.median(c):.0f} ms (covariance recovery in the step "
+              f"{1e3 * np.median(o['cov']):.0f} ms), p95 {1e3 * np.percentile(c, 95):.0f} "
               f"ms, max {1e3 * c.max():.0f} ms, total {c.sum():.1f} s; step wall total {w.sum():.1f} s for {o['seq']:.1f} s "
               f"of data (real-time factor {o['seq'] / w.sum():.2f} wall, {o['seq'] / c.sum():.2f} CPU); largest prior "
               f"{o['stats'][0]} columns ({o['stats'][1]} on landmarks), retired poses <= {o['stats'][2]}" + diff

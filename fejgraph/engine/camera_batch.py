@@ -159,6 +159,7 @@ class CameraBatch:
         self.pose_idx, self.point_idx, self.z = pose_idx, point_idx, z
         off = R - np.diag(np.diag(R))
         self.R_diag = np.diag(R).copy() if not off.any() else None
+        self.unit = self.R_diag is not None and bool(np.all(self.R_diag == 1.0))   # whitening is the identity
 
     def _project(self, q: np.ndarray) -> np.ndarray:
         fx, fy, s, cx, cy, b = self.cal
@@ -174,10 +175,14 @@ class CameraBatch:
         return e
 
     def _whiten(self, e: np.ndarray) -> np.ndarray:
+        if self.unit:
+            return e
         return e * self.R_diag if self.R_diag is not None else e @ self.R.T
 
     def _whiten_rows(self, H: np.ndarray) -> np.ndarray:
         """``R H`` per factor, ``H`` (N, m, d)."""
+        if self.unit:
+            return H
         if self.R_diag is not None:
             H *= self.R_diag[None, :, None]
             return H
@@ -302,22 +307,29 @@ def measured(f, kind: str) -> np.ndarray:
     return np.asarray(f.measured().vector() if kind == "stereo" else f.measured(), float)
 
 
-def _matches(core, key: tuple, body: np.ndarray, slots: list) -> tuple[np.ndarray, np.ndarray]:
-    """``(ok, in_front)`` per slot: the bulk ``unwhitenedError`` with ``body`` equals GTSAM's at the estimate."""
-    factors = core.factors
+def _matches(core, key: tuple, body: np.ndarray, slots: list, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(ok, in_front)`` per slot: the bulk ``unwhitenedError`` with ``body`` equals GTSAM's at the estimate
+    (``z``: the factors' measurements, one row per slot, if the caller has them)."""
+    factors, slot_keys, values = core.factors, core.slot_keys, core.values
     kind, cal, Rb, robust = key
     m = 3 if kind == "stereo" else 2
-    z = np.array([measured(factors[i], kind) for i in slots]).reshape(-1, m)
-    T = np.array([core.values.atPose3(core.slot_keys[i][0]).matrix() for i in slots]).reshape(-1, 4, 4)
-    p = np.array([core.values.atPoint3(core.slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
+    if z is None:
+        z = np.array([measured(factors[i], kind) for i in slots]).reshape(-1, m)
+    poses: dict = {}                      # the factors of a step share few poses: each read once
+    for i in slots:
+        k = slot_keys[i][0]
+        if k not in poses:
+            poses[k] = values.atPose3(k).matrix()
+    T = np.array([poses[slot_keys[i][0]] for i in slots]).reshape(-1, 4, 4)
+    p = np.array([values.atPoint3(slot_keys[i][1]) for i in slots], float).reshape(-1, 3)
     q = camera_points(T, p, body)
     mine = CameraBatch(kind, cal, np.frombuffer(Rb).reshape(m, m), robust, None, None, z, body)._project(q)
-    theirs = np.array([factors[i].unwhitenedError(core.values) for i in slots], float).reshape(-1, m)
+    theirs = np.array([factors[i].unwhitenedError(values) for i in slots], float).reshape(-1, m)
     front = q[:, 2] > 0
     return (np.abs(mine - theirs) <= 1e-9 * (1.0 + np.abs(theirs))).all(axis=1) & front, front
 
 
-def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
+def verify_bulk(core, key: tuple, slots: list, bodies: list, z: np.ndarray | None = None) -> list:
     """The bulk signature of each of ``slots`` (camera factors described by ``key``), ``None`` where the
     factor stays on GTSAM's linearization.
 
@@ -327,7 +339,7 @@ def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
     (:func:`batch_signature`), as is a factor whose point is behind the camera there; a candidate
     found that way is tried at once on the factors still unchecked. Each signature (calibration,
     noise model, robust estimator, ``body_P_sensor``) is probed in full once per process, on a
-    factor that matched it.
+    factor that matched it. ``z``: the factors' measurements (one row per slot), if the caller has them.
     """
     factors = core.factors
     out: list = [None] * len(slots)
@@ -336,7 +348,7 @@ def verify_bulk(core, key: tuple, slots: list, bodies: list) -> list:
         bodies.append(_I4)
 
     def try_body(body, todo):
-        ok, _ = _matches(core, key, body, [slots[n] for n in todo])
+        ok, _ = _matches(core, key, body, [slots[n] for n in todo], None if z is None else z[todo])
         hit = [n for n, good in zip(todo, ok) if good]
         if not hit:
             return todo
@@ -408,18 +420,41 @@ class CameraBatches:
                             table.z[slots[sel], :m], np.frombuffer(Bb).reshape(4, 4))
             b.offsets = np.stack([pose_off[b.pose_idx], point_off[b.point_idx]], axis=1)
             self.batches.append(b)
+        self._last = self._first = None
+
+    def _read(self, values: gtsam.Values):
+        """``(T, p)`` of every pose and point at ``values`` (read-only arrays). The last ``values`` read is
+        remembered: Levenberg-Marquardt builds its next system at the candidate whose error it took. A
+        ``gtsam.Values`` changed in place (the window's own, by ``insert`` or ``marginalize``) changes the
+        window's structure, hence its layout and this object."""
+        last = self._last
+        if last is not None and last[0] is values:
+            return last[1], last[2]
+        T, p = self.poses.read(values), self.points.read(values)
+        T.flags.writeable = p.flags.writeable = False
+        self._last = (values, T, p)
+        return T, p
+
+    def _first_rows(self, first: gtsam.Values):
+        """The first estimates' pose and point rows (read once per ``first``, which is fixed with the layout)."""
+        c = self._first
+        if c is None or c[0] is not first:
+            c = self._first = (first, None if self.first_poses is None else self.first_poses[1].read(first),
+                               None if self.first_points is None else self.first_points[1].read(first))
+        return c[1], c[2]
 
     def _arrays(self, values: gtsam.Values, first: gtsam.Values | None):
-        T, p = self.poses.read(values), self.points.read(values)
+        T, p = self._read(values)
         if first is None:
             return T, p, T, p
         Tl, pl = T, p
-        if self.first_poses is not None:
+        fT, fp = self._first_rows(first)
+        if fT is not None:
             Tl = T.copy()
-            Tl[self.first_poses[0]] = self.first_poses[1].read(first)
-        if self.first_points is not None:
+            Tl[self.first_poses[0]] = fT
+        if fp is not None:
             pl = p.copy()
-            pl[self.first_points[0]] = self.first_points[1].read(first)
+            pl[self.first_points[0]] = fp
         return T, p, Tl, pl
 
     def blocks(self, values: gtsam.Values, first: gtsam.Values | None):
@@ -428,13 +463,12 @@ class CameraBatches:
         out = []
         for b in self.batches:
             ti, qi = b.pose_idx, b.point_idx
-            same = Tl is T and pl is p
             Tc, pc = T[ti], p[qi]
-            e, Hs = b.whitened(Tc, pc, Tc if same else Tl[ti], pc if same else pl[qi])
+            e, Hs = b.whitened(Tc, pc, Tc if Tl is T else Tl[ti], pc if pl is p else pl[qi])
             out.append((b.offsets, e, Hs))
         return out
 
     def error(self, values: gtsam.Values) -> float:
         """GTSAM's error of the batched factors at ``values``."""
-        T, p = self.poses.read(values), self.points.read(values)
+        T, p = self._read(values)
         return float(sum(b.errors(T[b.pose_idx], p[b.point_idx]).sum() for b in self.batches))

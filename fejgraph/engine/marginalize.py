@@ -194,28 +194,33 @@ def linear_rows(core, slots) -> list:
     ``JacobianFactor`` ``(A(x_bar), b(x))`` (FEJ: ``A`` at the mixed point, ``b`` at the estimate;
     STANDARD: both at the estimate), anchored at the estimate; its error at a later ``x`` is
     ``0.5 ||A (x (-) x_hat) - b||^2``, the factor's linearization KEEP's marginalization would use."""
-    from fejgraph.engine.linearize import mixed_point
-
     if not slots:
         return []
     g = gtsam.NonlinearFactorGraph()
     for i in slots:
         g.push_back(core.factors[i])
-    jc = g.linearize(core.values)
-    jm = g.linearize(mixed_point(core.values, core.first)) if core.first.size() else jc
+    # the estimate and the mixed point on these factors' keys only (a copy of the window's values costs more)
+    keys = sorted({k for i in slots for k in core.slot_keys[i]})
+    here = core.values.extract(keys)
+    jc = g.linearize(here)
+    fe = [k for k in keys if core.first.exists(k)]
+    jm = jc
+    if fe:
+        mixed = gtsam.Values(here)
+        mixed.update(core.first.extract(fe))
+        jm = g.linearize(mixed)
     out = gtsam.GaussianFactorGraph()
     dims = core.dims
     for n, i in enumerate(slots):
         Am = jm.at(n).augmentedJacobian()
         bc = jc.at(n).augmentedJacobian()[:, -1] if jm is not jc else Am[:, -1]
-        keys = core.slot_keys[i]
         args, o = [], 0
-        for k in keys:
+        for k in core.slot_keys[i]:
             d = dims[k]
             args += [k, Am[:, o:o + d]]
             o += d
         out.push_back(gtsam.JacobianFactor(*args, bc, _unit(len(bc))))
-    rows = gtsam.LinearContainerFactor.ConvertLinearGraph(out, core.values)
+    rows = gtsam.LinearContainerFactor.ConvertLinearGraph(out, here)
     return [rows.at(n) for n in range(rows.size())]
 
 

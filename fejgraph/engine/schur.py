@@ -44,17 +44,16 @@ SCHUR_MAX_REDUCED = 900
 
 def eliminable_keys(core, table: SlotTable | None = None) -> list[int]:
     """The keys ``E`` (module docstring), in the window's key order."""
-    table = slot_table(core) if table is None else table
+    table = slot_table(core, batch=False) if table is None else table
     n = len(core.factors)
     frozen, slots_of, slot_keys = core.frozen, core.key_slots, core.slot_keys
     active = table.active[:n]
     bad = np.flatnonzero(active & ~table.ok_e[:n]).tolist()
     bad_keys = {k for i in bad for k in slot_keys[i]}
     cand = {k for k, d in core.dims.items() if d == 3 and k not in frozen and slots_of[k] and k not in bad_keys}
-    # no factor on two eliminated keys: batched camera factors have one (their pose is six-dimensional);
-    # the other multi-key factors are checked one by one
+    # no factor on two eliminated keys: only factors on two or more three-dimensional keys are checked
     shared = set()
-    for i in np.flatnonzero(active & (table.sig[:n] < 0) & (table.n_keys[:n] > 1)).tolist():
+    for i in np.flatnonzero(active & (table.n_points[:n] > 1)).tolist():
         ks = slot_keys[i]
         if sum(map(cand.__contains__, ks)) > 1:
             shared.update(ks)
@@ -203,7 +202,7 @@ class SchurLayout:
         self.offsets_of = _Offsets(e_keys + self.r_free,
                                    np.concatenate([self.n_r + 3 * np.arange(self.n_e, dtype=np.int64),
                                                    np.fromiter(self.r_offset.values(), np.int64, len(self.r_free))]))
-        table = slot_table(core)
+        table = slot_table(core, batch)
         n = len(core.factors)
         in_batch = (table.sig[:n] >= 0) if batch else np.zeros(n, bool)
         batched = np.flatnonzero(in_batch)
@@ -253,7 +252,7 @@ class SchurLayout:
 def schur_layout(core, batch: bool = True) -> SchurLayout | None:
     """The window's :class:`SchurLayout` if the Schur path applies (enough eliminated keys, a small
     enough reduced system), else ``None``."""
-    e = eliminable_keys(core, slot_table(core))
+    e = eliminable_keys(core, slot_table(core, batch=False))
     if len(e) < SCHUR_MIN_POINTS:
         return None
     n_r = sum(d for k, d in core.dims.items() if k not in core.frozen) - 3 * len(e)

@@ -14,7 +14,7 @@ import pytest
 from fejgraph.engine import Smoother
 from fejgraph.engine.dense import KeyLayout, fej_normal_equations
 from fejgraph.engine.camera_batch import CameraBatch, describe, batch_signature
-from fejgraph.engine.schur import SchurSystem, eliminable_keys, schur_layout
+from fejgraph.engine.schur import SchurLayout, SchurSystem, eliminable_keys, schur_layout
 from fejgraph.errors import UnknownKeyError
 from fejgraph.variants import Variant
 
@@ -32,7 +32,7 @@ def _models(m: int):
     diag = gtsam.noiseModel.Diagonal.Sigmas(np.linspace(0.5, 1.1, m))
     A = np.random.default_rng(3).standard_normal((m, m))
     full = gtsam.noiseModel.Gaussian.Covariance(A @ A.T + m * np.eye(m))
-    return {"isotropic": iso, "diagonal": diag, "full": full,
+    return {"unit": gtsam.noiseModel.Unit.Create(m), "isotropic": iso, "diagonal": diag, "full": full,
             "huber": gtsam.noiseModel.Robust.Create(HUBER, iso), "cauchy": gtsam.noiseModel.Robust.Create(CAUCHY, diag)}
 
 
@@ -72,7 +72,7 @@ def _batch(f):
 
 
 @pytest.mark.parametrize("kind", ["stereo", "mono"])
-@pytest.mark.parametrize("model", ["isotropic", "diagonal", "full", "huber", "cauchy"])
+@pytest.mark.parametrize("model", ["unit", "isotropic", "diagonal", "full", "huber", "cauchy"])
 @pytest.mark.parametrize("outlier", [False, True])
 def test_bulk_linearization_equals_gtsam(kind, model, outlier):
     rng = np.random.default_rng(hash((kind, model, outlier)) % 2**32)
@@ -360,6 +360,30 @@ def test_optimize_same_with_and_without_schur():
 def test_few_points_take_gtsam_path():
     core = _window(np.random.default_rng(25), n_points=20)
     assert 0 < len(eliminable_keys(core)) < 16 and schur_layout(core) is None
+
+
+def test_camera_signatures_found_only_when_a_layout_is_built():
+    """The bulk probe of the camera factors runs when a Schur layout is built, not for a window with
+    too few eliminable keys; built later, the layout batches every camera factor."""
+    core = _window(np.random.default_rng(25), n_points=20)
+    assert schur_layout(core) is None
+    table = core.__dict__["_slot_table"]
+    assert not (table.sig >= 0).any() and table._pending
+    lay = SchurLayout(core, core.version, eliminable_keys(core))
+    n_camera = sum(isinstance(f, (gtsam.GenericStereoFactor3D, gtsam.GenericProjectionFactorCal3_S2))
+                   for f in core.factors)
+    assert lay.batches is not None and len(lay.batches.slots) == n_camera and not table._pending
+
+
+def test_schur_error_follows_the_values_passed():
+    """The camera factors' values are read once per ``gtsam.Values`` passed: alternating between two
+    estimates gives GTSAM's error at each."""
+    rng = np.random.default_rng(28)
+    core = _window(rng)
+    lay = schur_layout(core)
+    v1, v2 = _perturbed(core, rng), _perturbed(core, rng)
+    for v in (v1, v2, v1, core.values, v2):
+        assert lay.error(v) == pytest.approx(core.error(v), rel=1e-10)
 
 
 def test_diagonal_damping_same_step_on_every_solve_path():

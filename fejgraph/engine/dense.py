@@ -110,7 +110,8 @@ class DenseSystem:
         self.layout = lay = layout
         self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         n = lay.n
-        self.H, self.g = _assemble(free_graph, lay.fe if lay.has_fe else None, fe_hessian, values, first, lay)
+        self.augmented = _assemble(free_graph, lay.fe if lay.has_fe else None, fe_hessian, values, first, lay)
+        self.H, self.g = self.augmented[:n, :n], self.augmented[:n, n]
         self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, n, lay.free
 
     def solve(self, lam: float) -> gtsam.VectorValues:
@@ -168,11 +169,20 @@ class KeyLayout:
         self.fe_map = self.lin_cols = None
 
 
+def fej_augmented_hessian(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
+                          layout: KeyLayout) -> np.ndarray:
+    """Dense augmented ``[[H, g], [g^T, f]]`` of the FEJ quadratic of these factor graphs, in ``layout``'s
+    columns (keys of the graphs outside ``layout`` are left out)."""
+    return _assemble(free_graph, fe_jacobian if fe_jacobian.nrFactors() else None, fe_hessian, values, first, layout)
+
+
 def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
                          layout: KeyLayout, dims: dict) -> tuple[np.ndarray, np.ndarray]:
     """Dense ``(H, g)`` of the FEJ system of these factor graphs, in ``layout``'s columns (keys of the
     graphs outside ``layout`` are left out)."""
-    return _assemble(free_graph, fe_jacobian if fe_jacobian.nrFactors() else None, fe_hessian, values, first, layout)
+    Hl = fej_augmented_hessian(free_graph, fe_jacobian, fe_hessian, values, first, layout)
+    n = layout.n
+    return np.ascontiguousarray(Hl[:n, :n]), Hl[:n, n].copy()
 
 
 def _ordering(layout) -> gtsam.Ordering:
@@ -199,15 +209,18 @@ def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(src, np.int64), np.asarray(dst, np.int64)
 
 
-def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gtsam.Values, layout):
-    """``(H, g)`` in ``layout``'s columns (module docstring): one ``augmentedHessian`` of the free factors
-    at ``x`` and the first-estimate ones at ``x_bar``, and ``A_m^T (b_c - b_m)`` from the dense
-    ``[A | b]`` of the first-estimate Jacobian factors (``fe_graph``, None: none) at ``x_bar`` and ``x``.
+def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gtsam.Values, layout) -> np.ndarray:
+    """The augmented ``[[H, g], [g^T, f]]`` in ``layout``'s columns (module docstring; ``f`` the FEJ
+    quadratic's constant ``sum ||b||^2``, GTSAM's ``augmentedHessian`` corner): one ``augmentedHessian`` of
+    the free factors at ``x`` and the first-estimate ones at ``x_bar``, and ``A_m^T (b_c - b_m)``,
+    ``||b_c||^2 - ||b_m||^2`` from the dense ``[A | b]`` of the first-estimate Jacobian factors
+    (``fe_graph``, None: none) at ``x_bar`` and ``x``.
     What depends on the graphs' keys only is kept on ``layout`` (``lin_cols``, ``fe_map``)."""
     n = layout.n
     lin = free_graph.linearize(values)
     corr: dict = {}
     gc = None
+    const = 0.0
     has_h = bool(fe_hessian.nrFactors())
     if fe_graph is not None or has_h:
         mixed = mixed_point(values, first)
@@ -215,34 +228,36 @@ def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gts
             jm = fe_graph.linearize(mixed)
             lin.push_back(jm)
             Am = jm.augmentedJacobian()
-            gc = Am[:, :-1].T @ (fe_graph.linearize(values).augmentedJacobian()[:, -1] - Am[:, -1])
+            b_m, b_c = Am[:, -1], fe_graph.linearize(values).augmentedJacobian()[:, -1]
+            gc = Am[:, :-1].T @ (b_c - b_m)
+            const = float(b_c @ b_c - b_m @ b_m)
             if layout.fe_map is None:
                 layout.fe_map = _fe_map(layout, jm.keyVector(), layout.dims)
         if has_h:
             hm = fe_hessian.linearize(mixed)
             lin.push_back(hm)
-            hessian_correction(hm, fe_hessian.linearize(values), layout.dims, corr)
+            const += hessian_correction(hm, fe_hessian.linearize(values), layout.dims, corr)
     if layout.lin_cols is None:
         lk = lin.keyVector()
         layout.lin_cols = _FULL if len(lk) == len(layout.keys) else _Columns(lk, layout)
     if layout.lin_cols is _FULL:
         Hl = lin.augmentedHessian(_ordering(layout))
-        H = np.ascontiguousarray(Hl[:n, :n])
-        g = Hl[:n, n].copy()
     else:
         cols = layout.lin_cols
-        Hl = lin.augmentedHessian(cols.ordering)
+        Hm = lin.augmentedHessian(cols.ordering)
         m = len(cols.cols)
-        H = np.zeros((n, n))
-        H[cols.grid] = Hl[:m, :m]
-        g = np.zeros(n)
-        g[cols.cols] = Hl[:m, m]
+        Hl = np.zeros((n + 1, n + 1))
+        Hl[cols.grid] = Hm[:m, :m]
+        Hl[cols.cols, n] = Hl[n, cols.cols] = Hm[:m, m]
+        Hl[n, n] = Hm[m, m]
     if gc is not None:
         src, dst = layout.fe_map
-        g[dst] += gc[src]
+        Hl[dst, n] += gc[src]
     for k, gk in corr.items():
         t = layout.pos.get(k)
         if t is not None:
             j = layout.offsets[t]
-            g[j:j + len(gk)] += gk
-    return H, g
+            Hl[j:j + len(gk), n] += gk
+    Hl[n, :n] = Hl[:n, n]
+    Hl[n, n] += const
+    return Hl

@@ -15,9 +15,13 @@ In bulk, with GTSAM's own linearization (``NonlinearFactorGraph.linearize``, C++
   per key as a ``HessianFactor`` with zero information and linear term
   ``g_k = sum_f A_mk^T (b_c - b_m)`` (GTSAM's Hessian error is ``0.5 dx^T G dx - dx^T g + 0.5 f``).
   So the sum of the window's linear factors is exactly the FEJ quadratic, with GTSAM's Jacobian
-  factors (any key count) unchanged.
+  factors (any key count) unchanged. Its constant is corrected too, by ``||b_c||^2 - ||b_m||^2``
+  (carried by one of those factors): eliminating a marginalized block leaves a prior whose constant
+  is then the minimum of the marginalized factors' FEJ quadratic (non-negative), so the window's
+  error, and the relative decrease Levenberg-Marquardt stops on, are those of the true cost.
 - factors that linearize to a ``HessianFactor`` (smart factors): information ``G`` at
-  ``x_bar`` and linear term ``g`` at ``x`` (the same correction, ``g(x) - g(x_bar)``).
+  ``x_bar``, linear term ``g`` and constant ``f`` at ``x`` (the corrections ``g(x) - g(x_bar)``,
+  ``f(x) - f(x_bar)``).
 
 Robust noise models: GTSAM reweights a factor's rows by ``sqrt(w(e))`` at the point it is
 linearized at, so ``A_m`` carries the weight at ``x_bar`` and ``b_c`` the weight at ``x``.
@@ -49,10 +53,6 @@ def mixed_point(values: gtsam.Values, first: gtsam.Values) -> gtsam.Values:
     return mixed
 
 
-def _linear_term(f) -> np.ndarray:
-    return np.asarray(gtsam.HessianFactor(f).linearTerm(), float).ravel()
-
-
 def _scatter(corr: dict, keys, dims: dict, dg: np.ndarray) -> None:
     o = 0
     for k in keys:
@@ -62,8 +62,9 @@ def _scatter(corr: dict, keys, dims: dict, dg: np.ndarray) -> None:
         o += d
 
 
-def jacobian_correction(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorGraph, dims: dict, corr: dict) -> None:
-    """Add ``A_m^T (b_c - b_m)`` per key to ``corr``, for graphs of Jacobian factors.
+def jacobian_correction(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorGraph, dims: dict, corr: dict) -> float:
+    """Add ``A_m^T (b_c - b_m)`` per key to ``corr``, for graphs of Jacobian factors; returns the
+    constant's correction ``||b_c||^2 - ||b_m||^2``.
 
     Up to :data:`SMALL_GRAPH` factors from the dense ``[A | b]`` of each graph (``augmentedJacobian``,
     columns in sorted key order); beyond, from ``sparseJacobian_``'s ``[i, j, s]`` triplets (1-based)
@@ -73,19 +74,20 @@ def jacobian_correction(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorG
     if jm.size() <= SMALL_GRAPH:
         keys = jm.keyVector()
         if not len(keys):
-            return
+            return 0.0
         Am = jm.augmentedJacobian()
-        g = Am[:, :-1].T @ (jc.augmentedJacobian()[:, -1] - Am[:, -1])
+        b_m, b_c = Am[:, -1], jc.augmentedJacobian()[:, -1]
+        g = Am[:, :-1].T @ (b_c - b_m)
         o = 0
         for k in keys:
             d = dims[k]
             acc = corr.get(k)
             corr[k] = g[o:o + d] if acc is None else acc + g[o:o + d]
             o += d
-        return
+        return float(b_c @ b_c - b_m @ b_m)
     keys = sorted(int(k) for k in jm.keyVector())
     if not keys:
-        return
+        return 0.0
     offs = np.cumsum([0] + [dims[k] for k in keys])
     n = int(offs[-1])
     Sm, Sc = jm.sparseJacobian_(), jc.sparseJacobian_()
@@ -102,22 +104,32 @@ def jacobian_correction(jm: gtsam.GaussianFactorGraph, jc: gtsam.GaussianFactorG
         if piece.any():
             acc = corr.get(k)
             corr[k] = piece if acc is None else acc + piece
+    sc_b, sm_b = Sc[2][bc], sm[bm]
+    return float(sc_b @ sc_b - sm_b @ sm_b)
 
 
-def hessian_correction(hm: gtsam.GaussianFactorGraph, hc: gtsam.GaussianFactorGraph, dims: dict, corr: dict) -> None:
-    """Add ``g(x) - g(x_bar)`` per key to ``corr``, factor by factor (Hessian-form factors)."""
+def hessian_correction(hm: gtsam.GaussianFactorGraph, hc: gtsam.GaussianFactorGraph, dims: dict, corr: dict) -> float:
+    """Add ``g(x) - g(x_bar)`` per key to ``corr``, factor by factor (Hessian-form factors); returns the
+    constant's correction ``sum f(x) - f(x_bar)``."""
+    const = 0.0
     for i in range(hm.size()):
         fm = hm.at(i)
         if fm is None:
             continue
-        _scatter(corr, fm.keys(), dims, _linear_term(hc.at(i)) - _linear_term(fm))
+        fc, fm = gtsam.HessianFactor(hc.at(i)), gtsam.HessianFactor(fm)
+        _scatter(corr, fm.keys(), dims, np.asarray(fc.linearTerm(), float).ravel()
+                 - np.asarray(fm.linearTerm(), float).ravel())
+        const += float(fc.constantTerm()) - float(fm.constantTerm())
+    return const
 
 
-def correction_factors(corr: dict) -> gtsam.GaussianFactorGraph:
-    """One ``HessianFactor(k, 0, g_k, 0)`` per key: the linear terms that make the quadratic FEJ's."""
+def correction_factors(corr: dict, const: float = 0.0) -> gtsam.GaussianFactorGraph:
+    """One ``HessianFactor(k, 0, g_k, 0)`` per key: the linear terms that make the quadratic FEJ's; the
+    first carries the constant's correction ``const`` (GTSAM's Hessian error ``0.5 (f - 2 x^T g + x^T G x)``)."""
     out = gtsam.GaussianFactorGraph()
     for k, g in corr.items():
-        out.push_back(gtsam.HessianFactor(k, _zeros(len(g)), g, 0.0))
+        out.push_back(gtsam.HessianFactor(k, _zeros(len(g)), g, const))
+        const = 0.0
     return out
 
 
@@ -137,13 +149,17 @@ def linearize_window(free_graph: gtsam.NonlinearFactorGraph, fe_jacobian: gtsam.
         return lin
     mixed = mixed_point(values, first)
     corr: dict = {}
+    const = 0.0
     for graph, correct in ((fe_jacobian, jacobian_correction), (fe_hessian, hessian_correction)):
         if not graph.nrFactors():
             continue
         jm = graph.linearize(mixed)
         lin.push_back(jm)
         if gradient:
-            correct(jm, graph.linearize(values), dims, corr)
+            const += correct(jm, graph.linearize(values), dims, corr)
+    if gradient and not corr and const:
+        k = int(lin.keyVector()[0])
+        corr[k] = np.zeros(dims[k])
     if corr:
-        lin.push_back(correction_factors(corr))
+        lin.push_back(correction_factors(corr, const))
     return lin

@@ -48,44 +48,46 @@ def _check_block(H_MM: np.ndarray, keys_M, rank_tol: float) -> None:
                                     f"among: {names}", tuple(keys_M))
 
 
-def schur_prior(H: np.ndarray, g: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values,
-                rank_tol: float = RANK_TOL):
-    """Dense marginalization of the leading ``keys_M`` block of ``(H, g)`` (Dong-Si & Mourikis eq. 11-12):
-    ``H_p = H_RR - H_RM H_MM^-1 H_MR``, ``g_p = g_R - H_RM H_MM^-1 g_M``, as one ``LinearContainerFactor``
-    over ``keys_R`` (at most three keys) anchored at ``values``; raises if ``x_M`` is under-determined."""
-    dm = sum(dims[k] for k in keys_M)
+def schur_prior(Hl: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values, rank_tol: float = RANK_TOL):
+    """Dense marginalization of the leading ``keys_M`` block of the augmented ``Hl = [[H, g], [g^T, f]]``
+    (Dong-Si & Mourikis eq. 11-12): ``H_p = H_RR - H_RM H_MM^-1 H_MR``, ``g_p = g_R - H_RM H_MM^-1 g_M``,
+    ``f_p = f - g_M^T H_MM^-1 g_M`` (the minimum over ``x_M``, so the prior's error is the marginalized
+    cost's), as one ``LinearContainerFactor`` over ``keys_R`` (at most three keys) anchored at ``values``;
+    raises if ``x_M`` is under-determined."""
+    dm = 0
+    for k in keys_M:
+        dm += dims[k]
     if not dm:
         return []
-    H_MM = H[:dm, :dm]
+    H_MM = Hl[:dm, :dm]
     # one Cholesky for the test and the solve: the pivots of the diagonally scaled H_MM are
     # L_jj^2 / H_jj (the scaling multiplies L's rows by 1/sqrt(H_jj))
     c, info = dpotrf(H_MM, lower=0, clean=1)
-    diag = np.diagonal(H_MM)
-    if info != 0 or not np.all(diag > 0) or np.any(np.diagonal(c) ** 2 <= rank_tol * diag):
-        _check_block(H_MM, keys_M, rank_tol)     # names the keys (raises)
+    diag = H_MM.diagonal().tolist()
+    if info != 0 or min(diag) <= 0.0 or any(p * p <= rank_tol * h for p, h in zip(c.diagonal().tolist(), diag)):
+        _check_block(np.array(H_MM), keys_M, rank_tol)     # names the keys (raises)
         names = ", ".join(key_name(k) for k in keys_M)
         raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
                                     f"information <= {rank_tol:g} relative to its diagonal) among: {names}",
                                     tuple(keys_M))
     if not keys_R:
         return []
-    X, _ = dpotrs(c, np.column_stack([H[:dm, dm:], g[:dm]]), lower=0)
-    Hp = H[dm:, dm:] - H[dm:, :dm] @ X[:, :-1]
-    gp = g[dm:] - H[dm:, :dm] @ X[:, -1]
-    Hp = 0.5 * (Hp + Hp.T)
-    blocks, o = [], 0
-    for k in keys_R:
-        blocks.append(slice(o, o + dims[k]))
-        o += dims[k]
+    X, _ = dpotrs(c, Hl[:dm, dm:], lower=0)
+    P = Hl[dm:, dm:] - Hl[dm:, :dm] @ X
+    P = 0.5 * (P + P.T)
+    r = P.shape[0] - 1
+    gp, fp = P[:r, r], max(float(P[r, r]), 0.0)     # f_p >= 0 in exact arithmetic (a sum of squares' minimum)
     if len(keys_R) == 1:
-        f = gtsam.HessianFactor(keys_R[0], Hp, gp, 0.0)
-    elif len(keys_R) == 2:
-        a, b = blocks
-        f = gtsam.HessianFactor(keys_R[0], keys_R[1], Hp[a, a], Hp[a, b], gp[a], Hp[b, b], gp[b], 0.0)
+        f = gtsam.HessianFactor(keys_R[0], P[:r, :r], gp, fp)
     else:
-        a, b, e = blocks
-        f = gtsam.HessianFactor(keys_R[0], keys_R[1], keys_R[2], Hp[a, a], Hp[a, b], Hp[a, e], gp[a],
-                                Hp[b, b], Hp[b, e], gp[b], Hp[e, e], gp[e], 0.0)
+        o1 = dims[keys_R[0]]
+        a, b = slice(0, o1), slice(o1, o1 + dims[keys_R[1]])
+        if len(keys_R) == 2:
+            f = gtsam.HessianFactor(keys_R[0], keys_R[1], P[a, a], P[a, b], gp[a], P[b, b], gp[b], fp)
+        else:
+            e = slice(b.stop, r)
+            f = gtsam.HessianFactor(keys_R[0], keys_R[1], keys_R[2], P[a, a], P[a, b], P[a, e], gp[a],
+                                    P[b, b], P[b, e], gp[b], P[e, e], gp[e], fp)
     return [gtsam.LinearContainerFactor(f, values.extract(list(keys_R)))]
 
 

@@ -32,7 +32,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.linearize import linearize_window, mixed_point
-from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_normal_equations
+from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_augmented_hessian
 from fejgraph.engine.exact_jacobian import exact_fej_graph
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
 from fejgraph.engine.schur import SchurSystem, schur_layout
@@ -431,9 +431,9 @@ class Smoother:
             if not qr and len(keys_R) <= SCHUR_MAX_KEYS:
                 # small blanket: the dense Schur complement (one augmentedHessian, LAPACK)
                 lay = KeyLayout(keys_Me + keys_R, self.dims)
-                H, g = fej_normal_equations(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
-                                            self.values, self.first, lay, self.dims)
-                out = schur_prior(H, g, keys_Me, keys_R, self.dims, self.values)
+                Hl = fej_augmented_hessian(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
+                                           self.values, self.first, lay)
+                out = schur_prior(Hl, keys_Me, keys_R, self.dims, self.values)
                 if self.variant is not Variant.FIXED:
                     priors = out
                 lin = None

@@ -327,6 +327,55 @@ def test_dense_system_equals_factor_graph_system():
     np.testing.assert_allclose(dense.g, H[:n, n], rtol=1e-10, atol=1e-10)
 
 
+def _marginal_minimum(factors, values: gtsam.Values, first: gtsam.Values, keys_M, dims: dict) -> float:
+    """``min over x_M`` of the FEJ quadratic of ``factors`` at ``dx_R = 0``: ``||A(x_bar) dx - b(x)||^2``
+    per Jacobian-form factor, a marginal prior's own quadratic at ``values``."""
+    mixed = gtsam.Values(values)
+    mixed.update(first)
+    keys = sorted({int(k) for f in factors for k in f.keys()}, key=lambda k: (k not in keys_M, k))
+    off = dict(zip(keys, np.cumsum([0] + [dims[k] for k in keys])[:-1]))
+    n = sum(dims[k] for k in keys)
+    total = np.zeros((n + 1, n + 1))
+    for f in factors:
+        cols = np.concatenate([np.arange(off[int(k)], off[int(k)] + dims[int(k)]) for k in f.keys()] + [[n]])
+        if isinstance(f, gtsam.LinearContainerFactor):
+            aug = f.linearize(values).augmentedInformation()
+        else:
+            Ab = f.linearize(mixed).augmentedJacobian()
+            Ab[:, -1] = f.linearize(values).augmentedJacobian()[:, -1]
+            aug = Ab.T @ Ab
+        total[np.ix_(cols, cols)] += aug
+    dm = sum(dims[k] for k in keys_M)
+    G, g, c = total[:dm, :dm], total[:dm, n], total[n, n]
+    return 0.5 * float(c - g @ np.linalg.solve(G, g))
+
+
+@pytest.mark.parametrize("max_keys", [3, -1], ids=["dense", "graph"])
+def test_marginal_prior_error_is_the_minimum_of_the_marginalized_cost(max_keys, monkeypatch):
+    """A marginal prior's error at its anchor is ``min over x_M`` of the FEJ cost of the factors it
+    replaces (Schur complement of the augmented system, constant included), on the dense Schur path
+    and GTSAM's partial elimination alike; so it is never negative and the window's error, which
+    Levenberg-Marquardt's relative-decrease test reads, is the true cost's."""
+    import fejgraph.engine.smoother as smoother_mod
+    monkeypatch.setattr(smoother_mod, "SCHUR_MAX_KEYS", max_keys)
+    rng = np.random.default_rng(5)
+    values, graph = _graph_for("Pose2", rng)
+    graph.append(gtsam.BetweenFactorPose2(X(1), X(3), _perturb(gtsam.Pose2(1.0, 0.2, 0.4), rng, 0.2),
+                                          gtsam.noiseModel.Isotropic.Sigma(3, 0.2)))
+    core = Smoother(Variant.FEJ)
+    core.insert(values)
+    core.add_factors(graph)
+    core.optimize()
+    core.marginalize([X(0)])                       # x1 gets its first estimate
+    core.values = core.values.retract(_random_delta(core, rng))   # the estimate moves away from it
+    touching = [core.factors[i] for i in sorted(core.slots_touching([X(1)]))]
+    expected = _marginal_minimum(touching, core.values, core.first, [X(1)], core.dims)
+    m = core.marginalize([X(1)])
+    assert len(m.prior_slots) == 1 and expected > 1e-3
+    prior = core.factors[m.prior_slots[0]]
+    assert prior.error(core.values) == pytest.approx(expected, rel=1e-9)
+
+
 def test_dense_and_graph_solvers_give_the_same_estimates(monkeypatch):
     import fejgraph.engine.smoother as smoother_mod
     steps = _imu_steps(n=7)

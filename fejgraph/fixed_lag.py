@@ -330,8 +330,13 @@ class FixedLagSmoother:
             if self.is_lock:
                 res = self._update_lock(factors, theta, stamps, remove, new_keys)
             else:
-                with self._core.transaction():
-                    res = self._update_core(factors, theta, stamps, remove, new_keys)
+                kept = dict(self._stamps)
+                try:
+                    with self._core.transaction():
+                        res = self._update_core(factors, theta, stamps, remove, new_keys)
+                except BaseException:
+                    self._stamps = kept              # the window was restored; so are the timestamps
+                    raise
         res.wall_ms = (time.perf_counter() - t0) * 1e3
         return res
 
@@ -376,12 +381,8 @@ class FixedLagSmoother:
             self._check_finite(factors, theta)
 
     def _check_finite(self, factors, theta) -> None:
-        """Each new factor's noise sigmas and its error at the current and new values must be finite."""
-        if self.is_lock:
-            vals = gtsam.Values(self._inner.calculateEstimate())
-        else:
-            vals = gtsam.Values(self._core.values)
-        vals.insert(theta)
+        """Each new factor's noise sigmas and its error at the current and new values must be finite.
+        On the FEJ core the error is checked by :meth:`_update_core` (its optimization evaluates it first)."""
         if not self.is_lock:
             for i, f in enumerate(factors):
                 if _constrained(f):
@@ -390,6 +391,11 @@ class FixedLagSmoother:
                         "constrained (hard) noise model is not supported by the FEJ core (its solve and "
                         "marginalization are weighted least squares); use a small sigma, e.g. "
                         "gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
+            if all(_noise_sigmas_valid(f) for f in factors):
+                return
+            self._name_invalid(factors, self._core.values, theta)
+        vals = gtsam.Values(self._inner.calculateEstimate())
+        vals.insert(theta)
         if all(_noise_sigmas_valid(f) for f in factors):
             graph = gtsam.NonlinearFactorGraph()
             for f in factors:
@@ -399,6 +405,15 @@ class FixedLagSmoother:
                     return
             except RuntimeError:
                 pass                                    # named below, factor by factor
+        self._name_invalid(factors, vals)
+
+    @staticmethod
+    def _name_invalid(factors, vals: gtsam.Values, theta: gtsam.Values | None = None) -> None:
+        """Raise :class:`InvalidMeasurementError` naming the first new factor whose error at ``vals`` (with
+        ``theta``) is not finite or whose noise sigmas are invalid."""
+        if theta is not None and theta.size() and not all(vals.exists(k) for k in theta.keys()):
+            vals = gtsam.Values(vals)
+            vals.insert(theta)
         for i, f in enumerate(factors):
             try:
                 e = float(f.error(vals))
@@ -410,6 +425,9 @@ class FixedLagSmoother:
                 raise InvalidMeasurementError(
                     f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
                     f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
+        if theta is None:      # called because the window's error is not finite, yet no new factor's is
+            raise InvalidMeasurementError("the window's error at the estimate is not finite, although every new "
+                                          "factor's is (a factor in the window evaluates to NaN/inf)")
 
     def _due(self) -> list[int]:
         """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""
@@ -442,11 +460,19 @@ class FixedLagSmoother:
         core = self._core
         if new_keys:
             core.insert(theta)
-        self._stamps.update(stamps)
         core.add_factors(factors)
         deleted = core.remove_factors(remove) if remove else []
+        e0 = None
+        if factors:
+            try:
+                e0 = core._lm_error(core.values)           # the optimization's first evaluation
+            except RuntimeError:
+                e0 = math.nan
+            if not math.isfinite(e0):
+                self._name_invalid(factors, core.values)     # raises; the transaction restores the window
+        self._stamps.update(stamps)
         marg = self._due()
-        opt = core.optimize()
+        opt = core.optimize(initial_error=e0)
         prior_slots: tuple = ()
         if marg:
             m = core._marginalize(marg)

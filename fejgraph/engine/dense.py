@@ -55,11 +55,9 @@ class _Columns:
 
 
 def _columns_of(lay) -> None:
-    """Offsets, size, key index and per-key column ranges of a layout with ``keys``/``dims_list``."""
+    """Offsets, size and key positions of a layout with ``keys``/``dims_list``."""
     lay.offsets = _offsets(lay.dims_list)
-    lay.n = sum(lay.dims_list)
-    lay.index = dict(zip(lay.keys, lay.offsets))
-    lay.slices = [(k, slice(j, j + d)) for k, j, d in zip(lay.keys, lay.offsets, lay.dims_list)]
+    lay.n = lay.offsets[-1] + lay.dims_list[-1] if lay.keys else 0
     lay.pos = {k: t for t, k in enumerate(lay.keys)}
 
 
@@ -70,6 +68,7 @@ def _key_cols(lay, t: int) -> np.ndarray:
 
 
 _FULL = object()       # the linear graph holds every key of the layout
+_IDENTITY = object()   # the first-estimate factors' columns are the layout's
 
 
 class DenseLayout:
@@ -83,6 +82,7 @@ class DenseLayout:
         self.dims = core.dims
         self.dims_list = [core.dims[k] for k in self.keys]
         _columns_of(self)
+        self.slices = [(k, slice(j, j + d)) for k, j, d in zip(self.keys, self.offsets, self.dims_list)]
         self.frozen = set(core.frozen)
         self.fe = core._fe_both()
         self.has_fe = bool(self.fe.nrFactors())
@@ -111,7 +111,7 @@ class DenseSystem:
         self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         n = lay.n
         self.augmented = _assemble(free_graph, lay.fe if lay.has_fe else None, fe_hessian, values, first, lay)
-        self.H, self.g = self.augmented[:n, :n], self.augmented[:n, n]
+        self.H, self.g = np.ascontiguousarray(self.augmented[:n, :n]), self.augmented[:n, n].copy()
         self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, n, lay.free
 
     def solve(self, lam: float) -> gtsam.VectorValues:
@@ -188,17 +188,18 @@ def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Valu
 def _ordering(layout) -> gtsam.Ordering:
     o = layout.__dict__.get("ordering")
     if o is None:
-        o = layout.ordering = gtsam.Ordering()
-        for k in layout.keys:
-            o.push_back(k)
+        o = layout.ordering = gtsam.Ordering(layout.keys)
     return o
 
 
-def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray]:
-    """(columns of ``[A | b]`` in sorted key order, their system columns) for the keys in ``layout``."""
+def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray] | None:
+    """(columns of ``[A | b]`` in sorted key order, their system columns) for the keys in ``layout``;
+    ``None`` when they are the layout's keys in its order (the identity)."""
+    fe_keys = [int(k) for k in fe_keys]
+    if fe_keys == layout.keys:
+        return None
     src, dst, o = [], [], 0
     for k in fe_keys:
-        k = int(k)
         d = dims[k]
         t = layout.pos.get(k)
         if t is not None:
@@ -232,7 +233,7 @@ def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gts
             gc = Am[:, :-1].T @ (b_c - b_m)
             const = float(b_c @ b_c - b_m @ b_m)
             if layout.fe_map is None:
-                layout.fe_map = _fe_map(layout, jm.keyVector(), layout.dims)
+                layout.fe_map = _fe_map(layout, jm.keyVector(), layout.dims) or _IDENTITY
         if has_h:
             hm = fe_hessian.linearize(mixed)
             lin.push_back(hm)
@@ -251,8 +252,11 @@ def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gts
         Hl[cols.cols, n] = Hl[n, cols.cols] = Hm[:m, m]
         Hl[n, n] = Hm[m, m]
     if gc is not None:
-        src, dst = layout.fe_map
-        Hl[dst, n] += gc[src]
+        if layout.fe_map is _IDENTITY:
+            Hl[:n, n] += gc
+        else:
+            src, dst = layout.fe_map
+            Hl[dst, n] += gc[src]
     for k, gk in corr.items():
         t = layout.pos.get(k)
         if t is not None:

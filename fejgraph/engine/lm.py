@@ -171,9 +171,11 @@ def hessian_diagonal(lin: gtsam.GaussianFactorGraph, dims: dict, floor: float) -
     return {k: np.maximum(v, floor) for k, v in acc.items()}
 
 
-def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, has_work: bool = True) -> LMResult:
-    """Minimize ``error`` from ``values``; ``system_at(values)`` gives a system with ``solve(lambda) -> dx``."""
-    err0 = err = float(error(values))
+def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, has_work: bool = True,
+                        err0: float | None = None) -> LMResult:
+    """Minimize ``error`` from ``values``; ``system_at(values)`` gives a system with ``solve(lambda) -> dx``;
+    ``err0``: ``error(values)`` if already evaluated."""
+    err0 = err = float(error(values)) if err0 is None else float(err0)
     it = trials = 0
     if err0 <= s.error_tol or not has_work:
         return LMResult(0, 0, err0, err0, values)

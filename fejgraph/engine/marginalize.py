@@ -37,6 +37,19 @@ SCHUR_MAX_KEYS = 3
 RANK_TOL = 1e-12
 
 
+def _determined(H_MM: np.ndarray, rank_tol: float):
+    """The Cholesky factor of ``H_MM`` if every pivot of the diagonally scaled ``H_MM`` exceeds
+    ``rank_tol``, else ``None``. One factorization of ``H_MM`` itself: the scaled matrix's pivots are
+    ``L_jj^2 / H_jj`` (the scaling multiplies ``L``'s rows by ``1 / sqrt(H_jj)``)."""
+    diag = H_MM.diagonal().tolist()
+    if not diag or min(diag) <= 0.0:
+        return None
+    c, info = dpotrf(H_MM, lower=0, clean=1)
+    if info != 0 or any(p * p <= rank_tol * h for p, h in zip(c.diagonal().tolist(), diag)):
+        return None
+    return c
+
+
 def _check_block(H_MM: np.ndarray, keys_M, rank_tol: float) -> None:
     d = np.sqrt(np.maximum(np.diag(H_MM), 0.0))
     bad = not np.all(d > 0.0)
@@ -60,11 +73,8 @@ def schur_prior(Hl: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values
     if not dm:
         return []
     H_MM = Hl[:dm, :dm]
-    # one Cholesky for the test and the solve: the pivots of the diagonally scaled H_MM are
-    # L_jj^2 / H_jj (the scaling multiplies L's rows by 1/sqrt(H_jj))
-    c, info = dpotrf(H_MM, lower=0, clean=1)
-    diag = H_MM.diagonal().tolist()
-    if info != 0 or min(diag) <= 0.0 or any(p * p <= rank_tol * h for p, h in zip(c.diagonal().tolist(), diag)):
+    c = _determined(H_MM, rank_tol)          # one Cholesky for the test and the solve
+    if c is None:
         _check_block(np.array(H_MM), keys_M, rank_tol)     # names the keys (raises)
         names = ", ".join(key_name(k) for k in keys_M)
         raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
@@ -93,15 +103,15 @@ def schur_prior(Hl: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values
 
 def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_tol: float = RANK_TOL) -> None:
     """Raise :class:`UnderconstrainedError` if the information of ``keys_M`` in ``lin`` is singular."""
-    mset = set(keys_M)
-    order = gtsam.Ordering()
-    for k in keys_M:
-        order.push_back(k)
-    for k in list(lin.keyVector()):
-        if int(k) not in mset:
-            order.push_back(int(k))
+    order = gtsam.Ordering(list(keys_M))         # the other keys follow (GTSAM completes a partial ordering)
     dm = sum(dims[k] for k in keys_M)
-    _check_block(lin.augmentedHessian(order)[:dm, :dm], keys_M, rank_tol)
+    H_MM = lin.augmentedHessian(order)[:dm, :dm]
+    if _determined(H_MM, rank_tol) is None:
+        _check_block(H_MM, keys_M, rank_tol)     # the diagonally scaled test; raises naming the keys
+        names = ", ".join(key_name(k) for k in keys_M)
+        raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
+                                    f"information <= {rank_tol:g} relative to its diagonal) among: {names}",
+                                    tuple(keys_M))
 
 
 def _cholesky_pivots(S: np.ndarray) -> np.ndarray:
@@ -116,9 +126,7 @@ def eliminate_to_priors(lin: gtsam.GaussianFactorGraph, keys_M, values: gtsam.Va
     """``x_M`` eliminated from ``lin``: the remaining factors combined into one ``LinearContainerFactor`` on
     ``x_R``, anchored at ``values`` (the linear-term corrections on ``x_R`` alone are folded in with it).
     ``qr``: eliminate by Householder QR (``lin`` all Jacobian factors); the prior is then a Jacobian factor."""
-    order = gtsam.Ordering()
-    for k in keys_M:
-        order.push_back(k)
+    order = gtsam.Ordering(list(keys_M))
     with gtsam_errors():
         _, rem = (lin.eliminatePartialMultifrontal(order, gtsam.EliminateQR) if qr
                   else lin.eliminatePartialMultifrontal(order))

@@ -375,12 +375,14 @@ class Smoother:
         self._fe_compact = (self.version, g)
         return g
 
-    def optimize(self) -> LMResult:
-        """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated."""
+    def optimize(self, initial_error: float | None = None) -> LMResult:
+        """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated.
+        ``initial_error``: the window's error at the estimate, if the caller has evaluated it."""
         if not self.num_factors():
             return LMResult(0, 0, 0.0, 0.0, self.values)
         self._ordering = None
-        res = levenberg_marquardt(self.system_at, self._lm_error, self.values, self.lm, bool(self.dims))
+        res = levenberg_marquardt(self.system_at, self._lm_error, self.values, self.lm, bool(self.dims),
+                                  initial_error)
         self.values = res.values
         self._marginals = self._schur_factor = None
         return res
@@ -415,7 +417,7 @@ class Smoother:
             self.monitor.before(self)
         mset = set(keys_M)
         slots = sorted(self.slots_touching(keys_M))
-        keys_R = sorted(self.neighbors(keys_M) - mset)
+        keys_R = sorted({k for i in slots for k in self.slot_keys[i]} - mset)
         new_fe: list[int] = []
         if self.variant is Variant.FEJ:
             new_fe = self.record_first_estimates(keys_R)
@@ -430,7 +432,7 @@ class Smoother:
             keys_Me = [k for k in keys_M if k not in self.frozen]
             if not qr and len(keys_R) <= SCHUR_MAX_KEYS:
                 # small blanket: the dense Schur complement (one augmentedHessian, LAPACK)
-                lay = KeyLayout(keys_Me + keys_R, self.dims)
+                lay = KeyLayout(keys_Me + keys_R, self.dims)     # keys_M first: sorted order in a chain
                 Hl = fej_augmented_hessian(subs[id(self._free_g)], subs[id(self._fe_j)], subs[id(self._fe_h)],
                                            self.values, self.first, lay)
                 out = schur_prior(Hl, keys_Me, keys_R, self.dims, self.values)

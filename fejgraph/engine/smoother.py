@@ -566,7 +566,8 @@ class Smoother:
                 "dims": dict(self.dims), "frozen": set(self.frozen), "marginalized": set(self.marginalized),
                 "factors": list(self.factors), "slot_keys": list(self.slot_keys),
                 "key_slots": {k: set(v) for k, v in self.key_slots.items()}, "fe_slots": set(self.fe_slots),
-                "prior_slots": set(self.prior_slots), "holes": deque(self._holes)}
+                "prior_slots": set(self.prior_slots), "holes": deque(self._holes),
+                "retired": set(self.__dict__.get("_retired", ()))}
 
     def restore(self, snap: dict) -> None:
         self.values, self.first = gtsam.Values(snap["values"]), gtsam.Values(snap["first"])
@@ -576,6 +577,8 @@ class Smoother:
         self.key_slots = {k: set(v) for k, v in snap["key_slots"].items()}
         self.fe_slots, self.prior_slots = set(snap["fe_slots"]), set(snap["prior_slots"])
         self._holes = deque(snap["holes"])
+        if "_retired" in self.__dict__ or snap["retired"]:      # KEEP's retired poses (engine.marginalize)
+            self._retired = set(snap["retired"])
         self._rebuild_graphs()
         self._dense_layout = None
 

@@ -138,3 +138,23 @@ def test_refusals_and_degenerate_points():
     with pytest.raises(UnderconstrainedError, match="l1"):
         check_points_determined(info, [L(0), L(1)])
     check_points_determined(info[:1], [L(0)])
+
+
+def test_failed_retirement_leaves_the_retired_keys_as_they_were(monkeypatch):
+    """retire_and_marginalize is atomic, its registry of retired keys included."""
+    import fejgraph.engine.marginalize as marg
+
+    core, _ = _run(retire=True)
+    before = retired_keys(core)
+    assert before
+    keys = sorted(core.dims)
+    leaving = min(k for k in keys if gtsam.Symbol(k).chr() == ord("x") and k not in before)
+
+    def fail(*_args, **_kwargs):
+        raise UnderconstrainedError("injected", ())
+
+    monkeypatch.setattr(marg, "marginalize_linear_points", fail)
+    gone = [k for k in keys if gtsam.Symbol(k).chr() == ord("l")][:1]
+    with pytest.raises(UnderconstrainedError, match="injected"):
+        marg.retire_and_marginalize(core, [leaving], gone)
+    assert retired_keys(core) == before and sorted(core.dims) == keys

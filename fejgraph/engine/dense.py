@@ -51,7 +51,7 @@ class _Columns:
         self.full = len(pos) == len(layout.keys)
         self.cols = np.arange(layout.n) if self.full else (
             np.concatenate([_key_cols(layout, t) for t in pos]) if pos else np.zeros(0, np.int64))
-        self.grid = None if self.full else np.ix_(self.cols, self.cols)
+        self.grid = np.ix_(self.cols, self.cols)
 
 
 def _columns_of(lay) -> None:
@@ -248,9 +248,11 @@ def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gts
         Hm = lin.augmentedHessian(cols.ordering)
         m = len(cols.cols)
         Hl = np.zeros((n + 1, n + 1))
+        # the graph's keys outside the layout (frozen ones) come after its keys in Hm: the linear
+        # term and the constant are Hm's last column (dx = 0 on the keys left out)
         Hl[cols.grid] = Hm[:m, :m]
-        Hl[cols.cols, n] = Hl[n, cols.cols] = Hm[:m, m]
-        Hl[n, n] = Hm[m, m]
+        Hl[cols.cols, n] = Hl[n, cols.cols] = Hm[:m, -1]
+        Hl[n, n] = Hm[-1, -1]
     if gc is not None:
         if layout.fe_map is _IDENTITY:
             Hl[:n, n] += gc

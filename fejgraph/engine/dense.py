@@ -23,10 +23,12 @@ from scipy.linalg.lapack import dpotrf, dpotrs
 from fejgraph.engine.linearize import hessian_correction, mixed_point
 from fejgraph.errors import UnderconstrainedError, key_name
 
-__all__ = ["DenseSystem", "DENSE_MAX_DIM"]
+__all__ = ["DenseSystem", "DENSE_MAX_DIM", "DENSE_NO_SCHUR_MAX_DIM"]
 
 #: windows up to this many tangent dimensions are solved densely
 DENSE_MAX_DIM = 240
+#: and up to this many where the landmark Schur path does not apply (engine.schur)
+DENSE_NO_SCHUR_MAX_DIM = 300
 
 
 def _offsets(dims_list) -> list:

@@ -32,7 +32,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.linearize import linearize_window, mixed_point
-from fejgraph.engine.dense import DENSE_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_augmented_hessian
+from fejgraph.engine.dense import DENSE_MAX_DIM, DENSE_NO_SCHUR_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_augmented_hessian
 from fejgraph.engine.exact_jacobian import exact_fej_graph
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
 from fejgraph.engine.schur import SchurSystem, schur_layout
@@ -301,10 +301,15 @@ class Smoother:
                                 self.first, self.dims, gradient)
 
     def dense(self) -> bool:
-        """Solve densely (:mod:`fejgraph.engine.dense`, Cholesky): at most ``DENSE_MAX_DIM`` dimensions."""
+        """Solve densely (:mod:`fejgraph.engine.dense`, Cholesky): at most ``DENSE_MAX_DIM`` dimensions, or
+        at most ``DENSE_NO_SCHUR_MAX_DIM`` where the Schur path does not apply (a KEEP window whose prior
+        covers its landmarks: GTSAM's elimination from Python cost 4.7 ms a solve against 1.2 ms dense
+        on EuRoC's 225-270-dimensional windows)."""
         cached = self.__dict__.get("_dense_at")
         if cached is None or cached[0] != self.version:
-            cached = self._dense_at = (self.version, sum(self.dims.values()) <= DENSE_MAX_DIM)
+            n = sum(self.dims.values())
+            dense = n <= DENSE_MAX_DIM or (n <= DENSE_NO_SCHUR_MAX_DIM and self._schur_layout_of_window() is None)
+            cached = self._dense_at = (self.version, dense)
         return cached[1]
 
     def system_at(self, values: gtsam.Values):
@@ -328,6 +333,13 @@ class Smoother:
         """The window's :class:`~fejgraph.engine.schur.SchurLayout` (cached per structure), or ``None``
         where the Schur path does not apply (:func:`~fejgraph.engine.schur.schur_layout`)."""
         if not self.schur or self.dense():
+            return None
+        return self._schur_layout_of_window()
+
+    def _schur_layout_of_window(self):
+        """:func:`~fejgraph.engine.schur.schur_layout` of the window (cached per structure; ``None`` with
+        ``schur`` off or where it does not apply), whatever the size."""
+        if not self.schur:
             return None
         if self._schur_layout is None or self._schur_layout[0] != self.version:
             self._schur_layout = (self.version, schur_layout(self))

@@ -382,6 +382,7 @@ def test_dense_and_graph_solvers_give_the_same_estimates(monkeypatch):
     out = []
     for limit in (10 ** 6, -1):                       # dense, then GTSAM's multifrontal elimination
         monkeypatch.setattr(smoother_mod, "DENSE_MAX_DIM", limit)
+        monkeypatch.setattr(smoother_mod, "DENSE_NO_SCHUR_MAX_DIM", limit)
         sm = FixedLagSmoother(0.35)
         for g, v, ts in steps:
             sm.update(g, v, ts)
@@ -413,6 +414,7 @@ def test_exact_jacobian_factors_equal_the_fej_quadratic():
 def test_qr_solver_equals_cholesky_on_a_well_conditioned_window(dense, monkeypatch):
     import fejgraph.engine.smoother as smoother_mod
     monkeypatch.setattr(smoother_mod, "DENSE_MAX_DIM", 10 ** 6 if dense else -1)
+    monkeypatch.setattr(smoother_mod, "DENSE_NO_SCHUR_MAX_DIM", 10 ** 6 if dense else -1)
     steps = _imu_steps(n=7)
     out = []
     for solver in ("MULTIFRONTAL_CHOLESKY", "MULTIFRONTAL_QR"):
@@ -497,3 +499,21 @@ def test_estimate_gives_each_value_in_its_gtsam_type():
     np.testing.assert_array_equal(core.estimate(X(2)), np.arange(7.0))
     with pytest.raises(UnknownKeyError, match="x9"):
         core.estimate(X(9))
+
+
+def test_windows_without_a_schur_path_stay_dense_up_to_their_own_limit(monkeypatch):
+    """Above DENSE_MAX_DIM a window is solved densely only if the landmark Schur path does not apply
+    (and it has at most DENSE_NO_SCHUR_MAX_DIM dimensions)."""
+    import fejgraph.engine.smoother as smoother_mod
+    core = Smoother(Variant.FEJ)
+    v = gtsam.Values()
+    for i in range(5):
+        v.insert(X(i), gtsam.Pose3(gtsam.Rot3(), np.array([i, 0.0, 0.0])))
+    core.insert(v)
+    core.add_factors([gtsam.PriorFactorPose3(X(i), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1.0))
+                      for i in range(5)])
+    monkeypatch.setattr(smoother_mod, "DENSE_MAX_DIM", 12)            # 30 dimensions: above it
+    for no_schur, expected in ((60, True), (24, False)):
+        monkeypatch.setattr(smoother_mod, "DENSE_NO_SCHUR_MAX_DIM", no_schur)
+        core._changed()
+        assert core._schur_layout_of_window() is None and core.dense() is expected

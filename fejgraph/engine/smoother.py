@@ -39,7 +39,7 @@ from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
 from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, typed_value, value_type
-from fejgraph.errors import UnknownKeyError, key_name
+from fejgraph.errors import UnderconstrainedError, UnknownKeyError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.variants import Variant
 
@@ -540,6 +540,9 @@ class Smoother:
         self._check_key(key)
         if key in self.frozen:
             return np.zeros((self.dims[key], self.dims[key]))
+        if not self.key_slots.get(key):
+            raise UnderconstrainedError(f"key {key_name(key)} has no factor left in the window (every measurement "
+                                        "of it was removed): its covariance is undetermined", (key,))
         lay = self._schur()
         if lay is not None:
             C = self._schur_covariance(lay, key)

@@ -517,3 +517,20 @@ def test_windows_without_a_schur_path_stay_dense_up_to_their_own_limit(monkeypat
         monkeypatch.setattr(smoother_mod, "DENSE_NO_SCHUR_MAX_DIM", no_schur)
         core._changed()
         assert core._schur_layout_of_window() is None and core.dense() is expected
+
+
+def test_covariance_of_a_key_without_factors_names_it():
+    """A key whose every factor was removed has no information: the error names it (it was a bare
+    KeyError on the Schur path)."""
+    core = Smoother(Variant.FEJ)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose2())
+    v.insert(X(1), gtsam.Pose2(1, 0, 0))
+    core.insert(v)
+    n = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
+    slots = core.add_factors([gtsam.PriorFactorPose2(X(0), gtsam.Pose2(), n),
+                              gtsam.BetweenFactorPose2(X(0), X(1), gtsam.Pose2(1, 0, 0), n)])
+    assert core.covariance(X(1)).shape == (3, 3)
+    core.remove_factors([slots[1]])
+    with pytest.raises(UnderconstrainedError, match="x1 has no factor"):
+        core.covariance(X(1))

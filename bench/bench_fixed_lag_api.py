@@ -27,14 +27,18 @@ import time
 import gtsam
 import numpy as np
 
+from fejgraph.engine.lm import LMSettings
 from fejgraph.fixed_lag import FixedLagSmoother
 from fejgraph.gtsam_smoothers import make_lm_params
 from fejgraph.metrics import summarize_runs
-from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
 from sims.vo_backends_gtsam import GtsamFactorBuilder, observed_landmarks
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import SmootherVoBackend, run_vo
+
+
+#: ``--params core``: 10 LM iterations, absolute tolerance 1e-10, damping up to 1e10
+CORE_LM = LMSettings(max_iterations=10, absolute_error_tol=1e-10, lambda_upper_bound=1e10)
 
 
 class FixedLagApiBackend:
@@ -88,12 +92,12 @@ def main(argv=None) -> None:
     ap.add_argument("--window", type=int, default=40, help="poses in the window (lag = window - 0.5 steps)")
     ap.add_argument("--params", choices=["gtsam", "core"], default="gtsam",
                     help="LM settings of the API run: GTSAM's defaults (as a drop-in user would pass them to "
-                         "both smoothers) or the core's SmootherParams() (those of the core FEJ run)")
+                         "both smoothers) or CORE_LM (the study smoother's iteration cap and lambda schedule)")
     args = ap.parse_args(argv)
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=args.duration), args.seed, args.seed)
     cam, W, lag = ds.camera_model, args.window, args.window - 0.5
     lm = make_lm_params()
-    api_params = lm if args.params == "gtsam" else SmootherParams()
+    api_params = lm if args.params == "gtsam" else CORE_LM
     print(f"# stereo VO room, {args.duration:.0f} s, {ds.n_frames} frames, window {W}, seed {args.seed}, "
           f"API params: {args.params}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")

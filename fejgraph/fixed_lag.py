@@ -127,13 +127,7 @@ def _lm_settings(params) -> tuple[LMSettings, object]:
         return params, params.to_gtsam()
     if isinstance(params, gtsam.ISAM2Params):
         return LMSettings(), params
-    from fejgraph.smoother import SmootherParams   # the study smoother's settings
-    if isinstance(params, SmootherParams):
-        s = LMSettings(max_iterations=params.max_iterations, relative_error_tol=params.relative_tol,
-                       absolute_error_tol=params.absolute_tol, lambda_initial=params.lambda_initial,
-                       lambda_factor=params.lambda_factor, lambda_upper_bound=params.lambda_max)
-        return s, s.to_gtsam()
-    raise TypeError(f"params must be gtsam.LevenbergMarquardtParams, gtsam.ISAM2Params, LMSettings or SmootherParams, "
+    raise TypeError(f"params must be gtsam.LevenbergMarquardtParams, gtsam.ISAM2Params or fejgraph.engine.LMSettings, "
                     f"got {type(params).__name__}")
 
 

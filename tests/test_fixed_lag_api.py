@@ -374,7 +374,7 @@ def test_params_mapping():
     assert sm.core.lm.max_iterations == 3 and sm.params().getMaxIterations() == 3
     sm = FixedLagSmoother(1.0, gtsam.ISAM2Params())             # IncrementalFixedLagSmoother's signature
     assert isinstance(sm.params(), gtsam.ISAM2Params) and sm.core.lm == LMSettings()
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="LevenbergMarquardtParams, gtsam.ISAM2Params or fejgraph.engine.LMSettings"):
         FixedLagSmoother(1.0, params="fast")
     for bad in (float("nan"), -1.0):
         with pytest.raises(ValueError, match="smootherLag"):

@@ -55,7 +55,7 @@ from fejgraph.engine.blas import blas_limit
 from fejgraph.engine.lm import LMSettings
 from fejgraph.engine.lock import GTSAM_BATCH, GTSAM_INCREMENTAL
 from fejgraph.engine.smoother import Smoother
-from fejgraph.engine.value_types import default_has_first_estimate, typed_value
+from fejgraph.engine.value_types import default_has_first_estimate, typed_value, value_type
 from fejgraph.errors import (ConfigError, DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError,
                              TimestampError, UnknownKeyError, key_name)
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors
@@ -219,6 +219,236 @@ def _sigmas_valid(model) -> bool:
     return bool(not np.any(np.isnan(s)) and np.all(s >= 0))   # inf: a zero precision, legitimate in GTSAM
 
 
+def _name_invalid(factors, vals: gtsam.Values, theta: gtsam.Values | None = None) -> None:
+    """Raise :class:`InvalidMeasurementError` naming the first new factor whose error at ``vals`` (with
+    ``theta``) is not finite or whose noise sigmas are invalid."""
+    if theta is not None and theta.size() and not all(vals.exists(k) for k in theta.keys()):
+        vals = gtsam.Values(vals)
+        vals.insert(theta)
+    for i, f in enumerate(factors):
+        try:
+            e = float(f.error(vals))
+        except RuntimeError as exc:
+            raise InvalidMeasurementError(f"new factor {i} ({type(f).__name__}) on "
+                                          f"{', '.join(key_name(int(k)) for k in f.keys())}: {exc}") from exc
+        if not math.isfinite(e) or not _noise_sigmas_valid(f):
+            what = "error is" if not math.isfinite(e) else "noise sigmas are"
+            raise InvalidMeasurementError(
+                f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
+                f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
+    if theta is None:      # called because the window's error is not finite, yet no new factor's is
+        raise InvalidMeasurementError("the window's error at the estimate is not finite, although every new "
+                                      "factor's is (a factor in the window evaluates to NaN/inf)")
+
+class _Window:
+    """One fixed-lag window behind :class:`FixedLagSmoother`: it optimizes, marginalizes and answers the
+    queries; the drop-in converts and checks the input and keeps the keys' bookkeeping."""
+
+    core: Smoother | None = None     #: the FEJ core (None for GTSAM's own smoothers)
+    monitor = None                   #: the core's ObservabilityMonitor, or None
+    passthrough = None               #: whose other public attributes the drop-in exposes (GTSAM's smoother)
+
+    def __init__(self, variant: Variant, lag: float):
+        self.variant, self.lag = variant, lag
+        self.smoother = None         #: the estimator underneath
+
+    def set_lag(self, lag: float) -> None:
+        self.lag = lag
+
+    def ordering(self, keys) -> gtsam.Ordering:
+        o = gtsam.Ordering()
+        for k in keys:
+            o.push_back(k)
+        return o
+
+    def first_estimate(self, key: int):
+        return None
+
+    # Each window: timestamps(), n_slots(), check_factors(factors, theta), update(factors, theta, stamps,
+    # remove, new_keys, keys) -> FixedLagSmootherResult, estimate(), marginal_covariance(key, recoveries),
+    # linearization_point(), delta(), factors().
+
+
+class _CoreWindow(_Window):
+    """FEJ / STANDARD / FIXED / BATCH: :class:`fejgraph.engine.Smoother` with GTSAM's timestamp rule."""
+
+    def __init__(self, variant, lag, settings, params, has_first_estimate, monitor):
+        super().__init__(variant, lag)
+        self.core = self.smoother = Smoother(variant, settings, has_first_estimate or default_has_first_estimate)
+        self.core.monitor = self.monitor = monitor
+        self.core.fold_priors = True
+        self.stamps: dict[int, float] = {}
+
+    def timestamps(self) -> dict:
+        return dict(self.stamps)
+
+    def n_slots(self) -> int:
+        return len(self.core.factors)
+
+    def check_factors(self, factors, theta) -> None:
+        """No constrained noise model; valid noise sigmas (the error is checked by :meth:`update`: the
+        optimization evaluates it first)."""
+        for i, f in enumerate(factors):
+            if _constrained(f):
+                raise ConfigError(
+                    f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: a "
+                    "constrained (hard) noise model is not supported by the FEJ core (its solve and "
+                    "marginalization are weighted least squares); use a small sigma, e.g. "
+                    "gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
+        if not all(_noise_sigmas_valid(f) for f in factors):
+            _name_invalid(factors, self.core.values, theta)
+
+    def _due(self) -> list[int]:
+        """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""
+        if self.variant is Variant.BATCH or not self.stamps or not math.isfinite(self.lag):
+            return []
+        cut = max(self.stamps.values()) - self.lag
+        return [k for k, t in self.stamps.items() if t < cut]
+
+    def update(self, factors, theta, stamps, remove, new_keys, keys):
+        kept = dict(self.stamps)
+        try:
+            with self.core.transaction():
+                return self._update(factors, theta, stamps, remove, new_keys, keys)
+        except BaseException:
+            self.stamps = kept              # the window was restored; so are the timestamps
+            raise
+
+    def _update(self, factors, theta, stamps, remove, new_keys, keys):
+        core = self.core
+        if new_keys:
+            core.insert(theta)
+        core.add_factors(factors)
+        deleted = core.remove_factors(remove) if remove else []
+        e0 = None
+        if factors:
+            try:
+                e0 = core._lm_error(core.values)           # the optimization's first evaluation
+            except RuntimeError:
+                e0 = math.nan
+            if not math.isfinite(e0):
+                _name_invalid(factors, core.values)          # raises; the transaction restores the window
+        self.stamps.update(stamps)
+        marg = self._due()
+        opt = core.optimize(initial_error=e0)
+        prior_slots: tuple = ()
+        if marg:
+            m = core._marginalize(marg)
+            deleted = sorted(set(deleted) | set(m.removed_slots))
+            prior_slots = m.prior_slots
+            for k in marg:
+                self.stamps.pop(k, None)
+        n_fe = core.first.size()
+        return FixedLagSmootherResult(iterations=opt.iterations, intermediateSteps=opt.trials,
+                                      nonlinearVariables=len(keys) + len(new_keys) - len(marg) - n_fe,
+                                      linearVariables=n_fe, error=opt.error_after, marginalizedKeys=tuple(marg),
+                                      marginalFactorIndices=tuple(prior_slots), deletedFactorIndices=tuple(deleted))
+
+    def estimate(self) -> gtsam.Values:
+        return self.core.values
+
+    def first_estimate(self, key: int):
+        if not self.core.first.exists(key):
+            return None
+        return typed_value(self.core.first, key, self.core.type_of(key))
+
+    def marginal_covariance(self, key: int, recoveries: dict) -> np.ndarray:
+        C, how = recover_covariance(self.core, key)
+        recoveries[how.step] = recoveries.get(how.step, 0) + 1
+        return C
+
+    def linearization_point(self) -> gtsam.Values:
+        return self.core.linearization_point()
+
+    def delta(self) -> gtsam.VectorValues:
+        return self.core.linearization_point().localCoordinates(self.core.values)
+
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        g.push_back(self.core.graph())
+        return g
+
+
+class _LockWindow(_Window):
+    """LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``."""
+
+    def __init__(self, variant, lag, settings, params, has_first_estimate, monitor):
+        super().__init__(variant, lag)
+        if monitor is not None:
+            raise ConfigError(f"monitor: {variant.value} runs GTSAM's own smoother, which the observability "
+                              "monitor cannot see into; use fej, standard or fixed")
+        if variant is Variant.LOCK_BATCH:
+            lm = params if isinstance(params, gtsam.LevenbergMarquardtParams) else settings.to_gtsam()
+            self.smoother = GTSAM_BATCH(lag, lm)
+        else:
+            self.smoother = (GTSAM_INCREMENTAL(lag, params) if isinstance(params, gtsam.ISAM2Params)
+                             else GTSAM_INCREMENTAL(lag))
+        self.passthrough = self.smoother
+
+    def set_lag(self, lag: float) -> None:
+        self.lag = lag
+        self.smoother.setSmootherLag(lag)
+
+    def timestamps(self) -> dict:
+        return dict(self.smoother.timestamps())
+
+    def n_slots(self) -> int:
+        return self.smoother.getFactors().size()
+
+    def check_factors(self, factors, theta) -> None:
+        """Valid noise sigmas and a finite error at the estimate with the new values."""
+        vals = gtsam.Values(self.smoother.calculateEstimate())
+        vals.insert(theta)
+        if all(_noise_sigmas_valid(f) for f in factors):
+            try:
+                if math.isfinite(_graph(factors).error(vals)):    # errors are >= 0: a finite sum has finite terms
+                    return
+            except RuntimeError:
+                pass                                              # named below, factor by factor
+        _name_invalid(factors, vals)
+
+    def update(self, factors, theta, stamps, remove, new_keys, keys):
+        with gtsam_errors():
+            res = self.smoother.update(_graph(factors), theta, stamps, remove)
+        est = self.smoother.calculateEstimate()
+        gone = {k for k in (*keys, *new_keys) if not est.exists(k)}
+        return FixedLagSmootherResult(iterations=res.getIterations(), intermediateSteps=res.getIntermediateSteps(),
+                                      nonlinearVariables=res.getNonlinearVariables(),
+                                      linearVariables=res.getLinearVariables(), error=res.getError(),
+                                      marginalizedKeys=tuple(sorted(gone)))
+
+    def estimate(self) -> gtsam.Values:
+        return self.smoother.calculateEstimate()
+
+    def marginal_covariance(self, key: int, recoveries: dict) -> np.ndarray:
+        if self.variant is Variant.LOCK_BATCH:
+            return batch_fixed_lag_covariance(self.smoother, key)
+        with gtsam_errors(key):
+            C = np.asarray(self.smoother.marginalCovariance(key))
+        return 0.5 * (C + C.T)
+
+    def linearization_point(self) -> gtsam.Values:
+        return self.smoother.getLinearizationPoint()
+
+    def delta(self) -> gtsam.VectorValues:
+        return self.smoother.getDelta()
+
+    def ordering(self, keys) -> gtsam.Ordering:
+        if hasattr(self.smoother, "getOrdering"):
+            return self.smoother.getOrdering()
+        return super().ordering(keys)
+
+    def factors(self) -> gtsam.NonlinearFactorGraph:
+        return self.smoother.getFactors()
+
+
+def _graph(factors) -> gtsam.NonlinearFactorGraph:
+    graph = gtsam.NonlinearFactorGraph()
+    for f in factors:
+        graph.push_back(f)
+    return graph
+
+
 class FixedLagSmoother:
     """GTSAM's fixed-lag smoother API with FEJ marginalization (see the module docstring).
 
@@ -234,28 +464,14 @@ class FixedLagSmoother:
                  blas_threads: int | None = 1, monitor=None):
         self._blas = _check_blas_threads(blas_threads)
         self._variant = _parse_variant(variant)
-        self._lag = _check_lag(smootherLag)
-        self._settings, self._params = _lm_settings(params)
-        self._stamps: dict[int, float] = {}
+        lag = _check_lag(smootherLag)
+        settings, self._params = _lm_settings(params)
         self._order: dict[int, None] = {}        # active keys in insertion order
         self._ever: set[int] = set()
-        self._inner = None
-        self._core = None
         #: how many covariances each step of :func:`~fejgraph.covariance.recover_covariance` gave
         self.covariance_recoveries: dict[int, int] = {}
-        if monitor is not None and self._variant in (Variant.LOCK_BATCH, Variant.LOCK_INCREMENTAL):
-            raise ConfigError(f"monitor: {self._variant.value} runs GTSAM's own smoother, which the observability "
-                              "monitor cannot see into; use fej, standard or fixed")
-        if self._variant is Variant.LOCK_BATCH:
-            lm = self._params if isinstance(self._params, gtsam.LevenbergMarquardtParams) else self._settings.to_gtsam()
-            self._inner = GTSAM_BATCH(self._lag, lm)
-        elif self._variant is Variant.LOCK_INCREMENTAL:
-            self._inner = (GTSAM_INCREMENTAL(self._lag, self._params) if isinstance(self._params, gtsam.ISAM2Params)
-                           else GTSAM_INCREMENTAL(self._lag))
-        else:
-            self._core = Smoother(self._variant, self._settings, has_first_estimate or default_has_first_estimate)
-            self._core.monitor = monitor
-            self._core.fold_priors = True
+        window = _LockWindow if self._variant.is_gtsam else _CoreWindow
+        self._window = window(self._variant, lag, settings, self._params, has_first_estimate, monitor)
 
     # ------------------------------------------------------------------ basics
     @property
@@ -267,38 +483,36 @@ class FixedLagSmoother:
         """The :class:`fejgraph.observability.ObservabilityMonitor` given to the constructor (or None): it
         records, at every marginalization, the information the marginal priors gained along the
         unobservable directions (0 for FEJ; grows for STANDARD) and warns once past its threshold."""
-        return None if self._core is None else self._core.monitor
+        return self._window.monitor
 
     @property
     def is_lock(self) -> bool:
-        return self._inner is not None
+        return self._variant.is_gtsam
 
     @property
     def core(self) -> Smoother | None:
         """The :class:`fejgraph.engine.Smoother` (None for the LOCK variants)."""
-        return self._core
+        return self._window.core
 
     @property
     def smoother(self):
         """The core smoother, or GTSAM's own smoother for the LOCK variants."""
-        return self._inner if self.is_lock else self._core
+        return self._window.smoother
 
     def smootherLag(self) -> float:
-        return self._lag
+        return self._window.lag
 
     def setSmootherLag(self, smootherLag: float) -> None:
-        self._lag = _check_lag(smootherLag)
-        if self.is_lock:
-            self._inner.setSmootherLag(self._lag)
+        self._window.set_lag(_check_lag(smootherLag))
 
     def params(self):
         return self._params
 
     def timestamps(self) -> dict:
-        return dict(self._inner.timestamps()) if self.is_lock else dict(self._stamps)
+        return self._window.timestamps()
 
     def __repr__(self) -> str:
-        return f"FixedLagSmoother(variant={self._variant.value}, lag={self._lag}, {len(self._order)} keys)"
+        return f"FixedLagSmoother(variant={self._variant.value}, lag={self._window.lag}, {len(self._order)} keys)"
 
     def print(self, s: str = "") -> None:  # noqa: A003 - GTSAM's name
         print(f"{s}{self!r}")
@@ -321,21 +535,14 @@ class FixedLagSmoother:
         t0 = time.perf_counter()
         with blas_limit(self._blas):
             self._validate(factors, theta, new_keys, stamps, remove)
-            if self.is_lock:
-                res = self._update_lock(factors, theta, stamps, remove, new_keys)
-            else:
-                kept = dict(self._stamps)
-                try:
-                    with self._core.transaction():
-                        res = self._update_core(factors, theta, stamps, remove, new_keys)
-                except BaseException:
-                    self._stamps = kept              # the window was restored; so are the timestamps
-                    raise
+            res = self._window.update(factors, theta, stamps, remove, new_keys, self._order)
+        self._ever.update(new_keys)
+        for k in new_keys:
+            self._order[k] = None
+        for k in res.marginalizedKeys:
+            self._order.pop(k, None)
         res.wall_ms = (time.perf_counter() - t0) * 1e3
         return res
-
-    def _active(self, key: int) -> bool:
-        return key in self._order
 
     def _validate(self, factors, theta, new_keys, stamps, remove) -> None:
         new = set(new_keys)
@@ -365,156 +572,41 @@ class FixedLagSmoother:
                                                "which was already marginalized")
                 raise UnknownKeyError(f"new factor {i} ({type(f).__name__}) is on key {key_name(k)}, which has "
                                       "no value (insert it in newTheta in the same update)")
-        n_slots = self._inner.getFactors().size() if self.is_lock else len(self._core.factors)
+        n_slots = self._window.n_slots()
         for i in remove:
             if not 0 <= i < n_slots:
                 raise IndexError(f"factorsToRemove: index {i} is not a factor slot (0..{n_slots - 1})")
         if new_keys:
             _check_values_finite(theta, new_keys)
         if factors:
-            self._check_finite(factors, theta)
-
-    def _check_finite(self, factors, theta) -> None:
-        """Each new factor's noise sigmas and its error at the current and new values must be finite.
-        On the FEJ core the error is checked by :meth:`_update_core` (its optimization evaluates it first)."""
-        if not self.is_lock:
-            for i, f in enumerate(factors):
-                if _constrained(f):
-                    raise ConfigError(
-                        f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: a "
-                        "constrained (hard) noise model is not supported by the FEJ core (its solve and "
-                        "marginalization are weighted least squares); use a small sigma, e.g. "
-                        "gtsam.noiseModel.Isotropic.Sigma(d, 1e-6)")
-            if all(_noise_sigmas_valid(f) for f in factors):
-                return
-            self._name_invalid(factors, self._core.values, theta)
-        vals = gtsam.Values(self._inner.calculateEstimate())
-        vals.insert(theta)
-        if all(_noise_sigmas_valid(f) for f in factors):
-            graph = gtsam.NonlinearFactorGraph()
-            for f in factors:
-                graph.push_back(f)
-            try:
-                if math.isfinite(graph.error(vals)):    # errors are >= 0: a finite sum has finite terms
-                    return
-            except RuntimeError:
-                pass                                    # named below, factor by factor
-        self._name_invalid(factors, vals)
-
-    @staticmethod
-    def _name_invalid(factors, vals: gtsam.Values, theta: gtsam.Values | None = None) -> None:
-        """Raise :class:`InvalidMeasurementError` naming the first new factor whose error at ``vals`` (with
-        ``theta``) is not finite or whose noise sigmas are invalid."""
-        if theta is not None and theta.size() and not all(vals.exists(k) for k in theta.keys()):
-            vals = gtsam.Values(vals)
-            vals.insert(theta)
-        for i, f in enumerate(factors):
-            try:
-                e = float(f.error(vals))
-            except RuntimeError as exc:
-                raise InvalidMeasurementError(f"new factor {i} ({type(f).__name__}) on "
-                                              f"{', '.join(key_name(int(k)) for k in f.keys())}: {exc}") from exc
-            if not math.isfinite(e) or not _noise_sigmas_valid(f):
-                what = "error is" if not math.isfinite(e) else "noise sigmas are"
-                raise InvalidMeasurementError(
-                    f"new factor {i} ({type(f).__name__}) on {', '.join(key_name(int(k)) for k in f.keys())}: its "
-                    f"{what} not valid (a NaN/inf measurement or value, or a NaN/negative noise sigma)")
-        if theta is None:      # called because the window's error is not finite, yet no new factor's is
-            raise InvalidMeasurementError("the window's error at the estimate is not finite, although every new "
-                                          "factor's is (a factor in the window evaluates to NaN/inf)")
-
-    def _due(self) -> list[int]:
-        """Keys to marginalize: ``stamp < latest - lag`` (keys without a stamp never)."""
-        if self._variant is Variant.BATCH or not self._stamps or not math.isfinite(self._lag):
-            return []
-        cut = max(self._stamps.values()) - self._lag
-        return [k for k, t in self._stamps.items() if t < cut]
-
-    def _update_lock(self, factors, theta, stamps, remove, new_keys):
-        graph = gtsam.NonlinearFactorGraph()
-        for f in factors:
-            graph.push_back(f)
-        with gtsam_errors():
-            res = self._inner.update(graph, theta, stamps, remove)
-        self._ever.update(new_keys)
-        before = set(self._order) | set(new_keys)
-        self._stamps = dict(self._inner.timestamps())
-        for k in new_keys:
-            self._order[k] = None
-        est = self._inner.calculateEstimate()
-        gone = {k for k in before if not est.exists(k)}
-        for k in gone:
-            self._order.pop(k, None)
-        return FixedLagSmootherResult(iterations=res.getIterations(), intermediateSteps=res.getIntermediateSteps(),
-                                      nonlinearVariables=res.getNonlinearVariables(),
-                                      linearVariables=res.getLinearVariables(), error=res.getError(),
-                                      marginalizedKeys=tuple(sorted(gone)))
-
-    def _update_core(self, factors, theta, stamps, remove, new_keys):
-        core = self._core
-        if new_keys:
-            core.insert(theta)
-        core.add_factors(factors)
-        deleted = core.remove_factors(remove) if remove else []
-        e0 = None
-        if factors:
-            try:
-                e0 = core._lm_error(core.values)           # the optimization's first evaluation
-            except RuntimeError:
-                e0 = math.nan
-            if not math.isfinite(e0):
-                self._name_invalid(factors, core.values)     # raises; the transaction restores the window
-        self._stamps.update(stamps)
-        marg = self._due()
-        opt = core.optimize(initial_error=e0)
-        prior_slots: tuple = ()
-        if marg:
-            m = core._marginalize(marg)
-            deleted = sorted(set(deleted) | set(m.removed_slots))
-            prior_slots = m.prior_slots
-            for k in marg:
-                self._stamps.pop(k, None)
-        self._ever.update(new_keys)
-        for k in new_keys:
-            self._order[k] = None
-        for k in marg:
-            self._order.pop(k, None)
-        n_fe = core.first.size()
-        return FixedLagSmootherResult(iterations=opt.iterations, intermediateSteps=opt.trials,
-                                      nonlinearVariables=len(self._order) - n_fe, linearVariables=n_fe,
-                                      error=opt.error_after, marginalizedKeys=tuple(marg),
-                                      marginalFactorIndices=tuple(prior_slots), deletedFactorIndices=tuple(deleted))
+            self._window.check_factors(factors, theta)
 
     # ------------------------------------------------------------------ queries
     def _check_key(self, key: int) -> None:
-        if not self._active(key):
+        if key not in self._order:
             if key in self._ever:
                 raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window")
             raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
 
-    def _estimate(self) -> gtsam.Values:
-        return self._inner.calculateEstimate() if self.is_lock else self._core.values
-
     def calculateEstimate(self, keys=None):
         """All active values (``gtsam.Values``); ``keys`` a sequence: those; an int: that key's value, typed."""
         if keys is None:
-            return gtsam.Values(self._estimate())
+            return gtsam.Values(self._window.estimate())
         if isinstance(keys, (int, np.integer)):
             key = int(keys)
             self._check_key(key)
-            vals = self._estimate()
-            from fejgraph.engine.value_types import value_type
+            vals = self._window.estimate()
             return typed_value(vals, key, value_type(vals, key))
         keys = [int(k) for k in keys]
         for k in keys:
             self._check_key(k)
-        return self._estimate().extract(keys)
+        return self._window.estimate().extract(keys)
 
     def _typed(self, key, type_name: str):
         key = int(key)
         self._check_key(key)
         try:
-            return typed_value(self._estimate(), key, type_name)
+            return typed_value(self._window.estimate(), key, type_name)
         except RuntimeError as exc:
             raise TypeError(f"key {key_name(key)}: {exc}") from exc
 
@@ -524,18 +616,16 @@ class FixedLagSmoother:
             type_name = name[len("calculateEstimate"):]
             if hasattr(gtsam.Values, f"at{type_name}"):
                 return lambda key: self._typed(key, type_name)
-        inner = self.__dict__.get("_inner")
-        if inner is not None and not name.startswith("_"):
-            return getattr(inner, name)
+        passthrough = getattr(self.__dict__.get("_window"), "passthrough", None)
+        if passthrough is not None and not name.startswith("_"):
+            return getattr(passthrough, name)
         raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
 
     def first_estimate(self, key):
         """The first estimate of ``key`` in its own type, or None (none yet, or a LOCK variant)."""
         key = int(key)
         self._check_key(key)
-        if self.is_lock or not self._core.first.exists(key):
-            return None
-        return typed_value(self._core.first, key, self._core.type_of(key))
+        return self._window.first_estimate(key)
 
     def marginalCovariance(self, key) -> np.ndarray:
         """Marginal covariance of ``key`` in its type's chart at the estimate (Pose2: x, y, theta).
@@ -543,43 +633,25 @@ class FixedLagSmoother:
         FEJ / STANDARD / FIXED / BATCH: :func:`fejgraph.covariance.recover_covariance`, the studies'
         recovery (GTSAM's ``Marginals``; where its Cholesky fails, a square-root elimination; then
         without numerically rank-deficient landmarks). ``covariance_recoveries`` counts the step
-        that gave each covariance (``{1: n1, 2: n2, 3: n3}``)."""
+        that gave each covariance (``{1: n1, 2: n2, 3: n3}``). LOCK_BATCH:
+        :func:`fejgraph.gtsam_smoothers.batch_fixed_lag_covariance`; LOCK_INCREMENTAL: iSAM2's."""
         key = int(key)
         self._check_key(key)
-        if self._variant is Variant.LOCK_BATCH:
-            return batch_fixed_lag_covariance(self._inner, key)
-        if self._variant is Variant.LOCK_INCREMENTAL:
-            with gtsam_errors(key):
-                C = np.asarray(self._inner.marginalCovariance(key))
-            return 0.5 * (C + C.T)
         with blas_limit(self._blas):
-            C, how = recover_covariance(self._core, key)
-        self.covariance_recoveries[how.step] = self.covariance_recoveries.get(how.step, 0) + 1
-        return C
+            return self._window.marginal_covariance(key, self.covariance_recoveries)
 
     def getLinearizationPoint(self) -> gtsam.Values:
         """Where the Jacobians are evaluated: the first estimate of each key that has one, else the estimate."""
-        return self._inner.getLinearizationPoint() if self.is_lock else self._core.linearization_point()
+        return self._window.linearization_point()
 
     def getDelta(self) -> gtsam.VectorValues:
         """``calculateEstimate() (-) getLinearizationPoint()`` per key (zero for keys without a first estimate)."""
-        if self.is_lock:
-            return self._inner.getDelta()
-        return self._core.linearization_point().localCoordinates(self._core.values)
+        return self._window.delta()
 
     def getOrdering(self) -> gtsam.Ordering:
         """The active keys in insertion order."""
-        if self.is_lock and hasattr(self._inner, "getOrdering"):
-            return self._inner.getOrdering()
-        o = gtsam.Ordering()
-        for k in self._order:
-            o.push_back(k)
-        return o
+        return self._window.ordering(self._order)
 
     def getFactors(self) -> gtsam.NonlinearFactorGraph:
         """The active factors in GTSAM's slot layout (holes are None); marginal factors as LinearContainerFactor."""
-        if self.is_lock:
-            return self._inner.getFactors()
-        g = gtsam.NonlinearFactorGraph()
-        g.push_back(self._core.graph())
-        return g
+        return self._window.factors()

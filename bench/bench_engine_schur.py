@@ -1,10 +1,9 @@
-"""The engine's Schur path with bulk camera factors against GTSAM's elimination and the kernels core, one process.
+"""The engine's Schur path with bulk camera factors against GTSAM's elimination, one process.
 
 On one VO room run (stereo or mono) or one simulated VINS run (Gore), the same measurements go
-through three back ends in turn: the kernels core (``SlidingWindowSmoother``, the studies'
-default), the engine (``fejgraph.engine.Smoother``, the core of ``fejgraph.FixedLagSmoother``)
-with the Schur path switched off (GTSAM's multifrontal elimination and ``Marginals``), and the
-engine with it (``fejgraph.engine.schur``, ``fejgraph.engine.camera_batch``). Printed per back end:
+through two back ends in turn: our smoother (``fejgraph.engine.Smoother``, the core of
+``fejgraph.FixedLagSmoother``) with the Schur path switched off (GTSAM's multifrontal elimination
+and ``Marginals``), and with it (``fejgraph.engine.schur``, ``fejgraph.engine.camera_batch``). Printed per back end:
 process CPU time of the whole run (front end included, the same for all), the median step wall
 time, the mean 6-dof pose NEES, and for the Schur path the largest difference of the latest-pose
 estimates and covariances from the engine without it (the same arithmetic up to round-off).
@@ -23,7 +22,7 @@ import numpy as np
 
 from fejgraph.metrics import nees, pose_errors
 
-NAMES = ("kernels", "engine-graph", "engine-schur")
+NAMES = ("engine-graph", "engine-schur")
 
 
 def _vo_backends(args):
@@ -35,10 +34,8 @@ def _vo_backends(args):
     ds = build_vo_room(VoRoomConfig(camera=args.camera, duration_s=args.duration), args.seed, args.seed)
     for v in args.variants.split(","):
         for name in NAMES:
-            be = make_vo_backend(Variant.parse(v), ds.camera_model, args.camera == "mono", args.window, "lm",
-                                 "kernels" if name == "kernels" else "engine")
-            if name != "kernels":
-                be.core.schur = name == "engine-schur"
+            be = make_vo_backend(Variant.parse(v), ds.camera_model, args.camera == "mono", args.window, "lm")
+            be.core.schur = name == "engine-schur"
             yield v, name, lambda be=be: run_vo(ds, be, seed=args.seed)
 
 
@@ -46,17 +43,15 @@ def _vins_backends(args):
     from fejgraph import data
     from sims.trajectory import SplineTrajectory
     from sims.vins import VinsSimConfig, build_vins_sim
-    from sims.vins_run import EngineVinsBackend, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 
     traj = SplineTrajectory.from_tum(data.resolve("gore"))
     ds = build_vins_sim(traj, VinsSimConfig(duration_s=args.duration), map_seed=1, noise_seed=args.seed)
     cam = VinsCamera.from_dataset(ds)
     for v in args.variants.split(","):
         for name in NAMES:
-            cls = SmootherVinsBackend if name == "kernels" else EngineVinsBackend
-            be = cls(v == "fej", args.policy, cam, WindowSchedule(10, 3))
-            if name != "kernels":
-                be.core.schur = name == "engine-schur"
+            be = SmootherVinsBackend(v == "fej", args.policy, cam, WindowSchedule(10, 3))
+            be.core.schur = name == "engine-schur"
             yield v, name, lambda be=be: run_vins(ds, be)
 
 

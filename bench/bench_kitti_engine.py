@@ -1,15 +1,14 @@
-"""Measurement: KITTI 00 FEJ (window 40) on the two estimator cores, in one process on the same front end.
+"""Measurement: KITTI 00 FEJ (window 40) on our smoother, in one process on the same front end.
 
-The kernels core (``SlidingWindowSmoother``, KEEP by retired poses, :mod:`fejgraph.keep_sparse`) and
-the engine (``fejgraph.engine.Smoother``, the core of ``fejgraph.FixedLagSmoother``: Schur path on the
-landmarks, ``GenericStereoFactor3D`` in bulk, KEEP by retired poses,
-:func:`fejgraph.engine.marginalize.keep_retire`); ``--dense-keep`` adds the engine with KEEP's dense
-landmark prior (slow: use a short prefix). Printed per core: process time of the back end's steps
+``fejgraph.engine.Smoother`` (the core of ``fejgraph.FixedLagSmoother``: Schur path on the landmarks,
+``GenericStereoFactor3D`` in bulk) with KEEP by retired poses
+(:func:`fejgraph.engine.marginalize.keep_retire`); ``--dense-keep`` adds a run with KEEP's dense
+landmark prior (slow: use a short prefix). Printed per run: process time of the back end's steps
 (optimization, marginalization and the latest pose's covariance where the back end takes it inside the
 step, its median printed apart) per step (median, p95, max) and in total,
 the wall time of the steps against the sequence time (10 Hz; the real-time factor is sequence time /
 wall time), the largest marginal prior (columns, landmark
-columns), the most retired poses, and the largest difference of the online positions from the first core.
+columns), the most retired poses, and the largest difference of the online positions from the first run.
 
     python bench/bench_kitti_engine.py --max-pose 200     # all 135 frames (ids 0..153)
     python bench/bench_kitti_engine.py --max-pose 30 --window 10 --dense-keep
@@ -31,25 +30,16 @@ from realdata.kitti_run import BackendKit, run_kitti_variant  # noqa: E402
 
 
 def _prior_stats(sm) -> tuple[int, int, int]:
-    """(largest prior columns, of them on landmarks, retired poses) of either core."""
-    from fejgraph.engine import Smoother
+    """(largest prior columns, of them on landmarks, retired poses)."""
+    from fejgraph.engine.marginalize import retired_keys
 
-    if isinstance(sm, Smoother):
-        from fejgraph.engine.marginalize import retired_keys
-
-        cols = [(sum(sm.dims[k] for k in sm.slot_keys[i]),
-                 sum(sm.dims[k] for k in sm.slot_keys[i] if sm.dims[k] == 3)) for i in sm.prior_slots]
-        return max((c for c, _ in cols), default=0), max((p for _, p in cols), default=0), len(retired_keys(sm))
-    from fejgraph.keep_sparse import retired_keys
-    from fejgraph.state import POINT
-
-    return (max((sum(p.dims) for p in sm.priors), default=0),
-            max((sum(d for k, d in zip(p.keys, p.dims) if sm.state.kind(k) == POINT) for p in sm.priors), default=0),
-            len(retired_keys(sm)))
+    cols = [(sum(sm.dims[k] for k in sm.slot_keys[i]),
+             sum(sm.dims[k] for k in sm.slot_keys[i] if sm.dims[k] == 3)) for i in sm.prior_slots]
+    return max((c for c, _ in cols), default=0), max((p for _, p in cols), default=0), len(retired_keys(sm))
 
 
-def run(fe, data, window: int, core: str, sparse: bool) -> dict:
-    kit = sims_backend_kit("smoother", core)
+def run(fe, data, window: int, sparse: bool) -> dict:
+    kit = sims_backend_kit("smoother")
     cpu, wall, stats, cov = [], [], [], []
     acc = [0.0]
 
@@ -93,17 +83,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-pose", type=int, default=None)
     ap.add_argument("--window", type=int, default=40)
-    ap.add_argument("--cores", default="kernels,engine", help="comma-separated: kernels, engine")
-    ap.add_argument("--dense-keep", action="store_true", help="also the engine with KEEP's dense landmark prior")
+    ap.add_argument("--dense-keep", action="store_true", help="also a run with KEEP's dense landmark prior")
     a = ap.parse_args()
     data = read_kitti_vo(max_pose=a.max_pose)
     fe = kitti_front_end(data)
-    modes = [(c, True) for c in a.cores.split(",")] + ([("engine", False)] if a.dense_keep else [])
     first = None
-    for core, sparse in modes:
-        o = run(fe, data, a.window, core, sparse)
+    for sparse in [True] + ([False] if a.dense_keep else []):
+        o = run(fe, data, a.window, sparse)
         c, w = o["cpu"], o["wall"]
-        name = f"{core}{'' if sparse else ' (dense KEEP)'}"
+        name = "FEJ, KEEP by retired poses" if sparse else "FEJ, dense KEEP"
         diff = ""
         if first is None:
             first = (name, o["T"])

@@ -5,7 +5,7 @@ packaged as ``fejgraph.data`` ``gore``, ``sims.vins.build_vins_sim`` with the gi
 duration and seeds), runs in one process, one after the other,
 
 - our back end: ``sims.vins_run.SmootherVinsBackend`` (FEJ, KEEP policy by default),
-  a ``SlidingWindowSmoother`` with batched vision kernels and native IMU factors;
+  ``fejgraph.engine.Smoother`` on GTSAM's native factors;
 - LOCK: GTSAM's ``BatchFixedLagSmoother`` (LM, GTSAM's default parameters) with the
   matching lag (``sims.vins_backends_gtsam.LockBatchVinsBackend``; ``--lock incremental``
   for ``IncrementalFixedLagSmoother``),

@@ -6,7 +6,7 @@ step time (optimization + marginalization, no covariance recovery) as ratios, pl
 the step time early and late in the run to show FEJ's cost stays flat while
 BATCH's grows.
 
-    python bench/bench_vo_step.py --duration 60 --seed 0 [--core kernels]
+    python bench/bench_vo_step.py --duration 60 --seed 0
 """
 from __future__ import annotations
 
@@ -29,18 +29,16 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--window", type=int, default=40)
     ap.add_argument("--variants", default="fej,lock-batch,lock-incremental,batch")
-    ap.add_argument("--core", default="engine", choices=["engine", "kernels"],
-                    help="estimator core of fej/standard/fixed (sims.cores; default: engine)")
     args = ap.parse_args(argv)
     ds = build_vo_room(VoRoomConfig(camera=args.camera, duration_s=args.duration), args.seed, args.seed)
     n = ds.n_frames
     print(f"# {args.camera} VO room, {args.duration:.0f} s, {n} frames, window {args.window}; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; core {args.core}")
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")
     steps = {}
     for name in args.variants.split(","):
         v = Variant.parse(name)
-        rec = run_vo(ds, make_vo_backend(v, ds.camera_model, args.camera == "mono", args.window, core=args.core))
+        rec = run_vo(ds, make_vo_backend(v, ds.camera_model, args.camera == "mono", args.window))
         steps[name] = rec.step_ms
         full = slice(args.window, None)
         print(f"{name:18s} median {np.median(rec.step_ms[full]):8.2f} ms   p95 {np.percentile(rec.step_ms[full], 95):8.2f} ms"

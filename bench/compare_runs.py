@@ -1,11 +1,11 @@
-"""Per-run comparison of two VO sweep folders run on the same seeds (e.g. ``--core kernels`` and ``--core engine``).
+"""Per-run comparison of two VO or VINS sweep folders run on the same seeds (e.g. by two versions).
 
 For every variant and run present in both folders: each run's ANEES (6-dof NEES of the latest pose,
 averaged over time) and position RMSE (:func:`fejgraph.metrics.summarize_runs` of that run alone), the
 largest distance between the two estimates' positions; then the mean ANEES of both and the mean and
 spread of the per-run difference. Runs are read with :func:`fejgraph.io.results.read_run`.
 
-    python bench/compare_runs.py results/cores-kernels results/cores-engine
+    python bench/compare_runs.py results/before results/after
 """
 import sys
 from pathlib import Path

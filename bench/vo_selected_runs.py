@@ -2,10 +2,10 @@
 
 Runs ``sims.vo_experiment.vo_task`` for each index with the sweep's seeds (``run_seeds(seed, k)``),
 so run ``k`` here is run ``k`` of ``fejgraph vo --seed SEED``: used to spot-check runs of a sweep
-on another core without re-running the whole sweep.
+(e.g. one made by an earlier version) without re-running the whole sweep.
 
-    python bench/vo_selected_runs.py --runs 5,8 --core kernels --variants fej --duration 60 --out results/spot-kernels
-    python bench/compare_runs.py results/spot-kernels results/vo-stereo-60s-engine
+    python bench/vo_selected_runs.py --runs 5,8 --variants fej --duration 60 --out results/spot
+    python bench/compare_runs.py results/spot results/vo-stereo-60s-engine
 """
 from __future__ import annotations
 
@@ -23,7 +23,6 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", required=True, help="comma-separated run indices")
     ap.add_argument("--camera", default="stereo", choices=("stereo", "mono"))
-    ap.add_argument("--core", default="kernels", choices=("kernels", "engine"))
     ap.add_argument("--variants", default="fej")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--window", type=int, default=40)
@@ -35,7 +34,7 @@ def main(argv=None) -> None:
         m, s = run_seeds(a.seed, k)
         t0, c0 = time.perf_counter(), time.process_time()
         res = vo_task(k, m, s, camera=a.camera, duration_s=a.duration, variants=a.variants.split(","),
-                      window=a.window, core=a.core)
+                      window=a.window)
         for v, rec in res.items():
             if isinstance(rec, RunRecord):
                 rec.run_index, rec.map_seed, rec.noise_seed = k, m, s

@@ -12,8 +12,8 @@ FEJ (DESIGN.md, "FEJ semantics"): the residual at the current values, the Jacobi
 mixed point (first estimate of each key that has one). Poses and velocities get first
 estimates, biases never do (Chen et al. Alg. 1). Two ways to get it:
 
-- inside :class:`fejgraph.smoother.SlidingWindowSmoother`, add the *native* factor with
-  ``add_native_factor``: the smoother itself evaluates it at the mixed point;
+- in :class:`fejgraph.engine.Smoother` (or ``fejgraph.FixedLagSmoother``), add the *native*
+  factor: the smoother itself evaluates its Jacobian at the mixed point;
 - in a plain GTSAM graph, :func:`combined_imu_factor_fej` wraps it with
   :func:`custom_factors.wrap.fej_wrap` (a ``CustomFactor`` reading a first-estimate store).
 

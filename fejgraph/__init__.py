@@ -3,8 +3,7 @@ from fejgraph.first_estimates import FirstEstimates
 from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult
 from fejgraph.observability import ObservabilityMonitor
 from fejgraph.policies import Policy
-from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.variants import Variant
 
 __all__ = ["FirstEstimates", "FixedLagSmoother", "FixedLagSmootherResult", "ObservabilityMonitor", "Policy",
-           "SlidingWindowSmoother", "SmootherParams", "Variant"]
+           "Variant"]

@@ -116,7 +116,7 @@ def recover_covariance(core, key: int) -> tuple[np.ndarray, CovarianceRecovery]:
     try:
         return covariance_by_elimination(core, key), CovarianceRecovery(2)
     except UnderconstrainedError:
-        from fejgraph.policies_engine import prune_weak_landmarks
+        from fejgraph.policies import prune_weak_landmarks
         snap = core.snapshot()
         try:
             ignored = prune_weak_landmarks(core, rank_rtol=LANDMARK_RANK_RTOL)

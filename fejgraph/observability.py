@@ -42,7 +42,7 @@ from fejgraph.engine.linearize import mixed_point
 from fejgraph.nullspace import BIAS, POINT, POSE, VELOCITY, analytic_nullspace
 
 __all__ = ["DIRECTIONS", "SpuriousInformation", "spurious_information", "injected_information",
-           "MarginalPrior", "MarginalPriors", "EnginePriors", "KernelPriors", "marginal_priors",
+           "MarginalPrior", "MarginalPriors", "EnginePriors", "marginal_priors",
            "nullspace_columns", "ObservabilityMonitor", "key_kind"]
 
 #: the unobservable directions per problem
@@ -64,8 +64,7 @@ class SpuriousInformation:
 
 
 def key_kind(key: int, type_name: str, dim: int) -> str | None:
-    """The state kind of a key for the analytic nullspace, from its type (a GTSAM type name, or a
-    :mod:`fejgraph.state` kind), and for 3-vectors from the symbol letter (``v``: velocity, ``b``:
+    """The state kind of a key for the analytic nullspace, from its GTSAM type name, and for 3-vectors from the symbol letter (``v``: velocity, ``b``:
     bias, otherwise a point). ``None``: a kind the directions do not move (calibrations, anything
     else): it is held at zero."""
     if type_name == "Pose3":
@@ -253,11 +252,6 @@ class MarginalPriors(Protocol):
     def made(self, prior_slots) -> None: ...
 
 
-def _moved(point: dict, kinds: dict) -> dict:
-    """``point`` with None for the kinds the directions do not move."""
-    return {k: (v if kinds[k] in (POSE, POINT, VELOCITY) else None) for k, v in point.items()}
-
-
 class EnginePriors:
     """:class:`MarginalPriors` of a :class:`fejgraph.engine.Smoother`, from its public attributes: the
     priors are the factors at ``core.prior_slots`` (a constant Jacobian); ``x_bar`` is the mixed point
@@ -292,39 +286,9 @@ class EnginePriors:
         return out
 
 
-class KernelPriors:
-    """:class:`MarginalPriors` of a :class:`fejgraph.smoother.SlidingWindowSmoother`, from its public
-    attributes: its priors (``sm.priors``) keep their information ``A^T A`` and their anchor
-    ``LinearPrior.lin_point`` (the estimate when they were made). ``x_p`` is a key's first estimate if
-    it has one (first estimates never change once recorded), else the anchor; ``x_bar`` is the first
-    estimate, else the estimate. Nothing to record when priors are made."""
-
-    def __init__(self, sm):
-        self.core = sm
-
-    def made(self, prior_slots) -> None:
-        pass
-
-    def priors(self) -> list[MarginalPrior]:
-        st = self.core.state
-        out = []
-        for p in self.core.priors:
-            keys = list(p.keys)
-            dims = dict(zip(keys, p.dims))
-            kinds = {k: key_kind(k, st.kind(k), dims[k]) for k in keys}
-            fe = {k: st.first_estimate(k) for k in keys}
-            now = {k: (st.value(k) if fe[k] is None else fe[k]) for k in keys}
-            then = {k: (p.lin_point[k] if fe[k] is None else fe[k]) for k in keys}
-            out.append(MarginalPrior(keys, kinds, dims, p.A.T @ p.A, _moved(now, kinds), _moved(then, kinds)))
-        return out
-
-
 def marginal_priors(core) -> MarginalPriors:
-    """The :class:`MarginalPriors` adapter of an estimator core: :class:`KernelPriors` for a
-    :class:`fejgraph.smoother.SlidingWindowSmoother`, else :class:`EnginePriors`."""
-    from fejgraph.smoother import SlidingWindowSmoother
-
-    return KernelPriors(core) if isinstance(core, SlidingWindowSmoother) else EnginePriors(core)
+    """The :class:`MarginalPriors` of a :class:`fejgraph.engine.Smoother`: :class:`EnginePriors`."""
+    return EnginePriors(core)
 
 
 def injected_information(priors: MarginalPriors, directions=DIRECTIONS["vo"]) -> float:
@@ -359,8 +323,7 @@ def injected_information(priors: MarginalPriors, directions=DIRECTIONS["vo"]) ->
 
 @dataclass
 class ObservabilityMonitor:
-    """Spurious information of a :class:`fejgraph.engine.Smoother` or a
-    :class:`fejgraph.smoother.SlidingWindowSmoother`, recorded at every marginalization.
+    """Spurious information of a :class:`fejgraph.engine.Smoother`, recorded at every marginalization.
 
     Attach with ``core.monitor = ObservabilityMonitor(...)``; the core calls :meth:`before` just
     before marginalizing (the estimate has moved since the priors were made: what the coming
@@ -389,7 +352,7 @@ class ObservabilityMonitor:
         source = self._priors(core)
         r = injected_information(source, self.directions)
         self.injected.append(r)
-        if self.window and isinstance(source, EnginePriors):
+        if self.window:
             self.absolute.append(spurious_information(core, self.directions, prior_slots=())["window"])
         self._warn(r)
 

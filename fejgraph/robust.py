@@ -1,9 +1,4 @@
-"""Robust kernels (M-estimators) for the batched factors, by iteratively reweighted least squares.
-
-A robust factor replaces the cost ``||e_w||^2`` of its whitened residual ``e_w = W e``
-(``r = ||e_w||``) by ``2 rho(r)``; ``rho`` is GTSAM's ``mEstimator`` loss (``rho(r) = r^2 / 2``
-is the Gaussian), so the cost of the smoother stays ``sum ||e_w||^2`` for Gaussian factors and
-``sum 2 rho(r)`` for robust ones, exactly twice GTSAM's ``NonlinearFactor::error``.
+"""Robust kernels (M-estimators): GTSAM's Huber and Cauchy losses, and the threshold they get here.
 
 =========  ====================================================  ==========================
 kernel     rho(r)                                                weight w(r) = rho'(r) / r
@@ -12,19 +7,11 @@ Huber      ``r^2/2`` if ``r <= k``, else ``k r - k^2/2``         ``1`` or ``k / 
 Cauchy     ``k^2/2 log(1 + r^2/k^2)``                            ``k^2 / (k^2 + r^2)``
 =========  ====================================================  ==========================
 
-IRLS, as GTSAM's ``noiseModel.Robust.WhitenSystem`` does it: at every Gauss-Newton/LM
-iteration the weight ``w`` of each factor is computed from its whitened residual at the
-**current** estimate, and ``sqrt(w)`` scales both the whitened residual and the whitened
-Jacobian, ``e_r = sqrt(w) e_w``, ``H_r = sqrt(w) H_w``; the normal equations are then the
-weighted ones, ``sum w H_w^T H_w dx = -sum w H_w^T e_w``.
-
-FEJ consistency (DESIGN.md, "FEJ semantics"). The weight is a function of the residual, and
-the residual is always evaluated at the current estimate; only the Jacobian moves to the
-mixed point. So with FEJ: ``e_r = sqrt(w(||W e(x)||)) W e(x)`` and
-``H_r = sqrt(w(||W e(x)||)) W H(x_mixed)``; no second estimate of any state enters through the
-weight (it is a scalar per factor, not a linearization of the state). At marginalization the
-weights of the marginalized factors at the current estimate enter the prior, as the
-information of a robust factor at that point (GTSAM's ``Marginals`` do the same).
+``r = ||W e||`` is the whitened residual norm. The smoother takes them as GTSAM's robust noise
+models (``.gtsam()``), which reweight each factor's rows by ``sqrt(w(r))`` at the current
+residual (IRLS); under FEJ the weight is a scalar of the residual at the current estimate, so no
+second estimate of a state enters through it (:mod:`fejgraph.engine.linearize`). The front end's
+pose refinement (:mod:`fejgraph.frontend.gating`) uses the weights directly.
 
 The thresholds are in units of the whitened residual norm. For a Gaussian inlier of ``m``
 components ``r^2 ~ chi2(m)``, so a fixed ``k = 1.345`` (GTSAM's Huber default, tuned for a
@@ -116,15 +103,3 @@ def robust_kernel(spec, dof: int, prob: float = 0.95):
 
         return cls(float(np.sqrt(chi2.ppf(prob, int(dof)))))
     raise TypeError(f"robust must be None, 'huber', 'cauchy', Huber(k) or Cauchy(k); got {type(spec).__name__}")
-
-
-def reweight(robust, e_w: np.ndarray) -> np.ndarray:
-    """``sqrt(w)`` (N,) of each factor from its whitened residual ``e_w`` (N, m) at the current estimate."""
-    return np.sqrt(robust.weight(np.linalg.norm(e_w, axis=1)))
-
-
-def robust_cost(robust, e_w: np.ndarray) -> float:
-    """``sum ||e_w||^2`` (Gaussian, ``robust=None``) or ``sum 2 rho(||e_w||)``."""
-    if robust is None:
-        return float(np.einsum("ij,ij->", e_w, e_w))
-    return float(2.0 * np.sum(robust.loss(np.linalg.norm(e_w, axis=1))))

@@ -2,16 +2,16 @@
 
 :func:`sims_backend_kit` is the KITTI VO kit (:class:`realdata.kitti_run.BackendKit`: the VO room's
 back ends), :func:`sims_vio_kit` the EuRoC VIO kit (:class:`realdata.euroc_vio.VioBackendKit`: the VINS
-simulation's back ends), each on the estimator ``core`` of :mod:`sims.cores`.
+simulation's back ends), on :class:`fejgraph.engine.Smoother`.
 """
 from __future__ import annotations
 
 __all__ = ["sims_backend_kit", "sims_vio_kit", "register_sims_vio_variants"]
 
 
-def sims_backend_kit(batch_backend: str = "smoother", core: str = "kernels"):
-    """The :class:`~realdata.kitti_run.BackendKit` of the VO room's back ends on the estimator ``core``:
-    our smoother for fej / standard / fixed / batch (KEEP), GTSAM's fixed-lag smoothers for lock-*."""
+def sims_backend_kit(batch_backend: str = "smoother"):
+    """The :class:`~realdata.kitti_run.BackendKit` of the VO room's back ends: our smoother for
+    fej / standard / fixed / batch (KEEP), GTSAM's fixed-lag smoothers for lock-*."""
     from fejgraph.variants import Variant
     from realdata.kitti_run import BackendKit
     from sims.measurements import CameraModel, PosePrior, StereoObs
@@ -19,32 +19,28 @@ def sims_backend_kit(batch_backend: str = "smoother", core: str = "kernels"):
 
     def make(variant: str, cal, sigma_px: float, window: int):
         cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
-        # KEEP by retired poses on either core (fejgraph.keep_sparse, fejgraph.engine.marginalize.keep_retire)
-        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend, core=core)
+        # KEEP by retired poses (fejgraph.engine.marginalize.keep_retire; realdata.kitti_run)
+        return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend)
 
     return BackendKit(make, lambda pk, lk, z: StereoObs(pk, lk, z), lambda k, pose, s: PosePrior(k, pose, s))
 
 
-def sims_vio_kit(core: str = "kernels"):
+def sims_vio_kit():
     """The :class:`~realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends: our smoother
-    (fej / standard / fixed, any policy) on the estimator ``core``, GTSAM's fixed-lag smoothers
+    (fej / standard / fixed, any policy), GTSAM's fixed-lag smoothers
     (lock-batch / lock-incremental) and iSAM2 over the whole history (batch)."""
     import numpy as np
 
     from custom_factors.imu import ImuKeys
     from realdata.euroc_vio import VioBackendKit
-    from sims.cores import check_core
     from sims.measurements import MonoObs
     from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
-    from sims.vins_run import (EngineVinsBackend, ImuObs, SmootherVinsBackend, StatePrior, VelocityPrior, VinsCamera,
-                               WindowSchedule)
-
-    ours = EngineVinsBackend if check_core(core) == "engine" else SmootherVinsBackend
+    from sims.vins_run import SmootherVinsBackend, ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
         if variant in ("fej", "standard", "fixed"):
-            return ours(variant == "fej", policy, cam, sched, variant=variant)
+            return SmootherVinsBackend(variant == "fej", policy, cam, sched, variant=variant)
         if variant == "lock-batch":
             return LockBatchVinsBackend(cam, sched)
         if variant == "lock-incremental":
@@ -57,9 +53,9 @@ def sims_vio_kit(core: str = "kernels"):
                          lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))
 
 
-def register_sims_vio_variants(core: str = "kernels") -> None:
+def register_sims_vio_variants() -> None:
     """Register the EuRoC VIO variants (:func:`realdata.euroc_vio.register_euroc_vio_variants`) on
     :func:`sims_vio_kit`."""
     from realdata.euroc_vio import register_euroc_vio_variants
 
-    register_euroc_vio_variants(sims_vio_kit(core))
+    register_euroc_vio_variants(sims_vio_kit())

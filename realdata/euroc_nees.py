@@ -92,7 +92,9 @@ def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
 
     The gauge's first pose is the ground truth at the estimate's first associated stamp, moved onto
     the estimate there (:func:`first_pose_gauge`).
-    Returns ``{"t", "nees_4dof", "nees_6dof", "xi"}`` (``t`` the estimate's stamps).
+    Returns ``{"t", "nees_4dof", "nees_6dof", "xi"}`` (``t`` the estimate's stamps). A step whose
+    covariance is not finite or not positive definite (FIXED holds the pose it froze at zero covariance)
+    has no NEES: NaN there, counted as ``undefined`` by :func:`nees_summary`.
     """
     ie, ig = associate(np.asarray(t_est, float), np.asarray(t_gt, float), max_dt)
     if len(ie) == 0:
@@ -102,6 +104,8 @@ def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
     Tg = first_pose_gauge(np.asarray(T_gt, float)[ig], Te[0])
     xi = pose_errors_chart(Te, Tg)
     ok = np.all(np.isfinite(Pe.reshape(len(Pe), -1)), axis=1)
+    if ok.any():
+        ok[ok] = np.linalg.eigvalsh(0.5 * (Pe[ok] + np.swapaxes(Pe[ok], 1, 2)))[:, 0] > 0.0
     n4, n6 = np.full(len(ie), np.nan), np.full(len(ie), np.nan)
     if ok.any():
         n6[ok] = nees_6dof(xi[ok], Pe[ok])
@@ -111,8 +115,8 @@ def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
 
 def nees_summary(series: dict, level: float = 0.95) -> dict:
     """Time-averaged NEES (4- and 6-dof), median, and the share of steps inside one ``chi2(dof)`` band."""
-    out = {"n": int(len(series["t"])), "note": "one run, correlated in time: compare with dof; the band is "
-                                                "that of a single step"}
+    out = {"n": int(len(series["t"])), "undefined": int(np.sum(~np.isfinite(np.asarray(series["nees_6dof"], float)))),
+           "note": "one run, correlated in time: compare with dof; the band is that of a single step"}
     for name, dof in (("nees_4dof", 4), ("nees_6dof", 6)):
         x = np.asarray(series[name], float)
         x = x[np.isfinite(x)]

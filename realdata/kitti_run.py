@@ -55,12 +55,10 @@ from fejgraph.engine.marginalize import keep_retire
 from fejgraph.errors import FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
-from fejgraph.keep_sparse import enable as enable_sparse_keep
 from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
-from fejgraph.smoother import SlidingWindowSmoother
 from realdata.kitti_frontend import (KITTI_RATE_HZ, KittiFrontEnd, KittiFrontEndParams, cv_prediction, gap_ratio,
                                      kitti_front_end)
 from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
@@ -120,7 +118,7 @@ def _engine_keep(backend, retire: bool) -> None:
     core.monitor = None
     if not retire or not hasattr(backend, "slide"):
         return
-    from fejgraph.policies_engine import keep_marginalize
+    from fejgraph.policies import keep_marginalize
 
     def slide(k: int) -> None:
         if backend.window is not None and len(backend.poses) > backend.window:
@@ -135,15 +133,12 @@ def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, wi
                       progress: Callable[[int, int], None] | None = None, sparse_keep: bool = True) -> KittiVariantRun:
     """Run one variant over the front end's frames (module docstring). A failure stops the run and is
     recorded in ``error``; what ran so far is kept. ``sparse_keep``: a back end on our smoother
-    retires its leaving poses (:mod:`fejgraph.keep_sparse` on the kernels core,
-    :func:`fejgraph.engine.marginalize.keep_retire` on the engine: KEEP's information without a prior
-    dense over ~550 landmarks); ``False``: KEEP's dense prior."""
+    retires its leaving poses (:func:`fejgraph.engine.marginalize.keep_retire`: KEEP's information
+    without a prior dense over ~550 landmarks); ``False``: KEEP's dense prior."""
     cal, fac = data.calibration, data.factors
     sigma = fe.params.sigma_px
     backend = kit.make_backend(variant, cal, sigma, window)
-    if sparse_keep and isinstance(getattr(backend, "smoother", None), SlidingWindowSmoother):
-        enable_sparse_keep(backend.smoother)
-    elif isinstance(getattr(backend, "smoother", None), EngineSmoother):
+    if isinstance(getattr(backend, "smoother", None), EngineSmoother):
         _engine_keep(backend, sparse_keep)
     lag = None if variant == "batch" else window
     n = len(fe.frames)
@@ -330,7 +325,7 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
         "config": {"experiment": "kitti", "sequence": "00", "frames": len(t), "pose_ids": [int(fe.frames[0].pose_id),
                    int(fe.frames[-1].pose_id)] if fe.frames else [], "duration_s": duration, "rate_hz": KITTI_RATE_HZ,
                    "window": window, "variants": list(variants), "policy": "keep",
-                   "keep": "sparse (retired poses, fejgraph.keep_sparse)" if sparse_keep else "dense prior",
+                   "keep": "sparse (retired poses, fejgraph.engine.marginalize.keep_retire)" if sparse_keep else "dense prior",
                    "reference": "full bundle adjustment over all accepted measurements (GTSAM LM)",
                    "alignment": "none (gauge fixed by the same first-pose prior)",
                    "elevation": "-y of the world frame (the first KITTI camera frame: x right, y down, z forward)",

@@ -19,11 +19,9 @@ _EXPORTS = {
     "build_vins_sim": "sims.vins",
     # back ends and drivers
     "SmootherVoBackend": "sims.vo_run",
-    "EngineVoBackend": "sims.vo_run",
     "FrontEndParams": "sims.vo_run",
     "run_vo": "sims.vo_run",
     "SmootherVinsBackend": "sims.vins_run",
-    "EngineVinsBackend": "sims.vins_run",
     "VinsCamera": "sims.vins_run",
     "WindowSchedule": "sims.vins_run",
     "VinsFrontEndParams": "sims.vins_run",

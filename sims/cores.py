@@ -1,49 +1,46 @@
-"""Which estimator core the study back ends drive, and the study's Levenberg-Marquardt settings on the engine.
+"""The studies' estimator core and its Levenberg-Marquardt settings.
 
-``"engine"`` (default): :class:`fejgraph.engine.Smoother`, the core of ``fejgraph.FixedLagSmoother``,
-on GTSAM's native factors; ``"kernels"``: :class:`fejgraph.smoother.SlidingWindowSmoother` with the
-batched numpy kernels, the core the published tables were computed on (docs/results.md names it in
-their commands). Both take the same measurements and the same policies.
+Every study back end drives :class:`fejgraph.engine.Smoother`, the core of
+``fejgraph.FixedLagSmoother``. A sweep records the core's name (:data:`CORE`) with its parameters;
+one saved by an earlier version on the batched-kernel core (``"kernels"``, or no name: the sweeps made
+before the name was recorded) cannot be resumed by this one, and :func:`check_saved_core` says which
+version can.
 """
 from __future__ import annotations
 
-from fejgraph.validation import Choices
+__all__ = ["CORE", "REMOVED_CORES", "check_saved_core", "study_lm_settings", "optimize"]
 
-__all__ = ["CORES", "DEFAULT_CORE", "LEGACY_CORE", "check_core", "study_lm_settings", "optimize"]
-
-CORES = Choices("estimator core", {
-    "engine": "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother, on GTSAM's native factors",
-    "kernels": "fejgraph.SlidingWindowSmoother on batched numpy kernels (the published tables' core)",
-}, default="engine")
-DEFAULT_CORE = CORES.default
-#: the core of a saved sweep whose settings name none (sweeps record the core unless it is this one,
-#: the default when they were started)
-LEGACY_CORE = "kernels"
+#: the name a sweep records for its estimator core
+CORE = "engine"
+#: cores of earlier versions: name -> the last commit that has it
+REMOVED_CORES = {"kernels": "4be556b"}
 
 
-def check_core(core: str) -> str:
-    """``core`` if it names a core, else ``ValueError`` naming them."""
-    return CORES.check(core)
+def check_saved_core(core: str | None) -> str:
+    """:data:`CORE` if a saved sweep's ``core`` (None: not recorded, the kernels core's sweeps) is it,
+    else ``ValueError`` naming the version that ran it."""
+    core = "kernels" if core is None else str(core)
+    if core == CORE:
+        return core
+    if core in REMOVED_CORES:
+        rev = REMOVED_CORES[core]
+        raise ValueError(f"this sweep ran on the {core!r} core (fejgraph.SlidingWindowSmoother on batched numpy "
+                         f"kernels), which this version no longer has; resume it with the version that has it "
+                         f"(git checkout {rev}), or start a new sweep")
+    raise ValueError(f"unknown estimator core {core!r} in the saved sweep (this version has {CORE!r})")
 
 
-def study_lm_settings(params=None):
-    """The core's settings equal to the study smoother's ``params``: the same iteration cap (10),
-    tolerances and lambda schedule; the absolute tolerance is halved because GTSAM's error is
-    ``0.5 sum ||e||^2`` and the study smoother's cost ``sum ||e||^2``. The damping differs: the
-    core adds ``lambda I`` (GTSAM's), the study smoother added ``lambda diag(H)``
-    (``LMSettings(diagonal_damping=True, min_diagonal=1e-9)`` gives the latter; on the 30 s stereo
-    run, seed 0, it moved FEJ's mean NEES by 0.02 % and STANDARD's from 10.20 to 7.71, further from
-    the kernels core's 10.86, so damping is not what separates the cores and the engine keeps
-    GTSAM's ``lambda I``; docs/figures/engine_schur.md). ``params``: a
-    :class:`fejgraph.smoother.SmootherParams` (default: its defaults); returns an
-    :class:`fejgraph.engine.LMSettings`."""
+def study_lm_settings(lambda_initial: float | None = None):
+    """The studies' :class:`fejgraph.engine.LMSettings`: at most 10 iterations per ``optimize``, relative
+    decrease tolerance 1e-5, absolute 5e-11 (the study smoother's 1e-10 on ``sum ||e||^2``; GTSAM's
+    error is ``0.5 sum ||e||^2``), lambda from ``lambda_initial`` (default 1e-5) by factors of 10 up to
+    1e10. The damping is GTSAM's ``lambda I`` (the former kernels core damped ``lambda diag(H)``;
+    on the 30 s stereo run, seed 0, that moved FEJ's mean NEES by 0.02 %; docs/figures/engine_schur.md)."""
     from fejgraph.engine import LMSettings
-    from fejgraph.smoother import SmootherParams
 
-    params = SmootherParams() if params is None else params
-    return LMSettings(max_iterations=params.max_iterations, relative_error_tol=params.relative_tol,
-                      absolute_error_tol=0.5 * params.absolute_tol, lambda_initial=params.lambda_initial,
-                      lambda_factor=params.lambda_factor, lambda_upper_bound=params.lambda_max)
+    return LMSettings(max_iterations=10, relative_error_tol=1e-5, absolute_error_tol=0.5 * 1e-10,
+                      lambda_initial=1e-5 if lambda_initial is None else float(lambda_initial),
+                      lambda_factor=10.0, lambda_upper_bound=1e10)
 
 
 def _retry_settings(lm):

@@ -25,11 +25,11 @@ from sims.vins_run import BackendStats, SmootherVinsBackend
 VARIANTS = (("keep", 1, "remain"), ("marg", 1, "remain"), ("drop", 1, "remain"), ("drop", 1, "marginalize"))
 
 
-def vision_count(smoother) -> int:
-    """Vision factors (one Pose3 and one Point3 column) in the window."""
-    from fejgraph.policies import _vision_groups
+def vision_count(core) -> int:
+    """Vision factors (:func:`fejgraph.landmarks.is_vision`) in the window of ``core``."""
+    from fejgraph.landmarks import is_vision
 
-    return sum(len(g) for g, _, _ in _vision_groups(smoother))
+    return sum(1 for slot, f in enumerate(core.factors) if f is not None and is_vision(core, slot))
 
 
 @dataclass

@@ -36,14 +36,14 @@ import functools
 import io
 import os
 import platform
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from fejgraph.blas_threads import limit_blas_threads
-from sims.cores import DEFAULT_CORE, LEGACY_CORE
+from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
@@ -82,12 +82,9 @@ class VinsStudyConfig:
     window: int = 10                                  #: clones kept after each marginalization
     references: tuple[str, ...] = REFERENCES          #: LOCK and BATCH back ends to run as well
     builtin_duration_s: float = 120.0                 #: length of the built-in trajectory
-    #: Levenberg-Marquardt's initial damping of our smoothers (``SmootherParams.lambda_initial``;
-    #: None: its default 1e-5, GTSAM's). With Marquardt's ``lambda diag(H)`` damping, a direction
-    #: whose information is far below ``lambda diag(H)`` (DROP with N = 1: the prior is IMU dead
-    #: reckoning) hardly moves within one ``optimize``; see README "DROP with one clone".
+    #: Levenberg-Marquardt's initial damping of our smoothers (:func:`sims.cores.study_lm_settings`;
+    #: None: its default 1e-5, GTSAM's).
     lm_lambda_initial: float | None = None
-    core: str = DEFAULT_CORE                             #: our smoothers' estimator core (sims.cores)
     #: DROP and CKLAM: a landmark whose track has ended is "marginalize"d with the leaving clone that
     #: sees it, or "remain"s while a clone observes it (sims.vins_run, "ended tracks"; sweeps made
     #: before the setting existed used "remain")
@@ -124,12 +121,6 @@ class VinsStudyConfig:
             raise ExperimentError(f"lm_lambda_initial must be a finite number > 0, got {self.lm_lambda_initial}")
         if not 0 < self.builtin_duration_s <= 3600:
             raise ExperimentError(f"builtin_duration_s must be in (0, 3600] s, got {self.builtin_duration_s}")
-        from sims.cores import check_core
-
-        try:
-            check_core(self.core)
-        except ValueError as exc:
-            raise ExperimentError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -187,20 +178,18 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
 
 
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
-                 core: str = DEFAULT_CORE, ended_tracks: str = "remain"):
+                 ended_tracks: str = "remain"):
     """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
-    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``core``: our
-    smoothers' estimator core, :mod:`sims.cores`; ``ended_tracks``: DROP's and CKLAM's ended tracks,
-    :mod:`sims.vins_run`)."""
-    from fejgraph.smoother import SmootherParams
-    from sims.vins_run import EngineVinsBackend, SmootherVinsBackend, VinsCamera, WindowSchedule
+    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``ended_tracks``:
+    DROP's and CKLAM's ended tracks, :mod:`sims.vins_run`)."""
+    from sims.cores import study_lm_settings
+    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule
 
     cam = VinsCamera.from_dataset(ds)
     sched = WindowSchedule(window, max(spec.clones, 1))
     if spec.kind == "smoother":
-        params = SmootherParams() if lm_lambda_initial is None else SmootherParams(lambda_initial=lm_lambda_initial)
-        ours = EngineVinsBackend if core == "engine" else SmootherVinsBackend
-        return ours(spec.fej, spec.policy, cam, sched, params, ended_tracks=ended_tracks)
+        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched, study_lm_settings(lm_lambda_initial),
+                                   ended_tracks=ended_tracks)
     from sims import vins_backends_gtsam as g
 
     if spec.kind == "lock-batch":
@@ -229,7 +218,7 @@ def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,
         for s in (s for s in specs if s.noise_px == px):
             with run_label(f"run {run_index} {s.name}"):
                 out[s.name] = ds if isinstance(ds, RunFailure) else call_variant(
-                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core,
+                    lambda: run_vins(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial,
                                                       cfg.ended_tracks)))
     return out
 
@@ -238,7 +227,6 @@ def _config_from_dict(d: dict) -> VinsStudyConfig:
     keys = {f for f in VinsStudyConfig.__dataclass_fields__}
     d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in keys}
     d.setdefault("ended_tracks", "remain")  # sweep_params leaves out "remain", the rule before the setting
-    d.setdefault("core", LEGACY_CORE)       # and the core the sweeps had before the setting existed
     return VinsStudyConfig(**d)
 
 
@@ -251,7 +239,7 @@ def study_config(cfg: VinsStudyConfig) -> dict:
     from sims.vins import VinsSimConfig
     from sims.vins_run import VinsFrontEndParams
 
-    return {"experiment": EXPERIMENT, **asdict(cfg), "variants": [s.name for s in variant_specs(cfg)],
+    return {"experiment": EXPERIMENT, **asdict(cfg), "core": CORE, "variants": [s.name for s in variant_specs(cfg)],
             "sim": asdict(VinsSimConfig(duration_s=cfg.duration_s)), "front_end": asdict(VinsFrontEndParams()),
             "machine": _machine()}
 
@@ -259,26 +247,28 @@ def study_config(cfg: VinsStudyConfig) -> dict:
 def saved_study_settings(out_dir: str | Path) -> dict:
     """The :class:`VinsStudyConfig` fields, ``runs`` and ``seed`` of the VINS sweep saved in
     ``out_dir/sweep.json`` (for resuming with the same ones). Raises
-    :class:`sims.montecarlo.ResumeError` if ``out_dir`` holds no VINS sweep."""
+    :class:`sims.montecarlo.ResumeError` if ``out_dir`` holds no VINS sweep, and :class:`ExperimentError`
+    if it ran on a core this version does not have (:func:`sims.cores.check_saved_core`)."""
     cfg = resumable_config(out_dir, EXPERIMENT)
     mc = cfg["montecarlo"]
+    try:
+        check_saved_core(cfg.get("core"))
+    except ValueError as exc:
+        raise ExperimentError(f"{out_dir}: {exc}") from None
     out = {k: cfg[k] for k in VinsStudyConfig.__dataclass_fields__ if k in cfg}
     out.update(runs=mc.get("n_runs"), seed=mc.get("seed"))
-    out.setdefault("core", LEGACY_CORE)
     out.setdefault("ended_tracks", "remain")
     return {k: (tuple(v) if isinstance(v, list) else v) for k, v in out.items() if k in ("duration_s", "lm_lambda_initial") or v is not None}
 
 
 def sweep_params(cfg: VinsStudyConfig) -> dict:
-    """What ``--resume`` compares: the study's fields, without ``lm_lambda_initial`` and ``core`` when
-    they are the defaults and without ``ended_tracks`` when it is "remain", the rule of the sweeps made
-    before the setting existed (so those resume without a warning, and one of them resumed under
-    another rule is refused)."""
-    d = asdict(cfg)
+    """What ``--resume`` compares: the study's fields and the core (:data:`sims.cores.CORE`), without
+    ``lm_lambda_initial`` when it is the default and without ``ended_tracks`` when it is "remain", the
+    rule of the sweeps made before the setting existed (so those resume without a warning, and one of
+    them resumed under another rule is refused)."""
+    d = {**asdict(cfg), "core": CORE}
     if d["lm_lambda_initial"] is None:
         del d["lm_lambda_initial"]
-    if d["core"] == LEGACY_CORE:
-        del d["core"]
     if d["ended_tracks"] == "remain":
         del d["ended_tracks"]
     return d

@@ -49,8 +49,6 @@ import numpy as np
 from scipy.stats import chi2
 
 from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors, predict
-from custom_factors.kernels import MonoProjection
-from fejgraph.errors import FejgraphError, UnderconstrainedError
 from fejgraph.metrics import RunRecord
 from fejgraph.frontend.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.policies import Policy, marginalize_clones, prune_weak_landmarks
@@ -59,9 +57,6 @@ from fejgraph.covariance import recover_covariance
 from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
 from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
-from fejgraph.policies_engine import marginalize_clones as marginalize_clones_engine
-from fejgraph.policies_engine import prune_weak_landmarks as prune_weak_landmarks_engine
-from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
 from sims.cores import optimize as optimize_core, study_lm_settings
@@ -184,14 +179,26 @@ class BackendStats:
         self.fallbacks += int(res.fallback)
 
 
-COVARIANCE_LANDMARK_RANK_RTOL = 1e-12  #: landmarks ignored by a failed covariance recovery: lambda_min < this * lambda_max
+class SmootherVinsBackend:
+    """Our smoother :class:`fejgraph.engine.Smoother` (FEJ, STANDARD or FIXED) with a marginalization
+    policy (:mod:`fejgraph.policies`), on GTSAM's native factors
+    (:class:`sims.vins_backends_gtsam.VinsFactorBuilder`: ``GenericProjectionFactorCal3_S2`` in normalized
+    coordinates through the camera-IMU extrinsic, ``CombinedImuFactor``, priors).
 
+    ``fej`` picks FEJ (True) or STANDARD (False); ``variant`` (a :class:`~fejgraph.variants.Variant`
+    or its name), when given, overrides it: FEJ, STANDARD or FIXED (the Markov blanket of every
+    marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
+    Each step: insert, optimize (:func:`sims.cores.optimize`), marginalize when the schedule says so
+    (:func:`fejgraph.policies.marginalize_clones`), then discard any landmark left under-constrained
+    (:func:`fejgraph.policies.prune_weak_landmarks`); all of it is timed. The covariance is
+    :func:`fejgraph.covariance.recover_covariance`. ``lm``: the core's settings (default
+    :func:`sims.cores.study_lm_settings`)."""
 
-class _VinsWindowBackend:
-    """What both VINS smoother back ends share: variant, policy, window schedule, counts, the landmarks
-    they removed, the observability monitor, and the marginalization step of :meth:`step`."""
+    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
+                 schedule: WindowSchedule = WindowSchedule(), lm=None,
+                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
+        from sims.vins_backends_gtsam import VinsFactorBuilder
 
-    def __init__(self, fej: bool, policy: Policy | str, schedule: WindowSchedule, variant, ended_tracks: str):
         self.variant = _backend_variant(fej, variant)
         self.policy = Policy.parse(policy)
         self.schedule = schedule
@@ -200,133 +207,7 @@ class _VinsWindowBackend:
         self.clones: list[ImuKeys] = []
         self.stats = BackendStats()
         self._removed: set[int] = set()
-
-    def _marginalize_due(self, window, marginalize, prune, keys: ImuKeys) -> None:
-        """Marginalize the schedule's oldest clones when it says so (``marginalize``: the policy function of
-        the core), then discard the landmarks left under-constrained (``prune``)."""
-        if self.schedule.due(len(self.clones)):
-            n = self.schedule.clones
-            res = marginalize(window, self.policy, [tuple(c) for c in self.clones[:n]],
-                              tracking=_tracking(self.ended_tracks, keys))
-            del self.clones[:n]
-            self._removed.update(res.landmarks_removed)
-            self.stats.count(res)
-        weak = prune(window)
-        self._removed.update(weak)
-        self.stats.landmarks_pruned += len(weak)
-
-    def pop_removed(self) -> set[int]:
-        out, self._removed = self._removed, set()
-        return out
-
-    def diagnostics(self) -> dict:
-        """Counts, and the observability monitor's injected information per marginalization
-        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
-        return {**vars(self.stats), "spurious_information": self.monitor.series()}
-
-
-class SmootherVinsBackend(_VinsWindowBackend):
-    """Our :class:`SlidingWindowSmoother` (FEJ, STANDARD or FIXED) with a marginalization policy.
-
-    ``fej`` picks FEJ (True) or STANDARD (False); ``variant`` (a :class:`~fejgraph.variants.Variant`
-    or its name), when given, overrides it: FEJ, STANDARD or FIXED (the Markov blanket of every
-    marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
-
-    Vision factors go through the batched :class:`MonoProjection` kernel; IMU and prior
-    factors are native GTSAM factors, linearized by the smoother at the mixed point. Each step:
-    insert, optimize, marginalize when the schedule says so
-    (:func:`fejgraph.policies.marginalize_clones`), then discard any landmark left
-    under-constrained (:func:`fejgraph.policies.prune_weak_landmarks`); all of it is timed.
-    """
-
-    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
-                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
-                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
-        super().__init__(fej, policy, schedule, variant, ended_tracks)
-        self.smoother = SlidingWindowSmoother(self.variant, params)
-        self.smoother.monitor = self.monitor
-        self.vision = MonoProjection(np.asarray(camera.T_body_cam, float))
-        self.sigma = np.asarray(camera.sigma_norm, float)
-
-    def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
-        sm = self.smoother
-        pose, vel, bias = guess
-        sm.insert(keys.pose, pose)
-        sm.insert(keys.vel, np.asarray(vel, float))
-        sm.insert(keys.bias, bias)
-        for lk, p in new_landmarks.items():
-            sm.insert(lk, np.asarray(p, float))
-        vis = [m for m in measurements if isinstance(m, MonoObs)]
-        for m in measurements:
-            if not isinstance(m, MonoObs):
-                for f in native_factors(m):
-                    sm.add_native_factor(f)
-        if vis:
-            sm.add_factors(self.vision, np.array([[m.pose_key, m.landmark_key] for m in vis], np.int64),
-                           {"z": np.stack([m.z for m in vis])}, self.sigma)
-        self.clones.append(keys)
-        t0 = time.perf_counter()
-        self.stats.lm_iterations += sm.optimize().iterations
-        self._marginalize_due(sm, marginalize_clones, prune_weak_landmarks, keys)
-        return (time.perf_counter() - t0) * 1e3
-
-    def is_active(self, key: int) -> bool:
-        return self.smoother.exists(key)
-
-    def pose(self, key: int) -> gtsam.Pose3:
-        return self.smoother.estimate(key)
-
-    def velocity(self, key: int) -> np.ndarray:
-        return np.asarray(self.smoother.estimate(key), float)
-
-    def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
-        return self.smoother.estimate(key)
-
-    def landmark(self, key: int) -> np.ndarray:
-        return np.asarray(self.smoother.estimate(key), float)
-
-    def covariance(self, key: int) -> np.ndarray:
-        """The smoother's marginal covariance; where its normal equations are numerically singular,
-        :func:`covariance_by_elimination` (counted in ``stats.covariance_fallbacks``). Where that
-        finds an under-constrained landmark, it is repeated on a copy without the landmarks whose
-        vision information is numerically rank deficient (``lambda_min < 1e-12 lambda_max``; seen
-        on Gore at 3 px in the final rest under DROP: one measurement left, eigenvalues 2.9 and
-        2.7e16, i.e. the estimate within about 1e-6 m of the camera): a point seen once tells
-        nothing about the poses. Counted in ``stats.covariance_landmarks_ignored``; the estimator keeps them."""
-        try:
-            return self.smoother.covariance(key)
-        except UnderconstrainedError:
-            self.stats.covariance_fallbacks += 1
-        try:
-            return covariance_by_elimination(self.smoother, key)
-        except UnderconstrainedError:
-            snap = self.smoother.snapshot()
-            try:
-                ignored = prune_weak_landmarks(self.smoother, rank_rtol=COVARIANCE_LANDMARK_RANK_RTOL)
-                if not ignored:
-                    raise
-                C = covariance_by_elimination(self.smoother, key)
-            finally:
-                self.smoother.restore(snap)
-            self.stats.covariance_landmarks_ignored += len(ignored)
-            return C
-
-
-class EngineVinsBackend(_VinsWindowBackend):
-    """The estimator core :class:`fejgraph.engine.Smoother` (FEJ, STANDARD or FIXED) with a marginalization
-    policy (:mod:`fejgraph.policies_engine`), on GTSAM's native factors
-    (:class:`sims.vins_backends_gtsam.VinsFactorBuilder`: ``GenericProjectionFactorCal3_S2`` in normalized
-    coordinates through the camera-IMU extrinsic, ``CombinedImuFactor``, priors). The same interface,
-    schedule, timing and counts as :class:`SmootherVinsBackend`; the covariance is
-    :func:`fejgraph.covariance.recover_covariance` (counted as there)."""
-
-    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
-                 schedule: WindowSchedule = WindowSchedule(), params: SmootherParams = SmootherParams(),
-                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
-        from sims.vins_backends_gtsam import VinsFactorBuilder
-
-        super().__init__(fej, policy, schedule, variant, ended_tracks)
-        self.lm = study_lm_settings(params)
+        self.lm = study_lm_settings() if lm is None else lm
         self.core = Smoother(self.variant, self.lm)
         self.core.monitor = self.monitor
         self.factors = VinsFactorBuilder(camera)
@@ -348,7 +229,7 @@ class EngineVinsBackend(_VinsWindowBackend):
             res, retries = optimize_core(core, self.lm)
             self.stats.lm_iterations += res.iterations
             self.stats.lm_retries += retries
-            self._marginalize_due(core, marginalize_clones_engine, prune_weak_landmarks_engine, keys)
+            self._marginalize_due(keys)
         return (time.perf_counter() - t0) * 1e3
 
     def is_active(self, key: int) -> bool:
@@ -376,6 +257,29 @@ class EngineVinsBackend(_VinsWindowBackend):
             self.stats.covariance_landmarks_ignored += how.landmarks_ignored
         return C
 
+    def _marginalize_due(self, keys: ImuKeys) -> None:
+        """Marginalize the schedule's oldest clones when it says so, then discard the landmarks left
+        under-constrained."""
+        if self.schedule.due(len(self.clones)):
+            n = self.schedule.clones
+            res = marginalize_clones(self.core, self.policy, [tuple(c) for c in self.clones[:n]],
+                              tracking=_tracking(self.ended_tracks, keys))
+            del self.clones[:n]
+            self._removed.update(res.landmarks_removed)
+            self.stats.count(res)
+        weak = prune_weak_landmarks(self.core)
+        self._removed.update(weak)
+        self.stats.landmarks_pruned += len(weak)
+
+    def pop_removed(self) -> set[int]:
+        out, self._removed = self._removed, set()
+        return out
+
+    def diagnostics(self) -> dict:
+        """Counts, and the observability monitor's injected information per marginalization
+        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
+        return {**vars(self.stats), "spurious_information": self.monitor.series()}
+
 
 def _tracking(ended_tracks: str, keys: ImuKeys):
     """The policy's ``tracking`` argument: the newest clone's pose when ended tracks leave the state."""
@@ -389,38 +293,6 @@ def _backend_variant(fej: bool, variant) -> Variant:
     if v not in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
         raise ValueError(f"the VINS smoother back end runs fej, standard or fixed, not {v.value!r}")
     return v
-
-
-def covariance_by_elimination(smoother: SlidingWindowSmoother, key: int) -> np.ndarray:
-    """Marginal covariance of ``key`` from a square-root elimination of every other key.
-
-    The smoother's :meth:`~SlidingWindowSmoother.covariance` factorizes the normal equations
-    (Cholesky of the landmark-reduced ``J^T J``), which squares the condition number. Under DROP
-    with one clone (= CKLAM) the marginal prior carries IMU information only, so the information on global position and
-    yaw decays like dead reckoning (measured on Gore: 1.4e-8 m^-2 after 134 s, i.e. 8 km of
-    sigma, beside 1e10 on the gyro-bias random walk): beyond ~1e16 the reduced normal equations
-    are not positive definite in double precision although the problem is well posed. Here the
-    other keys are eliminated by Householder QR (``smoother.marginalize``, as GTSAM eliminates
-    a ``JacobianFactor``; conditioning not squared) on a snapshot that is restored afterwards:
-    the resulting prior ``A_p`` on ``key`` is its square-root information, and the covariance is
-    ``V diag(1 / s^2) V^T`` from the SVD ``A_p = U diag(s) V^T``. Same linearization (the mixed
-    FEJ point) as the smoother's; about 0.1 s for a full window, so only a fallback.
-
-    The rank test is :func:`fejgraph.prior.eliminate`'s, per column: on Gore at 3 px a window held
-    rows of 4.5e9 beside a well-determined column of norm 22 with pivot 0.42 (smallest singular
-    value of the eliminated block 0.21), which the former test on ``max|R|`` rejected.
-    """
-    snap = smoother.snapshot()
-    try:
-        smoother.marginalize([k for k in smoother.keys() if k != key])
-        A = np.vstack([p.A for p in smoother.priors if p.keys == (key,)])
-    finally:
-        smoother.restore(snap)
-    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(sv) < Vt.shape[1] or sv.min() <= 0:
-        raise UnderconstrainedError(f"key {key} is unobserved (rank {len(sv)} of {Vt.shape[1]})", (key,))
-    C = (Vt.T / sv**2) @ Vt
-    return 0.5 * (C + C.T)
 
 
 # ---------------------------------------------------------------------------- front end

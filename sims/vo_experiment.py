@@ -25,13 +25,12 @@ import csv
 import io
 import os
 import platform
-import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from fejgraph.blas_threads import limit_blas_threads
-from sims.cores import DEFAULT_CORE, LEGACY_CORE
+from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, chi2_band, summarize_runs
 from fejgraph.progress import run_label
@@ -112,50 +111,42 @@ def _gtsam_backends():
 
 
 def resolve_batch_backend(batch_backend: str = "lm") -> str:
-    """The BATCH back end that will actually run: ``"lm"``/``"isam2"`` if requested and importable, else
-    ``"smoother"`` (with a warning when a GTSAM back end was asked for but is unavailable)."""
+    """``batch_backend`` if it names a BATCH back end, else :class:`ExperimentError`. Every one of them
+    (our smoother too: its factors are :class:`sims.vo_backends_gtsam.GtsamFactorBuilder`'s) needs
+    :mod:`sims.vo_backends_gtsam`; :func:`_gtsam_backends` says why when it cannot be imported."""
     if batch_backend not in BATCH_BACKENDS:
         raise ExperimentError(f"batch_backend must be one of {BATCH_BACKENDS}, got {batch_backend!r}")
-    if batch_backend in ("lm", "isam2"):
-        try:
-            _gtsam_backends()
-        except ExperimentError as exc:
-            warnings.warn(f"{exc}; BATCH falls back to our smoother over the whole history", stacklevel=2)
-            return "smoother"
+    _gtsam_backends()
     return batch_backend
 
 
 def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "lm", core: str = DEFAULT_CORE, fixed_definition: str = "blanket",
+                    batch_backend: str = "lm", fixed_definition: str = "blanket",
                     landmark_exit: str = "last-observer"):
     """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
 
-    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.EngineVoBackend` (the estimator core
-      :class:`fejgraph.engine.Smoother`, KEEP policy, ``window`` poses), or with ``core="kernels"``
-      :class:`sims.vo_run.SmootherVoBackend` (the same on the batched-kernel smoother; :mod:`sims.cores`);
+    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother
+      :class:`fejgraph.engine.Smoother`, KEEP policy, ``window`` poses);
     - BATCH: ``batch_backend="lm"`` (default): :class:`sims.vo_backends_gtsam.LmBatchBackend`,
       GTSAM's Levenberg-Marquardt over the whole history, warm-started every step (a
       ``BatchFixedLagSmoother`` with infinite lag: the same LM code as LOCK-batch, so the two
       differ only by marginalization; converged to LM's tolerance, about 2x cheaper than iSAM2
       here); ``"isam2"``: :class:`sims.vo_backends_gtsam.Isam2BatchBackend`, iSAM2 relinearizing
-      every variable at every step (up to 5 updates per frame; falls back to ``"smoother"`` with a
-      warning if the GTSAM back ends are unavailable);
+      every variable at every step (up to 5 updates per frame);
       ``"smoother"``: ``SmootherVoBackend(Variant.BATCH, window=None)``, our LM over all states;
     - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` /
       ``IncrementalFixedLagSmoother`` as they are (:mod:`sims.vo_backends_gtsam`).
 
-    ``fixed_definition`` (:data:`sims.vo_fixed.FIXED_DEFINITIONS`) and ``landmark_exit`` (FEJ and
-    STANDARD, :data:`sims.vo_landmark_exit.LANDMARK_EXITS`) other than their defaults need
-    ``core="engine"``.
+    ``fixed_definition``: :data:`sims.vo_fixed.FIXED_DEFINITIONS`; ``landmark_exit`` (FEJ and
+    STANDARD): :data:`sims.vo_landmark_exit.LANDMARK_EXITS`.
 
     Raises :class:`ExperimentError` if a GTSAM back end is asked for and unavailable.
     """
-    from sims.cores import check_core
-    from sims.vo_run import EngineVoBackend, SmootherVoBackend
+    from sims.vo_run import SmootherVoBackend as ours
 
-    ours = EngineVoBackend if check_core(core) == "engine" else SmootherVoBackend
+    _gtsam_backends()   # every back end's factors come from there
     variant = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
-    check_study_options(core, fixed_definition, landmark_exit)
+    check_study_options(fixed_definition, landmark_exit)
     if variant is Variant.FIXED and fixed_definition != "blanket":
         from sims.vo_fixed import fixed_backend
         return fixed_backend(fixed_definition, camera_model, mono, window)
@@ -179,9 +170,8 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
     raise ExperimentError(f"no VO back end for variant {variant.value!r}")  # pragma: no cover
 
 
-def check_study_options(core: str, fixed_definition: str, landmark_exit: str) -> None:
-    """Raise :class:`ExperimentError` for an unknown FIXED definition or landmark-exit rule, or one
-    other than the default without ``core="engine"`` (they are built on the engine core)."""
+def check_study_options(fixed_definition: str, landmark_exit: str) -> None:
+    """Raise :class:`ExperimentError` for an unknown FIXED definition or landmark-exit rule."""
     from sims.vo_fixed import FIXED_DEFINITIONS
     from sims.vo_landmark_exit import LANDMARK_EXITS
 
@@ -190,11 +180,6 @@ def check_study_options(core: str, fixed_definition: str, landmark_exit: str) ->
         LANDMARK_EXITS.check(landmark_exit)
     except ValueError as exc:
         raise ExperimentError(str(exc)) from None
-    if core != "engine":
-        if fixed_definition != FIXED_DEFINITIONS.default:
-            raise ExperimentError(f"FIXED definition {fixed_definition!r} needs core 'engine', not {core!r}")
-        if landmark_exit != LANDMARK_EXITS.default:
-            raise ExperimentError(f"landmark exit {landmark_exit!r} needs core 'engine', not {core!r}")
 
 
 # ---------------------------------------------------------------------------- one run
@@ -202,13 +187,13 @@ def check_study_options(core: str, fixed_definition: str, landmark_exit: str) ->
 def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, duration_s: float,
             variants: Sequence[str], window: int = 40, batch_backend: str = "lm",
             room: Mapping | None = None, only: Sequence[str] | None = None,
-            core: str = LEGACY_CORE, fixed_definition: str = "blanket",
+            core: str = CORE, fixed_definition: str = "blanket",
             landmark_exit: str = "last-observer") -> dict[str, RunRecord | RunFailure]:
     """One Monte-Carlo run of the VO room: the dataset is built once from ``(map_seed, noise_seed)``
     and every variant runs on the same measurements (and the same frame-1 guess). ``room``: further
     :class:`sims.vo_room.VoRoomConfig` fields (e.g. ``camera_direction``, ``wall_offset_m``);
     ``only``: run just these of ``variants`` (a per-variant work unit of :func:`sims.montecarlo.run_sweep`);
-    ``core``: :mod:`sims.cores`, whose legacy core a sweep's parameters leave out, hence the default.
+    ``core``: the sweep's recorded core (:func:`sims.cores.check_saved_core`).
 
     Returns ``{variant.value: RunRecord | RunFailure}``; a variant that raises becomes a
     :class:`sims.montecarlo.RunFailure` and the others still run.
@@ -216,6 +201,7 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
     from sims.vo_room import VoRoomConfig, build_vo_room
     from sims.vo_run import run_vo
 
+    check_saved_core(core)
     limit_blas_threads(1)  # in every worker: OpenBLAS's threads cost 10x on a shared machine
     ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **(room or {})),
                        map_seed, noise_seed)
@@ -223,7 +209,7 @@ def vo_task(run_index: int, map_seed: int, noise_seed: int, *, camera: str, dura
 
     def one(v: Variant) -> RunRecord:
         with run_label(f"run {run_index} {v.value}"):
-            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend, core,
+            return run_vo(ds, make_vo_backend(v, ds.camera_model, mono, window, batch_backend,
                                               fixed_definition, landmark_exit))
 
     return {v.value: call_variant(one, v) for v in parse_variants(variants) if only is None or v.value in only}
@@ -271,7 +257,7 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                  progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
                  overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True,
-                 core: str = DEFAULT_CORE, fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
+                 fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
     """Run the VO room Monte-Carlo study and write its results folder (module docstring).
 
     Args:
@@ -292,10 +278,8 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         per_variant: one work unit per (run, variant) (:func:`sims.montecarlo.run_sweep`): an
             interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
             from its seeds (identical measurements, about 0.1 s).
-        core: the estimator core of our variants, ``"kernels"`` or ``"engine"`` (:mod:`sims.cores`).
         fixed_definition: what FIXED means (:data:`sims.vo_fixed.FIXED_DEFINITIONS`); ``landmark_exit``:
             when a landmark leaves the window under FEJ and STANDARD (:mod:`sims.vo_landmark_exit`).
-            Other than their defaults (``"blanket"``, ``"last-observer"``) they need ``core="engine"``.
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -304,30 +288,22 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     vs = parse_variants(variants)
     room = dict(room or {})
     check_out_dir(out_dir, resume, overwrite)
-    if any(v.is_gtsam for v in vs):
-        _gtsam_backends()  # fail now, not once per run
+    _gtsam_backends()  # every back end needs it: fail now, not once per run
     batch = resolve_batch_backend(batch_backend)
     names = [v.value for v in vs]
     params = {"camera": camera, "duration_s": float(duration_s), "variants": names, "window": int(window),
               "batch_backend": batch}
     if room:  # only when set, so that sweeps started without it resume with the same params
         params["room"] = room
-    from sims.cores import check_core
-
-    try:
-        check_core(core)
-    except ValueError as exc:
-        raise ExperimentError(str(exc)) from None
-    if core != LEGACY_CORE:  # likewise
-        params["core"] = core
-    check_study_options(core, fixed_definition, landmark_exit)
+    params["core"] = CORE
+    check_study_options(fixed_definition, landmark_exit)
     if fixed_definition != "blanket":  # likewise
         params["fixed_definition"] = fixed_definition
     if landmark_exit != "last-observer":
         params["landmark_exit"] = landmark_exit
     try:
         run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
-                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": core,
+                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": CORE,
                           "fixed_definition": fixed_definition, "landmark_exit": landmark_exit},
                   workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
@@ -364,14 +340,18 @@ def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, wind
 def saved_study_settings(out_dir: str | Path) -> dict:
     """Settings of the VO room sweep saved in ``out_dir/sweep.json`` (for resuming with the same
     ones): ``camera, runs, seed, duration_s, variants, window, batch_backend``, ``room`` (the
-    room settings other than the defaults, if any), ``core``, ``fixed_definition`` and ``landmark_exit``. Raises :class:`sims.montecarlo.ResumeError`
-    if ``out_dir`` holds no VO room sweep."""
+    room settings other than the defaults, if any), ``fixed_definition`` and ``landmark_exit``. Raises
+    :class:`sims.montecarlo.ResumeError` if ``out_dir`` holds no VO room sweep, and :class:`ExperimentError`
+    if it ran on a core this version does not have (:func:`sims.cores.check_saved_core`)."""
     cfg = resumable_config(out_dir, EXPERIMENT)
     mc = cfg.get("montecarlo", {})
+    try:
+        check_saved_core((mc.get("params") or {}).get("core"))
+    except ValueError as exc:
+        raise ExperimentError(f"{out_dir}: {exc}") from None
     out = {"camera": cfg.get("camera"), "runs": mc.get("n_runs"), "seed": mc.get("seed"),
            "duration_s": cfg.get("duration_s"), "variants": cfg.get("variants"), "window": cfg.get("window"),
            "batch_backend": cfg.get("batch_backend"), "room": (mc.get("params") or {}).get("room"),
-           "core": (mc.get("params") or {}).get("core", LEGACY_CORE),
            "fixed_definition": (mc.get("params") or {}).get("fixed_definition", "blanket"),
            "landmark_exit": (mc.get("params") or {}).get("landmark_exit", "last-observer")}
     return {k: v for k, v in out.items() if v is not None}

@@ -27,10 +27,9 @@ import numpy as np
 from fejgraph.engine.blas import blas_limit
 from fejgraph.errors import UnderconstrainedError, key_name
 from fejgraph.landmarks import landmark_observers
-from fejgraph.smoother import SmootherParams
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
-from sims.vo_run import EngineVoBackend
+from sims.vo_run import SmootherVoBackend
 
 __all__ = ["FIXED_DEFINITIONS", "FixedBlanketPriorBackend", "FixedRemovedBackend", "fixed_backend", "retire"]
 
@@ -42,12 +41,12 @@ FIXED_DEFINITIONS = Choices("FIXED definition", {
 }, default="blanket")
 
 
-class FixedBlanketPriorBackend(EngineVoBackend):
+class FixedBlanketPriorBackend(SmootherVoBackend):
     """FIXED, ``"blanket-prior"``: FEJ marginalization, then ``x_R`` frozen; covariance with ``x_R`` free."""
 
-    def __init__(self, camera, mono: bool, window: int | None = 40, params: SmootherParams = SmootherParams(),
+    def __init__(self, camera, mono: bool, window: int | None = 40, lm=None,
                  robust=None):
-        super().__init__(Variant.FEJ, camera, mono, window, params, robust)
+        super().__init__(Variant.FEJ, camera, mono, window, lm, robust)
         self.variant = Variant.FIXED
 
     def slide(self, k: int) -> None:
@@ -89,13 +88,13 @@ def retire(core, poses) -> list[int]:
     return empty
 
 
-class FixedRemovedBackend(EngineVoBackend):
+class FixedRemovedBackend(SmootherVoBackend):
     """FIXED, ``"removed"``: the oldest pose is held fixed with its measurements (STANDARD Jacobians
     elsewhere: every Jacobian at the current estimate, the constants at their fixed value)."""
 
-    def __init__(self, camera, mono: bool, window: int | None = 40, params: SmootherParams = SmootherParams(),
+    def __init__(self, camera, mono: bool, window: int | None = 40, lm=None,
                  robust=None):
-        super().__init__(Variant.STANDARD, camera, mono, window, params, robust)
+        super().__init__(Variant.STANDARD, camera, mono, window, lm, robust)
         self.variant = Variant.FIXED
 
     def slide(self, k: int) -> None:
@@ -108,7 +107,7 @@ def fixed_backend(definition: str, camera, mono: bool, window: int | None = 40):
     """The VO back end of FIXED under ``definition`` (:data:`FIXED_DEFINITIONS`)."""
     FIXED_DEFINITIONS.check(definition)
     if definition == "blanket":
-        return EngineVoBackend(Variant.FIXED, camera, mono, window)
+        return SmootherVoBackend(Variant.FIXED, camera, mono, window)
     if definition == "blanket-prior":
         return FixedBlanketPriorBackend(camera, mono, window)
     return FixedRemovedBackend(camera, mono, window)

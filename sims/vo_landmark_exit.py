@@ -3,7 +3,7 @@
 Dong-Si & Mourikis (2012, Sec. 5.1) keep "a sliding window containing the 40 latest camera poses
 and the landmarks seen in these poses". Rules (``exit``), for FEJ and STANDARD alike:
 
-- ``"last-observer"`` (the study's KEEP, :func:`fejgraph.policies_engine.keep_marginalize`): the
+- ``"last-observer"`` (the study's KEEP, :func:`fejgraph.policies.keep_marginalize`): the
   oldest pose is marginalized when the window is full; a landmark stays while any pose in the
   window observes it, so it leaves with its newest observer. Until then it lies in ``x_R``
   of the marginal prior, which reaches it from its older observers.
@@ -18,10 +18,9 @@ Later observations of a marginalized landmark are not used (the front end abando
 from __future__ import annotations
 
 from fejgraph.landmarks import all_landmarks, landmark_observers, landmarks_of
-from fejgraph.smoother import SmootherParams
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
-from sims.vo_run import EngineVoBackend
+from sims.vo_run import SmootherVoBackend
 
 __all__ = ["LANDMARK_EXITS", "LandmarkExitBackend"]
 
@@ -33,14 +32,14 @@ LANDMARK_EXITS = Choices("landmark exit", {
 }, default="last-observer")
 
 
-class LandmarkExitBackend(EngineVoBackend):
+class LandmarkExitBackend(SmootherVoBackend):
     """FEJ or STANDARD on the engine core with the landmark-exit rule ``exit`` (module docstring)."""
 
     def __init__(self, variant: Variant, camera, mono: bool, window: int | None = 40, exit: str = "last-observer",
-                 params: SmootherParams = SmootherParams(), robust=None):
+                 lm=None, robust=None):
         if variant not in (Variant.FEJ, Variant.STANDARD):
             raise ValueError(f"landmark exit rules apply to fej and standard, not {variant.value}")
-        super().__init__(variant, camera, mono, window, params, robust)
+        super().__init__(variant, camera, mono, window, lm, robust)
         self.exit = LANDMARK_EXITS.check(exit)
 
     def slide(self, k: int) -> None:

@@ -38,13 +38,13 @@ Front end (the same for all variants, so all see the same measurements):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
-from custom_factors.kernels import MonoProjection, PoseDistance, PosePrior, StereoProjection
+from custom_factors.kernels import MonoProjection, StereoProjection
 from fejgraph.errors import FejgraphError, TriangulationError
 from fejgraph.frontend.gating import gate_observations
 from fejgraph.metrics import RunRecord
@@ -56,8 +56,6 @@ from fejgraph.engine.blas import blas_limit
 from fejgraph.landmarks import landmark_information
 from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
-from fejgraph.policies_engine import keep_marginalize as keep_marginalize_engine
-from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
 from fejgraph.frontend.triangulation import ray_angle_deg as _ray_angle_deg, triangulate_dlt as _triangulate
 from fejgraph.variants import Variant
 from sims.measurements import CameraModel, DistanceObs, MonoObs, PosePrior as PosePriorObs, StereoObs
@@ -98,81 +96,20 @@ class FrontEndStats:
 
 
 class SmootherVoBackend:
-    """Our :class:`SlidingWindowSmoother` (FEJ / STANDARD / FIXED / BATCH) with the KEEP policy."""
-
-    def __init__(self, variant: Variant, camera: CameraModel, mono: bool, window: int | None = 40,
-                 params: SmootherParams = SmootherParams(), robust=None):
-        self.variant = variant
-        self.robust = robust  #: robust kernel of the vision factors (None, "huber", "cauchy"; fejgraph.robust)
-        self.window = None if variant is Variant.BATCH else window
-        self.smoother = SlidingWindowSmoother(variant, params)
-        self.monitor = self.smoother.monitor = ObservabilityMonitor(DIRECTIONS["vo"])
-        self.mono = mono
-        self.sigma = camera.sigma_px / camera.fx if mono else camera.sigma_px
-        self.vision = MonoProjection() if mono else StereoProjection(camera.fx, camera.fy, camera.cx, camera.cy, camera.baseline)
-        self.prior_kernel, self.dist_kernel = PosePrior(), PoseDistance()
-        self.poses: list[int] = []
-
-    def step(self, k, pose_key, pose_guess, new_landmarks, measurements) -> float:
-        sm = self.smoother
-        sm.insert(pose_key, pose_guess)
-        self.poses.append(pose_key)
-        for key, p in new_landmarks.items():
-            sm.insert(key, p)
-        vis = [m for m in measurements if isinstance(m, (StereoObs, MonoObs))]
-        if vis:
-            keys = np.array([[m.pose_key, m.landmark_key] for m in vis], np.int64)
-            z = np.stack([m.z for m in vis])
-            sm.add_factors(self.vision, keys, {"z": z}, self.sigma, robust=self.robust)
-        for m in measurements:
-            if isinstance(m, PosePriorObs):
-                sm.add_factors(self.prior_kernel, [[m.key]], {"T": m.pose.matrix()[None]}, m.sigmas)
-            elif isinstance(m, DistanceObs):
-                sm.add_factors(self.dist_kernel, [[m.key1, m.key2]], {"d": np.array([m.distance])}, m.sigma)
-        t0 = time.perf_counter()
-        sm.optimize()
-        if self.window is not None and len(self.poses) > self.window:
-            keep_marginalize(sm, [self.poses.pop(0)])
-        return (time.perf_counter() - t0) * 1e3
-
-    def pose(self, key):
-        return self.smoother.estimate(key)
-
-    def point(self, key):
-        return np.asarray(self.smoother.estimate(key))
-
-    def covariance(self, key):
-        return self.smoother.covariance(key)
-
-    def landmark_covariances(self, keys) -> np.ndarray:
-        """(N, 3, 3) covariance of each landmark given the poses: the inverse of the information of
-        its vision factors at the current estimate (cheap; what the outlier gate needs)."""
-        from fejgraph.policies import landmark_information
-
-        info = landmark_information(self.smoother, keys)
-        return np.linalg.inv(np.stack([info[int(k)] for k in keys]))
-
-    def diagnostics(self) -> dict:
-        """The observability monitor's injected information per marginalization
-        (:class:`fejgraph.observability.ObservabilityMonitor`)."""
-        return {"spurious_information": self.monitor.series()}
-
-
-class EngineVoBackend:
-    """The estimator core :class:`fejgraph.engine.Smoother` (FEJ / STANDARD / FIXED / BATCH) with the KEEP
+    """Our smoother :class:`fejgraph.engine.Smoother` (FEJ / STANDARD / FIXED / BATCH) with the KEEP
     policy, on GTSAM's native factors (:class:`sims.vo_backends_gtsam.GtsamFactorBuilder`: stereo
     ``GenericStereoFactor3D``, mono ``GenericProjectionFactorCal3_S2`` in normalized coordinates, the
     models of :mod:`sims.measurements`). ``robust`` wraps the vision factors' noise in GTSAM's robust
     model with :func:`fejgraph.robust.robust_kernel`'s threshold."""
 
     def __init__(self, variant: Variant, camera: CameraModel, mono: bool, window: int | None = 40,
-                 params: SmootherParams = SmootherParams(), robust=None):
+                 lm=None, robust=None):
         from fejgraph.robust import robust_kernel
         from sims.vo_backends_gtsam import GtsamFactorBuilder
 
         self.variant = variant
         self.window = None if variant is Variant.BATCH else window
-        self.lm = study_lm_settings(params)
+        self.lm = study_lm_settings() if lm is None else lm
         self.core = Smoother(variant, self.lm)
         self.monitor = self.core.monitor = ObservabilityMonitor(DIRECTIONS["vo"])
         self.factors = GtsamFactorBuilder(camera)
@@ -219,14 +156,14 @@ class EngineVoBackend:
         complement at the same linearization point (the new first estimates are the estimates the
         Jacobians were already evaluated at), so the information of the remaining keys, and the
         covariance, are the same up to round-off, and the window's factorization is reused."""
-        return (type(self).slide is EngineVoBackend.slide and self.variant in (Variant.FEJ, Variant.STANDARD)
+        return (type(self).slide is SmootherVoBackend.slide and self.variant in (Variant.FEJ, Variant.STANDARD)
                 and self.window is not None and len(self.poses) > self.window)
 
     def slide(self, k: int) -> None:
         """After the optimization of frame ``k``: marginalize the oldest pose (KEEP) once the window is full.
         Subclasses change what leaves the window and how (:mod:`sims.vo_fixed`, :mod:`sims.vo_landmark_exit`)."""
         if self.window is not None and len(self.poses) > self.window:
-            keep_marginalize_engine(self.core, [self.poses.pop(0)])
+            keep_marginalize(self.core, [self.poses.pop(0)])
 
     def pose(self, key) -> gtsam.Pose3:
         return self.core.estimate(key)

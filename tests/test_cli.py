@@ -189,15 +189,15 @@ def test_missing_gtsam_backends(monkeypatch, tmp_path):
     import sims.vo_experiment as ve
     from fejgraph.variants import Variant
     from sims.vo_room import VoRoomConfig
-    from sims.vo_run import SmootherVoBackend
 
     monkeypatch.setitem(sys.modules, "sims.vo_backends_gtsam", None)  # import now fails
     cam = VoRoomConfig().camera_model
-    with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
-        ve.make_vo_backend(Variant.LOCK_BATCH, cam, False, 40)
-    with pytest.warns(UserWarning, match="falls back"):
-        b = ve.make_vo_backend(Variant.BATCH, cam, False, 40, core="kernels")  # the engine needs those back ends' factors
-    assert isinstance(b, SmootherVoBackend) and b.window is None
+    for v in (Variant.LOCK_BATCH, Variant.FEJ):
+        with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
+            ve.make_vo_backend(v, cam, False, 40)
+    for batch in ("lm", "smoother"):   # our smoother's factors come from that module too
+        with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
+            ve.make_vo_backend(Variant.BATCH, cam, False, 40, batch)
     with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
         ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", out_dir=tmp_path / "unused", workers=1)
     assert not (tmp_path / "unused").exists()
@@ -212,23 +212,32 @@ def test_version_prints_the_installed_version(capsys):
     assert capsys.readouterr().out.strip() == f"fejgraph {version('fejgraph')}"
 
 
-@pytest.mark.parametrize("core", ["kernels", "engine"])
-def test_sweeps_run_on_the_core_they_name(core, tmp_path, monkeypatch):
-    """A sweep's saved parameters leave out the legacy core; its runs must still use the core asked for."""
-    import sims.vins_run as vir
-    import sims.vo_experiment as ve
-    import sims.vo_run as vr
-    from sims.vins_experiment import VinsStudyConfig, run_vins_study
+def test_sweeps_refuse_to_resume_on_a_removed_core(tmp_path):
+    """A sweep saved on the removed kernels core (no core in its parameters, or "kernels") names the version
+    that can resume it; one saved on this core resumes."""
+    import json
 
-    made = []
-    for cls in (vr.SmootherVoBackend, vr.EngineVoBackend, vir.SmootherVinsBackend, vir.EngineVinsBackend):
-        def init(self, *a, _orig=cls.__init__, _name=cls.__name__, **k):
-            made.append(_name)
-            _orig(self, *a, **k)
-        monkeypatch.setattr(cls, "__init__", init)
-    ve.run_vo_study(runs=1, duration_s=0.6, variants="fej", out_dir=tmp_path / "vo", workers=1, progress=False,
-                    core=core)
-    cfg = VinsStudyConfig(policies=("keep",), fej=(True,), clones=(1,), duration_s=0.6, references=(), core=core)
+    from sims.vins_experiment import VinsStudyConfig, run_vins_study
+    from sims.vins_experiment import saved_study_settings as vins_saved
+    from fejgraph.errors import FejgraphError
+    from sims.vo_experiment import run_vo_study
+    from sims.vo_experiment import saved_study_settings as vo_saved
+
+    run_vo_study(runs=1, duration_s=0.6, variants="fej", out_dir=tmp_path / "vo", workers=1, progress=False)
+    cfg = VinsStudyConfig(policies=("keep",), fej=(True,), clones=(1,), duration_s=0.6, references=())
     run_vins_study(cfg, 1, 0, tmp_path / "vins", workers=1, progress=False)
-    prefix = "Smoother" if core == "kernels" else "Engine"
-    assert made == [prefix + "VoBackend", prefix + "VinsBackend"]
+    assert vo_saved(tmp_path / "vo")["camera"] == "stereo" and vins_saved(tmp_path / "vins")["policies"] == ("keep",)
+    for name, saved, where in (("vo", vo_saved, ("montecarlo", "params")), ("vins", vins_saved, ())):
+        path = tmp_path / name / "sweep.json"
+        for core in (None, "kernels"):
+            sweep = json.loads(path.read_text())
+            d = sweep["config"]
+            for k in where:
+                d = d[k]
+            if core is None:
+                d.pop("core")
+            else:
+                d["core"] = core
+            path.write_text(json.dumps(sweep))
+            with pytest.raises(FejgraphError, match=r"'kernels' core .*git checkout 4be556b"):
+                saved(tmp_path / name)

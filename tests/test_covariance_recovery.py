@@ -12,7 +12,7 @@ from fejgraph.covariance import covariance_by_elimination, recover_covariance
 from fejgraph.engine import Smoother
 from fejgraph.errors import UnderconstrainedError
 from fejgraph.landmarks import landmark_information
-from fejgraph.policies_engine import keep_marginalize, weak_landmarks
+from fejgraph.policies import keep_marginalize, weak_landmarks
 from fejgraph.variants import Variant
 
 K_STEREO = gtsam.Cal3_S2Stereo(400.0, 400.0, 0.0, 320.0, 240.0, 0.2)

@@ -1,42 +1,23 @@
-"""The study back ends on the estimator core (``core="engine"``: sims.vo_run.EngineVoBackend,
-sims.vins_run.EngineVinsBackend): the same estimates as the batched-kernel smoother where both converge,
-and the studies' properties (FEJ consistent, STANDARD not; the VINS ones on both cores are in
-test_vins_run.py), and the core's retried optimization."""
+"""The study back ends on our smoother (sims.vo_run.SmootherVoBackend, sims.vins_run.SmootherVinsBackend):
+the studies' properties (FEJ consistent, STANDARD not; the VINS ones are in test_vins_run.py), and the
+core's retried optimization."""
 from __future__ import annotations
 
-import gtsam
 import numpy as np
 import pytest
 
 from fejgraph.metrics import summarize_runs
-from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
 from sims.vins_experiment import limit_blas_threads
 from sims.vo_experiment import vo_task
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import EngineVoBackend, SmootherVoBackend, run_vo
+from sims.vo_run import SmootherVoBackend, run_vo
 
 limit_blas_threads(1)
-TIGHT = SmootherParams(max_iterations=100, relative_tol=1e-12, absolute_tol=1e-14)
-
-
-@pytest.mark.parametrize("camera", ["stereo", "mono"])
-def test_vo_engine_batch_equals_kernel_smoother_batch(camera):
-    """Without marginalization and converged (LM to 1e-12), both cores reach the same estimates and
-    covariances: the same factors, noise models and gauge. (Once FEJ marginalizes, LM's stopping point
-    depends on its damping path, lambda I here against lambda diag(H) there, since the FEJ linear
-    system is not the cost's gradient; the policies are checked on both cores in test_policies.py.)"""
-    ds = build_vo_room(VoRoomConfig(camera=camera, duration_s=4.0, window=8), 0, 0)
-    a, b = (run_vo(ds, B(Variant.BATCH, ds.camera_model, camera == "mono", None, params=TIGHT))
-            for B in (SmootherVoBackend, EngineVoBackend))
-    assert len(a) == len(b) == ds.n_frames
-    dx = max(np.linalg.norm(gtsam.Pose3(a.T_est[k]).localCoordinates(gtsam.Pose3(b.T_est[k]))) for k in range(len(a)))
-    dP = max(np.abs(a.P[k] - b.P[k]).max() / np.abs(a.P[k]).max() for k in range(len(a)))
-    assert dx < 1e-5 and dP < 1e-5, (dx, dP)
 
 
 def test_vo_engine_standard_far_less_consistent_than_fej():
-    out = vo_task(0, 0, 0, camera="stereo", duration_s=20.0, variants=["fej", "standard"], window=8, core="engine")
+    out = vo_task(0, 0, 0, camera="stereo", duration_s=20.0, variants=["fej", "standard"], window=8)
     for name, rec in out.items():
         assert not hasattr(rec, "traceback"), f"{name} failed: {getattr(rec, 'error', rec)}"
     fej, std = summarize_runs([out["fej"]]), summarize_runs([out["standard"]])
@@ -80,7 +61,7 @@ def test_vo_engine_covariance_before_the_slide_equals_the_one_after(variant, mon
     of the marginalized window: the same to round-off, and the estimates do not depend on it."""
     from fejgraph.covariance import recover_covariance
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=4.0, window=8), 0, 0)
-    be = EngineVoBackend(variant, ds.camera_model, False, window=6)
+    be = SmootherVoBackend(variant, ds.camera_model, False, window=6)
     after = []
     orig = be.covariance
 
@@ -95,7 +76,7 @@ def test_vo_engine_covariance_before_the_slide_equals_the_one_after(variant, mon
     assert len(after) >= len(rec) - 7
     for C, C_after in after:
         np.testing.assert_allclose(C, C_after, rtol=1e-7, atol=1e-12)
-    plain = EngineVoBackend(variant, ds.camera_model, False, window=6)
+    plain = SmootherVoBackend(variant, ds.camera_model, False, window=6)
     monkeypatch.setattr(plain, "_covariance_before_slide", lambda: False)
     ref = run_vo(ds, plain)
     np.testing.assert_array_equal(rec.T_est, ref.T_est)

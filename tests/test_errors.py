@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
-from custom_factors.kernels import MonoProjection, PosePrior, StereoProjection
 from fejgraph import errors as E
 from fejgraph.errors import (CheiralityError, DataFormatError, DuplicateKeyError, FejgraphError,
                              InvalidMeasurementError, MarginalizedKeyError, TimestampError, TriangulationError,
@@ -21,31 +20,41 @@ from fejgraph.errors import (CheiralityError, DataFormatError, DuplicateKeyError
 from fejgraph.io import eqvio_example_path, kitti_vo_example_paths, read_eqvio_csv, read_kitti_vo
 from fejgraph.policies import keep_marginalize
 from fejgraph.robust import robust_kernel
-from fejgraph.smoother import SlidingWindowSmoother
+from fejgraph.engine import Smoother
 from fejgraph.variants import Variant
 from sims.imu_synth import synthesize_imu
 from sims.trajectory import SplineTrajectory
 from sims.vo_room import CameraModel, backproject_stereo, project_mono, project_stereo
 from sims.vo_run import triangulate
 
-KERN = StereoProjection(500.0, 500.0, 200.0, 200.0, 0.12)
+CAL = gtsam.Cal3_S2Stereo(500.0, 500.0, 0.0, 200.0, 200.0, 0.12)
+UNIT = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
 
 
-def small_smoother() -> SlidingWindowSmoother:
+def small_smoother() -> Smoother:
     """x0 at the origin looking down +z with a prior, x1 0.3 m to the side, l0/l1 5 m ahead."""
-    sm = SlidingWindowSmoother(Variant.FEJ)
-    sm.insert(X(0), gtsam.Pose3())
-    sm.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([0.3, 0.0, 0.0])))
-    sm.insert(L(0), np.array([0.5, 0.2, 5.0]))
-    sm.insert(L(1), np.array([-0.4, -0.1, 6.0]))
-    sm.add_factors(PosePrior(), [[X(0)]], {"T": np.eye(4)[None]}, np.full(6, 1e-3))
+    sm = Smoother(Variant.FEJ)
+    v = gtsam.Values()
+    v.insert(X(0), gtsam.Pose3())
+    v.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([0.3, 0.0, 0.0])))
+    v.insert(L(0), np.array([0.5, 0.2, 5.0]))
+    v.insert(L(1), np.array([-0.4, -0.1, 6.0]))
+    sm.insert(v)
+    sm.add_factors([gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-3))])
     return sm
 
 
-def stereo_z(sm, pose, lm):
-    z, _ = KERN.evaluate({"z": np.zeros((1, 3))}, (sm.state.value(pose)[None], sm.state.value(lm)[None]),
-                         jacobians=False)
-    return z
+def insert(sm, key, value) -> None:
+    v = gtsam.Values()
+    v.insert(key, value)
+    sm.insert(v)
+
+
+def stereo(sm, pose, lm, z=None):
+    """GTSAM's stereo factor of ``pose`` on ``lm``; ``z`` default: the exact projection at the estimate."""
+    if z is None:
+        z = gtsam.StereoCamera(sm.values.atPose3(pose), CAL).project(sm.values.atPoint3(lm))
+    return gtsam.GenericStereoFactor3D(z, UNIT, pose, lm, CAL)
 
 
 def test_every_error_is_a_fejgraph_error():
@@ -61,11 +70,11 @@ def test_every_error_is_a_fejgraph_error():
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_measurement_names_factor_and_keys(bad):
     sm = small_smoother()
-    z = np.vstack([stereo_z(sm, X(0), L(0)), stereo_z(sm, X(1), L(1))])
-    z[1, 2] = bad
-    with pytest.raises(InvalidMeasurementError, match=r"measurement 'z' of factor StereoProjection on keys \['x1', 'l1'\].*not finite"):
-        sm.add_factors(KERN, [[X(0), L(0)], [X(1), L(1)]], {"z": z}, 1.0)
-    assert sm.num_factors() == 1  # nothing of the rejected batch was added
+    sm.add_factors([stereo(sm, X(0), L(0)), stereo(sm, X(1), L(1), gtsam.StereoPoint2(210.0, 200.0, bad))])
+    before = gtsam.Values(sm.values)
+    with pytest.raises(InvalidMeasurementError, match=r"GenericStereoFactor3D on x1, l1: its error .* not finite"):
+        sm.optimize()
+    assert sm.values.equals(before, 0.0)  # the estimate did not move
 
 
 @pytest.mark.parametrize("value", [gtsam.Pose3(np.array([[1, 0, 0, np.nan], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])),
@@ -73,18 +82,13 @@ def test_non_finite_measurement_names_factor_and_keys(bad):
 def test_non_finite_value_names_key(value):
     sm = small_smoother()
     with pytest.raises(InvalidMeasurementError, match="key l7 is not finite"):
-        sm.insert(L(7), value)
+        insert(sm, L(7), value)
     assert not sm.exists(L(7))
 
 
-# ---------------------------------------------------------------------------- geometry
-@pytest.mark.parametrize("p, words", [(np.array([0.1, 0.0, -4.0]), "depth -4"), (np.array([0.1, 0.0, 0.0]), "depth 0")])
-def test_point_behind_camera_or_at_zero_depth(p, words):
-    sm = small_smoother()
-    sm.insert(L(9), p)
-    for kern, z in ((KERN, np.array([[210.0, 200.0, 200.0]])), (MonoProjection(), np.array([[0.0, 0.0]]))):
-        with pytest.raises(CheiralityError, match=rf"{type(kern).__name__} on keys \['x0', 'l9'\]: point at {words}"):
-            sm.add_factors(kern, [[X(0), L(9)]], {"z": z}, 1.0)
+# ---------------------------------------------------------------------------- geometry (the simulator's)
+@pytest.mark.parametrize("p", [np.array([0.1, 0.0, -4.0]), np.array([0.1, 0.0, 0.0])])
+def test_point_behind_camera_or_at_zero_depth(p):
     with pytest.raises(CheiralityError, match="behind the camera"):
         project_mono(np.eye(4), p)
     with pytest.raises(CheiralityError):
@@ -93,47 +97,41 @@ def test_point_behind_camera_or_at_zero_depth(p, words):
 
 @pytest.mark.parametrize("d", [-3.0, 0.0])
 def test_stereo_non_positive_disparity(d):
-    sm = small_smoother()
-    z = np.array([[220.0, 220.0 - d, 205.0]])
-    with pytest.raises(InvalidMeasurementError, match=r"StereoProjection on keys \['x1', 'l0'\].*disparity uL - uR = "
-                                                      rf"{d:g} px <= 0"):
-        sm.add_factors(KERN, [[X(1), L(0)]], {"z": z}, 1.0)
+    z = np.array([220.0, 220.0 - d, 205.0])
     with pytest.raises(InvalidMeasurementError, match="disparity"):
-        backproject_stereo(z[0], CameraModel(500.0, 500.0, 200.0, 200.0, 0.12, 1.0))
-    sm.add_factors(KERN, [[X(1), L(0)]], {"z": stereo_z(sm, X(1), L(0))}, 1.0)  # a positive one is fine
+        backproject_stereo(z, CameraModel(500.0, 500.0, 200.0, 200.0, 0.12, 1.0))
 
 
 # ---------------------------------------------------------------------------- keys
 def test_unknown_duplicate_and_marginalized_keys():
     sm = small_smoother()
-    with pytest.raises(UnknownKeyError, match="factor on key l42, which has no value"):
-        sm.add_factors(KERN, [[X(0), L(42)]], {"z": np.array([[210.0, 200.0, 200.0]])}, 1.0)
+    with pytest.raises(UnknownKeyError, match="factor GenericStereoFactor3D on key l42, which has no value"):
+        sm.add_factors([gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(210.0, 200.0, 200.0), UNIT, X(0), L(42), CAL)])
     with pytest.raises(UnknownKeyError, match="x9"):
         sm.estimate(X(9))
-    with pytest.raises(UnknownKeyError, match="cannot marginalize key x9"):
+    with pytest.raises(UnknownKeyError, match="key x9 has no value"):
         sm.marginalize([X(9)])
     with pytest.raises(DuplicateKeyError, match="key l0 already has a value"):
-        sm.insert(L(0), np.zeros(3))
-    for p, l in ((X(0), L(0)), (X(1), L(0)), (X(0), L(1)), (X(1), L(1))):
-        sm.add_factors(KERN, [[p, l]], {"z": stereo_z(sm, p, l)}, 1.0)
+        insert(sm, L(0), np.zeros(3))
+    sm.add_factors([stereo(sm, p, lm) for p, lm in ((X(0), L(0)), (X(1), L(0)), (X(0), L(1)), (X(1), L(1)))])
     sm.optimize()
     keep_marginalize(sm, [X(0)])
-    with pytest.raises(MarginalizedKeyError, match="factor on key x0, which was already marginalized"):
-        sm.add_factors(KERN, [[X(0), L(1)]], {"z": np.array([[210.0, 200.0, 200.0]])}, 1.0)
-    with pytest.raises(MarginalizedKeyError, match="key x0 was marginalized and cannot be inserted again"):
-        sm.insert(X(0), gtsam.Pose3())
-    with pytest.raises(UnknownKeyError, match="x0"):
+    with pytest.raises(MarginalizedKeyError, match="factor GenericStereoFactor3D on key x0, which was already marginalized"):
+        sm.add_factors([gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(210.0, 200.0, 200.0), UNIT, X(0), L(1), CAL)])
+    with pytest.raises(MarginalizedKeyError, match="key x0 was marginalized out of the window and cannot be inserted again"):
+        insert(sm, X(0), gtsam.Pose3())
+    with pytest.raises(MarginalizedKeyError, match="x0 was marginalized"):
         sm.covariance(X(0))
 
 
 def test_underconstrained_names_keys():
     sm = small_smoother()
-    for p, l in ((X(0), L(0)), (X(1), L(0)), (X(0), L(1)), (X(1), L(1))):
-        sm.add_factors(KERN, [[p, l]], {"z": stereo_z(sm, p, l)}, 1.0)
+    insert(sm, L(2), np.array([0.1, 0.9, 4.0]))   # three points: x1's rotation about the l0-l1 line is held
+    sm.add_factors([stereo(sm, p, lm) for p in (X(0), X(1)) for lm in (L(0), L(1), L(2))])
     sm.covariance(X(1))
-    sm.insert(X(5), gtsam.Pose3())  # no factor at all
+    insert(sm, X(5), gtsam.Pose3())  # no factor at all
     with pytest.raises(UnderconstrainedError) as e:
-        sm.covariance(X(0))
+        sm.covariance(X(5))
     assert X(5) in e.value.keys and "x5" in str(e.value)
 
 

@@ -11,7 +11,6 @@ from fejgraph.engine import LMSettings
 from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, UnknownKeyError
 from fejgraph.fixed_lag import FixedLagSmoother, FixedLagSmootherResult
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph
-from fejgraph.smoother import SmootherParams
 from fejgraph.variants import Variant
 
 K_STEREO = gtsam.Cal3_S2Stereo(500.0, 480.0, 0.0, 200.0, 190.0, 0.2)
@@ -476,9 +475,9 @@ def test_constructor_refuses_bad_settings():
         with pytest.raises(ConfigError):
             FixedLagSmoother(1.0, lm)
     with pytest.raises(ConfigError, match="lambda_initial"):
-        SmootherParams(lambda_initial=float("nan"))
+        LMSettings(lambda_initial=float("nan"))
     with pytest.raises(ConfigError, match="max_iterations"):
-        SmootherParams(max_iterations=-3)
+        LMSettings(max_iterations=-3)
     for n in (0, 1.5, True, "1"):
         with pytest.raises(ConfigError, match="blas_threads"):
             FixedLagSmoother(1.0, blas_threads=n)

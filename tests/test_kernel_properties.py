@@ -7,18 +7,13 @@ batched kernel against single CustomFactors, and the FEJ invariant; and fej_wrap
 
 - random IMU *segments* (length, step, readings, biases, start state all drawn) for GTSAM's
   ``CombinedImuFactor``: its Jacobians against numerical derivatives of its whitened error in GTSAM's
-  charts; the smoother's own native-factor linearization (``SlidingWindowSmoother._linearize_native``,
-  the "batch" path) against ``fej_wrap`` (the single ``CustomFactor``); and the FEJ invariant
-  (residual at the current values, Jacobian frozen at the first estimates while the current values move);
-- every kernel with a robust kernel (Huber, Cauchy): the smoother's batched IRLS evaluation with first
-  estimates equals a GTSAM ``CustomFactor`` with a ``Robust`` noise model (the weight from the residual
-  at the current values scales the residual and the mixed-point Jacobian).
+  charts; the smoother's linear system of the factor (``fejgraph.engine.Smoother.linearize``) against
+  FEJ's definition and ``fej_wrap`` (the single ``CustomFactor``); and the FEJ invariant (residual at
+  the current values, Jacobian frozen at the first estimates while the current values move).
 
 hypothesis: derandomized, no deadline, seeds drawn as integers.
 """
 from __future__ import annotations
-
-import itertools
 
 import gtsam
 import numpy as np
@@ -27,15 +22,11 @@ from gtsam.symbol_shorthand import B, V, X
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from custom_factors.factors import kernel_factor
 from custom_factors.values import mixed_values, value_at
 from custom_factors.wrap import fej_wrap
-from fejgraph.linearize import FactorGroup
-from fejgraph.robust import Cauchy, Huber
-from fejgraph.smoother import SlidingWindowSmoother
-from fejgraph.state import State
+from fejgraph.engine import Smoother
 from fejgraph.variants import Variant
-from test_factor_contract import CASE_IDS, CASES, perturb_state, random_poses
+from test_factor_contract import random_poses
 
 SETTINGS = settings(deadline=None, max_examples=25, derandomize=True, database=None)
 SEEDS = st.integers(0, 2**32 - 1)
@@ -124,99 +115,46 @@ def test_imu_segment_jacobians_match_numerical(seg):
         assert err <= 1e-5 * max(np.linalg.norm(Nk), 1.0), f"key {gtsam.DefaultKeyFormatter(IMU_KEYS[k])}: {err:.3g}"
 
 
-def _smoother_with(f, vals: gtsam.Values) -> SlidingWindowSmoother:
-    sm = SlidingWindowSmoother(Variant.FEJ)
+def _ordering() -> gtsam.Ordering:
+    o = gtsam.Ordering()
     for k in IMU_KEYS:
-        sm.insert(k, value_at(vals, k))
-    sm.add_native_factor(f)
-    return sm
+        o.push_back(k)
+    return o
 
 
 @pytest.mark.parametrize("fe_keys", FE_SUBSETS, ids=["none", "clone_i", "both_clones", "pose_j", "all"])
 @SETTINGS
 @given(seg=SEGMENTS)
-def test_imu_segment_smoother_path_equals_fej_wrap_and_fej_invariant(fe_keys, seg):
+def test_imu_segment_smoother_system_is_fej_and_follows_the_residual(fe_keys, seg):
+    """The smoother's linear system of one CombinedImuFactor: information ``A(x_mixed)^T A(x_mixed)`` and
+    linear term ``A(x_mixed)^T b(x)`` (FEJ's definition, the same as :func:`fej_wrap`), frozen while
+    the current values move when every key has a first estimate."""
     seed, n, dt = seg
     rng = np.random.default_rng(seed)
     f, first = imu_segment(rng, n, dt)
-    sm = _smoother_with(f, first)
-    store = {}
-    for k in fe_keys:
-        sm.state.record_first_estimate(k)
-        store[k] = value_at(first, k)
+    sm = Smoother(Variant.FEJ, has_first_estimate=lambda key, type_name: True)  # biases too, for the test
+    sm.insert(first)
+    sm.add_factors([f])
+    sm.record_first_estimates(list(fe_keys))
+    store = {k: value_at(first, k) for k in fe_keys}
     wrapped = fej_wrap(f, store)
+    order, d = _ordering(), sum(first.dims()[k] for k in IMU_KEYS)
     H_prev = None
     for step in range(2):  # the current values move; the Jacobian must stay at the first estimates
         cur = perturb(rng, first, 0.03 * (step + 1))
-        for k in IMU_KEYS:
-            sm.state.set_value(k, _as_array(value_at(cur, k)))
-        e, H = sm._linearize_native(f, IMU_KEYS)
-        A_w, b_w = wrapped.linearize(cur).jacobian()
-        np.testing.assert_allclose(e, f.whitenedError(cur), rtol=1e-12, atol=1e-12)   # residual at current
-        np.testing.assert_allclose(-b_w, e, rtol=1e-12, atol=1e-12)
+        sm.values = gtsam.Values(cur)
+        H = sm.linearize().augmentedHessian(order)
         A_mix, _ = f.linearize(mixed_values(cur, IMU_KEYS, store)).jacobian()
-        np.testing.assert_allclose(np.hstack(H), A_mix, rtol=1e-10, atol=1e-10 * np.abs(A_mix).max())
+        A_w, b_w = wrapped.linearize(cur).jacobian()
+        np.testing.assert_allclose(-b_w, f.whitenedError(cur), rtol=1e-12, atol=1e-12)   # residual at current
         np.testing.assert_allclose(A_w, A_mix, rtol=1e-10, atol=1e-10 * np.abs(A_mix).max())
+        scale = np.abs(A_mix.T @ A_mix).max()
+        np.testing.assert_allclose(H[:d, :d], A_mix.T @ A_mix, rtol=1e-8, atol=1e-10 * scale)
+        np.testing.assert_allclose(H[:d, d], A_mix.T @ b_w, rtol=1e-8, atol=1e-10 * np.abs(A_mix.T @ b_w).max())
         A_cur, _ = f.linearize(cur).jacobian()
         moved = np.abs(A_cur - A_mix).max() / np.abs(A_cur).max()
         assert (moved > 1e-9) == bool(fe_keys), moved
         if set(fe_keys) == set(IMU_KEYS):
             if H_prev is not None:
-                np.testing.assert_array_equal(np.hstack(H), H_prev)
-            H_prev = np.hstack(H)
-
-
-def _as_array(v):
-    if isinstance(v, gtsam.Pose3):
-        return v.matrix()
-    if isinstance(v, gtsam.imuBias.ConstantBias):
-        return np.asarray(v.vector(), float)
-    return np.asarray(v, float)
-
-
-# ----------------------------------------------------------------------------- robust kernels on every kernel
-ROBUST = {"huber": Huber(1.0), "cauchy": Cauchy(1.0)}
-ROBUST_CASES = [(c, name, fe) for c, name in itertools.product(CASES, ROBUST)
-                for fe in ([()] + [(j,) for j in range(len(c.kernel.key_types))])]
-
-
-@pytest.mark.parametrize("case,robust,fe_idx", ROBUST_CASES,
-                         ids=[f"{c.name}-{r}-fe{''.join(map(str, fe)) or 'none'}" for c, r, fe in ROBUST_CASES])
-@SETTINGS
-@given(seed=SEEDS)
-def test_robust_batched_evaluation_equals_gtsam_robust_custom_factor(case, robust, fe_idx, seed):
-    rng = np.random.default_rng(seed)
-    n = 6
-    meas, first = case.sample(rng, n)
-    kt = case.kernel.key_types
-    rob = ROBUST[robust]
-    st_ = State()
-    keys = np.array([case.keys(i) for i in range(n)], np.int64)
-    for i in range(n):
-        for j, t in enumerate(kt):
-            st_.insert(int(keys[i, j]), gtsam.Pose3(first[j][i]) if t == "Pose3" else first[j][i])
-    store = {}
-    for i in range(n):
-        for j in fe_idx:
-            k = int(keys[i, j])
-            st_.record_first_estimate(k)
-            store[k] = gtsam.Pose3(first[j][i]) if kt[j] == "Pose3" else first[j][i]
-    cur = perturb_state(rng, first, kt, rot=0.05, trans=0.1)
-    for i in range(n):
-        for j in range(len(kt)):
-            st_.set_value(int(keys[i, j]), cur[j][i])
-    W = np.broadcast_to(np.diag(1.0 / case.sigmas), (n,) + (len(case.sigmas),) * 2).copy()
-    grp = FactorGroup(case.kernel, keys, meas, W, robust=rob)
-    e_r, H_r = grp.evaluate(st_, fej=True)
-    noise = gtsam.noiseModel.Robust.Create(rob.gtsam(), gtsam.noiseModel.Diagonal.Sigmas(case.sigmas))
-    weights = []
-    for i in range(n):
-        f = kernel_factor(case.kernel, {k: v[i] for k, v in meas.items()}, tuple(int(k) for k in keys[i]), noise, store)
-        vals = st_.gtsam_values([int(k) for k in keys[i]])
-        A, b = f.linearize(vals).jacobian()
-        np.testing.assert_allclose(-b, e_r[i], rtol=1e-9, atol=1e-12)
-        H_i = np.hstack([h[i] for h in H_r])
-        np.testing.assert_allclose(A, H_i, rtol=1e-8, atol=1e-9 * max(np.abs(A).max(), 1.0))
-        assert grp.select(np.arange(n) == i).cost(st_) == pytest.approx(2.0 * f.error(vals), rel=1e-9, abs=1e-15)
-        weights.append(rob.weight(np.linalg.norm(np.diag(1.0 / case.sigmas) @ f.unwhitenedError(vals))))
-    assert min(weights) < 1.0  # the property was exercised beyond the kernel's threshold
+                np.testing.assert_array_equal(H[:d, :d], H_prev)
+            H_prev = H[:d, :d].copy()

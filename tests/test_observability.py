@@ -7,7 +7,7 @@ import pytest
 from gtsam.symbol_shorthand import L, X
 
 from fejgraph.engine import Smoother
-from fejgraph.observability import (EnginePriors, KernelPriors, ObservabilityMonitor, injected_information,
+from fejgraph.observability import (EnginePriors, ObservabilityMonitor, injected_information,
                                     key_kind, marginal_priors, spurious_information)
 from fejgraph.variants import Variant
 
@@ -52,10 +52,10 @@ def test_an_absolute_factor_shows_as_information_along_the_nullspace():
 
 def _vo_run(variant, seconds=7.0, window=8, has_first_estimate=None):
     from sims.vo_room import VoRoomConfig, build_vo_room
-    from sims.vo_run import EngineVoBackend, run_vo
+    from sims.vo_run import SmootherVoBackend, run_vo
 
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=seconds, window=window), 0, 1)
-    b = EngineVoBackend(variant, ds.camera_model, False, window)
+    b = SmootherVoBackend(variant, ds.camera_model, False, window)
     if has_first_estimate is not None:
         b.core.has_first_estimate = has_first_estimate
     with warnings.catch_warnings(record=True) as caught:
@@ -124,8 +124,8 @@ def test_drop_in_takes_a_monitor_and_lock_variants_refuse_it():
         FixedLagSmoother(2.0, variant="lock-batch", monitor=ObservabilityMonitor())
 
 
-def test_kernels_core_monitor_agrees_with_the_engine():
-    """The study smoother (batched kernels) records the same kind of value: 0 for FEJ, > 1e-6 for STANDARD."""
+def test_study_back_end_monitor_records_zero_for_fej_only():
+    """The VO study's back end records, per marginalization, 0 for FEJ and > 1e-6 for STANDARD."""
     from sims.vo_room import VoRoomConfig, build_vo_room
     from sims.vo_run import SmootherVoBackend, run_vo
 
@@ -137,7 +137,7 @@ def test_kernels_core_monitor_agrees_with_the_engine():
             warnings.simplefilter("ignore", RuntimeWarning)
             rec = run_vo(ds, b)
         out[v] = b.monitor.series()
-        assert isinstance(b.monitor.source, KernelPriors) and b.monitor.source.core is b.smoother
+        assert isinstance(b.monitor.source, EnginePriors) and b.monitor.source.core is b.smoother
         np.testing.assert_array_equal(rec.extras["spurious_information"], out[v])
     assert len(out[Variant.FEJ]) > 10 and np.isnan(out[Variant.FEJ][0])
     assert np.nanmax(np.abs(out[Variant.FEJ])) <= 1e-12

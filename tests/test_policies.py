@@ -1,15 +1,14 @@
-"""Marginalization policies on both estimator cores (fejgraph.policies on the kernel smoother,
-fejgraph.policies_engine on fejgraph.engine.Smoother): marginal priors against a dense Schur complement
-of the same factors, which keys each policy freezes, CKLAM with one clone equals DROP, degeneracies.
+"""Marginalization policies (fejgraph.policies on fejgraph.engine.Smoother): marginal priors against a
+dense Schur complement of the same factors, which keys each policy freezes, CKLAM with one clone equals
+DROP, degeneracies.
 
 The problem: five VINS clones (every second frame of a short simulated flight on the built-in
 trajectory), priors on clone 0, ``CombinedImuFactor`` between consecutive clones, and the
-monocular observations of every feature seen by at least two clones (the kernel core: the batched
-``MonoProjection``; the engine: ``GenericProjectionFactorCal3_S2`` in normalized coordinates through
-the camera-IMU extrinsic, the same model). The reference of each policy's prior is written from the
-policy's definition (DESIGN.md) alone: the factors it marginalizes (GTSAM's own factors for both
-cores), their numerical whitened Jacobians at the estimate, and ``fejgraph.prior.schur_complement``
-(eq. 39-40).
+monocular observations of every feature seen by at least two clones
+(``GenericProjectionFactorCal3_S2`` in normalized coordinates through the camera-IMU extrinsic). The
+reference of each policy's prior is written from the policy's definition (DESIGN.md) alone: the
+factors it marginalizes, their numerical whitened Jacobians at the estimate, and the dense Schur
+complement :func:`schur_complement` (eq. 39-40).
 """
 from __future__ import annotations
 
@@ -20,16 +19,11 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L
 
-import fejgraph.policies as kernel_policies
-import fejgraph.policies_engine as engine_policies
+import fejgraph.policies as policies
 from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors
-from custom_factors.kernels import MonoProjection
 from fejgraph.engine import Smoother
 from fejgraph.landmarks import landmark_information, landmark_observers
 from fejgraph.policies import Policy
-from fejgraph.prior import schur_complement
-from fejgraph.smoother import SlidingWindowSmoother
-from fejgraph.state import KIND_DIM, to_gtsam
 from fejgraph.variants import Variant
 from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
@@ -45,7 +39,7 @@ def ds():
     return build_vins_sim(traj, VinsSimConfig(duration_s=1.0, min_features=30), map_seed=3, noise_seed=4)
 
 
-# ----------------------------------------------------------------------------- the two cores
+# ----------------------------------------------------------------------------- the core
 
 @dataclass
 class Window:
@@ -58,63 +52,11 @@ class Window:
     vision: list
 
 
-class KernelCore:
-    """fejgraph.smoother.SlidingWindowSmoother with fejgraph.policies."""
-
-    name = "kernels"
-    policies = kernel_policies
-    landmark_observers = staticmethod(kernel_policies.landmark_observers)
-
-    @staticmethod
-    def new(variant, ds):
-        return SlidingWindowSmoother(variant)
-
-    @staticmethod
-    def insert(core, key, value):
-        core.insert(key, value)
-
-    @staticmethod
-    def add(core, natives, vision, ds):
-        cam = ds.config
-        for f in natives:
-            core.add_native_factor(f)
-        keys = np.array([[p, lm] for p, lm, _ in vision], np.int64)
-        core.add_factors(MonoProjection(cam.T_imu_cam_matrix), keys, {"z": np.stack([z for _, _, z in vision])},
-                         np.array([cam.noise_px / cam.fx, cam.noise_px / cam.fy]))
-
-    @staticmethod
-    def values(core) -> tuple[gtsam.Values, dict]:
-        v, dims = gtsam.Values(), {}
-        for k in core.keys():
-            kind = core.state.kind(k)
-            v.insert(k, to_gtsam(core.state.value(k), kind))
-            dims[k] = KIND_DIM[kind]
-        return v, dims
-
-    @staticmethod
-    def prior(core, res):
-        """The newest marginal prior's keys, information ``A^T A`` and gradient ``A^T b``."""
-        p = core.priors[-1]
-        return list(p.keys), p.A.T @ p.A, p.A.T @ p.b
-
-    @staticmethod
-    def prior_point(core, res) -> gtsam.Values:
-        """The newest prior's linearization point (``LinearPrior.lin_point``)."""
-        p, v = core.priors[-1], gtsam.Values()
-        for k in p.keys:
-            v.insert(k, to_gtsam(p.lin_point[k], core.state.kind(k)))
-        return v
-
-    @staticmethod
-    def has_first_estimate(core, key) -> bool:
-        return core.first_estimate(key) is not None
-
-
 class EngineCore:
     """fejgraph.engine.Smoother with fejgraph.policies_engine, on GTSAM's native factors."""
 
     name = "engine"
-    policies = engine_policies
+    policies = policies
     landmark_observers = staticmethod(landmark_observers)
 
     @staticmethod
@@ -153,7 +95,16 @@ class EngineCore:
         return core.first.exists(key)
 
 
-CORES = [KernelCore, EngineCore]
+CORES = [EngineCore]
+
+
+def schur_complement(J_M: np.ndarray, J_R: np.ndarray, e: np.ndarray):
+    """Dense reference (eq. 39-40): ``A_p = A_RR - A_RM A_MM^-1 A_MR``, ``b_p = b_R - A_RM A_MM^-1 b_M``,
+    with ``A = J^T J`` and ``b = J^T e`` (information and gradient form)."""
+    A_MM, A_MR, A_RR = J_M.T @ J_M, J_M.T @ J_R, J_R.T @ J_R
+    b_M, b_R = J_M.T @ e, J_R.T @ e
+    K = np.linalg.solve(A_MM, np.hstack([A_MR, b_M.reshape(-1, 1)]))
+    return A_RR - A_MR.T @ K[:, :-1], b_R - A_MR.T @ K[:, -1]
 
 
 def vision_factor(ds, m):
@@ -422,7 +373,6 @@ def test_ended_tracks_leave_with_the_clone_and_no_landmark_reaches_the_prior(C, 
 
 def test_policy_parse():
     assert Policy.parse("CKLAM") is Policy.CKLAM and Policy.parse(Policy.MARG) is Policy.MARG
-    assert engine_policies.Policy is Policy
     with pytest.raises(ValueError, match="choose from keep, drop, marg, cklam"):
         Policy.parse("lock")
 
@@ -441,3 +391,23 @@ def test_engine_landmark_information_is_the_sum_of_the_point_blocks(ds):
                     A = vision_factor(ds, m).linearize(core.values).jacobian()[0][:, 6:]
                     ref += A.T @ A
             np.testing.assert_allclose(info[lm], ref, rtol=1e-12, atol=1e-9 * max(1.0, np.abs(ref).max()))
+
+
+def test_fallback_discards_the_landmarks_and_marginalizes_the_clone_alone(ds, monkeypatch):
+    """With the weak-landmark test off, MARG meets a landmark seen once by the leaving clone (a rank-2
+    block): the elimination fails, the policy discards x_M's landmarks and marginalizes the clone alone
+    (``fallback``)."""
+    w = build(EngineCore, ds)
+    core, clones = w.core, w.clones
+    lonely = L(999_999)
+    EngineCore.insert(core, lonely, np.asarray(ds.features_world[0], float) + 0.3)
+    z = next(m[2] for m in w.vision if m[0] == clones[0].pose)
+    core.add_factors([vision_factor(ds, (clones[0].pose, lonely, z))])
+    monkeypatch.setattr(policies, "weak_landmarks", lambda *a, **k: set())
+    x_m = set(EngineCore.landmark_observers(core, [clones[0].pose]))
+    res = policies.marginalize_clones(core, Policy.MARG, [tuple(clones[0])])
+    assert res.fallback and lonely in res.landmarks_discarded and not res.landmarks_marginalized
+    assert set(res.landmarks_discarded) == x_m - {lm for lm in x_m if policies.tied(core, lm)}
+    assert set(res.keys_M) == set(clones[0]) and not any(core.exists(k) for k in clones[0])
+    core.optimize()
+    assert np.all(np.isfinite(core.covariance(clones[1].pose)))

@@ -1,5 +1,5 @@
-"""Outliers: robust kernels (fejgraph.robust) against GTSAM's robust noise models, IRLS
-with FEJ, the chi-square gate (fejgraph.frontend.gating), the simulator's outlier option and the VO front end's gate."""
+"""Outliers: robust kernels (fejgraph.robust) against GTSAM's robust noise models, our smoother with
+robust factors, the chi-square gate (fejgraph.frontend.gating), the simulator's outlier option and the VO front end's gate."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,18 +10,14 @@ import pytest
 from gtsam.symbol_shorthand import L, X
 from scipy.stats import chi2
 
-from custom_factors.factors import kernel_factor
 from custom_factors.kernels import StereoProjection
 from fejgraph.frontend.gating import chi2_threshold, gate, gate_observations, refine_pose
-from fejgraph.linearize import FactorGroup
 from fejgraph.policies import keep_marginalize
 from fejgraph.robust import Cauchy, Huber, robust_kernel
-from fejgraph.smoother import SlidingWindowSmoother, SmootherParams
-from fejgraph.state import State
+from fejgraph.engine import LMSettings, Smoother
 from fejgraph.variants import Variant
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import FrontEndParams, SmootherVoBackend, run_vo
-from test_smoother import CX, CY, FX, FY, B, SIGMA_PX, build, gtsam_reference, stereo_problem
 
 KINDS = [Huber(1.5), Cauchy(2.0)]
 
@@ -45,82 +41,69 @@ def test_chi_square_thresholds():
     assert chi2_threshold(3, 0.99) == pytest.approx(11.344866730144373)
 
 
-def _stereo_group(rng, n, rob):
+FX, FY, CX, CY, B = 500.0, 500.0, 207.1, 207.1, 0.12
+SIGMA_PX = 1.0
+
+
+def stereo_problem(n_poses=6, n_points=40, seed=0):
+    """Cameras stepping sideways along x looking down +z at points 4-8 m away; noisy stereo measurements."""
+    rng = np.random.default_rng(seed)
+    poses = [np.eye(4) for _ in range(n_poses)]
+    for i, T in enumerate(poses):
+        T[:3, :3] = gtsam.Rot3.RzRyRx(0.02 * i, -0.03 * i, 0.01 * i).matrix()
+        T[:3, 3] = [0.3 * i, 0.02 * i, 0.0]
+    pts = np.column_stack([rng.uniform(-2, 3.5, n_points), rng.uniform(-1.5, 1.5, n_points), rng.uniform(4, 8, n_points)])
     kern = StereoProjection(FX, FY, CX, CY, B)
-    T = np.stack([gtsam.Pose3(gtsam.Rot3.RzRyRx(*rng.normal(0, 0.1, 3)), rng.normal(0, 0.5, 3)).matrix() for _ in range(n)])
-    p = np.stack([T[i, :3, :3] @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(3, 9)]) + T[i, :3, 3]
-                  for i in range(n)])
-    z, _ = kern.evaluate({"z": np.zeros((n, 3))}, (T, p), jacobians=False)
-    z += rng.normal(0, 1.0, z.shape)
-    z[::3] += rng.normal(0, 30.0, z[::3].shape) * np.array([1.0, 0.0, 1.0])  # outliers with positive disparity kept
-    st = State()
-    for i in range(n):
-        st.insert(X(i), gtsam.Pose3(T[i]))
-        st.insert(L(i), p[i])
-    keys = np.array([[X(i), L(i)] for i in range(n)], np.int64)
-    W = np.broadcast_to(np.eye(3) / SIGMA_PX, (n, 3, 3)).copy()
-    return kern, st, keys, {"z": z}, W, FactorGroup(kern, keys, {"z": z}, W, robust=rob)
-
-
-@pytest.mark.parametrize("rob", KINDS, ids=["huber", "cauchy"])
-def test_group_irls_equals_gtsam_robust_custom_factor_with_fej(rob):
-    """Batched robust evaluation == one GTSAM CustomFactor with a Robust noise model each, with first estimates:
-    weight from the residual at the current values, applied to the residual and the mixed-point Jacobian."""
-    rng = np.random.default_rng(5)
-    kern, st, keys, meas, W, grp = _stereo_group(rng, 9, rob)
-    fe_store = {}
-    for i in range(0, 9, 2):  # every other factor gets first estimates, then the current values move
-        for k in (X(i), L(i)):
-            st.record_first_estimate(k)
-            fe_store[k] = st.value(k) if k == L(i) else gtsam.Pose3(st.value(k))
-        st.set_value(L(i), st.value(L(i)) + rng.normal(0, 0.05, 3))
-        st.set_value(X(i), st.value(X(i)) @ gtsam.Pose3.Expmap(rng.normal(0, 0.01, 6)).matrix())
-    e_r, H_r = grp.evaluate(st, fej=True)
-    noise = gtsam.noiseModel.Robust.Create(rob.gtsam(), gtsam.noiseModel.Isotropic.Sigma(3, SIGMA_PX))
-    for i in range(9):
-        f = kernel_factor(kern, {"z": meas["z"][i]}, (X(i), L(i)), noise, fe_store)
-        vals = st.gtsam_values([X(i), L(i)])
-        A, b = f.linearize(vals).jacobian()
-        np.testing.assert_allclose(-b, e_r[i], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(A, np.hstack([H_r[0][i], H_r[1][i]]), rtol=1e-8, atol=1e-9 * np.abs(A).max())
-        # cost: 2 rho(||e_w||) == 2 x GTSAM's error
-        one = grp.select(np.arange(9) == i)
-        assert one.cost(st) == pytest.approx(2.0 * f.error(vals), rel=1e-10)
-    # Gaussian group (robust=None) is unchanged by the option
-    g0 = dataclasses.replace(grp, robust=None)
-    e0, _ = g0.evaluate(st, fej=True)
-    sw = np.sqrt(rob.weight(np.linalg.norm(e0, axis=1)))
-    np.testing.assert_allclose(e_r, sw[:, None] * e0, rtol=1e-12)
-    assert g0.cost(st) == pytest.approx(float(np.sum(e0 ** 2)))
+    obs = []
+    for i, T in enumerate(poses):
+        for j, p in enumerate(pts):
+            z, _ = kern.evaluate({"z": np.zeros((1, 3))}, (T[None], p[None]), jacobians=False)
+            if rng.random() < 0.8:
+                obs.append((i, j, z[0] + rng.normal(0, SIGMA_PX, 3)))
+    return poses, pts, obs
 
 
 def _with_outliers(obs, every=7, shift=(25.0, 0.0, -20.0)):
     return [(i, j, z + np.asarray(shift) if n % every == 0 else z) for n, (i, j, z) in enumerate(obs)]
 
 
-def test_robust_smoother_equals_gtsam_lm_with_robust_stereo_factors():
-    poses, pts, obs, kern = stereo_problem(n_poses=5, n_points=30)
-    obs = _with_outliers(obs)
-    sm = SlidingWindowSmoother(Variant.FEJ, SmootherParams(max_iterations=100, relative_tol=1e-12, absolute_tol=1e-14))
-    ref_sm = build(Variant.FEJ, poses, pts, [], kern)
-    for k in ref_sm.keys():
-        sm.insert(k, ref_sm.estimate(k))
-    sm.add_factors(ref_sm.groups[next(iter(ref_sm.groups))].kernel, [[X(0)]], {"T": poses[0][None]}, np.full(6, 1e-3))
-    keys = np.array([[X(i), L(j)] for i, j, _ in obs])
-    sm.add_factors(kern, keys, {"z": np.array([z for *_, z in obs])}, SIGMA_PX, robust="huber")
-    k = robust_kernel("huber", 3).k
-    graph = gtsam.NonlinearFactorGraph()
+def _graph(poses, obs, robust) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """GTSAM's stereo factors (``robust``: None, or a fejgraph.robust kernel spec with the study's threshold)
+    and a prior on x0; initial values near the truth (seeded)."""
+    rng = np.random.default_rng(1)
     K = gtsam.Cal3_S2Stereo(FX, FY, 0.0, CX, CY, B)
-    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k),
-                                           gtsam.noiseModel.Isotropic.Sigma(3, SIGMA_PX))
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, SIGMA_PX)
+    rob = robust_kernel(robust, 3)
+    if rob is not None:
+        noise = gtsam.noiseModel.Robust.Create(rob.gtsam(), noise)
+    graph = gtsam.NonlinearFactorGraph()
     for i, j, z in obs:
         graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(*z), noise, X(i), L(j), K))
     graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(poses[0]), gtsam.noiseModel.Diagonal.Sigmas(np.full(6, 1e-3))))
     init = gtsam.Values()
-    for key in sm.keys():
-        v = sm.estimate(key)
-        init.insert(key, v)
-    assert sm._cost() == pytest.approx(2.0 * graph.error(init), rel=1e-9)
+    for i, T in enumerate(poses):
+        init.insert(X(i), gtsam.Pose3(T).retract(rng.normal(0, 0.01, 6)) if i else gtsam.Pose3(T))
+    for j in sorted({j for _, j, _ in obs}):
+        init.insert(L(j), PTS[j] + rng.normal(0, 0.1, 3))
+    return graph, init
+
+
+POSES, PTS, OBS = stereo_problem()
+
+
+def _engine(graph, init, lm=LMSettings()) -> Smoother:
+    sm = Smoother(Variant.FEJ, lm)
+    sm.insert(init)
+    sm.add_factors([graph.at(i) for i in range(graph.size())])
+    return sm
+
+
+def test_robust_smoother_equals_gtsam_lm_with_robust_stereo_factors():
+    """Our smoother minimizes GTSAM's robust cost (the loss, not the reweighted square): the same optimum as
+    GTSAM's Levenberg-Marquardt on the same graph with outliers."""
+    graph, init = _graph(POSES[:5], [o for o in _with_outliers(OBS) if o[0] < 5], "huber")
+    sm = _engine(graph, init, LMSettings(max_iterations=100, relative_error_tol=1e-12, absolute_error_tol=1e-14))
+    assert sm.error() == pytest.approx(graph.error(init), rel=1e-12)
     p = gtsam.LevenbergMarquardtParams()
     p.setRelativeErrorTol(1e-12)
     p.setAbsoluteErrorTol(1e-14)
@@ -129,44 +112,47 @@ def test_robust_smoother_equals_gtsam_lm_with_robust_stereo_factors():
     sm.optimize()
     for i in range(5):
         assert np.abs(ref.atPose3(X(i)).localCoordinates(sm.estimate(X(i)))).max() < 1e-6
-    for j in range(30):
+    for j in {j for i, j, _ in OBS if i < 5}:
         assert np.abs(ref.atPoint3(L(j)) - sm.estimate(L(j))).max() < 1e-5
 
 
 @pytest.mark.parametrize("robust", ["huber", "cauchy"])
 def test_robust_kernel_resists_outliers_and_marginalizes(robust):
-    poses, pts, obs, kern = stereo_problem(n_poses=6, n_points=40)
-    bad = _with_outliers(obs, every=5)
+    bad = _with_outliers(OBS, every=5)
 
     def solve(o, rob):
-        sm = SlidingWindowSmoother(Variant.FEJ, SmootherParams(max_iterations=30))
-        base = build(Variant.FEJ, poses, pts, [], kern)
-        for k in base.keys():
-            sm.insert(k, base.estimate(k))
-        for gid, g in base.groups.items():
-            sm.add_factors(g.kernel, g.keys, g.meas, g.sqrt_info)
-        sm.add_factors(kern, np.array([[X(i), L(j)] for i, j, _ in o]), {"z": np.array([z for *_, z in o])},
-                       SIGMA_PX, robust=rob)
+        sm = _engine(*_graph(POSES, o, rob), LMSettings(max_iterations=30))
         sm.optimize()
-        return sm, max(np.linalg.norm(gtsam.Pose3(poses[i]).localCoordinates(sm.estimate(X(i)))) for i in range(6))
+        return sm, max(np.linalg.norm(gtsam.Pose3(POSES[i]).localCoordinates(sm.estimate(X(i)))) for i in range(6))
 
-    _, err_clean = solve(obs, None)
+    _, err_clean = solve(OBS, None)
     _, err_gauss = solve(bad, None)
     sm, err_rob = solve(bad, robust)
     assert err_rob < 0.3 * err_gauss and err_rob < 3 * err_clean + 1e-3
-    assert any(g.robust is not None and len(g) for g in sm.groups.values())
-    res = keep_marginalize(sm, [X(0)])  # the robust group marginalizes (select keeps the kernel)
-    assert res.prior_rows > 0 and all(g.robust is not None for g in sm.groups.values() if g.kernel is kern)
+    res = keep_marginalize(sm, [X(0)])   # the robust factors' information at the estimate enters the prior
+    assert res.prior_slots and not sm.exists(X(0))
     sm.optimize()
     C = sm.covariance(X(5))
     assert np.all(np.linalg.eigvalsh(C) > 0)
 
 
 # ---------------------------------------------------------------------------- gating
+def _stereo_views(rng, n):
+    """``n`` random stereo views of one point each, noisy, every third with an outlier of positive disparity:
+    the kernel, its measurements and the ``(poses, points)`` it evaluates."""
+    kern = StereoProjection(FX, FY, CX, CY, B)
+    T = np.stack([gtsam.Pose3(gtsam.Rot3.RzRyRx(*rng.normal(0, 0.1, 3)), rng.normal(0, 0.5, 3)).matrix() for _ in range(n)])
+    p = np.stack([T[i, :3, :3] @ np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(3, 9)]) + T[i, :3, 3]
+                  for i in range(n)])
+    z, _ = kern.evaluate({"z": np.zeros((n, 3))}, (T, p), jacobians=False)
+    z += rng.normal(0, 1.0, z.shape)
+    z[::3] += rng.normal(0, 30.0, z[::3].shape) * np.array([1.0, 0.0, 1.0])
+    return kern, {"z": z}, (T, p)
+
+
 def test_gate_is_mahalanobis_with_propagated_covariances():
     rng = np.random.default_rng(2)
-    kern, st, keys, meas, W, grp = _stereo_group(rng, 12, None)
-    cur = grp.values(st)
+    kern, meas, cur = _stereo_views(rng, 12)
     Pp = np.stack([np.diag(rng.uniform(0.01, 0.2, 3)) for _ in range(12)])
     Px = np.diag(np.r_[np.full(3, 1e-5), np.full(3, 1e-4)])
     res = gate(kern, meas, cur, SIGMA_PX, [Px, Pp], prob=0.99)
@@ -244,7 +230,8 @@ def test_vo_front_end_gate_counts_rejections_and_keeps_outliers_out():
     outlier_z = {tuple(z) for f in ds.frames for z in f.z[f.outlier]}
     accepted = [z for _, ms in seen for *_, z in ms]
     assert sum(z in outlier_z for z in accepted) <= 0.05 * n_out  # only outliers that happen to fall near the truth
-    assert all(g.robust is not None for g in backend.smoother.groups.values() if g.kernel is backend.vision)
+    vision = [f for f in backend.smoother.factors if isinstance(f, gtsam.GenericStereoFactor3D)]
+    assert vision and all(isinstance(f.noiseModel(), gtsam.noiseModel.Robust) for f in vision)
     # gate off: the same run has no gate rejections (the counter is reported either way)
     ds0 = build_vo_room(VoRoomConfig(camera="stereo", duration_s=2.0), 0, 0)
     rec0 = run_vo(ds0, SmootherVoBackend(Variant.FEJ, ds0.camera_model, False, 10))

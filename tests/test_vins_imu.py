@@ -9,7 +9,7 @@ import pytest
 from custom_factors.imu import (ImuKeys, combined_imu_factor, combined_imu_factor_fej, initial_prior_factors, integrate,
                                 predict)
 from fejgraph import FirstEstimates
-from fejgraph.smoother import SlidingWindowSmoother
+from fejgraph.engine import Smoother
 from fejgraph.variants import Variant
 from sims.imu_synth import ImuNoise
 from sims.vins_experiment import limit_blas_threads
@@ -134,32 +134,38 @@ def test_smoother_native_imu_factor_follows_fej(rng):
     T0, v0, b0 = _state(rng)
     T1, v1 = predict(pim01, T0, v0, b0)
     T2, v2 = predict(pim12, T1, v1, b0)
-    sm = SlidingWindowSmoother(Variant.FEJ)
+    sm = Smoother(Variant.FEJ)
+    vals = gtsam.Values()
     for keys, (T, vel) in zip((KI, KJ, KK), ((T0, v0), (T1, v1), (T2, v2))):
-        sm.insert(keys.pose, T)
-        sm.insert(keys.vel, vel)
-        sm.insert(keys.bias, b0)
-    for f in initial_prior_factors(KI, T0, v0, b0, [0.01] * 3 + [0.05] * 3, 0.01, [0.02] * 6):
-        sm.add_native_factor(f)
+        vals.insert(keys.pose, T)
+        vals.insert(keys.vel, vel)
+        vals.insert(keys.bias, b0)
+    sm.insert(vals)
     f12 = combined_imu_factor(pim12, KJ, KK)
-    sm.add_native_factor(combined_imu_factor(pim01, KI, KJ))
-    sm.add_native_factor(f12)
+    sm.add_factors(initial_prior_factors(KI, T0, v0, b0, [0.01] * 3 + [0.05] * 3, 0.01, [0.02] * 6)
+                   + [combined_imu_factor(pim01, KI, KJ), f12])
     res = sm.marginalize(list(KI))
     assert set(res.new_first_estimates) == {KJ.pose, KJ.vel}
-    assert sm.first_estimate(KJ.bias) is None
-    first = {k: sm.state.value(k) for k in (KJ.pose, KJ.vel)}
+    assert not sm.first.exists(KJ.bias)
+    first_pose, first_vel = sm.first.atPose3(KJ.pose), sm.first.atVector(KJ.vel)
     # move the current values away from the first estimates (a new measurement would)
-    sm.state.set_value(KJ.pose, T1.retract(rng.normal(0, 0.05, 6)).matrix())
-    sm.state.set_value(KJ.vel, v1 + rng.normal(0, 0.1, 3))
-    sm.state.set_value(KJ.bias, np.r_[rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3)])
-    keys = tuple(int(k) for k in f12.keys())
-    e, Hs = sm._linearize_native(f12, keys)
-    cur = sm.state.gtsam_values(keys)
-    mixed = gtsam.Values(cur)
-    mixed.update(KJ.pose, gtsam.Pose3(first[KJ.pose]))
-    mixed.update(KJ.vel, first[KJ.vel])
-    np.testing.assert_allclose(e, f12.whitenedError(cur), rtol=1e-12)
-    _close(np.hstack(Hs), numerical_jacobian(f12, mixed))
-    # the marginal prior sits at the first estimates
-    prior = sm.priors[-1]
-    np.testing.assert_array_equal(prior.lin_point[KJ.pose], first[KJ.pose])
+    sm.values.update(KJ.pose, T1.retract(rng.normal(0, 0.05, 6)))
+    sm.values.update(KJ.vel, v1 + rng.normal(0, 0.1, 3))
+    sm.values.update(KJ.bias, gtsam.imuBias.ConstantBias(rng.normal(0, 0.05, 3), rng.normal(0, 0.01, 3)))
+    mixed = sm.linearization_point()
+    assert mixed.atPose3(KJ.pose).equals(first_pose, 0.0) and np.array_equal(mixed.atVector(KJ.vel), first_vel)
+    assert mixed.atConstantBias(KJ.bias).equals(sm.values.atConstantBias(KJ.bias), 0.0)   # the bias stays free
+    order = gtsam.Ordering()
+    for k in sm.keys():
+        order.push_back(k)
+    H = sm.linearize().augmentedHessian(order)
+    n = H.shape[0] - 1
+    graph = gtsam.NonlinearFactorGraph()
+    for f in sm.factors:
+        if f is not None:
+            graph.push_back(f)
+    H_mixed = graph.linearize(mixed).augmentedHessian(order)
+    np.testing.assert_allclose(H[:n, :n], H_mixed[:n, :n], rtol=1e-9, atol=1e-9 * np.abs(H_mixed).max())
+    A12, _ = f12.linearize(mixed).jacobian()
+    _close(A12, numerical_jacobian(f12, mixed))
+    np.testing.assert_allclose(f12.whitenedError(sm.values), -f12.linearize(sm.values).jacobian()[1], rtol=1e-12)

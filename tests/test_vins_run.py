@@ -13,7 +13,7 @@ from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
 from sims.vins_experiment import limit_blas_threads
-from sims.vins_run import EngineVinsBackend, ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+from sims.vins_run import ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 
 limit_blas_threads(1)
 
@@ -63,11 +63,8 @@ def test_lock_window_matches_the_shifting_window(short_ds, n):
     assert max(sizes) == 4 + n - 1 and sizes[-1] >= 4  # window + N clones optimized, N marginalized at once
 
 
-BACKENDS = [SmootherVinsBackend, EngineVinsBackend]   # the kernel smoother and the estimator core
-
-
-@pytest.mark.parametrize("Backend", BACKENDS, ids=["kernels", "engine"])
-def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds, Backend):
+def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
+    Backend = SmootherVinsBackend
     cam = VinsCamera.from_dataset(short_ds)
     recs = [run_vins(short_ds, Backend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
     np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
@@ -75,15 +72,14 @@ def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds, Backend):
     assert recs[1].extras["backend_duplicates"] == 0
 
 
-@pytest.mark.parametrize("Backend", BACKENDS, ids=["kernels", "engine"])
 @pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
-def test_every_policy_completes_a_run_that_comes_to_rest(policy, Backend):
+def test_every_policy_completes_a_run_that_comes_to_rest(policy):
     """The platform brakes and rests: no parallax for new features, degenerate landmarks are dropped."""
     traj = resting_trajectory()
     ds = build_vins_sim(traj, VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
     speed = np.linalg.norm(ds.v_world, axis=1)
     assert speed[-15:].max() < 1e-6 and speed[:10].min() > 1.0  # the last 1.5 s: every clone of the window at rest
-    rec = run_vins(ds, Backend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
+    rec = run_vins(ds, SmootherVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
     assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
     s = summarize_runs([rec])
     assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0
@@ -164,23 +160,6 @@ def test_retry_failed_needs_resume(tmp_path, capsys):
     assert "pass --resume" in capsys.readouterr().err
 
 
-def test_covariance_by_elimination_equals_the_smoothers(short_ds):
-    from gtsam.symbol_shorthand import X
-
-    from sims.vins_run import covariance_by_elimination
-
-    be = SmootherVinsBackend(True, "keep", VinsCamera.from_dataset(short_ds), WindowSchedule(4, 2))
-    run_vins(short_ds, be)
-    sm = be.smoother
-    key = X(short_ds.num_frames - 1)
-    before = {k: sm.state.value(k) for k in sm.keys()}
-    n_priors, n_fe = len(sm.priors), sum(sm.first_estimate(k) is not None for k in sm.keys())
-    C = covariance_by_elimination(sm, key)
-    np.testing.assert_allclose(C, sm.covariance(key), rtol=1e-6, atol=1e-12)
-    assert len(sm.priors) == n_priors and sum(sm.first_estimate(k) is not None for k in sm.keys()) == n_fe
-    assert all(np.array_equal(sm.state.value(k), v) for k, v in before.items())
-
-
 def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at):
     from sims.montecarlo import RunAborted
 
@@ -196,20 +175,16 @@ def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at
 
 
 def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the_sweep_params(short_ds):
-    from fejgraph.smoother import SmootherParams
+    from sims.cores import study_lm_settings
     from sims.vins_experiment import ExperimentError, VinsStudyConfig, make_backend, sweep_params, variant_specs
 
     default = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",))
     tuned = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",),
                             lm_lambda_initial=1e-12)
     smoother_spec, lock_spec = variant_specs(tuned)
-    assert (make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial, "kernels").smoother.params.lambda_initial
-            == 1e-12)
-    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial, "kernels").smoother.params.lambda_initial
-            == SmootherParams().lambda_initial)
-    assert make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial, "engine").lm.lambda_initial == 1e-12
-    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial, "engine").lm.lambda_initial
-            == SmootherParams().lambda_initial)
+    assert make_backend(smoother_spec, short_ds, 4, tuned.lm_lambda_initial).lm.lambda_initial == 1e-12
+    assert (make_backend(smoother_spec, short_ds, 4, default.lm_lambda_initial).lm.lambda_initial
+            == study_lm_settings().lambda_initial == 1e-5)
     assert isinstance(make_backend(lock_spec, short_ds, 4, 1e-12), LockBatchVinsBackend)  # GTSAM's own LM
     # sweeps begun before the option existed resume without a params warning; a set value is compared
     assert "lm_lambda_initial" not in sweep_params(default)
@@ -219,13 +194,11 @@ def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the
             VinsStudyConfig(lm_lambda_initial=bad)
 
 
-def test_ended_tracks_reach_both_cores_and_only_a_changed_value_enters_the_sweep_params(short_ds):
+def test_ended_tracks_reach_the_back_end_and_only_a_changed_value_enters_the_sweep_params(short_ds):
     """DROP with ``ended_tracks="marginalize"`` marginalizes landmarks on a short run (with "remain" none
-    with one clone); the setting reaches the kernel and engine back ends, bad values are refused."""
+    with one clone); the setting reaches the back end, bad values are refused."""
     from sims.vins_experiment import (ExperimentError, VinsStudyConfig, _config_from_dict, make_backend, sweep_params,
                                       variant_specs)
-    from sims.vins_run import EngineVinsBackend
-
     cam = VinsCamera.from_dataset(short_ds)
     recs = {e: run_vins(short_ds, SmootherVinsBackend(True, "drop", cam, WindowSchedule(4, 1), ended_tracks=e))
             for e in ("remain", "marginalize")}
@@ -233,10 +206,8 @@ def test_ended_tracks_reach_both_cores_and_only_a_changed_value_enters_the_sweep
     assert recs["marginalize"].extras["backend_landmarks_marginalized"] > 0
     cfg = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=(), ended_tracks="marginalize")
     (spec,) = variant_specs(cfg)
-    for core in ("kernels", "engine"):
-        be = make_backend(spec, short_ds, 4, None, core, cfg.ended_tracks)
-        assert be.ended_tracks == "marginalize"
-    assert isinstance(be, EngineVinsBackend)
+    be = make_backend(spec, short_ds, 4, None, cfg.ended_tracks)
+    assert be.ended_tracks == "marginalize" and isinstance(be, SmootherVinsBackend)
     # a sweep made before the setting existed ("remain", params without it) resumes as it was made
     assert VinsStudyConfig().ended_tracks == "marginalize" and sweep_params(cfg)["ended_tracks"] == "marginalize"
     assert "ended_tracks" not in sweep_params(VinsStudyConfig(ended_tracks="remain"))

@@ -12,7 +12,7 @@ from sims.vo_experiment import ExperimentError, make_vo_backend
 from sims.vo_fixed import FixedBlanketPriorBackend, FixedRemovedBackend, fixed_backend
 from sims.vo_landmark_exit import LandmarkExitBackend
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import EngineVoBackend, run_vo
+from sims.vo_run import SmootherVoBackend, run_vo
 from sims.vo_spurious import SpuriousInfoBackend, world_axis_errors
 from sims.vins_experiment import limit_blas_threads
 
@@ -53,7 +53,7 @@ def test_blanket_prior_freezes_x_R_but_keeps_its_uncertainty(ds):
             core.optimize()
             for k, v in before.items():
                 np.testing.assert_array_equal(np.asarray(core.values.atPoint3(k)), v)
-    fej = run_vo(ds, EngineVoBackend(Variant.FEJ, ds.camera_model, False, WINDOW))
+    fej = run_vo(ds, SmootherVoBackend(Variant.FEJ, ds.camera_model, False, WINDOW))
     tr = {n: np.trace(r.P[-1][3:, 3:]) for n, r in recs.items()}
     # the frozen states' uncertainty: blanket's covariance is far smaller than FEJ's, blanket-prior's is not
     assert tr["blanket"] < 0.5 * np.trace(fej.P[-1][3:, 3:])
@@ -107,10 +107,8 @@ def test_world_axis_errors():
     np.testing.assert_allclose(dth[1], [0, 0, -0.1], atol=1e-12)
 
 
-def test_options_other_than_default_need_the_engine_core(ds):
-    with pytest.raises(ExperimentError, match="needs core 'engine'"):
-        make_vo_backend(Variant.FIXED, ds.camera_model, False, WINDOW, core="kernels", fixed_definition="removed")
+def test_unknown_options_are_refused(ds):
     with pytest.raises(ExperimentError, match="unknown landmark exit"):
-        make_vo_backend(Variant.FEJ, ds.camera_model, False, WINDOW, core="engine", landmark_exit="never")
-    assert isinstance(make_vo_backend(Variant.FIXED, ds.camera_model, False, WINDOW, core="engine",
+        make_vo_backend(Variant.FEJ, ds.camera_model, False, WINDOW, landmark_exit="never")
+    assert isinstance(make_vo_backend(Variant.FIXED, ds.camera_model, False, WINDOW,
                                       fixed_definition="blanket-prior"), FixedBlanketPriorBackend)

@@ -25,7 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import check_save, positive_float
 
 def register(sub) -> argparse.ArgumentParser:
@@ -41,9 +40,6 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--variants", default="eqvio", metavar="V1,V2,...", help="comma-separated variants (default: eqvio)")
     p.add_argument("--policies", default="keep", metavar="P1,P2,...",
                    help="marginalization policies for the smoother variants, of keep, drop, marg, cklam (default: keep)")
-    p.add_argument("--core", choices=tuple(CORES), default=DEFAULT_CORE,
-                   help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
-                        "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother (engine) " f"(default: {DEFAULT_CORE})")
     p.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",
                    help="use only the first SECONDS of the data (default: all of it)")
     p.add_argument("--out", type=Path, default=Path("results/euroc"), metavar="DIR",
@@ -66,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from realdata import euroc_run as er
     from realdata.backends import register_sims_vio_variants
 
-    register_sims_vio_variants(args.core)
+    register_sims_vio_variants()
     try:
         variants = er.parse_names(args.variants, er.euroc_variant_names(), "variant")
         policies = er.parse_names(args.policies, er.POLICIES, "policy")
@@ -90,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     data = read_eqvio_csv(args.data, max_duration=args.duration)
     er.check_ground_truth(data, gt, f"--gt {args.gt}")  # before anything runs
     print(f"fejgraph euroc: {len(data.imu)} IMU samples, {len(data.frames)} frames, variants {','.join(variants)}, "
-          f"policies {','.join(policies)}, core {args.core} -> {args.out}", file=sys.stderr)
+          f"policies {','.join(policies)} -> {args.out}", file=sys.stderr)
     rlog, on_result = None, None
     if args.rerun or args.save:
         from fejgraph.cli.view import _rerun_log

@@ -36,12 +36,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help="disparity gate [px] (default: 1)")
     p.add_argument("--chi2-level", dest="chi2_level", type=finite_float, default=0.99, metavar="P",
                    help="chi-square gate level, 3 dof (default: 0.99)")
-    p.add_argument("--core", choices=("kernels", "engine"), default="kernels",
-                   help="estimator core of fej/standard/fixed/batch: the batched-kernel smoother (kernels) or "
-                        "fejgraph.engine.Smoother, the core of fejgraph.FixedLagSmoother (engine) (default: kernels)")
     p.add_argument("--dense-keep", dest="sparse_keep", action="store_false",
                    help="KEEP's marginal prior dense over the landmarks (default: leaving poses retired, "
-                        "fejgraph.keep_sparse: the same information, no dense prior)")
+                        "fejgraph.engine.marginalize.keep_retire: the same information, no dense prior)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="skip the figures")
     p.set_defaults(func=run)
     return p
@@ -72,11 +69,10 @@ def run(args: argparse.Namespace) -> int:
     data = read_kitti_vo(max_pose=args.max_pose)
     print(f"fejgraph kitti: {len(data.poses)} poses, {len(data.factors)} stereo rows, variants {','.join(variants)}, "
           f"window {args.window} -> {args.out}", file=sys.stderr)
-    summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend, args.core), args.out, args.window, fe,
+    summary = run_kitti(data, variants, sims_backend_kit(args.batch_backend), args.out, args.window, fe,
                         figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True),
                         sparse_keep=args.sparse_keep)
     summary["config"]["batch_backend"] = args.batch_backend
-    summary["config"]["core"] = args.core
     from realdata.report import write_json
 
     write_json(Path(args.out) / "summary.json", summary)

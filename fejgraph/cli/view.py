@@ -61,12 +61,11 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     ``runs/<variant>/run_<k>.npz``) once more in this process, every variant on the same
     measurements, logging each step live (:func:`fejgraph.viz.viewer.log_live`): to a spawned
     viewer, or to ``save``. ``settings`` holds ``camera, seed, duration_s, window, batch_backend``
-    and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields) and ``core``
-    (:mod:`sims.cores`; missing: the legacy core, as in a sweep's saved parameters).
+    and optionally ``room`` (other :class:`~sims.vo_room.VoRoomConfig` fields), ``fixed_definition``
+    and ``landmark_exit``.
 
     Returns ``{variant: steps logged}``; a variant that fails is reported on stderr and skipped.
     """
-    from sims.cores import LEGACY_CORE
     from sims.montecarlo import run_seeds
     from sims.vo_experiment import make_vo_backend, parse_variants
     from sims.vo_room import VoRoomConfig, build_vo_room
@@ -82,7 +81,8 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     try:
         for v in parse_variants(variants):
             backend = make_vo_backend(v, ds.camera_model, s["camera"] == "mono", s["window"],
-                                      s.get("batch_backend", "lm"), s.get("core", LEGACY_CORE))
+                                      s.get("batch_backend", "lm"), s.get("fixed_definition", "blanket"),
+                                      s.get("landmark_exit", "last-observer"))
             live_variant("vo", log, v.value, lambda: run_vo(ds, rl.log_live(ds, backend, log, v.value)), out)
     finally:
         log.close()

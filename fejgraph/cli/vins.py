@@ -25,7 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
@@ -33,11 +32,11 @@ DEFAULT_OUT = Path("results/vins")
 #: Defaults of the study settings ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"trajectory": "builtin", "policies": ("keep", "drop", "marg", "cklam"), "fej": (True, False),
             "clones": (1, 3, 6), "noise_px": (1.0,), "references": ("lock-batch", "lock-incremental", "batch"),
-            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0, "core": DEFAULT_CORE,
+            "window": 10, "lm_lambda_initial": None, "duration_s": None, "runs": 2, "seed": 0,
             "ended_tracks": "marginalize"}
 #: Settings a resumed sweep keeps; the variant lists and --runs may change (each run depends on its seeds alone).
 RESUME_FIXED = {"trajectory": "--trajectory", "window": "--window", "lm_lambda_initial": "--lm-lambda-initial",
-                "duration_s": "--duration", "seed": "--seed", "core": "--core",
+                "duration_s": "--duration", "seed": "--seed",
                 "ended_tracks": "--ended-tracks"}
 
 
@@ -83,9 +82,6 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--lm-lambda-initial", dest="lm_lambda_initial", type=positive_float,
                    metavar="L", help="initial Levenberg-Marquardt damping of the sliding-window smoothers "
                    "(default: 1e-5, GTSAM's; LOCK and BATCH keep GTSAM's own)")
-    p.add_argument("--core", choices=tuple(CORES),
-                   help="estimator core of the sliding-window smoothers: the batched-kernel smoother (kernels) or "
-                        f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--ended-tracks", dest="ended_tracks", choices=("remain", "marginalize"),
                    help="DROP and CKLAM: a landmark the newest frame no longer observes stays while a clone sees it "
                         "(remain) or leaves with the marginalized clone that sees it, its measurements marginalized "
@@ -139,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = VinsStudyConfig(trajectory=str(s["trajectory"]), policies=policies, fej=tuple(s["fej"]),
                           clones=tuple(s["clones"]), noise_px=tuple(s["noise_px"]), duration_s=s["duration_s"],
                           window=s["window"], references=refs, lm_lambda_initial=s["lm_lambda_initial"],
-                          core=s["core"], ended_tracks=s["ended_tracks"])
+                          ended_tracks=s["ended_tracks"])
     check_sweep_settings(s["runs"], s["seed"], args.workers)
     check_vins_study(cfg)  # reads the trajectory once: a bad file is one error
     check_sweep_folder(args.out, EXPERIMENT, args.resume, args.overwrite)  # before anything runs
@@ -193,7 +189,7 @@ def record_live_vins(cfg, seed: int, save: Path | None = None, run_index: int = 
             ds = build_vins_sim(traj, VinsSimConfig(noise_px=float(px), duration_s=cfg.duration_s), map_seed, noise_seed)
             T_true = np.stack([ds.pose3(k).matrix() for k in range(ds.num_frames)])
             for s in (s for s in specs if s.noise_px == px):
-                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial, cfg.core,
+                live = rl.log_live(ds, make_backend(s, ds, cfg.window, cfg.lm_lambda_initial,
                                                 cfg.ended_tracks), log, s.name, T_true=T_true,
                                    times=ds.t_cam - ds.t_cam[0], points_world=ds.features_world)
                 live_variant("vins", log, s.name, lambda: run_vins(ds, live), out)

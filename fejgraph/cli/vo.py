@@ -18,13 +18,12 @@ import sys
 import time
 from pathlib import Path
 
-from sims.cores import CORES, DEFAULT_CORE
 from fejgraph.cli._args import (add_live_viewer, add_overwrite_progress, check_save, non_negative_int, positive_float,
                                 positive_int, refuse_changed_settings)
 
 #: Defaults of every setting ('None' on the parser, so that --resume can tell "not given").
 DEFAULTS = {"camera": "stereo", "runs": 4, "seed": 0, "duration_s": 30.0,
-            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm", "core": DEFAULT_CORE,
+            "variants": "fej,standard,batch", "window": 40, "batch_backend": "lm",
             "fixed_definition": "blanket", "landmark_exit": "last-observer"}
 DEFAULT_OUT = Path("results/vo")
 VARIANT_NAMES = "batch, fej, standard, fixed, lock-batch, lock-incremental"
@@ -33,7 +32,7 @@ ROOM_OPTIONS = ("camera_direction", "wall_offset_m")
 ROOM_FLAGS = {"camera_direction": "--camera-direction", "wall_offset_m": "--wall-offset"}
 #: Settings a resumed sweep keeps (--runs and --variants may change: each run depends on its seeds alone).
 RESUME_FIXED = {"camera": "--camera", "seed": "--seed", "duration_s": "--duration", "window": "--window",
-                "batch_backend": "--batch-backend", "core": "--core", "fixed_definition": "--fixed-definition",
+                "batch_backend": "--batch-backend", "fixed_definition": "--fixed-definition",
                 "landmark_exit": "--landmark-exit"}
 
 
@@ -57,16 +56,13 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--batch-backend", dest="batch_backend", choices=("lm", "isam2", "smoother"),
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
-    p.add_argument("--core", choices=tuple(CORES),
-                   help="estimator core of fej/standard/fixed: the batched-kernel smoother (kernels) or "
-                        f"fejgraph.engine.Smoother on GTSAM's native factors (engine) (default: {d['core']})")
     p.add_argument("--fixed-definition", dest="fixed_definition", choices=("blanket", "blanket-prior", "removed"),
-                   help="what fixed means (sims.vo_fixed; other than the default needs --core engine): x_R "
+                   help="what fixed means (sims.vo_fixed): x_R "
                         "frozen, prior dropped (blanket); x_R frozen, prior kept (blanket-prior); x_M held "
                         f"fixed with its measurements (removed) (default: {d['fixed_definition']})")
     p.add_argument("--landmark-exit", dest="landmark_exit", choices=("last-observer", "first-observer", "track-end"),
-                   help="when a landmark leaves the window under fej/standard (sims.vo_landmark_exit; other than "
-                        f"the default needs --core engine) (default: {d['landmark_exit']})")
+                   help="when a landmark leaves the window under fej/standard (sims.vo_landmark_exit) "
+                        f"(default: {d['landmark_exit']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, metavar="N",
                    help=f"local worker processes (default: the core count, {os.cpu_count()})")
@@ -118,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     variants = [v.value for v in parse_variants(s["variants"])]
     check_vo_settings(s["camera"], s["runs"], s["seed"], s["duration_s"], s["window"], s["room"], args.workers,
                       args.scheduler)
-    check_study_options(s["core"], s["fixed_definition"], s["landmark_exit"])
+    check_study_options(s["fixed_definition"], s["landmark_exit"])
     check_out_dir(out, resume, args.overwrite)
     check_save(args)
     if args.rerun or args.save:
@@ -135,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
                            workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
                            window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite,
-                           room=s["room"], core=s["core"], fixed_definition=s["fixed_definition"],
+                           room=s["room"], fixed_definition=s["fixed_definition"],
                            landmark_exit=s["landmark_exit"])
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")

@@ -179,7 +179,7 @@ def fej_augmented_hessian(free_graph, fe_jacobian, fe_hessian, values: gtsam.Val
 
 
 def fej_normal_equations(free_graph, fe_jacobian, fe_hessian, values: gtsam.Values, first: gtsam.Values,
-                         layout: KeyLayout, dims: dict) -> tuple[np.ndarray, np.ndarray]:
+                         layout: KeyLayout) -> tuple[np.ndarray, np.ndarray]:
     """Dense ``(H, g)`` of the FEJ system of these factor graphs, in ``layout``'s columns (keys of the
     graphs outside ``layout`` are left out)."""
     Hl = fej_augmented_hessian(free_graph, fe_jacobian, fe_hessian, values, first, layout)

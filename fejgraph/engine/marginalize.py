@@ -50,15 +50,10 @@ def _determined(H_MM: np.ndarray, rank_tol: float):
     return c
 
 
-def _check_block(H_MM: np.ndarray, keys_M, rank_tol: float) -> None:
-    d = np.sqrt(np.maximum(np.diag(H_MM), 0.0))
-    bad = not np.all(d > 0.0)
-    if not bad:
-        bad = bool(np.any(_cholesky_pivots(H_MM / np.outer(d, d)) <= rank_tol))
-    if bad:
-        names = ", ".join(key_name(k) for k in keys_M)
-        raise UnderconstrainedError(f"marginalized states are under-constrained (information of x_M singular) "
-                                    f"among: {names}", tuple(keys_M))
+def _raise_undetermined(keys_M, rank_tol: float):
+    names = ", ".join(key_name(k) for k in keys_M)
+    raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's information "
+                                f"<= {rank_tol:g} relative to its diagonal) among: {names}", tuple(keys_M))
 
 
 def schur_prior(Hl: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values, rank_tol: float = RANK_TOL):
@@ -75,11 +70,7 @@ def schur_prior(Hl: np.ndarray, keys_M, keys_R, dims: dict, values: gtsam.Values
     H_MM = Hl[:dm, :dm]
     c = _determined(H_MM, rank_tol)          # one Cholesky for the test and the solve
     if c is None:
-        _check_block(np.array(H_MM), keys_M, rank_tol)     # names the keys (raises)
-        names = ", ".join(key_name(k) for k in keys_M)
-        raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
-                                    f"information <= {rank_tol:g} relative to its diagonal) among: {names}",
-                                    tuple(keys_M))
+        _raise_undetermined(keys_M, rank_tol)
     if not keys_R:
         return []
     X, _ = dpotrs(c, Hl[:dm, dm:], lower=0)
@@ -107,11 +98,7 @@ def check_determined(lin: gtsam.GaussianFactorGraph, keys_M, dims: dict, rank_to
     dm = sum(dims[k] for k in keys_M)
     H_MM = lin.augmentedHessian(order)[:dm, :dm]
     if _determined(H_MM, rank_tol) is None:
-        _check_block(H_MM, keys_M, rank_tol)     # the diagonally scaled test; raises naming the keys
-        names = ", ".join(key_name(k) for k in keys_M)
-        raise UnderconstrainedError(f"marginalized states are under-constrained (a Cholesky pivot of x_M's "
-                                    f"information <= {rank_tol:g} relative to its diagonal) among: {names}",
-                                    tuple(keys_M))
+        _raise_undetermined(keys_M, rank_tol)
 
 
 def _cholesky_pivots(S: np.ndarray) -> np.ndarray:

@@ -271,7 +271,7 @@ class SchurSystem:
         self.fallback = fallback           # () -> a GraphSystem, for a trial the blocks cannot factor
         self._graph_system = None
         free_r, fe_r, fe_h = lay.r_parts
-        H, g = fej_normal_equations(free_r, fe_r, fe_h, values, first, lay.r_layout, lay.dims)
+        H, g = fej_normal_equations(free_r, fe_r, fe_h, values, first, lay.r_layout)
         if lay.r_keep is not None:
             H, g = H[np.ix_(lay.r_keep, lay.r_keep)], g[lay.r_keep]
         sysm = BlockSystem(lay.n_r, lay.n_e)

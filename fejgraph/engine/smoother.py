@@ -39,7 +39,8 @@ from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
 from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, typed_value, value_type
-from fejgraph.errors import UnderconstrainedError, UnknownKeyError, key_name
+from fejgraph.errors import (DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, UnderconstrainedError,
+                             UnknownKeyError, key_name)
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.variants import Variant
 
@@ -217,16 +218,29 @@ class Smoother:
 
     def _check_key(self, key: int) -> None:
         if key not in self.dims:
+            if key in self.marginalized:
+                raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window")
             raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
 
     # ------------------------------------------------------------------ mutations
     def insert(self, values: gtsam.Values) -> None:
-        """Add new keys with their initial estimates (any GTSAM type)."""
+        """Add new keys with their initial estimates (any GTSAM type). A key already in the window raises
+        :class:`~fejgraph.errors.DuplicateKeyError`, one marginalized (or discarded) before
+        :class:`~fejgraph.errors.MarginalizedKeyError`, a NaN/inf value
+        :class:`~fejgraph.errors.InvalidMeasurementError` (``x (-) x`` in its own chart is finite only
+        for a finite value); nothing is inserted then."""
         keys = [int(k) for k in values.keys()]
         dims = values.dims()
         for k in keys:
             if k in self.dims:
-                raise ValueError(f"key {key_name(k)} is already in the smoother")
+                raise DuplicateKeyError(f"key {key_name(k)} already has a value in the smoother")
+            if k in self.marginalized:
+                raise MarginalizedKeyError(f"key {key_name(k)} was marginalized out of the window and cannot be "
+                                           "inserted again")
+        d = values.localCoordinates(values)
+        if not np.isfinite(d.vector()).all():
+            bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
+            raise InvalidMeasurementError(f"value of key {key_name(bad)} is not finite (NaN or inf)")
         self.values.insert(values)
         for k in keys:
             self.dims[k] = int(dims[k])
@@ -240,6 +254,9 @@ class Smoother:
             keys = tuple(int(k) for k in f.keys())
             for k in keys:
                 if k not in self.dims:
+                    if k in self.marginalized:
+                        raise MarginalizedKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which was "
+                                                   "already marginalized")
                     raise UnknownKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which has no value")
             if self._holes:
                 i = self._holes.popleft()
@@ -389,15 +406,37 @@ class Smoother:
 
     def optimize(self, initial_error: float | None = None) -> LMResult:
         """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated.
-        ``initial_error``: the window's error at the estimate, if the caller has evaluated it."""
+        ``initial_error``: the window's error at the estimate, if the caller has evaluated it. A window
+        whose error there is not finite raises :class:`~fejgraph.errors.InvalidMeasurementError` naming
+        the first factor whose error is not (a NaN/inf measurement or noise model)."""
         if not self.num_factors():
             return LMResult(0, 0, 0.0, 0.0, self.values)
         self._ordering = None
+        if initial_error is None:
+            initial_error = self._lm_error(self.values)
+        if not np.isfinite(initial_error):
+            self._name_non_finite()
         res = levenberg_marquardt(self.system_at, self._lm_error, self.values, self.lm, bool(self.dims),
                                   initial_error)
         self.values = res.values
         self._marginals = self._schur_factor = None
         return res
+
+    def _name_non_finite(self) -> None:
+        for i, f in enumerate(self.factors):
+            if f is None:
+                continue
+            try:
+                e = float(f.error(self.values))
+            except RuntimeError as exc:
+                e, why = float("nan"), f": {exc}"
+            else:
+                why = ""
+            if not np.isfinite(e):
+                raise InvalidMeasurementError(
+                    f"factor {type(f).__name__} on {', '.join(key_name(int(k)) for k in f.keys())}: its error at the "
+                    f"estimate is not finite (a NaN/inf measurement or a NaN/negative noise sigma){why}")
+        raise InvalidMeasurementError("the window's error at the estimate is not finite")
 
     # ------------------------------------------------------------------ marginalization
     def record_first_estimates(self, keys) -> list[int]:

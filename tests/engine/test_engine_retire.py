@@ -15,7 +15,7 @@ from fejgraph.engine.marginalize import (check_points_determined, keep_retire, l
                                          retired_keys)
 from fejgraph.engine.schur import eliminable_keys, schur_layout
 from fejgraph.errors import UnderconstrainedError
-from fejgraph.policies_engine import keep_marginalize
+from fejgraph.policies import keep_marginalize
 from fejgraph.variants import Variant
 
 X = gtsam.symbol_shorthand.X

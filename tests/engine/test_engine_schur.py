@@ -301,7 +301,7 @@ def _dense_reference(core, vals):
     fe = gtsam.NonlinearFactorGraph()
     fe.push_back(core._fe_j)
     fe.push_back(core._fe_a)
-    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl, core.dims)
+    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl)
     return keys, kl, H, g
 
 

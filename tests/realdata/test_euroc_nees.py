@@ -82,3 +82,17 @@ def test_gauge_near_pitch_90_deg():
     s = nees_series(np.arange(5.0), T_est, P, np.arange(5.0), T)
     np.testing.assert_allclose(s["nees_6dof"], 0.0, atol=1e-12)
     np.testing.assert_allclose(s["nees_4dof"], 0.0, atol=1e-12)
+
+
+def test_singular_covariance_steps_have_no_nees_and_are_counted(world):
+    """A frozen pose (FIXED) reports zero covariance: no NEES at that step, counted, the others scored."""
+    t, T = world
+    T_est = first_pose_gauge(T)
+    P = np.tile(np.diag([1e-4] * 3 + [1e-2] * 3), (5, 1, 1))
+    P[2] = 0.0
+    P[3, 0, 0] = np.nan
+    s = nees_series(t, T_est, P, t, T)
+    assert np.isnan(s["nees_6dof"][[2, 3]]).all() and np.isnan(s["nees_4dof"][[2, 3]]).all()
+    np.testing.assert_allclose(s["nees_6dof"][[0, 1, 4]], 0.0, atol=1e-18)
+    summary = nees_summary(s)
+    assert summary["undefined"] == 2 and summary["n"] == 5

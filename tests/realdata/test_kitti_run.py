@@ -54,33 +54,14 @@ def test_fej_equals_batch_inside_the_window(data, fe):
     np.testing.assert_allclose(r_fej.T_est[0], data.poses[fe.frames[0].pose_id], atol=1e-6)
 
 
-def test_sparse_keep_matches_the_dense_prior(data, fe):
-    """Window 3 over 9 frames: retired poses instead of KEEP's dense landmark prior, the same estimates
-    to the optimizer's tolerance (the converged agreement is tests/test_keep_sparse.py's)."""
-    kit = sims_backend_kit("smoother")
-    made = []
-    record = lambda *a: made.append(kit.make_backend(*a)) or made[-1]  # noqa: E731
-    from fejgraph.keep_sparse import retired_keys
-    from realdata.kitti_run import BackendKit
-    own = BackendKit(record, kit.stereo_obs, kit.pose_prior)
-    r_sp = run_kitti_variant(fe, data, "fej", own, window=3)
-    r_de = run_kitti_variant(fe, data, "fej", own, window=3, sparse_keep=False)
-    assert r_sp.error is None and r_de.error is None
-    sp, de = made[0].smoother, made[1].smoother
-    assert retired_keys(sp) and not retired_keys(de)
-    assert not any(sp.state.kind(k) == "Point3" for p in sp.priors for k in p.keys)
-    assert any(de.state.kind(k) == "Point3" for p in de.priors for k in p.keys)
-    np.testing.assert_allclose(r_sp.T_est, r_de.T_est, atol=1e-4)
-
-
-def test_engine_retired_keep_matches_the_dense_prior(data, fe):
-    """The same on the engine core (fejgraph.engine.marginalize.keep_retire): KEEP's information without a
-    prior on the landmarks; the estimates and covariances of KEEP's elimination to round-off, and those of
-    the kernels core to its different damping."""
+def test_retired_keep_matches_the_dense_prior(data, fe):
+    """Window 3 over 9 frames, KEEP by retired poses (fejgraph.engine.marginalize.keep_retire): KEEP's
+    information without a prior on the landmarks; the estimates and covariances of KEEP's elimination
+    to round-off."""
     from fejgraph.engine.marginalize import retired_keys
     from realdata.kitti_run import BackendKit
 
-    kit = sims_backend_kit("smoother", "engine")
+    kit = sims_backend_kit("smoother")
     made = []
     own = BackendKit(lambda *a: made.append(kit.make_backend(*a)) or made[-1], kit.stereo_obs, kit.pose_prior)
     r_re = run_kitti_variant(fe, data, "fej", own, window=3)
@@ -93,8 +74,6 @@ def test_engine_retired_keep_matches_the_dense_prior(data, fe):
     assert any(len(points(de, i)) > 1 for i in de.prior_slots)
     np.testing.assert_allclose(r_re.T_est, r_de.T_est, atol=1e-7)
     np.testing.assert_allclose(r_re.P, r_de.P, rtol=1e-5, atol=1e-12)
-    r_k = run_kitti_variant(fe, data, "fej", sims_backend_kit("smoother"), window=3)
-    np.testing.assert_allclose(r_re.T_est, r_k.T_est, atol=1e-4)
 
 
 def test_summary_files(data, tmp_path):

@@ -169,11 +169,10 @@ def test_vo_live_hook_matches_run_0_of_the_sweep(results_dir, tmp_path):
     assert "/world/estimate/fej/first_estimates/poses" in got
 
 
-@pytest.mark.parametrize("core", ["kernels", "engine"])
-def test_vo_command_saves_a_live_recording(tmp_path, core):
+def test_vo_command_saves_a_live_recording(tmp_path):
     path, out = tmp_path / "vo.rrd", tmp_path / "out"
     assert main(["vo", "--runs", "1", "--duration", "1.5", "--variants", "fej", "--workers", "1", "--window", "4",
-                 "--no-progress", "--out", str(out), "--save", str(path), "--core", core]) == 0
+                 "--no-progress", "--out", str(out), "--save", str(path)]) == 0
     saved = load_results_run(out / "runs" / "fej" / "run_0.npz")
     got = read_rrd(path)
     assert sorted(got["/metrics/fej/nees"]["steps"]) == list(range(len(saved)))
@@ -184,12 +183,11 @@ def test_vo_command_saves_a_live_recording(tmp_path, core):
     assert sorted(got["/metrics/fej/spurious_information"]["steps"]) == list(range(4, len(saved)))
 
 
-@pytest.mark.parametrize("core", ["kernels", "engine"])
-def test_vins_command_saves_a_live_recording_of_run_0(tmp_path, core):
+def test_vins_command_saves_a_live_recording_of_run_0(tmp_path):
     """'fejgraph vins --save F' re-runs run 0 live: one row per frame, the same NEES as runs/<v>/run_0.npz."""
     path, out = tmp_path / "vins.rrd", tmp_path / "out"
     assert main(["vins", "--duration", "2", "--runs", "1", "--policies", "keep", "--clones", "1", "--fej", "on",
-                 "--references", "none", "--no-progress", "--out", str(out), "--save", str(path), "--core", core]) == 0
+                 "--references", "none", "--no-progress", "--out", str(out), "--save", str(path)]) == 0
     v = "keep-fej-n1-px1"
     saved = load_results_run(out / "runs" / v / "run_0.npz")
     n = len(saved)

@@ -26,7 +26,7 @@ class LiveLoggingBackend:
         T_est = b.pose(pose_key).matrix()
         self.logger.log_step(self.variant, k, t, self.T_true[k], T_est, b.covariance(pose_key), ms)
         sm = getattr(b, "smoother", None)
-        if sm is not None and (hasattr(sm, "state") or hasattr(sm, "key_slots")):  # our smoother (either core)
+        if sm is not None and hasattr(sm, "key_slots"):  # our smoother
             self.logger.log_smoother_state(self.variant, k, t, sm)
         mon = getattr(sm, "monitor", None)
         if mon is not None and len(mon.injected) > self._monitored:   # a marginalization this step

@@ -191,8 +191,7 @@ class RerunLogger:
         self.rec.log(f"metrics/{variant}/{name}", self.rr.Scalars(value if np.isfinite(value) else np.nan))
 
     def log_smoother_state(self, variant: str, k: int, t: float, smoother, covariance=None) -> None:
-        """Window, first estimates, marginalized clones and landmarks of a :class:`SlidingWindowSmoother`
-        or a :class:`fejgraph.engine.Smoother`.
+        """Window, first estimates, marginalized clones and landmarks of a :class:`fejgraph.engine.Smoother`.
 
         ``covariance(key)`` (default ``smoother.covariance``) is used for the window ellipsoids
         when ``options.window_covariances``.
@@ -225,10 +224,7 @@ class RerunLogger:
 
         fe_poses = [x for x in poses if x in fe_pos]
         fe_lms = [x for x in lms if x in fe_pos] if opt.landmarks else []
-        fej = getattr(smoother, "fej", None)
-        if fej is None:  # the engine core: its variant says
-            fej = getattr(getattr(smoother, "variant", None), "uses_fej", True)
-        if fej:  # STANDARD / FIXED / BATCH record no first estimates
+        if getattr(getattr(smoother, "variant", None), "uses_fej", True):  # STANDARD / FIXED / BATCH record no first estimates
             self._log_first_estimates(base, fe_poses, fe_lms, fe_pos, pos)
         self._log_marginalized(base, tr, smoother.marginalized, lms, pos, cls)
         for x in poses:
@@ -272,11 +268,8 @@ class RerunLogger:
 
 
 def _window_states(smoother) -> dict:
-    """``key -> (kind, value, first estimate or None)`` of the poses (4x4) and 3-vectors of a window:
-    the kernel smoother's state, or a :class:`fejgraph.engine.Smoother`'s values and first estimates."""
-    st = getattr(smoother, "state", None)
-    if st is not None:
-        return {k: (st.kind(k), st.value(k), st.first_estimate(k)) for k in st.keys()}
+    """``key -> (kind, value, first estimate or None)`` of the poses (4x4) and 3-vectors of a
+    :class:`fejgraph.engine.Smoother`'s window: its values and first estimates."""
     from fejgraph.engine.value_types import value_type
 
     out = {}

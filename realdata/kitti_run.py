@@ -51,7 +51,6 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from fejgraph.engine import Smoother as EngineSmoother
-from fejgraph.engine.marginalize import keep_retire
 from fejgraph.errors import FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
 from fejgraph.io.trajectory import Trajectory, write_tum
@@ -110,23 +109,11 @@ class KittiVariantRun:
 
 
 def _engine_keep(backend, retire: bool) -> None:
-    """A back end on :class:`fejgraph.engine.Smoother` (``smoother``, ``poses``, ``window``, ``slide(k)``):
-    no observability monitor (KITTI reports none) and, with ``retire``, KEEP by retired poses
-    (:func:`fejgraph.engine.marginalize.keep_retire`: KEEP's information without a prior dense over the
-    landmarks; KEEP's elimination where it does not apply)."""
-    core = backend.smoother
-    core.monitor = None
-    if not retire or not hasattr(backend, "slide"):
-        return
-    from fejgraph.policies import keep_marginalize
-
-    def slide(k: int) -> None:
-        if backend.window is not None and len(backend.poses) > backend.window:
-            clone = backend.poses.pop(0)
-            if keep_retire(core, [clone]) is None:
-                keep_marginalize(core, [clone])
-
-    backend.slide = slide
+    """A back end on :class:`fejgraph.engine.Smoother`: no observability monitor (KITTI reports none) and,
+    with ``retire``, KEEP by retired poses (:attr:`sims.vo_run.SmootherVoBackend.keep`)."""
+    backend.smoother.monitor = None
+    if retire and hasattr(backend, "keep"):
+        backend.keep = "retire"
 
 
 def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, window: int = 40,

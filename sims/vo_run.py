@@ -53,6 +53,7 @@ from fejgraph.progress import frames as progress_frames
 from fejgraph.covariance import recover_covariance
 from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
+from fejgraph.engine.marginalize import keep_retire
 from fejgraph.landmarks import landmark_information
 from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.observability import DIRECTIONS, ObservabilityMonitor
@@ -100,7 +101,12 @@ class SmootherVoBackend:
     policy, on GTSAM's native factors (:class:`sims.vo_backends_gtsam.GtsamFactorBuilder`: stereo
     ``GenericStereoFactor3D``, mono ``GenericProjectionFactorCal3_S2`` in normalized coordinates, the
     models of :mod:`sims.measurements`). ``robust`` wraps the vision factors' noise in GTSAM's robust
-    model with :func:`fejgraph.robust.robust_kernel`'s threshold."""
+    model with :func:`fejgraph.robust.robust_kernel`'s threshold. ``keep``: how KEEP marginalizes the
+    leaving pose, by elimination (``"eliminate"``: a prior dense over the landmarks it shares with the
+    window) or by retiring it (``"retire"``, :func:`fejgraph.engine.marginalize.keep_retire`: the same
+    information without that prior; elimination where retiring does not apply)."""
+
+    keep: str = "eliminate"
 
     def __init__(self, variant: Variant, camera: CameraModel, mono: bool, window: int | None = 40,
                  lm=None, robust=None):
@@ -163,7 +169,10 @@ class SmootherVoBackend:
         """After the optimization of frame ``k``: marginalize the oldest pose (KEEP) once the window is full.
         Subclasses change what leaves the window and how (:mod:`sims.vo_fixed`, :mod:`sims.vo_landmark_exit`)."""
         if self.window is not None and len(self.poses) > self.window:
-            keep_marginalize(self.core, [self.poses.pop(0)])
+            clone = self.poses.pop(0)
+            if self.keep == "retire" and keep_retire(self.core, [clone]) is not None:
+                return
+            keep_marginalize(self.core, [clone])
 
     def pose(self, key) -> gtsam.Pose3:
         return self.core.estimate(key)

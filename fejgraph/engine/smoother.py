@@ -1,11 +1,11 @@
-"""The fixed-lag smoother core: a window of GTSAM values and factors with FEJ marginalization.
+"""The fixed-lag smoother core: estimation on a window of GTSAM values and factors, with FEJ marginalization.
 
 Everything numerical is GTSAM's C++: values and charts (``gtsam.Values``), linearization
 (``NonlinearFactorGraph.linearize``), elimination, marginal factors
 (``LinearContainerFactor``), covariances (``gtsam.Marginals``); except where a window holds many
 landmark-like keys: there the solve and the covariances use a Schur complement on them
 (:mod:`~fejgraph.engine.schur`) and GTSAM's camera factors are evaluated in bulk
-(:mod:`~fejgraph.engine.camera_batch`), both checked against GTSAM's. Python keeps the bookkeeping:
+(:mod:`~fejgraph.engine.camera_batch`), both checked against GTSAM's. Python keeps the bookkeeping (:class:`~fejgraph.engine.window.Window`):
 factor slots (GTSAM's layout: a removed factor leaves a hole; holes are reused first-in
 first-out), the first estimates, and which factors touch a first-estimate key.
 
@@ -24,8 +24,6 @@ Every public mutating call is all-or-nothing: on any exception the window is res
 """
 from __future__ import annotations
 
-import contextlib
-from collections import deque
 from dataclasses import dataclass
 
 import gtsam
@@ -38,9 +36,9 @@ from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, leven
 from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
 from fejgraph.engine.marginalize import SCHUR_MAX_KEYS, check_determined, eliminate_to_priors, schur_prior
-from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate, typed_value, value_type
-from fejgraph.errors import (DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, UnderconstrainedError,
-                             UnknownKeyError, key_name)
+from fejgraph.engine.value_types import VECTOR_SPACE_TYPES, default_has_first_estimate
+from fejgraph.engine.window import Window
+from fejgraph.errors import InvalidMeasurementError, UnderconstrainedError, key_name
 from fejgraph.gtsam_smoothers import gtsam_errors
 from fejgraph.variants import Variant
 
@@ -58,8 +56,9 @@ class Marginalization:
     prior_slots: tuple[int, ...]        #: slots of the new marginal factors
 
 
-class Smoother:
-    """A window of values and factors; ``optimize``, ``marginalize``, ``covariance`` (module docstring)."""
+class Smoother(Window):
+    """A window of values and factors (:class:`~fejgraph.engine.window.Window`); ``optimize``,
+    ``marginalize``, ``covariance`` (module docstring)."""
 
     def __init__(self, variant: Variant = Variant.FEJ, lm: LMSettings = LMSettings(),
                  has_first_estimate=default_has_first_estimate):
@@ -67,20 +66,7 @@ class Smoother:
             raise ValueError(f"{variant.value} runs GTSAM's own smoothers, not this core")
         self.variant = variant
         self.lm = lm
-        self.has_first_estimate = has_first_estimate
-        self.values = gtsam.Values()
-        self.first = gtsam.Values()
-        self.types: dict[int, str] = {}
-        self._type_hints: dict = {}              # (symbol character, dim) -> the type its last new key had
-        self.dims: dict[int, int] = {}
-        self.frozen: set[int] = set()
-        self.marginalized: set[int] = set()
-        self.factors: list = []                   # slot -> gtsam.NonlinearFactor | None
-        self.slot_keys: list = []                 # slot -> tuple of keys | None
-        self.key_slots: dict[int, set[int]] = {}
-        self.fe_slots: set[int] = set()
-        self.prior_slots: set[int] = set()
-        self._holes: deque = deque()
+        super().__init__(has_first_estimate)
         self._damping = Damping()
         self._ordering, self._ordering_keys = None, -1
         self._dense_layout = None
@@ -89,222 +75,18 @@ class Smoother:
         self.monitor = None                        #: an ObservabilityMonitor (fejgraph.observability) or None
         #: FEJ: fold the older marginal priors on vector-space keys of a new prior into it (exact, see _fold)
         self.fold_priors = False
-        self._rebuild_graphs()
-
-    # ------------------------------------------------------------------ graphs
-    # Graphs in GTSAM's slot layout (a hole is a null factor, as in GTSAM's own smoothers): every
-    # factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor) with some
-    # key without a first estimate (relinearized at the mixed point every iteration) and with all
-    # keys at first estimates (their Jacobian is constant: linearized once per structure); the
-    # first-estimate ones in Hessian form (smart factors).
-    def _graph_list(self) -> tuple:
-        return (self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h)
-
-    def _rebuild_graphs(self) -> None:
-        n = len(self.factors)
-        self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(5))
-        for g in self._graph_list():
-            g.resize(n)
-        self._slot_graph = [None] * n
-        for i, f in enumerate(self.factors):
-            if f is not None:
-                self._all.replace(i, f)
-                g = self._slot_graph[i] = self._classify(i)
-                g.replace(i, f)
-        self._changed()
 
     def _changed(self) -> None:
-        """The structure changed (factors, keys or first estimates): caches built on it are stale."""
-        self._marginals = self._schur_factor = None
-        self.version = getattr(self, "version", 0) + 1
+        self._marginals = self._schur_factor = None     # caches of the estimate's information
+        super()._changed()
 
-    def _graph_of(self, i: int) -> gtsam.NonlinearFactorGraph:
-        """The graph slot ``i``'s factor is held in (kept per slot by :meth:`_place`)."""
-        return self._slot_graph[i]
+    def _drop_keys(self, keys) -> None:
+        super()._drop_keys(keys)
+        self._damping.forget(keys)
 
-    def _classify(self, i: int) -> gtsam.NonlinearFactorGraph:
-        if i not in self.fe_slots:
-            return self._free_g
-        if not isinstance(self.factors[i], gtsam.NoiseModelFactor):
-            return self._fe_h
-        return self._fe_a if all(self.first.exists(k) for k in self.slot_keys[i]) else self._fe_j
-
-    def _place(self, i: int, f) -> None:
-        if i >= self._all.size():
-            for g in self._graph_list():
-                g.resize(i + 1)
-        if i >= len(self._slot_graph):
-            self._slot_graph.extend([None] * (i + 1 - len(self._slot_graph)))
-        if self._touches_first_estimate(i):
-            self.fe_slots.add(i)
-        self._all.replace(i, f)
-        g = self._slot_graph[i] = self._classify(i)
-        g.replace(i, f)
-
-    def _touches_first_estimate(self, i: int) -> bool:
-        """Factor ``i`` has a key with a first estimate (marginal priors never: their Jacobian is constant)."""
-        if not self.first.size() or isinstance(self.factors[i], gtsam.LinearContainerFactor):
-            return False
-        return any(self.first.exists(k) for k in self.slot_keys[i])
-
-    # ------------------------------------------------------------------ queries
-    def keys(self) -> list[int]:
-        return list(self.dims)
-
-    def exists(self, key: int) -> bool:
-        return key in self.dims
-
-    def num_factors(self) -> int:
-        return len(self.factors) - len(self._holes)
-
-    def graph(self) -> gtsam.NonlinearFactorGraph:
-        """All active factors (compact: no holes)."""
-        return self._all
-
-    def error(self, values: gtsam.Values | None = None) -> float:
-        """GTSAM's nonlinear error ``0.5 sum ||e||^2`` (robust: the loss) at ``values`` (default: the estimate)."""
-        return float(self._all.error(self.values if values is None else values))
-
-    def linearization_point(self) -> gtsam.Values:
-        """Where the Jacobians are evaluated: each key's first estimate if it has one, else its estimate."""
-        lp = gtsam.Values(self.values)
-        if self.first.size():
-            lp.update(self.first)
-        return lp
-
-    def neighbors(self, keys) -> set[int]:
-        out: set[int] = set()
-        for k in keys:
-            for i in self.key_slots.get(int(k), ()):
-                out.update(self.slot_keys[i])
-        return out - {int(k) for k in keys}
-
-    def slots_touching(self, keys) -> set[int]:
-        out: set[int] = set()
-        for k in keys:
-            out |= self.key_slots.get(int(k), set())
-        return out
-
-    def type_of(self, key: int) -> str:
-        """The GTSAM type name of ``key``'s value (read once, on first use).
-
-        A key's type is first guessed from the keys of the same symbol character and dimension seen
-        before, and confirmed by its typed accessor (a type-mismatch exception from GTSAM costs far
-        more than a read); a 2- or 3-vector confirmed this way keeps the guessed name (``Point3`` or
-        ``Vector``: GTSAM reads either as the other)."""
-        t = self.types.get(key)
-        if t is None:
-            self._check_key(key)
-            d = self.dims[key]
-            hint = self._type_hints.get((key >> 56, d))
-            if hint is not None:
-                try:
-                    getattr(self.values, f"at{hint}")(key)
-                    t = hint
-                except (RuntimeError, AttributeError, TypeError):
-                    pass
-            if t is None:
-                t = value_type(self.values, key, d)
-                self._type_hints[(key >> 56, d)] = t
-            self.types[key] = t
-        return t
-
-    def estimate(self, key: int):
-        """The estimate of ``key`` as its GTSAM type (``Pose3``, ``NavState``, a numpy vector for
-        ``Point3`` and ``Vector``, ...); an unknown key raises :class:`~fejgraph.errors.UnknownKeyError`."""
-        key = int(key)
-        self._check_key(key)
-        return typed_value(self.values, key, self.type_of(key))
-
-    def _check_key(self, key: int) -> None:
-        if key not in self.dims:
-            if key in self.marginalized:
-                raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window")
-            raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
-
-    # ------------------------------------------------------------------ mutations
-    def insert(self, values: gtsam.Values) -> None:
-        """Add new keys with their initial estimates (any GTSAM type). A key already in the window raises
-        :class:`~fejgraph.errors.DuplicateKeyError`, one marginalized (or discarded) before
-        :class:`~fejgraph.errors.MarginalizedKeyError`, a NaN/inf value
-        :class:`~fejgraph.errors.InvalidMeasurementError` (``x (-) x`` in its own chart is finite only
-        for a finite value); nothing is inserted then."""
-        keys = [int(k) for k in values.keys()]
-        dims = values.dims()
-        for k in keys:
-            if k in self.dims:
-                raise DuplicateKeyError(f"key {key_name(k)} already has a value in the smoother")
-            if k in self.marginalized:
-                raise MarginalizedKeyError(f"key {key_name(k)} was marginalized out of the window and cannot be "
-                                           "inserted again")
-        d = values.localCoordinates(values)
-        if not np.isfinite(d.vector()).all():
-            bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
-            raise InvalidMeasurementError(f"value of key {key_name(bad)} is not finite (NaN or inf)")
-        self.values.insert(values)
-        for k in keys:
-            self.dims[k] = int(dims[k])
-            self.key_slots[k] = set()
-        self._changed()
-
-    def add_factors(self, factors) -> list[int]:
-        """Add factors (any ``gtsam.NonlinearFactor``) on keys in the window; returns their slots."""
-        slots = []
-        for f in factors:
-            keys = tuple(int(k) for k in f.keys())
-            for k in keys:
-                if k not in self.dims:
-                    if k in self.marginalized:
-                        raise MarginalizedKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which was "
-                                                   "already marginalized")
-                    raise UnknownKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which has no value")
-            if self._holes:
-                i = self._holes.popleft()
-                self.factors[i], self.slot_keys[i] = f, keys
-            else:
-                i = len(self.factors)
-                self.factors.append(f)
-                self.slot_keys.append(keys)
-            for k in keys:
-                self.key_slots[k].add(i)
-            self._place(i, f)
-            slots.append(i)
-        self._changed()
-        return slots
-
-    def freeze(self, keys) -> None:
-        """Hold ``keys`` at their estimate (``dx = 0`` in every step: the FIXED variant's rule); the
-        window's cached layouts follow. Unknown keys raise :class:`~fejgraph.errors.UnknownKeyError`."""
-        ks = [int(k) for k in keys]
-        for k in ks:
-            self._check_key(k)
-        self.frozen.update(ks)
-        self._changed()
-
-    def thaw(self, keys) -> None:
-        """Let ``keys`` move again (the inverse of :meth:`freeze`; keys not frozen are ignored)."""
-        self.frozen.difference_update(int(k) for k in keys)
-        self._changed()
-
-    def remove_factors(self, slots) -> list[int]:
-        """Remove the factors at ``slots`` (holes ignored); returns the slots removed."""
-        done = []
-        for i in sorted({int(i) for i in slots}):
-            if i < 0 or i >= len(self.factors):
-                raise IndexError(f"factor slot {i} does not exist (0..{len(self.factors) - 1})")
-            if self.factors[i] is None:
-                continue
-            for k in self.slot_keys[i]:
-                self.key_slots[k].discard(i)
-            self._all.remove(i)
-            self._slot_graph[i].remove(i)
-            self.factors[i] = self.slot_keys[i] = self._slot_graph[i] = None
-            self.fe_slots.discard(i)
-            self.prior_slots.discard(i)
-            self._holes.append(i)
-            done.append(i)
-        self._changed()
-        return done
+    def restore(self, snap: dict) -> None:
+        super().restore(snap)
+        self._dense_layout = None
 
     # ------------------------------------------------------------------ linearization and optimization
     def linearize(self, values: gtsam.Values | None = None, gradient: bool = True) -> gtsam.GaussianFactorGraph:
@@ -439,23 +221,6 @@ class Smoother:
         raise InvalidMeasurementError("the window's error at the estimate is not finite")
 
     # ------------------------------------------------------------------ marginalization
-    def record_first_estimates(self, keys) -> list[int]:
-        """Give each of ``keys`` that has none and whose type gets one its estimate as first estimate."""
-        new = [k for k in keys if not self.first.exists(k) and self.has_first_estimate(k, self.type_of(k))]
-        if not new:
-            return []
-        moves = {i: self._graph_of(i) for k in new for i in self.key_slots[k]}
-        self.first.insert(self.values.extract(new))
-        for i, old in moves.items():
-            if not isinstance(self.factors[i], gtsam.LinearContainerFactor):   # it now touches a first estimate
-                self.fe_slots.add(i)
-            g = self._slot_graph[i] = self._classify(i)
-            if g is not old:
-                old.remove(i)
-                g.replace(i, self.factors[i])
-        self._changed()
-        return new
-
     def marginalize(self, keys_M) -> Marginalization:
         """Marginalize ``keys_M`` into marginal factors on their Markov blanket (module docstring). Atomic."""
         with self.transaction():
@@ -548,30 +313,6 @@ class Smoother:
         f = gtsam.HessianFactor(g)
         return [gtsam.LinearContainerFactor(f, self.values.extract([int(k) for k in f.keys()]))], fold
 
-    def discard(self, keys) -> list[int]:
-        """Remove ``keys`` and every factor on them without marginalizing (their information is dropped);
-        they count as marginalized. Returns the factor slots removed."""
-        keys = [int(k) for k in keys]
-        for k in keys:
-            self._check_key(k)
-        removed = self.remove_factors(self.slots_touching(keys))
-        self._drop_keys(keys)
-        return removed
-
-    def _drop_keys(self, keys) -> None:
-        for k in keys:
-            if self.key_slots.get(k):
-                raise RuntimeError(f"key {key_name(k)} still has factors")  # internal invariant
-            self.values.erase(k)
-            if self.first.exists(k):
-                self.first.erase(k)
-            self.frozen.discard(k)
-            self.types.pop(k, None)
-            del self.dims[k], self.key_slots[k]
-            self.marginalized.add(k)
-        self._damping.forget(keys)
-        self._changed()
-
     # ------------------------------------------------------------------ covariance
     def covariance(self, key: int) -> np.ndarray:
         """Marginal covariance of ``key`` in its chart at the estimate, from the FEJ information matrix."""
@@ -613,39 +354,6 @@ class Smoother:
         else:
             C = red.landmark_covariance(lay.e_index[key])
         return 0.5 * (C + C.T)
-
-    # ------------------------------------------------------------------ transactions
-    def snapshot(self) -> dict:
-        return {"values": gtsam.Values(self.values), "first": gtsam.Values(self.first), "types": dict(self.types),
-                "dims": dict(self.dims), "frozen": set(self.frozen), "marginalized": set(self.marginalized),
-                "factors": list(self.factors), "slot_keys": list(self.slot_keys),
-                "key_slots": {k: set(v) for k, v in self.key_slots.items()}, "fe_slots": set(self.fe_slots),
-                "prior_slots": set(self.prior_slots), "holes": deque(self._holes),
-                "retired": set(self.__dict__.get("_retired", ()))}
-
-    def restore(self, snap: dict) -> None:
-        self.values, self.first = gtsam.Values(snap["values"]), gtsam.Values(snap["first"])
-        self.types, self.dims = dict(snap["types"]), dict(snap["dims"])
-        self.frozen, self.marginalized = set(snap["frozen"]), set(snap["marginalized"])
-        self.factors, self.slot_keys = list(snap["factors"]), list(snap["slot_keys"])
-        self.key_slots = {k: set(v) for k, v in snap["key_slots"].items()}
-        self.fe_slots, self.prior_slots = set(snap["fe_slots"]), set(snap["prior_slots"])
-        self._holes = deque(snap["holes"])
-        if "_retired" in self.__dict__ or snap["retired"]:      # KEEP's retired poses (engine.marginalize)
-            self._retired = set(snap["retired"])
-        self._rebuild_graphs()
-        self._dense_layout = None
-
-    @contextlib.contextmanager
-    def transaction(self):
-        """``with core.transaction(): ...``: on any exception inside, the window is restored, then it re-raises."""
-        snap = self.snapshot()
-        try:
-            yield self
-        except BaseException:
-            self.restore(snap)
-            raise
-
 
 def _without_frozen(lin: gtsam.GaussianFactorGraph, frozen, dims) -> gtsam.GaussianFactorGraph:
     """``lin`` with the hard constraint ``dx_k = 0`` on every frozen key in it."""

@@ -50,7 +50,7 @@ def _vins_backends(args):
     cam = VinsCamera.from_dataset(ds)
     for v in args.variants.split(","):
         for name in NAMES:
-            be = SmootherVinsBackend(v == "fej", args.policy, cam, WindowSchedule(10, 3))
+            be = SmootherVinsBackend(v, args.policy, cam, WindowSchedule(10, 3))
             be.core.schur = name == "engine-schur"
             yield v, name, lambda be=be: run_vins(ds, be)
 

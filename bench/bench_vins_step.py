@@ -100,7 +100,7 @@ def main(argv=None) -> None:
 
     for rep in range(args.repeats):  # ours and LOCK alternate, so that a change in the machine's load hits both
         for pol, name in zip(args.policies.split(","), names):
-            timed(rep, name, SmootherVinsBackend(args.variant == "fej", pol, cam, sched))
+            timed(rep, name, SmootherVinsBackend(args.variant, pol, cam, sched))
         timed(rep, lock_name, LockBatchVinsBackend(cam, sched) if args.lock == "batch"
               else LockIncrementalVinsBackend(cam, sched))
 

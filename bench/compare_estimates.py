@@ -47,7 +47,7 @@ def runs(duration: float, policies=("keep", "marg", "drop"), vo: bool = True) ->
     out = {}
     ds = build_vins_sim(SplineTrajectory.from_tum(GORE), VinsSimConfig(duration_s=duration), map_seed=1, noise_seed=2)
     for pol in policies:
-        be = SmootherVinsBackend(True, pol, VinsCamera.from_dataset(ds), WindowSchedule(10, 3))
+        be = SmootherVinsBackend("fej", pol, VinsCamera.from_dataset(ds), WindowSchedule(10, 3))
         t0 = time.process_time()
         rec = run_vins(ds, be)
         print(f"vins {pol}: {time.process_time() - t0:.1f} s CPU (incl. front end, covariance), "

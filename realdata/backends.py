@@ -40,7 +40,7 @@ def sims_vio_kit():
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
         if variant in ("fej", "standard", "fixed"):
-            return SmootherVinsBackend(variant == "fej", policy, cam, sched, variant=variant)
+            return SmootherVinsBackend(variant, policy, cam, sched)
         if variant == "lock-batch":
             return LockBatchVinsBackend(cam, sched)
         if variant == "lock-incremental":

@@ -91,7 +91,7 @@ def run_one(ds, policy: str, clones: int, ended: str, window: int) -> dict:
     from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
     from sims.vins_run import VinsCamera, WindowSchedule, run_vins
 
-    be = BookkeepingBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(window, clones),
+    be = BookkeepingBackend("fej", policy, VinsCamera.from_dataset(ds), WindowSchedule(window, clones),
                             ended_tracks=ended)
     marg_lms: set[int] = set()
     orig = be.stats.count

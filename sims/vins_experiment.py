@@ -47,6 +47,7 @@ from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
 from fejgraph.metrics import RunRecord, summarize_runs
 from fejgraph.policies import Policy
+from fejgraph.variants import Variant
 from fejgraph.progress import run_label
 from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
 from fejgraph.io.results import write_json, write_text
@@ -188,7 +189,7 @@ def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | 
     cam = VinsCamera.from_dataset(ds)
     sched = WindowSchedule(window, max(spec.clones, 1))
     if spec.kind == "smoother":
-        return SmootherVinsBackend(spec.fej, spec.policy, cam, sched, study_lm_settings(lm_lambda_initial),
+        return SmootherVinsBackend(Variant.FEJ if spec.fej else Variant.STANDARD, spec.policy, cam, sched, study_lm_settings(lm_lambda_initial),
                                    ended_tracks=ended_tracks)
     from sims import vins_backends_gtsam as g
 

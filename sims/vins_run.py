@@ -185,21 +185,19 @@ class SmootherVinsBackend:
     (:class:`sims.vins_backends_gtsam.VinsFactorBuilder`: ``GenericProjectionFactorCal3_S2`` in normalized
     coordinates through the camera-IMU extrinsic, ``CombinedImuFactor``, priors).
 
-    ``fej`` picks FEJ (True) or STANDARD (False); ``variant`` (a :class:`~fejgraph.variants.Variant`
-    or its name), when given, overrides it: FEJ, STANDARD or FIXED (the Markov blanket of every
-    marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
+    ``variant`` (a :class:`~fejgraph.variants.Variant` or its name): FEJ, STANDARD or FIXED (the Markov
+    blanket of every marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
     Each step: insert, optimize (:func:`sims.cores.optimize`), marginalize when the schedule says so
     (:func:`fejgraph.policies.marginalize_clones`), then discard any landmark left under-constrained
     (:func:`fejgraph.policies.prune_weak_landmarks`); all of it is timed. The covariance is
     :func:`fejgraph.covariance.recover_covariance`. ``lm``: the core's settings (default
     :func:`sims.cores.study_lm_settings`)."""
 
-    def __init__(self, fej: bool, policy: Policy | str, camera: VinsCamera,
-                 schedule: WindowSchedule = WindowSchedule(), lm=None,
-                 variant: Variant | str | None = None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
+    def __init__(self, variant: Variant | str, policy: Policy | str, camera: VinsCamera,
+                 schedule: WindowSchedule = WindowSchedule(), lm=None, ended_tracks: str = DEFAULT_ENDED_TRACKS):
         from sims.vins_backends_gtsam import VinsFactorBuilder
 
-        self.variant = _backend_variant(fej, variant)
+        self.variant = _backend_variant(variant)
         self.policy = Policy.parse(policy)
         self.schedule = schedule
         self.ended_tracks = ENDED_TRACKS.check(ended_tracks)
@@ -286,9 +284,9 @@ def _tracking(ended_tracks: str, keys: ImuKeys):
     return (keys.pose,) if ended_tracks == "marginalize" else None
 
 
-def _backend_variant(fej: bool, variant) -> Variant:
-    if variant is None:
-        return Variant.FEJ if fej else Variant.STANDARD
+def _backend_variant(variant) -> Variant:
+    if isinstance(variant, bool):
+        raise TypeError("variant must be a Variant or its name (fej, standard, fixed), not a bool")
     v = variant if isinstance(variant, Variant) else Variant.parse(variant)
     if v not in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
         raise ValueError(f"the VINS smoother back end runs fej, standard or fixed, not {v.value!r}")

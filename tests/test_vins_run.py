@@ -53,7 +53,7 @@ class Recorder:
 def test_lock_window_matches_the_shifting_window(short_ds, n):
     sched = WindowSchedule(4, n)
     cam = VinsCamera.from_dataset(short_ds)
-    ours = Recorder(SmootherVinsBackend(True, "keep", cam, sched))
+    ours = Recorder(SmootherVinsBackend("fej", "keep", cam, sched))
     run_vins(short_ds, ours)
     for lock in (LockBatchVinsBackend(cam, sched), LockIncrementalVinsBackend(cam, sched)):
         rec = Recorder(lock)
@@ -64,9 +64,8 @@ def test_lock_window_matches_the_shifting_window(short_ds, n):
 
 
 def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
-    Backend = SmootherVinsBackend
     cam = VinsCamera.from_dataset(short_ds)
-    recs = [run_vins(short_ds, Backend(True, p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
+    recs = [run_vins(short_ds, SmootherVinsBackend("fej", p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
     np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
     np.testing.assert_array_equal(recs[0].P, recs[1].P)
     assert recs[1].extras["backend_duplicates"] == 0
@@ -79,7 +78,7 @@ def test_every_policy_completes_a_run_that_comes_to_rest(policy):
     ds = build_vins_sim(traj, VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
     speed = np.linalg.norm(ds.v_world, axis=1)
     assert speed[-15:].max() < 1e-6 and speed[:10].min() > 1.0  # the last 1.5 s: every clone of the window at rest
-    rec = run_vins(ds, SmootherVinsBackend(True, policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
+    rec = run_vins(ds, SmootherVinsBackend("fej", policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
     assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
     s = summarize_runs([rec])
     assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0
@@ -91,7 +90,7 @@ def test_keep_without_fej_is_far_less_consistent():
     traj = SplineTrajectory.builtin(duration_s=21.0)
     ds = build_vins_sim(traj, VinsSimConfig(duration_s=20.0), map_seed=1, noise_seed=2)
     cam = VinsCamera.from_dataset(ds)
-    s = {fej: summarize_runs([run_vins(ds, SmootherVinsBackend(fej, "keep", cam, WindowSchedule(10, 1)))])
+    s = {fej: summarize_runs([run_vins(ds, SmootherVinsBackend("fej" if fej else "standard", "keep", cam, WindowSchedule(10, 1)))])
          for fej in (True, False)}
     assert s[True]["anees_rot"] < 6 and s[True]["anees_pos"] < 6
     assert s[False]["anees_rot"] > 5 * s[True]["anees_rot"]
@@ -166,8 +165,8 @@ def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at
     cam, sched = VinsCamera.from_dataset(short_ds), WindowSchedule(4, 1)
     Breaks = breaking_at(SmootherVinsBackend, 12)
     with pytest.raises(RunAborted, match=r"frame 12 of \d+ \(t = 1.2 s\): UnderconstrainedError: synthetic") as e:
-        run_vins(short_ds, Breaks(True, "keep", cam, sched))
-    part, whole = e.value.partial, run_vins(short_ds, SmootherVinsBackend(True, "keep", cam, sched))
+        run_vins(short_ds, Breaks("fej", "keep", cam, sched))
+    part, whole = e.value.partial, run_vins(short_ds, SmootherVinsBackend("fej", "keep", cam, sched))
     assert len(part) == 12 and e.value.frame == 12
     np.testing.assert_array_equal(part.T_est, whole.T_est[:12])
     np.testing.assert_array_equal(part.P, whole.P[:12])
@@ -200,7 +199,7 @@ def test_ended_tracks_reach_the_back_end_and_only_a_changed_value_enters_the_swe
     from sims.vins_experiment import (ExperimentError, VinsStudyConfig, _config_from_dict, make_backend, sweep_params,
                                       variant_specs)
     cam = VinsCamera.from_dataset(short_ds)
-    recs = {e: run_vins(short_ds, SmootherVinsBackend(True, "drop", cam, WindowSchedule(4, 1), ended_tracks=e))
+    recs = {e: run_vins(short_ds, SmootherVinsBackend("fej", "drop", cam, WindowSchedule(4, 1), ended_tracks=e))
             for e in ("remain", "marginalize")}
     assert recs["remain"].extras["backend_landmarks_marginalized"] == 0
     assert recs["marginalize"].extras["backend_landmarks_marginalized"] > 0
@@ -216,4 +215,4 @@ def test_ended_tracks_reach_the_back_end_and_only_a_changed_value_enters_the_swe
     with pytest.raises(ExperimentError, match="ended_tracks"):
         VinsStudyConfig(ended_tracks="forget")
     with pytest.raises(ValueError, match="ended_tracks"):
-        SmootherVinsBackend(True, "drop", cam, ended_tracks="forget")
+        SmootherVinsBackend("fej", "drop", cam, ended_tracks="forget")

@@ -62,13 +62,15 @@ def test_backend_variant_keyword():
     from sims.vins_run import SmootherVinsBackend, VinsCamera
 
     cam = VinsCamera(np.eye(4), np.array([1e-3, 1e-3]))
-    assert SmootherVinsBackend(True, "keep", cam).variant is Variant.FEJ
-    assert SmootherVinsBackend(False, "keep", cam).variant is Variant.STANDARD
-    be = SmootherVinsBackend(True, "marg", cam, variant="fixed")
+    assert SmootherVinsBackend("fej", "keep", cam).variant is Variant.FEJ
+    assert SmootherVinsBackend("standard", "keep", cam).variant is Variant.STANDARD
+    be = SmootherVinsBackend("fixed", "marg", cam)
     assert be.variant is Variant.FIXED and be.smoother.variant is Variant.FIXED
-    assert SmootherVinsBackend(True, "keep", cam, variant=Variant.STANDARD).variant is Variant.STANDARD
+    assert SmootherVinsBackend(Variant.STANDARD, "keep", cam).variant is Variant.STANDARD
+    with pytest.raises(TypeError, match="not a bool"):
+        SmootherVinsBackend(True, "keep", cam)
     with pytest.raises(ValueError, match="fej, standard or fixed"):
-        SmootherVinsBackend(True, "keep", cam, variant="batch")
+        SmootherVinsBackend("batch", "keep", cam)
 
 
 def test_online_poses_are_finite_and_deterministic(data8):

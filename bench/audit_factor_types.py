@@ -27,7 +27,7 @@ same tight ``LevenbergMarquardtParams``. Compared per step:
     python bench/audit_factor_types.py --cases Pose2 Imu  # names containing any of these
     python bench/audit_factor_types.py --markdown         # the table as markdown (docs/guide/drop-in.md)
 
-``tests/test_dropin_factor_types.py`` runs the same cases with assertions.
+``tests/fejgraph/fixed_lag/test_factor_types.py`` runs the same cases with assertions.
 """
 from __future__ import annotations
 

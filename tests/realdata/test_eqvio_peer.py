@@ -2,10 +2,9 @@
 import copy
 import json
 
+import gtsam_unstable
 import numpy as np
 import pytest
-
-gtsam_unstable = pytest.importorskip("gtsam_unstable")
 
 from fejgraph import data
 from fejgraph.backends.eqvio import (buffered_imu_propagation, eqvio_initial_covariance, eqvio_measurement_variance,

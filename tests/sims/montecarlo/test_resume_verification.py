@@ -8,7 +8,7 @@ import pytest
 from fejgraph.cli.main import main
 from sims.montecarlo import ResumeError, run_sweep
 
-from test_montecarlo import toy_task_of
+from tests.helpers.montecarlo import toy_task_of
 
 NO_PROGRESS = ["--workers", "1", "--no-progress"]
 

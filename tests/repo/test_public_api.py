@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import REPO_ROOT as ROOT
 PACKAGES = ["fejgraph", "fejgraph.frontend", "fejgraph.backends", "fejgraph.nullspace", "fejgraph.viz",
             "fejgraph.viz.viewer", "custom_factors", "sims", "sims.montecarlo", "realdata"]
 ROOTS = ("fejgraph", "custom_factors", "sims", "realdata")

@@ -11,7 +11,7 @@ from fejgraph.cli.main import main
 from fejgraph.errors import DataFormatError
 from sims.montecarlo import load_failures, load_runs
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers import REPO_ROOT as ROOT
 
 
 def _truncate(path: Path, n: int = 100) -> None:
@@ -116,7 +116,6 @@ def test_failed_record_that_cannot_be_read_is_run_again_on_resume(tiny_results, 
 
 
 def test_view_names_the_bad_file_and_replays_the_rest(tiny_results, tmp_path, capsys):
-    pytest.importorskip("rerun")
     d = tiny_results["vo"]
     _truncate(d / "runs" / "fej" / "run_0.npz")
     rrd = tmp_path / "replay.rrd"
@@ -127,7 +126,6 @@ def test_view_names_the_bad_file_and_replays_the_rest(tiny_results, tmp_path, ca
 
 
 def test_view_of_only_bad_files_is_one_error(tiny_results, tmp_path, capsys):
-    pytest.importorskip("rerun")
     d = tiny_results["vo"]
     for v in ("fej", "standard"):
         (d / "runs" / v / "run_0.npz").write_bytes(b"")

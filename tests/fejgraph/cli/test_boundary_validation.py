@@ -79,7 +79,7 @@ def test_the_vins_config_refuses_them_too(kw):
 def test_a_sweep_refuses_absurd_run_and_worker_counts(tmp_path):
     from sims.montecarlo import SweepError, run_sweep
 
-    from tests.sims.montecarlo.test_montecarlo import toy_task
+    from tests.helpers.montecarlo import toy_task
 
     for kw in ({"n_runs": 10**6, "workers": 1}, {"n_runs": 1, "workers": 10**5}, {"n_runs": 0, "workers": 1}):
         with pytest.raises(SweepError):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import REPO_ROOT as ROOT
 RANK = {"custom_factors": 0, "fejgraph": 1, "sims": 2, "realdata": 3, "fejgraph.cli": 4}
 
 

@@ -3,9 +3,8 @@ import io
 import runpy
 import sys
 import types
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import REPO_ROOT as ROOT
 
 
 def _generated_pages(monkeypatch) -> dict[str, str]:

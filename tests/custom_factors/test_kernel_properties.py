@@ -1,6 +1,6 @@
 """Property-based tests over random poses, points and IMU segments.
 
-tests/test_factor_contract.py already checks, for every batched kernel (mono, stereo, pose prior,
+tests/custom_factors/test_factor_contract.py already checks, for every batched kernel (mono, stereo, pose prior,
 relative pose, pose distance) and several batch sizes: analytic Jacobians against numerical ones, the
 batched kernel against single CustomFactors, and the FEJ invariant; and fej_wrap on native factors
 (CombinedImuFactor among them) at a fixed segment length. This file adds what was missing:
@@ -26,7 +26,7 @@ from custom_factors.values import mixed_values, value_at
 from custom_factors.wrap import fej_wrap
 from fejgraph.engine import Smoother
 from fejgraph.variants import Variant
-from test_factor_contract import random_poses
+from tests.helpers.poses import random_poses
 
 SETTINGS = settings(deadline=None, max_examples=25, derandomize=True, database=None)
 SEEDS = st.integers(0, 2**32 - 1)

@@ -13,12 +13,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import nbclient
+import nbformat
 import pytest
 
-nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
+from tests.helpers import REPO_ROOT
 
-NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+NOTEBOOKS = REPO_ROOT / "notebooks"
 TIMEOUT_S = 240  # per cell
 
 #: Small settings per notebook (seconds each on two shared cores).
@@ -53,7 +54,7 @@ def with_parameters(nb, overrides: dict):
     i = _parameter_cell(nb)
     unknown = [k for k in overrides if f"{k} =" not in nb.cells[i].source and f"{k}=" not in nb.cells[i].source]
     assert not unknown, f"overrides {unknown} are not parameters of this notebook"
-    src = "# injected by tests/test_notebooks.py\n" + "".join(f"{k} = {v!r}\n" for k, v in overrides.items())
+    src = "# injected by tests/repo/test_notebooks.py\n" + "".join(f"{k} = {v!r}\n" for k, v in overrides.items())
     cell = nbformat.v4.new_code_cell(src, metadata={"tags": ["injected-parameters"]})
     cell["id"] = "injected-parameters"
     nb.cells.insert(i + 1, cell)
@@ -84,7 +85,7 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     if _parameter_cell(nb) is not None:
         small = _small_settings(path, nb)
         assert small is not None, (f"{path.name} has a parameter cell but no small test settings: add them to "
-                                   "SMALL in tests/test_notebooks.py or to its metadata fejgraph.test_parameters")
+                                   "SMALL in tests/repo/test_notebooks.py or to its metadata fejgraph.test_parameters")
         nb = with_parameters(nb, small)
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")

@@ -1,8 +1,8 @@
 """Typed errors: every listed bad input raises a fejgraph error whose message names
 the key, factor, file, line or field at fault. Cases already covered elsewhere are only referenced:
-TUM / EuRoC / KITTI-pose loaders (tests/io/test_io_trajectory.py: missing column, bad number, non-finite,
+TUM / EuRoC / KITTI-pose loaders (tests/fejgraph/io/test_io_trajectory.py: missing column, bad number, non-finite,
 quaternion norm, non-increasing time), eqvio / KITTI-VO truncated lines and bad numbers
-(tests/io/test_io_datasets.py), and the loader fuzz tests there.
+(tests/fejgraph/io/test_io_datasets.py), and the loader fuzz tests there.
 """
 from __future__ import annotations
 

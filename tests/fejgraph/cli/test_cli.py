@@ -11,6 +11,8 @@ import pytest
 from fejgraph.cli.main import build_parser, main
 from sims.montecarlo import SUMMARY_KEYS
 
+from tests.helpers import REPO_ROOT
+
 VARIANT_KEYS = set(SUMMARY_KEYS) | {"runs_ok", "runs_failed"}
 TIMING_KEYS = {"step_ms_median", "step_ms_p95"}
 SMALL = ["--runs", "1", "--duration", "3", "--variants", "fej,standard", "--workers", "1", "--seed", "3",
@@ -147,7 +149,7 @@ def test_nullspace_json(problem, capsys):
 
 
 def test_ci_runs_exactly_the_readme_commands():
-    root = Path(__file__).resolve().parents[1]
+    root = REPO_ROOT
     readme = (root / "README.md").read_text().splitlines()
     start = readme.index("```bash")
     commands = readme[start + 1:readme.index("```", start + 1)]

@@ -33,6 +33,7 @@ from custom_factors.lie import se3_exp, se3_inv
 from custom_factors.values import mixed_values, value_at
 from custom_factors.wrap import fej_wrap
 from fejgraph import FirstEstimates
+from tests.helpers.poses import random_poses
 
 SETTINGS = settings(deadline=None, max_examples=50, derandomize=True, database=None)
 SEEDS = st.integers(0, 2**32 - 1)
@@ -48,23 +49,6 @@ STEREO = dict(fx=450.0, fy=460.0, cx=320.0, cy=240.0, baseline=0.12)
 
 
 # ----------------------------------------------------------------------------- sampling helpers
-
-def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
-    """Uniform rotations from unit quaternions (independent of custom_factors.lie)."""
-    q = rng.normal(size=(n, 4))
-    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], axis=1)
-
-
-def random_poses(rng: np.random.Generator, n: int, t_scale: float = 3.0) -> np.ndarray:
-    T = np.tile(np.eye(4), (n, 1, 1))
-    T[:, :3, :3] = random_rotations(rng, n)
-    T[:, :3, 3] = rng.uniform(-t_scale, t_scale, size=(n, 3))
-    return T
-
 
 def points_in_front(rng: np.random.Generator, T_world_body: np.ndarray, T_body_cam: np.ndarray) -> np.ndarray:
     """World points at depth 1-8 m inside a +-30 degree cone of each camera."""

@@ -53,7 +53,6 @@ def test_an_output_folder_that_cannot_be_written_is_refused_first(cmd, where, a_
                                  ["euroc", *EUROC, "--out", "{tmp}/z", "--rerun"]])
 @pytest.mark.parametrize("where", ["folder", "under-file"])
 def test_a_recording_that_cannot_be_written_is_refused_first(cmd, where, tiny_results, a_file, tmp_path, capsys):
-    pytest.importorskip("rerun")  # without it the command says the extra 'viz' is missing
     save = tmp_path if where == "folder" else a_file / "x.rrd"
     argv = [c.format(vo=tiny_results["vo"], tmp=tmp_path) for c in cmd] + ["--save", str(save)]
     _one_error(argv, capsys, str(save))
@@ -68,8 +67,9 @@ def test_a_negative_seed_is_refused(cmd, tmp_path, capsys):
 
 @pytest.mark.parametrize("address, needle", [("tcp://127.0.0.1:1", "127.0.0.1:1"), ("localhost", "tcp://HOST:PORT")])
 def test_an_unreachable_or_malformed_scheduler_is_one_error(address, needle, tmp_path, capsys):
-    dask = pytest.importorskip("dask")
-    pytest.importorskip("distributed")
+    import dask
+    import distributed  # noqa: F401 - loads its config defaults first: config.set's exit would drop them
+
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):  # the default waits 30 s
         _one_error(["vo", *TINY_VO, "--scheduler", address, "--out", str(tmp_path / "x")], capsys, needle,
                    announced=address.startswith("tcp://"))

@@ -10,20 +10,19 @@ from __future__ import annotations
 from collections import defaultdict
 
 import numpy as np
+import pyarrow as pa
 import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
 
-rr = pytest.importorskip("rerun")
-pa = pytest.importorskip("pyarrow")
-from rerun.chunk import RrdReader  # noqa: E402
-
-from fejgraph.cli.main import main  # noqa: E402
-from fejgraph.metrics import nees, pose_errors  # noqa: E402
-from fejgraph.variants import Variant  # noqa: E402
-from fejgraph.viz.viewer import (RerunLogger, StateClass, load_results_run, log_live,  # noqa: E402
+from fejgraph.cli.main import main
+from fejgraph.metrics import nees, pose_errors
+from fejgraph.variants import Variant
+from fejgraph.viz.viewer import (RerunLogger, StateClass, load_results_run, log_live,
                                  log_results_dir, open_recording)
-from sims.vo_experiment import vo_task  # noqa: E402
-from sims.vo_room import VoRoomConfig, build_vo_room  # noqa: E402
-from sims.vo_run import SmootherVoBackend, run_vo  # noqa: E402
+from sims.vo_experiment import vo_task
+from sims.vo_room import VoRoomConfig, build_vo_room
+from sims.vo_run import SmootherVoBackend, run_vo
 
 DURATION_S, WINDOW = 3.0, 5  # 16 stereo frames at 5 Hz; the window of 5 marginalizes from frame 5 on
 

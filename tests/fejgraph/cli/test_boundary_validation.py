@@ -56,23 +56,28 @@ def test_euroc_refuses_absurd_durations(value, tmp_path, capsys):
     _refused(["euroc", "--variants", "eqvio", "--duration", value], capsys, "duration", tmp_path)
 
 
-@pytest.mark.parametrize("kw", [{"duration_s": math.nan}, {"duration_s": math.inf}, {"duration_s": 1e9},
-                                {"runs": 10**6}, {"workers": 10**5}])
-def test_the_vo_study_function_refuses_them_too(kw, tmp_path):
+@pytest.mark.parametrize("kw, needle", [({"duration_s": math.nan}, "duration_s .*nan"),
+                                        ({"duration_s": math.inf}, "duration_s .*inf"),
+                                        ({"duration_s": 1e9}, "duration_s .*1000000000"),
+                                        ({"runs": 10**6}, "runs .*1000000"), ({"workers": 10**5}, "workers .*100000")])
+def test_the_vo_study_function_refuses_them_too(kw, needle, tmp_path):
     from sims.vo_experiment import ExperimentError, run_vo_study
 
-    with pytest.raises(ExperimentError):
+    with pytest.raises(ExperimentError, match=needle):
         run_vo_study(**{"runs": 1, "duration_s": 1.0, "variants": "fej", "out_dir": tmp_path / "x", "workers": 1, **kw})
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("kw", [{"clones": (1, 1)}, {"noise_px": (1.0, 1.0)}, {"noise_px": (math.nan,)},
-                                {"policies": ("keep", "KEEP")}, {"fej": (True, True)}, {"duration_s": math.inf},
-                                {"references": ("batch", "batch")}, {"window": 0}])
-def test_the_vins_config_refuses_them_too(kw):
+@pytest.mark.parametrize("kw, needle", [
+    ({"clones": (1, 1)}, "clones lists 1 more than once"), ({"noise_px": (1.0, 1.0)}, "noise_px lists 1.0 more than once"),
+    ({"noise_px": (math.nan,)}, r"noise_px .*\(nan,\)"), ({"policies": ("keep", "KEEP")}, "policies lists 'keep' more than once"),
+    ({"fej": (True, True)}, "fej lists True more than once"), ({"duration_s": math.inf}, "duration .*inf"),
+    ({"references": ("batch", "batch")}, "references lists 'batch' more than once"), ({"window": 0}, "window 0"),
+])
+def test_the_vins_config_refuses_them_too(kw, needle):
     from sims.vins_experiment import ExperimentError, VinsStudyConfig
 
-    with pytest.raises(ExperimentError):
+    with pytest.raises(ExperimentError, match=needle):
         VinsStudyConfig(**kw)
 
 

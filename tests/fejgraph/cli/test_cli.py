@@ -63,7 +63,8 @@ def test_report_regenerates_identically(vo_dir, tmp_path, capsys):
     out = tmp_path / "copy"
     shutil.copytree(vo_dir, out)
     before = json.loads((out / "summary.json").read_text())
-    for f in ("summary.json", "summary.md", "summary.csv", "consistency.png", "nees_components.png"):
+    written = {f: (out / f).read_bytes() for f in ("summary.md", "summary.csv", "consistency.png", "nees_components.png")}
+    for f in ("summary.json", *written):
         (out / f).unlink()
     assert main(["report", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -71,8 +72,8 @@ def test_report_regenerates_identically(vo_dir, tmp_path, capsys):
     after = json.loads((out / "summary.json").read_text())
     assert _strip_timing(after) == _strip_timing(before)
     assert after == before  # step times come from the saved runs too
-    for f in ("consistency.png", "nees_components.png", "summary.md", "summary.csv"):
-        assert (out / f).stat().st_size > 0, f
+    for f, data in written.items():  # the tables and the figures too, byte for byte
+        assert (out / f).read_bytes() == data, f
 
 
 def test_vo_refuses_a_used_folder_and_resumes(vo_dir, capsys):

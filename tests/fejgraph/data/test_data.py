@@ -1,11 +1,13 @@
 """Packaged reference data (fejgraph.data) and the commands that default to it."""
 import json
 
+import numpy as np
 import pytest
 
 from fejgraph import data
 from fejgraph.cli.main import main
 from fejgraph.io import read_tum
+from sims.trajectory import SplineTrajectory
 
 
 def test_every_packaged_file_is_installed_and_documented():
@@ -31,13 +33,23 @@ def test_vins_runs_on_the_packaged_gore_and_records_its_name(tmp_path, capsys):
     assert main(["vins", "--trajectory", "gore", "--duration", "2", "--runs", "1", "--policies", "keep",
                  "--fej", "on", "--clones", "1", "--references", "none", "--out", str(out), "--no-progress"]) == 0
     sweep = json.loads((out / "sweep.json").read_text())
-    assert "gore" in json.dumps(sweep) and "shared" not in json.dumps(sweep)
-    rows = json.loads((out / "summary.json").read_text())["rows"]
-    assert [r["runs_ok"] for r in rows] == [1]
+    summary = json.loads((out / "summary.json").read_text())
+    assert sweep["config"]["trajectory"] == summary["config"]["trajectory"] == "gore"  # the name, not a path
+    assert sweep["config"]["montecarlo"]["params"]["study"]["trajectory"] == "gore"     # what resume reads
+    assert [r["runs_ok"] for r in summary["rows"]] == [1]
+    # the truth of the run is the packaged Gore trajectory at the run's frame times
+    with np.load(out / "runs" / "keep-fej-n1-px1" / "run_0.npz") as z:
+        R, p = SplineTrajectory.from_tum(data.path("gore")).pose(z["t"])
+        assert len(z["t"]) == 21  # 2 s at 10 Hz
+        np.testing.assert_allclose(z["T_true"][:, :3, 3], p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z["T_true"][:, :3, :3], R, rtol=0, atol=1e-12)
 
 
 def test_euroc_defaults_to_the_packaged_ground_truth(tmp_path, capsys):
     out = tmp_path / "euroc"
     assert main(["euroc", "--duration", "3", "--variants", "eqvio", "--no-figures", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["results"]["eqvio"]["n_pairs"] > 40  # 20 Hz ground truth over 3 s
+    res = s["results"]["eqvio"]
+    gt = read_tum(data.path("euroc-v1_01-gt"))
+    assert res["ref_span_s"] == pytest.approx([gt.stamps[0], gt.stamps[-1]], abs=1e-6)  # scored against it
+    assert res["n_pairs"] == res["n_poses"] == 60 and res["paired_fraction"] == 1.0   # 20 Hz over 3 s, all paired

@@ -122,7 +122,18 @@ def test_view_names_the_bad_file_and_replays_the_rest(tiny_results, tmp_path, ca
     assert main(["view", str(d), "--save", str(rrd)]) == 0
     err = capsys.readouterr().err
     _one_line_naming(err, "run_0.npz")
-    assert "standard" in err and rrd.stat().st_size > 0
+    assert "standard" in err
+    # the recording holds the readable run, every step of it, and nothing of the bad one
+    from fejgraph.metrics import nees, pose_errors
+    from fejgraph.viz.viewer import load_results_run
+    from tests.helpers.rerun import column, read_rrd
+
+    std = load_results_run(d / "runs" / "standard" / "run_0.npz")
+    got = read_rrd(rrd)
+    assert sorted(got["/metrics/standard/nees"]["steps"]) == list(range(len(std)))
+    logged = np.array([x[0] for x in column(got["/metrics/standard/nees"], "Scalars:scalars")])
+    np.testing.assert_allclose(logged, nees(pose_errors(std.T_est, std.T_true), std.P), rtol=1e-9, atol=1e-12)
+    assert not [e for e in got if "/fej" in e]
 
 
 def test_view_of_only_bad_files_is_one_error(tiny_results, tmp_path, capsys):

@@ -97,8 +97,11 @@ def test_plot_nees_on_given_axes_linear_when_close(summaries):
     fig = Figure()
     ax = fig.add_subplot()
     two = {k: summaries[k] for k in ("batch", "fej")}
-    plot_nees_on_axes(ax, two["batch"]["t"], {k: s["nees_t"] for k, s in two.items()}, dof=6, n_runs=4)
-    assert ax.get_yscale() == "linear" and len(ax.get_lines()) == 3     # two variants + dof line
+    series = {k: s["nees_t"] for k, s in two.items()}
+    plot_nees_on_axes(ax, two["batch"]["t"], series, dof=6, n_runs=4)
+    assert ax.get_yscale() == "linear"                                  # the two variants differ by < 30x
+    _check_nees_axes(ax, two["batch"]["t"], series, 6, 4)               # their lines, the dof line, the band
+    assert [t.get_text() for t in ax.get_legend().get_texts()][:2] == ["BATCH", "FEJ"]
 
 
 def test_trajectories_and_grouped_bars(tmp_path, summaries):

@@ -7,13 +7,9 @@ one per component, e.g. ``Scalars:scalars``). No viewer is ever spawned here.
 """
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
-import pyarrow as pa
 import pytest
 import rerun as rr
-from rerun.chunk import RrdReader
 
 from fejgraph.cli.main import main
 from fejgraph.metrics import nees, pose_errors
@@ -23,32 +19,9 @@ from fejgraph.viz.viewer import (RerunLogger, StateClass, load_results_run, log_
 from sims.vo_experiment import vo_task
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import SmootherVoBackend, run_vo
+from tests.helpers.rerun import column, read_rrd
 
 DURATION_S, WINDOW = 3.0, 5  # 16 stereo frames at 5 Hz; the window of 5 marginalizes from frame 5 on
-
-
-def read_rrd(path) -> dict[str, dict]:
-    """``{entity_path: {"steps": [...], "t_ns": [...], "static_rows": n, "batches": [...]}}`` of an .rrd file."""
-    out: dict[str, dict] = defaultdict(lambda: {"steps": [], "t_ns": [], "static_rows": 0, "batches": []})
-    for chunk in RrdReader(path).stream():
-        e = out[chunk.entity_path]
-        if chunk.is_static:
-            e["static_rows"] += chunk.num_rows
-            continue
-        b = chunk.to_record_batch()
-        assert b.num_rows == chunk.num_rows
-        e["steps"] += b.column("step").to_pylist()
-        e["t_ns"] += pa.compute.cast(b.column("t"), pa.int64()).to_pylist()
-        e["batches"].append(b)
-    return dict(out)
-
-
-def column(entry: dict, name: str) -> list:
-    """One component column of an entity, rows ordered by step."""
-    rows = []
-    for b in entry["batches"]:
-        rows += list(zip(b.column("step").to_pylist(), b.column(name).to_pylist()))
-    return [v for _, v in sorted(rows, key=lambda r: r[0])]
 
 
 @pytest.fixture(scope="module")

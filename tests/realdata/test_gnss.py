@@ -125,14 +125,16 @@ def test_cli_and_report(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["config"]["experiment"] == "gnss-kitti" and list(s["variants"]) == ["fej", "lock-batch"]
     assert s["variants"]["fej"]["nis_withheld"]["n"] in (6, 7)
-    for name in ("summary.md", "trajectory.png", "errors.png", "nis.png"):
+    written = {name: (out / name).read_bytes() for name in ("summary.md", "trajectory.png", "errors.png", "nis.png")}
+    for name in written:
         (out / name).unlink()
     capsys.readouterr()
     assert main(["report", str(out)]) == 0
     assert "fej" in capsys.readouterr().out
     s2 = json.loads((out / "summary.json").read_text())
     assert s2["variants"] == s["variants"]
-    assert all((out / n).is_file() for n in ("summary.md", "trajectory.png", "errors.png", "nis.png"))
+    for name, data in written.items():  # the same table and figures, byte for byte
+        assert (out / name).read_bytes() == data, name
 
 
 def test_cli_refuses_bad_input(tmp_path, capsys):

@@ -117,12 +117,14 @@ def test_cli_writes_summary_tables_and_figure(tmp_path):
         assert (out / name).stat().st_size > 0
     z = np.load(out / "runs" / "cklam-fej-n2-px1" / "run_0.npz")
     assert z["T_est"].shape[1:] == (4, 4) and z["P"].shape[1:] == (6, 6) and len(z["t"]) == len(z["step_ms"])
-    # 'fejgraph report DIR' regenerates the same summary and tables from the saved runs
-    for name in ("summary.json", "table1.md", "fig7_px1.png"):
+    # 'fejgraph report DIR' regenerates the same summary, tables and figure from the saved runs
+    written = {name: (out / name).read_bytes() for name in ("table1.md", "table1.csv", "table1.tex", "fig7_px1.png")}
+    for name in ("summary.json", *written):
         (out / name).unlink()
     assert cli_main(["report", str(out)]) == 0
     assert json.loads((out / "summary.json").read_text())["rows"] == rows
-    assert (out / "table1.md").stat().st_size > 0 and (out / "fig7_px1.png").stat().st_size > 0
+    for name, data in written.items():  # byte for byte
+        assert (out / name).read_bytes() == data, name
 
 
 def test_vins_task_only_one_variant_equals_it_in_the_whole_run():

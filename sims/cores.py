@@ -34,13 +34,17 @@ def study_lm_settings(lambda_initial: float | None = None):
     """The studies' :class:`fejgraph.engine.LMSettings`: at most 10 iterations per ``optimize``, relative
     decrease tolerance 1e-5, absolute 5e-11 (the study smoother's 1e-10 on ``sum ||e||^2``; GTSAM's
     error is ``0.5 sum ||e||^2``), lambda from ``lambda_initial`` (default 1e-5) by factors of 10 up to
-    1e10. The damping is GTSAM's ``lambda I`` (the former kernels core damped ``lambda diag(H)``;
-    on the 30 s stereo run, seed 0, that moved FEJ's mean NEES by 0.02 %; docs/figures/engine_schur.md)."""
+    1e10, and Marquardt's damping ``lambda max(diag(H), 1e-9)`` (GTSAM's ``diagonalDamping``), the
+    damping of the core the published tables were computed on. With GTSAM's default ``lambda I``
+    instead, a VINS window, whose information spans 1e-8 (global position and yaw) to 1e10 (bias
+    random walk), is damped unevenly: on Gore at 3 px, MARG with FEJ and one clone diverged within
+    10 iterations a step (ATE 8.9 m over the 172 s of runs 0-1, against 0.35 m on the kernels core
+    and 0.52 m with this damping; docs/figures/vins_gore_cores.md)."""
     from fejgraph.engine import LMSettings
 
     return LMSettings(max_iterations=10, relative_error_tol=1e-5, absolute_error_tol=0.5 * 1e-10,
                       lambda_initial=1e-5 if lambda_initial is None else float(lambda_initial),
-                      lambda_factor=10.0, lambda_upper_bound=1e10)
+                      lambda_factor=10.0, lambda_upper_bound=1e10, diagonal_damping=True, min_diagonal=1e-9)
 
 
 def _retry_settings(lm):

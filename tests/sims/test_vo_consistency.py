@@ -14,7 +14,9 @@ from sims.vo_experiment import vo_task
 
 
 def test_standard_nees_far_above_fej_on_a_short_seeded_run():
-    out = vo_task(0, 0, 0, camera="stereo", duration_s=20.0, variants=["fej", "standard"], window=8)
+    # 30 s: at 20 s STANDARD's inconsistency is still building up (ANEES 4.9x FEJ's with the studies'
+    # Marquardt damping, 3.1x in orientation; 15x and 16x at 30 s)
+    out = vo_task(0, 0, 0, camera="stereo", duration_s=30.0, variants=["fej", "standard"], window=8)
     for name, rec in out.items():
         assert not hasattr(rec, "traceback"), f"{name} failed: {getattr(rec, 'error', rec)}"
     fej = summarize_runs([out["fej"]])

@@ -1,27 +1,16 @@
-"""The VO study's back end on our smoother (sims.vo_run.SmootherVoBackend): FEJ consistent, STANDARD not
-(the VINS back end's are in tests/sims/test_vins_run.py), and its covariance around the slide."""
+"""The VO study's back end on our smoother (sims.vo_run.SmootherVoBackend): its covariance around the slide
+(FEJ consistent and STANDARD not: tests/sims/test_vo_consistency.py)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fejgraph.metrics import summarize_runs
 from fejgraph.variants import Variant
 from sims.vins_experiment import limit_blas_threads
-from sims.vo_experiment import vo_task
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import SmootherVoBackend, run_vo
 
 limit_blas_threads(1)
-
-
-def test_vo_engine_standard_far_less_consistent_than_fej():
-    out = vo_task(0, 0, 0, camera="stereo", duration_s=20.0, variants=["fej", "standard"], window=8)
-    for name, rec in out.items():
-        assert not hasattr(rec, "traceback"), f"{name} failed: {getattr(rec, 'error', rec)}"
-    fej, std = summarize_runs([out["fej"]]), summarize_runs([out["standard"]])
-    assert np.isfinite(fej["anees"]) and fej["anees"] < 15.0
-    assert std["anees"] > 5.0 * fej["anees"] and std["anees_rot"] > 5.0 * fej["anees_rot"]
 
 
 @pytest.mark.parametrize("variant", [Variant.FEJ, Variant.STANDARD])

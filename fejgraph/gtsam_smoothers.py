@@ -1,23 +1,27 @@
 """Helpers for GTSAM's own smoothers run as they are (the LOCK and BATCH references).
 
-No I/O. Three concerns:
+No I/O. Four concerns:
 
 - parameters: :func:`make_lm_params` (``BatchFixedLagSmoother``),
   :func:`make_isam2_params` (``IncrementalFixedLagSmoother``, full-history iSAM2);
-- covariance of ``BatchFixedLagSmoother``, which from Python has no
-  ``marginalCovariance``: :func:`batch_fixed_lag_covariance`;
+- one frame's update, timed: :func:`fixed_lag_update` (a fixed-lag smoother, then empty updates),
+  :func:`isam2_update` (full-history iSAM2, empty updates until its step is small);
+- covariance: :func:`marginal_covariance` (iSAM2's and ``IncrementalFixedLagSmoother``'s, symmetrized);
+  ``BatchFixedLagSmoother``, which from Python has no ``marginalCovariance``:
+  :func:`batch_fixed_lag_covariance`;
 - errors: :func:`translate_gtsam_error` / :func:`gtsam_errors` turn GTSAM's
   ``RuntimeError`` strings into fejgraph's typed errors, naming the key.
 """
 from __future__ import annotations
 
 import re
+import time
 from contextlib import contextmanager
 
 import gtsam
 import numpy as np
 
-from fejgraph.errors import UnderconstrainedError, UnknownKeyError, key_name
+from fejgraph.errors import FejgraphError, UnderconstrainedError, UnknownKeyError, key_name
 
 
 def make_lm_params(max_iterations: int = 100, relative_error_tol: float = 1e-5,
@@ -49,6 +53,40 @@ def make_isam2_params(relinearize_threshold: float = 0.01, relinearize_skip: int
     else:
         p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams())
     return p
+
+
+def fixed_lag_update(smoother, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                     stamps: gtsam.FixedLagSmootherKeyTimestampMap, extra_updates: int = 0) -> float:
+    """``smoother.update(graph, values, stamps)``, then ``extra_updates`` empty ``update()`` calls (they add
+    nothing and marginalize nothing: no stamp is newer); the wall time in ms. GTSAM errors typed."""
+    with gtsam_errors():
+        t0 = time.perf_counter()
+        smoother.update(graph, values, stamps)
+        for _ in range(extra_updates):
+            smoother.update()
+        return (time.perf_counter() - t0) * 1e3
+
+
+def isam2_update(isam: gtsam.ISAM2, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                 max_updates: int, delta_tol: float) -> tuple[float, int]:
+    """``isam.update(graph, values)``, then empty ``update()`` calls while ``max |delta| > delta_tol``,
+    ``max_updates`` in all at most; (wall time in ms, updates run). GTSAM errors typed."""
+    with gtsam_errors():
+        t0 = time.perf_counter()
+        isam.update(graph, values)
+        n = 1
+        while n < max_updates and np.abs(isam.getDelta().vector()).max() > delta_tol:
+            isam.update()
+            n += 1
+        return (time.perf_counter() - t0) * 1e3, n
+
+
+def marginal_covariance(smoother, key: int) -> np.ndarray:
+    """``smoother.marginalCovariance(key)`` (``ISAM2``, ``IncrementalFixedLagSmoother``: the Bayes tree at its
+    linearization point) symmetrized, ``(C + C^T) / 2``. GTSAM errors typed, naming ``key``."""
+    with gtsam_errors(key):
+        cov = np.asarray(smoother.marginalCovariance(key))
+    return 0.5 * (cov + cov.T)
 
 
 def smoother_graph(smoother) -> gtsam.NonlinearFactorGraph:
@@ -134,10 +172,12 @@ def translate_gtsam_error(exc: BaseException, key: int | None = None) -> Excepti
 
 @contextmanager
 def gtsam_errors(key: int | None = None):
-    """Re-raise GTSAM's ``RuntimeError``/``IndexError`` as typed fejgraph errors (chained); unknown ones pass
-    unchanged. ``key``: the key being queried, if any (see :func:`translate_gtsam_error`)."""
+    """Re-raise GTSAM's ``RuntimeError``/``IndexError`` as typed fejgraph errors (chained); unknown ones and
+    fejgraph's own pass unchanged. ``key``: the key being queried, if any (see :func:`translate_gtsam_error`)."""
     try:
         yield
+    except FejgraphError:
+        raise           # already typed (a nested gtsam_errors): kept as it is
     except (RuntimeError, IndexError) as exc:
         typed = translate_gtsam_error(exc, key)
         if typed is None:

@@ -42,13 +42,13 @@ errors (:func:`fejgraph.gtsam_smoothers.gtsam_errors`); the back end is then unu
 from __future__ import annotations
 
 import math
-import time
 
 import gtsam
 import numpy as np
 
 from custom_factors.imu import ImuKeys
-from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, make_isam2_params, make_lm_params
+from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, fixed_lag_update, gtsam_errors, isam2_update,
+                                      make_isam2_params, make_lm_params, marginal_covariance)
 from sims.measurements import MonoObs
 from sims.vins_run import VinsCamera, WindowSchedule, native_factors
 
@@ -163,12 +163,7 @@ class _LockVinsBackend(_GtsamVinsBackend):
         seen = set(new_landmarks) | _observed(measurements)
         for lk in seen:
             ts[lk] = block
-        with gtsam_errors():
-            t0 = time.perf_counter()
-            self.smoother.update(graph, values, ts)
-            for _ in range(self.extra_updates):
-                self.smoother.update()
-            ms = (time.perf_counter() - t0) * 1e3
+        ms = fixed_lag_update(self.smoother, graph, values, ts, self.extra_updates)
         self._landmarks |= seen
         self._active = None
         return ms
@@ -201,9 +196,7 @@ class LockIncrementalVinsBackend(_LockVinsBackend):
                          extra_updates=extra_updates)
 
     def covariance(self, key: int) -> np.ndarray:
-        with gtsam_errors():
-            cov = np.asarray(self.smoother.marginalCovariance(key))
-        return 0.5 * (cov + cov.T)
+        return marginal_covariance(self.smoother, key)
 
 
 class Isam2BatchVinsBackend(_GtsamVinsBackend):
@@ -230,14 +223,7 @@ class Isam2BatchVinsBackend(_GtsamVinsBackend):
     def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
         graph = self.factors.graph(measurements)
         values = _new_values(keys, guess, new_landmarks)
-        with gtsam_errors():
-            t0 = time.perf_counter()
-            self.smoother.update(graph, values)
-            n = 1
-            while n < self.max_updates and np.abs(self.smoother.getDelta().vector()).max() > self.delta_tol:
-                self.smoother.update()
-                n += 1
-            ms = (time.perf_counter() - t0) * 1e3
+        ms, _ = isam2_update(self.smoother, graph, values, self.max_updates, self.delta_tol)
         self._ever |= {*keys, *new_landmarks}
         return ms
 
@@ -245,6 +231,4 @@ class Isam2BatchVinsBackend(_GtsamVinsBackend):
         return set()
 
     def covariance(self, key: int) -> np.ndarray:
-        with gtsam_errors():
-            cov = np.asarray(self.smoother.marginalCovariance(key))
-        return 0.5 * (cov + cov.T)
+        return marginal_covariance(self.smoother, key)

@@ -22,7 +22,6 @@ after an error the back end's state is undefined: start a new one.
 """
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 
 import gtsam
@@ -30,8 +29,8 @@ import numpy as np
 
 from fejgraph.errors import (DuplicateKeyError, MarginalizedKeyError, UnderconstrainedError, UnknownKeyError,
                              key_name)
-from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, gtsam_errors, make_isam2_params,
-                                      make_lm_params)
+from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, fixed_lag_update, gtsam_errors, isam2_update,
+                                      make_isam2_params, make_lm_params, marginal_covariance)
 from sims.measurements import CameraModel, DistanceObs, Measurement, MonoObs, PosePrior, StereoObs
 
 
@@ -153,12 +152,7 @@ class _FixedLagBackend(_GtsamBackend):
         stamps[pose_key] = t
         for lk in set(new_landmarks) | observed_landmarks(measurements):
             stamps[lk] = t  # re-stamp: a landmark in use must not expire
-        with gtsam_errors():
-            t0 = time.perf_counter()
-            self.smoother.update(graph, values, stamps)
-            for _ in range(self.extra_updates):
-                self.smoother.update()
-            ms = (time.perf_counter() - t0) * 1e3
+        ms = fixed_lag_update(self.smoother, graph, values, stamps, self.extra_updates)
         self._ever |= {pose_key, *new_landmarks}
         return ms
 
@@ -208,8 +202,7 @@ class LockIncrementalBackend(_FixedLagBackend):
 
     def covariance(self, key: int) -> np.ndarray:
         with self._query(key):
-            cov = np.asarray(self.smoother.marginalCovariance(key))
-        return 0.5 * (cov + cov.T)
+            return marginal_covariance(self.smoother, key)
 
 
 class LmBatchBackend(_FixedLagBackend):
@@ -267,15 +260,7 @@ class Isam2BatchBackend(_GtsamBackend):
         self._check(pose_key, new_landmarks, measurements)
         graph = self.factors.graph(measurements)
         values = _new_values(pose_key, pose_guess, new_landmarks)
-        with gtsam_errors():
-            t0 = time.perf_counter()
-            self.isam.update(graph, values)
-            n = 1
-            while n < self.max_updates and np.abs(self.isam.getDelta().vector()).max() > self.delta_tol:
-                self.isam.update()
-                n += 1
-            ms = (time.perf_counter() - t0) * 1e3
-        self.last_updates = n
+        ms, self.last_updates = isam2_update(self.isam, graph, values, self.max_updates, self.delta_tol)
         self._ever |= {pose_key, *new_landmarks}
         return ms
 
@@ -289,5 +274,4 @@ class Isam2BatchBackend(_GtsamBackend):
 
     def covariance(self, key: int) -> np.ndarray:
         with self._query(key):
-            cov = np.asarray(self.isam.marginalCovariance(key))
-        return 0.5 * (cov + cov.T)
+            return marginal_covariance(self.isam, key)

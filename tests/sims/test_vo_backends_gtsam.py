@@ -15,7 +15,7 @@ import pytest
 from gtsam.symbol_shorthand import L, X
 
 from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError
-from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph, translate_gtsam_error
+from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, smoother_graph, translate_gtsam_error
 from sims.measurements import DistanceObs, MonoObs, PosePrior, StereoObs
 from sims.vo_backends_gtsam import (GtsamFactorBuilder, Isam2BatchBackend, LmBatchBackend, LockBatchBackend,
                                     LockIncrementalBackend)
@@ -223,6 +223,16 @@ def test_errors_are_typed_and_name_the_key():
         Isam2BatchBackend(cm).covariance(X(5))  # iSAM2's message names no key
     err = translate_gtsam_error(RuntimeError('Attempting to at the key "x4", which does not exist in the Values.'))
     assert isinstance(err, UnknownKeyError) and "x4" in str(err)
+
+
+def test_nested_gtsam_errors_keep_the_typed_error():
+    """A typed error raised inside an inner ``gtsam_errors`` passes the outer one unchanged (keys kept)."""
+    with pytest.raises(UnderconstrainedError) as ei:
+        with gtsam_errors(X(1)):
+            with gtsam_errors():
+                raise RuntimeError(f"Indeterminant linear system detected while working near variable {L(7)}")
+    assert ei.value.keys == (L(7),) and "l7" in str(ei.value)
+    assert isinstance(ei.value.__cause__, RuntimeError)
 
 
 @pytest.mark.parametrize("name", ["lock-batch", "lock-incremental"])

@@ -34,20 +34,12 @@ def sims_vio_kit():
     from custom_factors.imu import ImuKeys
     from realdata.euroc_vio import VioBackendKit
     from sims.measurements import MonoObs
-    from sims.vins_backends_gtsam import Isam2BatchVinsBackend, LockBatchVinsBackend, LockIncrementalVinsBackend
-    from sims.vins_run import SmootherVinsBackend, ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
+    from sims.vins_experiment import make_vins_backend
+    from sims.vins_run import ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
-        cam, sched = VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones))
-        if variant in ("fej", "standard", "fixed"):
-            return SmootherVinsBackend(variant, policy, cam, sched)
-        if variant == "lock-batch":
-            return LockBatchVinsBackend(cam, sched)
-        if variant == "lock-incremental":
-            return LockIncrementalVinsBackend(cam, sched)
-        if variant == "batch":
-            return Isam2BatchVinsBackend(cam)
-        raise ValueError(f"no VIO back end for variant {variant!r}")
+        return make_vins_backend(variant, policy, VinsCamera(T_body_cam, sigma_norm),
+                                 WindowSchedule(int(window), int(clones)))
 
     return VioBackendKit(make, MonoObs, ImuObs, StatePrior, ImuKeys.at,
                          lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))

@@ -178,26 +178,45 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
     return float(room)
 
 
-def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
-                 ended_tracks: str = "remain"):
-    """The back end of one variant for dataset ``ds`` (``lm_lambda_initial``: our smoothers' LM
-    initial damping, None for the default; GTSAM's LOCK and BATCH keep their own; ``ended_tracks``:
-    DROP's and CKLAM's ended tracks, :mod:`sims.vins_run`)."""
-    from sims.cores import study_lm_settings
-    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule
+def make_vins_backend(variant, policy, camera, schedule, lm=None, ended_tracks: str | None = None):
+    """The VINS back end of an estimator variant (a :class:`~fejgraph.variants.Variant` or its name).
 
-    cam = VinsCamera.from_dataset(ds)
-    sched = WindowSchedule(window, max(spec.clones, 1))
-    if spec.kind == "smoother":
-        return SmootherVinsBackend(Variant.FEJ if spec.fej else Variant.STANDARD, spec.policy, cam, sched, study_lm_settings(lm_lambda_initial),
-                                   ended_tracks=ended_tracks)
+    - FEJ / STANDARD / FIXED: :class:`sims.vins_run.SmootherVinsBackend` (our smoother with ``policy``,
+      ``lm``: its settings, None for :func:`sims.cores.study_lm_settings`; ``ended_tracks``: DROP's and
+      CKLAM's ended tracks, None for :data:`sims.vins_run.DEFAULT_ENDED_TRACKS`);
+    - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``
+      with ``schedule``'s block stamps (:mod:`sims.vins_backends_gtsam`);
+    - BATCH: ``gtsam.ISAM2`` over the whole history (``policy`` and ``schedule`` unused).
+
+    ``camera``: :class:`sims.vins_run.VinsCamera`; ``schedule``: :class:`sims.vins_run.WindowSchedule`.
+    """
+    from sims.vins_run import DEFAULT_ENDED_TRACKS, SmootherVinsBackend
+
+    v = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
+    if v in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
+        return SmootherVinsBackend(v, policy, camera, schedule, lm,
+                                   ended_tracks=DEFAULT_ENDED_TRACKS if ended_tracks is None else ended_tracks)
     from sims import vins_backends_gtsam as g
 
-    if spec.kind == "lock-batch":
-        return g.LockBatchVinsBackend(cam, sched)
-    if spec.kind == "lock-incremental":
-        return g.LockIncrementalVinsBackend(cam, sched)
-    return g.Isam2BatchVinsBackend(cam)
+    if v is Variant.LOCK_BATCH:
+        return g.LockBatchVinsBackend(camera, schedule)
+    if v is Variant.LOCK_INCREMENTAL:
+        return g.LockIncrementalVinsBackend(camera, schedule)
+    return g.Isam2BatchVinsBackend(camera)
+
+
+def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
+                 ended_tracks: str = "remain"):
+    """The back end of one study variant for dataset ``ds`` (:func:`make_vins_backend`;
+    ``lm_lambda_initial``: our smoothers' LM initial damping, None for the default; GTSAM's LOCK and
+    BATCH keep their own)."""
+    from sims.cores import study_lm_settings
+    from sims.vins_run import VinsCamera, WindowSchedule
+
+    variant = (Variant.FEJ if spec.fej else Variant.STANDARD) if spec.kind == "smoother" else spec.kind
+    return make_vins_backend(variant, spec.policy, VinsCamera.from_dataset(ds),
+                             WindowSchedule(window, max(spec.clones, 1)), study_lm_settings(lm_lambda_initial),
+                             ended_tracks)
 
 
 def vins_task(run_index: int, map_seed: int, noise_seed: int, *, study: dict,

@@ -240,3 +240,24 @@ def test_marg_fej_at_3px_does_not_diverge_with_the_study_damping():
         rec = run_vins(ds, SmootherVinsBackend("fej", "marg", cam, WindowSchedule(10, 1), lm))
         ate[name] = float(np.sqrt(np.mean(np.sum((rec.T_est[:, :3, 3] - rec.T_true[:, :3, 3]) ** 2, axis=1))))
     assert ate["study"] < 0.3 < 1.0 < ate["lambda I"], ate
+
+
+def test_one_vins_factory_maps_every_variant_to_its_back_end(short_ds):
+    """``make_vins_backend`` (the study's and the EuRoC kit's factory): each variant its class; our
+    smoother's ended-tracks default is the back end's; an unknown name is refused by name."""
+    from fejgraph.variants import Variant
+    from sims.vins_backends_gtsam import Isam2BatchVinsBackend
+    from sims.vins_experiment import make_vins_backend
+    from sims.vins_run import DEFAULT_ENDED_TRACKS
+
+    cam, sched = VinsCamera.from_dataset(short_ds), WindowSchedule(4, 1)
+    for name in ("fej", "standard", "fixed"):
+        be = make_vins_backend(name, "keep", cam, sched)
+        assert isinstance(be, SmootherVinsBackend) and be.variant is Variant.parse(name)
+        assert be.ended_tracks == DEFAULT_ENDED_TRACKS and be.policy.value == "keep"
+    assert make_vins_backend(Variant.FEJ, "drop", cam, sched, ended_tracks="remain").ended_tracks == "remain"
+    assert type(make_vins_backend("lock-batch", "keep", cam, sched)) is LockBatchVinsBackend
+    assert type(make_vins_backend("lock-incremental", "keep", cam, sched)) is LockIncrementalVinsBackend
+    assert type(make_vins_backend("batch", "keep", cam, sched)) is Isam2BatchVinsBackend
+    with pytest.raises(ValueError, match="'cklam-batch'"):
+        make_vins_backend("cklam-batch", "keep", cam, sched)

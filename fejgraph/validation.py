@@ -1,14 +1,14 @@
-"""Range checks of configuration dataclasses: every number finite, and in the range its field needs."""
+"""Checks of settings: numbers of configuration dataclasses finite and in range, names out of a closed set."""
 from __future__ import annotations
 
 import dataclasses
 import math
 import numbers
-from typing import Iterable
+from typing import Iterable, Sequence
 
 from fejgraph.errors import ConfigError
 
-__all__ = ["check_numbers", "Choices"]
+__all__ = ["check_numbers", "Choices", "parse_names"]
 
 
 class Choices(dict):
@@ -24,6 +24,25 @@ class Choices(dict):
         if name not in self:
             raise ValueError(f"unknown {self.what} {name!r}; choose from {', '.join(self)}")
         return name
+
+
+def parse_names(spec: str | Sequence[str], known: Sequence[str], what: str,
+                error: type[Exception] = ConfigError) -> list[str]:
+    """Comma-separated names (or a sequence) lower-cased, blanks skipped, unique in order; ``error`` naming
+    an unknown one and the known ones, or saying that none was given."""
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out: list[str] = []
+    for s in items:
+        s = s.strip().lower()
+        if not s:
+            continue
+        if s not in known:
+            raise error(f"unknown {what} {s!r}; choose from {', '.join(known)}")
+        if s not in out:
+            out.append(s)
+    if not out:
+        raise error(f"no {what} given")
+    return out
 
 
 def _numbers(value) -> list[float] | None:

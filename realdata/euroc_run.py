@@ -35,6 +35,7 @@ import numpy as np
 
 from fejgraph.errors import FejgraphError
 from fejgraph.io.trajectory import Trajectory, write_tum
+from fejgraph import validation
 from fejgraph.progress import run_label
 from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, positions_trajectory,
@@ -112,20 +113,8 @@ def euroc_variant_names() -> list[str]:
 
 
 def parse_names(spec: str | Sequence[str], known: Sequence[str], what: str) -> list[str]:
-    """Comma-separated names (or a sequence), lower-cased, unique in order; unknown names raise."""
-    items = spec.split(",") if isinstance(spec, str) else list(spec)
-    out = []
-    for s in items:
-        s = s.strip().lower()
-        if not s:
-            continue
-        if s not in known:
-            raise VariantNotAvailable(f"unknown {what} {s!r}; choose from {', '.join(known)}")
-        if s not in out:
-            out.append(s)
-    if not out:
-        raise VariantNotAvailable(f"no {what} given")
-    return out
+    """:func:`fejgraph.validation.parse_names` raising :class:`VariantNotAvailable`."""
+    return validation.parse_names(spec, known, what, VariantNotAvailable)
 
 
 def _check_available(variants: Sequence[str]) -> None:

@@ -40,7 +40,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 from fejgraph.errors import ConfigError
 from fejgraph.io.kitti_gnss import KittiGnssData, kitti_example_records, load_kitti_gnss
-from fejgraph.validation import check_numbers
+from fejgraph.validation import check_numbers, parse_names
 from fejgraph.variants import Variant
 from realdata.gnss_holdout import Outage, nis_position, plan_outages, position_covariance_world
 
@@ -269,15 +269,4 @@ def run_gnss_variant(data: KittiGnssData, variant: str, cfg: GnssConfig = GnssCo
 
 def check_variants(names: Sequence[str]) -> list[str]:
     """The distinct known variant names in order; :class:`ConfigError` naming an unknown one."""
-    out = []
-    for v in names:
-        v = v.strip().lower()
-        if not v:
-            continue
-        if v not in VARIANTS:
-            raise ConfigError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
-        if v not in out:
-            out.append(v)
-    if not out:
-        raise ConfigError("no variant given")
-    return out
+    return parse_names(names, VARIANTS, "variant", ConfigError)

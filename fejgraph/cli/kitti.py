@@ -48,21 +48,12 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from fejgraph.io.kitti_vo import read_kitti_vo
     from fejgraph.io.results import check_study_folder
+    from fejgraph.validation import parse_names
     from realdata.backends import sims_backend_kit
     from realdata.kitti_frontend import KittiFrontEndParams
     from realdata.kitti_run import VARIANTS, format_kitti_table, run_kitti
 
-    variants = []
-    for v in args.variants.split(","):
-        v = v.strip().lower()
-        if not v:
-            continue
-        if v not in VARIANTS:
-            raise CliError(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
-        if v not in variants:
-            variants.append(v)
-    if not variants:
-        raise CliError("no variant given")
+    variants = parse_names(args.variants, VARIANTS, "variant", CliError)
     fe = KittiFrontEndParams(min_disparity_px=args.min_disparity, chi2_level=args.chi2_level)
     check_study_folder(args.out, "kitti")  # before anything is computed
     t0 = time.perf_counter()

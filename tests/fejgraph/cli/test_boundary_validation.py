@@ -109,3 +109,26 @@ def test_the_simulator_and_front_end_configs_refuse_them(cls, field, value):
     module, name = cls.split(":")
     with pytest.raises(ConfigError, match=field):
         getattr(importlib.import_module(module), name)(**{field: value})
+
+
+def test_name_lists_parse_one_way_and_each_caller_raises_its_error(capsys):
+    """``fejgraph.validation.parse_names``: lower-cased, blanks skipped, first occurrence kept; the KITTI
+    command (exit 2), the GNSS variants and the EuRoC names refuse an unknown or empty list alike."""
+    from fejgraph.errors import ConfigError
+    from fejgraph.validation import parse_names
+    from realdata.euroc_run import VariantNotAvailable, parse_names as euroc_names
+    from realdata.gnss_kitti import check_variants
+
+    assert parse_names(" B,a,,b ,A", ("a", "b"), "letter") == ["b", "a"]
+    assert parse_names(["a"], ("a",), "letter") == ["a"]
+    for bad, needle in (("a,c", "unknown letter 'c'; choose from a, b"), (" , ", "no letter given")):
+        with pytest.raises(ConfigError, match=needle):
+            parse_names(bad, ("a", "b"), "letter")
+        with pytest.raises(VariantNotAvailable, match=needle):
+            euroc_names(bad, ("a", "b"), "letter")
+    with pytest.raises(ConfigError, match="unknown variant 'nope'"):
+        check_variants(["fej", "nope"])
+    for arg, needle in (("fej,nope", "unknown variant 'nope'; choose from fej,"), (",", "no variant given")):
+        assert main(["kitti", "--variants", arg]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err

@@ -1,8 +1,8 @@
 """Typed access to ``gtsam.Values`` without knowing a value's type, and the FEJ mixed point.
 
 ``gtsam.Values`` from Python has one getter per type (``atPose3``, ``atVector``, ...);
-:func:`value_at` tries them in turn (the same idea as ``fejgraph.first_estimates.value_at``,
-copied here because ``custom_factors`` depends on gtsam and numpy only). Trying a wrong
+:func:`value_at` tries them in turn (``fejgraph`` uses it too; :func:`key_name` names a key in
+messages). Trying a wrong
 getter raises and costs a few microseconds, so callers that read the same key again and
 again pass a ``cache`` dict that remembers which getter worked for each key.
 
@@ -29,7 +29,7 @@ def getter_for(values: gtsam.Values, key: int, cache: dict | None = None) -> str
         if name is not None:
             return name
     if not values.exists(key):
-        raise KeyError(f"key {_key_name(key)} has no value in the Values")
+        raise KeyError(f"key {key_name(key)} has no value in the Values")
     for name in GETTERS:
         try:
             getattr(values, name)(key)
@@ -38,7 +38,7 @@ def getter_for(values: gtsam.Values, key: int, cache: dict | None = None) -> str
         if cache is not None:
             cache[key] = name
         return name
-    raise TypeError(f"key {_key_name(key)} holds a value type custom_factors does not handle "
+    raise TypeError(f"key {key_name(key)} holds a value type custom_factors does not handle "
                     f"(tried {', '.join(GETTERS)})")
 
 
@@ -99,7 +99,7 @@ class MixedPoint:
             fes = self.first_estimates()
         missing = [k for k in self.keys if not current.exists(k)]
         if missing:
-            raise KeyError(f"keys {[_key_name(k) for k in missing]} have no value in the Values")
+            raise KeyError(f"keys {[key_name(k) for k in missing]} have no value in the Values")
         out = current.extract([k for k, fe in zip(self.keys, fes) if fe is None])
         for k, fe in zip(self.keys, fes):
             if fe is None:
@@ -144,7 +144,8 @@ def point_array(value) -> np.ndarray:
     return p
 
 
-def _key_name(key: int) -> str:
+def key_name(key: int) -> str:
+    """Human-readable name of a GTSAM key (``x12`` for symbols, the integer otherwise)."""
     try:
         sym = gtsam.Symbol(key)
         ch = chr(sym.chr())

@@ -4,6 +4,8 @@ All derive from :class:`FejgraphError`, so callers can catch the family at once.
 """
 from __future__ import annotations
 
+from custom_factors.values import key_name  # noqa: F401 (re-exported: keys named in messages)
+
 
 class FejgraphError(Exception):
     """Base class of every error fejgraph raises on purpose."""
@@ -71,17 +73,3 @@ class ConfigError(FejgraphError, ValueError):
 
 class OutputPathError(FejgraphError, OSError):
     """An output folder or file cannot be created or written; the message names the path and the cause."""
-
-
-def key_name(key: int) -> str:
-    """Human-readable name of a GTSAM key (``x12`` for symbols, the integer otherwise)."""
-    try:
-        import gtsam
-
-        sym = gtsam.Symbol(key)
-        ch = chr(sym.chr())
-        if ch.isalpha():
-            return f"{ch}{sym.index()}"
-    except Exception:  # pragma: no cover - gtsam always imports here
-        pass
-    return str(key)

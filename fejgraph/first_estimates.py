@@ -18,6 +18,7 @@ from collections.abc import Iterable, Iterator
 import gtsam
 import numpy as np
 
+from custom_factors.values import mixed_values
 from fejgraph.errors import DuplicateKeyError, key_name
 
 
@@ -76,41 +77,6 @@ class FirstEstimates:
         return iter(self._values)
 
     def mixed_values(self, current: gtsam.Values, keys: Iterable[int]) -> gtsam.Values:
-        """The mixed linearization point for ``keys``: first estimate where one exists, else current."""
-        out = gtsam.Values()
-        for k in keys:
-            fe = self._values.get(k)
-            if fe is None:
-                _insert_from(out, current, k)
-            else:
-                _insert_value(out, k, fe)
-        return out
-
-
-def _insert_value(values: gtsam.Values, key: int, value) -> None:
-    if isinstance(value, np.ndarray):
-        values.insert(key, np.asarray(value, dtype=float))
-    else:
-        values.insert(key, value)
-
-
-def _insert_from(dst: gtsam.Values, src: gtsam.Values, key: int) -> None:
-    """Copy one value between gtsam.Values without knowing its type."""
-    _insert_value(dst, key, value_at(src, key))
-
-
-_GETTERS = ("atPose3", "atVector", "atConstantBias", "atNavState", "atPose2", "atRot3", "atDouble")
-
-
-def value_at(values: gtsam.Values, key: int):
-    """The value stored under ``key`` whatever its type (Pose3, vector/Point3, bias, NavState, ...)."""
-    if not values.exists(key):
-        from fejgraph.errors import UnknownKeyError
-
-        raise UnknownKeyError(f"key {key_name(key)} has no value")
-    for name in _GETTERS:
-        try:
-            return getattr(values, name)(key)
-        except RuntimeError:
-            continue
-    raise TypeError(f"key {key_name(key)} holds a value type fejgraph does not handle")
+        """The mixed linearization point for ``keys``: first estimate where one exists, else current
+        (:func:`custom_factors.values.mixed_values`; every key must be in ``current``)."""
+        return mixed_values(current, keys, self)

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import B, L, V, X
 
-from fejgraph.errors import DuplicateKeyError, UnknownKeyError
-from fejgraph.first_estimates import FirstEstimates, value_at
+from custom_factors.values import value_at
+from fejgraph.errors import DuplicateKeyError
+from fejgraph.first_estimates import FirstEstimates
 
 
 def test_record_keeps_the_first_value_and_set_refuses_to_overwrite():
@@ -59,6 +60,8 @@ def test_mixed_values_take_first_estimates_where_they_exist():
     assert mixed.atConstantBias(B(0)).equals(cur.atConstantBias(B(0)), 0.0)   # no first estimate: current
     np.testing.assert_array_equal(mixed.atVector(V(0)), cur.atVector(V(0)))
     assert mixed.size() == 4
+    with pytest.raises(KeyError, match="x7"):          # a key the current values lack, first estimate or not
+        fe.mixed_values(cur, [X(0), X(7)])
 
 
 def test_value_at_reads_any_supported_type_and_names_a_missing_key():
@@ -66,7 +69,7 @@ def test_value_at_reads_any_supported_type_and_names_a_missing_key():
     v.insert(X(0), gtsam.Pose2(1.0, 2.0, 0.3))
     v.insert(X(1), 2.5)
     assert value_at(v, X(0)).equals(gtsam.Pose2(1.0, 2.0, 0.3), 0.0) and value_at(v, X(1)) == 2.5
-    with pytest.raises(UnknownKeyError, match="x5"):
+    with pytest.raises(KeyError, match="x5"):
         value_at(v, X(5))
     v.insert(X(2), gtsam.Cal3_S2())
     with pytest.raises(TypeError, match="x2 holds a value type"):

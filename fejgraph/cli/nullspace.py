@@ -21,13 +21,6 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _plain(x):
-    """numpy scalars and arrays -> Python numbers and lists for json."""
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    return str(x)
-
-
 def format_summary(result: dict) -> str:
     """Human-readable listing: the nullspace dimension of each estimator in GTSAM's chart and in the
     world chart side by side (entries that are not counts, such as ``"details"``, are summarized)."""
@@ -55,7 +48,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"the nullspace diagnostics (fejgraph.nullspace) are not available: {exc}") from None
     result = nullspace_summary(args.problem)
     if args.json:
-        print(json.dumps(result, indent=2, default=_plain))
+        from fejgraph.io.results import jsonable
+
+        print(json.dumps(jsonable(result), indent=2, allow_nan=False))
     else:
         print(format_summary(result), end="")
     return 0

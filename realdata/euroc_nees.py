@@ -16,7 +16,7 @@ same quantity, so the smoother's covariance applies to their difference (as in t
 gauge-fixed simulations).
 
 Errors in GTSAM's chart (``xi = T_est.localCoordinates(T_gt')``, ``[w, v]`` with
-``T_gt' = T_est Exp(xi)``) with the covariance ``P`` the smoother reports for the pose:
+``T_gt' = T_est Exp(xi)``: :func:`fejgraph.metrics.pose_errors`, as in the simulations) with the covariance ``P`` the smoother reports for the pose:
 
 - 6-dof: ``xi^T P^-1 xi``;
 - 4-dof (position and yaw, the VIO directions the prior fixes): ``e = J xi`` with
@@ -31,10 +31,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fejgraph.metrics import chi2_band
+from fejgraph.metrics import chi2_band, pose_errors
 from fejgraph.trajectory_metrics import associate
 
-__all__ = ["yaw_of", "first_pose_gauge", "pose_errors_chart", "nees_6dof", "nees_4dof", "nees_series",
+__all__ = ["yaw_of", "first_pose_gauge", "nees_6dof", "nees_4dof", "nees_series",
            "nees_summary"]
 
 
@@ -56,14 +56,6 @@ def first_pose_gauge(T_gt: np.ndarray, T_est0: np.ndarray | None = None) -> np.n
     T_g_w[:3, :3] = Rz.T
     T_g_w[:3, 3] = T_e0[:3, 3] - Rz.T @ T_gt[0, :3, 3]
     return T_g_w @ T_gt
-
-
-def pose_errors_chart(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
-    """``xi_k = T_est_k.localCoordinates(T_gt_k)`` (n, 6) in GTSAM's Pose3 chart ``[rot, trans]``."""
-    import gtsam
-
-    return np.array([gtsam.Pose3(a).localCoordinates(gtsam.Pose3(b)) for a, b in zip(np.asarray(T_est, float),
-                                                                                      np.asarray(T_gt, float))])
 
 
 def _quad(e: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -102,7 +94,7 @@ def nees_series(t_est, T_est, P, t_gt, T_gt, max_dt: float = 0.01) -> dict:
         return {"t": z, "nees_4dof": z, "nees_6dof": z, "xi": np.zeros((0, 6))}
     Te, Pe = np.asarray(T_est, float)[ie], np.asarray(P, float)[ie]
     Tg = first_pose_gauge(np.asarray(T_gt, float)[ig], Te[0])
-    xi = pose_errors_chart(Te, Tg)
+    xi = pose_errors(Te, Tg)
     ok = np.all(np.isfinite(Pe.reshape(len(Pe), -1)), axis=1)
     if ok.any():
         ok[ok] = np.linalg.eigvalsh(0.5 * (Pe[ok] + np.swapaxes(Pe[ok], 1, 2)))[:, 0] > 0.0

@@ -89,14 +89,36 @@ def _new_values(pose_key, pose_guess, new_landmarks) -> gtsam.Values:
 
 
 class _GtsamBackend:
-    """Shared bookkeeping: key checks, factor building, timing."""
+    """Shared bookkeeping of a GTSAM smoother ``smoother``: key checks, factor building, the step, queries."""
 
-    def __init__(self, camera_model: CameraModel):
+    def __init__(self, camera_model: CameraModel, smoother):
         self.factors = GtsamFactorBuilder(camera_model)
+        self.smoother = smoother
         self._ever: set[int] = set()  # every key ever inserted
 
     def _active_keys(self) -> set[int]:
         raise NotImplementedError
+
+    def _update(self, k: int, pose_key: int, new_landmarks, measurements, graph, values) -> float:
+        """Hand one frame's factors and new values to the smoother; the wall time in ms."""
+        raise NotImplementedError
+
+    def step(self, k: int, pose_key: int, pose_guess: gtsam.Pose3,
+             new_landmarks: dict[int, np.ndarray], measurements: list[Measurement]) -> float:
+        self._check(pose_key, new_landmarks, measurements)
+        graph = self.factors.graph(measurements)
+        values = _new_values(pose_key, pose_guess, new_landmarks)
+        ms = self._update(k, pose_key, new_landmarks, measurements, graph, values)
+        self._ever |= {pose_key, *new_landmarks}
+        return ms
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        with self._query(key):
+            return self.smoother.calculateEstimatePose3(key)
+
+    def point(self, key: int) -> np.ndarray:
+        with self._query(key):
+            return np.asarray(self.smoother.calculateEstimatePoint3(key))
 
     def _check(self, pose_key, new_landmarks, measurements) -> None:
         """Keys of the new factors must be active or new; each new landmark must be measured now."""
@@ -132,37 +154,22 @@ class _FixedLagBackend(_GtsamBackend):
     """A GTSAM fixed-lag smoother with integer stamps and lag ``window - 0.5``."""
 
     def __init__(self, camera_model: CameraModel, window: int, smoother, extra_updates: int = 0):
-        super().__init__(camera_model)
+        super().__init__(camera_model, smoother)
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         self.window = int(window)
         self.extra_updates = int(extra_updates)
-        self.smoother = smoother
 
     def _active_keys(self) -> set[int]:
         return set(self.smoother.timestamps().keys())
 
-    def step(self, k: int, pose_key: int, pose_guess: gtsam.Pose3,
-             new_landmarks: dict[int, np.ndarray], measurements: list[Measurement]) -> float:
-        self._check(pose_key, new_landmarks, measurements)
-        graph = self.factors.graph(measurements)
-        values = _new_values(pose_key, pose_guess, new_landmarks)
+    def _update(self, k: int, pose_key: int, new_landmarks, measurements, graph, values) -> float:
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         t = float(k)
         stamps[pose_key] = t
         for lk in set(new_landmarks) | observed_landmarks(measurements):
             stamps[lk] = t  # re-stamp: a landmark in use must not expire
-        ms = fixed_lag_update(self.smoother, graph, values, stamps, self.extra_updates)
-        self._ever |= {pose_key, *new_landmarks}
-        return ms
-
-    def pose(self, key: int) -> gtsam.Pose3:
-        with self._query(key):
-            return self.smoother.calculateEstimatePose3(key)
-
-    def point(self, key: int) -> np.ndarray:
-        with self._query(key):
-            return np.asarray(self.smoother.calculateEstimatePoint3(key))
+        return fixed_lag_update(self.smoother, graph, values, stamps, self.extra_updates)
 
 
 class LockBatchBackend(_FixedLagBackend):
@@ -245,9 +252,8 @@ class Isam2BatchBackend(_GtsamBackend):
 
     def __init__(self, camera_model: CameraModel, relinearize_threshold: float = 0.0, max_updates: int = 5,
                  delta_tol: float = 1e-4, isam2_params: gtsam.ISAM2Params | None = None):
-        super().__init__(camera_model)
         params = isam2_params if isam2_params is not None else make_isam2_params(relinearize_threshold, 1, dogleg=True)
-        self.isam = gtsam.ISAM2(params)
+        super().__init__(camera_model, gtsam.ISAM2(params))
         self.max_updates = int(max_updates)
         self.delta_tol = float(delta_tol)
         self.last_updates = 0  # updates run in the last step
@@ -255,23 +261,10 @@ class Isam2BatchBackend(_GtsamBackend):
     def _active_keys(self) -> set[int]:
         return self._ever
 
-    def step(self, k: int, pose_key: int, pose_guess: gtsam.Pose3,
-             new_landmarks: dict[int, np.ndarray], measurements: list[Measurement]) -> float:
-        self._check(pose_key, new_landmarks, measurements)
-        graph = self.factors.graph(measurements)
-        values = _new_values(pose_key, pose_guess, new_landmarks)
-        ms, self.last_updates = isam2_update(self.isam, graph, values, self.max_updates, self.delta_tol)
-        self._ever |= {pose_key, *new_landmarks}
+    def _update(self, k: int, pose_key: int, new_landmarks, measurements, graph, values) -> float:
+        ms, self.last_updates = isam2_update(self.smoother, graph, values, self.max_updates, self.delta_tol)
         return ms
-
-    def pose(self, key: int) -> gtsam.Pose3:
-        with self._query(key):
-            return self.isam.calculateEstimatePose3(key)
-
-    def point(self, key: int) -> np.ndarray:
-        with self._query(key):
-            return np.asarray(self.isam.calculateEstimatePoint3(key))
 
     def covariance(self, key: int) -> np.ndarray:
         with self._query(key):
-            return marginal_covariance(self.isam, key)
+            return marginal_covariance(self.smoother, key)

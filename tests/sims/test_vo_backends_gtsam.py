@@ -174,7 +174,7 @@ def test_batch_is_at_the_full_graph_optimum(name):
     for k, xk, guess, new, meas in frame_inputs(ds, be.pose):
         be.step(k, xk, guess, new, meas)
         graph.push_back(builder.graph(meas))
-    est = be.isam.calculateEstimate() if name == "batch-isam2" else be.smoother.calculateEstimate()
+    est = be.smoother.calculateEstimate()
     params = gtsam.LevenbergMarquardtParams()
     params.setRelativeErrorTol(1e-10)
     params.setAbsoluteErrorTol(1e-10)

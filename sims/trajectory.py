@@ -29,42 +29,6 @@ from fejgraph.errors import DataFormatError, TimestampError
 DEFAULT_KNOT_DT = 0.1  # [s] uniform knot spacing
 
 
-# ----------------------------------------------------------------------------- SO(3) helpers
-def rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """Hamilton quaternions ``(x, y, z, w)``, ``w >= 0``, of (..., 3, 3) rotations (Shepperd)."""
-    R = np.asarray(R, float)
-    tr = np.trace(R, axis1=-2, axis2=-1)
-    cand = np.stack([tr, R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]], axis=-1)
-    best = np.argmax(cand, axis=-1)
-    q = np.empty(R.shape[:-2] + (4,))
-    r = lambda i, j: R[..., i, j]  # noqa: E731
-    # four closed forms, each stable where its pivot is largest
-    forms = [
-        (r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1), 1 + tr),
-        (1 + r(0, 0) - r(1, 1) - r(2, 2), r(0, 1) + r(1, 0), r(0, 2) + r(2, 0), r(2, 1) - r(1, 2)),
-        (r(0, 1) + r(1, 0), 1 - r(0, 0) + r(1, 1) - r(2, 2), r(1, 2) + r(2, 1), r(0, 2) - r(2, 0)),
-        (r(0, 2) + r(2, 0), r(1, 2) + r(2, 1), 1 - r(0, 0) - r(1, 1) + r(2, 2), r(1, 0) - r(0, 1)),
-    ]
-    for k, f in enumerate(forms):
-        m = best == k
-        if np.any(m):
-            qk = np.stack(f, axis=-1)[m]
-            q[m] = qk / np.linalg.norm(qk, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
-
-
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices of (..., 4) Hamilton quaternions ``(x, y, z, w)`` (normalized here)."""
-    q = np.asarray(q, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
 # ----------------------------------------------------------------------------- the spline
 class SplineTrajectory:
     """Cumulative cubic B-spline on SO(3) x R^3 over uniform knots (see module docstring).

@@ -5,7 +5,7 @@ import pytest
 
 from fejgraph import data
 from fejgraph.errors import DataFormatError, TimestampError
-from sims.trajectory import SplineTrajectory, quat_to_rot, rot_to_quat, so3_exp, so3_log
+from sims.trajectory import SplineTrajectory, so3_exp, so3_log
 
 GORE = data.path("gore")
 
@@ -37,7 +37,6 @@ def test_so3_exp_log_round_trip():
     R = so3_exp(phi)
     np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
     np.testing.assert_allclose(so3_log(R), phi, atol=1e-12)
-    np.testing.assert_allclose(quat_to_rot(rot_to_quat(R)), R, atol=1e-14)
 
 
 def test_builtin_range_and_speed(builtin):

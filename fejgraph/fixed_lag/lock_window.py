@@ -13,7 +13,7 @@ from fejgraph.fixed_lag.convert import as_graph
 from fejgraph.fixed_lag.result import FixedLagSmootherResult
 from fejgraph.fixed_lag.validate import name_invalid, noise_sigmas_valid
 from fejgraph.fixed_lag.window import Window
-from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors
+from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, marginal_covariance
 from fejgraph.variants import Variant
 
 __all__ = ["LockWindow"]
@@ -75,9 +75,7 @@ class LockWindow(Window):
         """BFLS: :func:`fejgraph.gtsam_smoothers.batch_fixed_lag_covariance`; IFLS: iSAM2's, symmetrized."""
         if self.variant is Variant.LOCK_BATCH:
             return batch_fixed_lag_covariance(self.smoother, key)
-        with gtsam_errors(key):
-            C = np.asarray(self.smoother.marginalCovariance(key))
-        return 0.5 * (C + C.T)
+        return marginal_covariance(self.smoother, key)
 
     def linearization_point(self) -> gtsam.Values:
         return self.smoother.getLinearizationPoint()

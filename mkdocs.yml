@@ -47,7 +47,8 @@ nav:
       - API: api/index.md
       - "API: estimator": api/estimator.md
       - "API: factors": api/factors.md
-      - "API: front ends and peers": api/frontend.md
+      - "API: front ends": api/frontend.md
+      - "API: estimator back ends": api/backends.md
       - "API: metrics and diagnostics": api/metrics.md
       - "API: data, I/O and figures": api/io.md
       - "API: studies and simulations": api/sims.md

@@ -2,13 +2,13 @@
 
 On the stereo VO room (``sims.vo_room``), the front end of ``sims.vo_run.run_vo`` feeds a
 back end that builds GTSAM's native factors (``GenericStereoFactor3D``, ``PriorFactorPose3``,
-via ``sims.vo_backends_gtsam.GtsamFactorBuilder``) and calls only
+via ``fejgraph.backends.factors.GtsamFactorBuilder``) and calls only
 ``FixedLagSmoother.update(graph, values, stamps)``, ``calculateEstimatePose3``/``Point3`` and
 ``marginalCovariance``, exactly as it would call ``gtsam.BatchFixedLagSmoother`` (integer
 step stamps, lag ``window - 0.5``, landmarks re-stamped when observed). Printed:
 
 - ANEES (6 dof, one run) of this API run against the core FEJ variant
-  (``sims.vo_run.SmootherVoBackend``, KEEP policy) on the same measurements, as a ratio
+  (``fejgraph.backends.vo.SmootherVoBackend``, KEEP policy) on the same measurements, as a ratio
   (target: within 2 %);
 - the median step time (``update`` only: optimization plus marginalization) of the
   *same calls* replayed, in one process, into a fresh ``FixedLagSmoother`` and into
@@ -32,9 +32,10 @@ from fejgraph.fixed_lag import FixedLagSmoother
 from fejgraph.gtsam_smoothers import make_lm_params
 from fejgraph.metrics import summarize_runs
 from fejgraph.variants import Variant
-from sims.vo_backends_gtsam import GtsamFactorBuilder, observed_landmarks
+from fejgraph.backends.factors import GtsamFactorBuilder, observed_landmarks
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import SmootherVoBackend, run_vo
+from fejgraph.backends.vo import SmootherVoBackend
+from sims.vo_run import run_vo
 
 
 #: ``--params core``: 10 LM iterations, absolute tolerance 1e-10, damping up to 1e10

@@ -36,7 +36,8 @@ CONFIGS = ("clean", "clean_gated", "outliers_gated", "outliers_plain")
 
 
 def _run(ds, gate_prob, robust, window):
-    from sims.vo_run import FrontEndParams, SmootherVoBackend, run_vo
+    from fejgraph.backends.vo import SmootherVoBackend
+    from sims.vo_run import FrontEndParams, run_vo
 
     backend = SmootherVoBackend(Variant.FEJ, ds.camera_model, False, window, robust=robust)
     flags = {(int(X(k)), int(L(t))): bool(o) for k, f in enumerate(ds.frames) for t, o in zip(f.track_ids, f.outlier)}

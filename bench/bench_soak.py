@@ -33,7 +33,8 @@ import numpy as np
 
 from fejgraph.variants import Variant
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import SmootherVoBackend, run_vo
+from fejgraph.backends.vo import SmootherVoBackend
+from sims.vo_run import run_vo
 
 _PAGE = os.sysconf("SC_PAGE_SIZE")
 

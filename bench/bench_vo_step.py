@@ -17,7 +17,7 @@ import platform
 import numpy as np
 
 from fejgraph.variants import Variant
-from sims.vo_experiment import make_vo_backend
+from fejgraph.backends.factory import make_vo_backend
 from sims.vo_room import VoRoomConfig, build_vo_room
 from sims.vo_run import run_vo
 

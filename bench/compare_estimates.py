@@ -35,7 +35,8 @@ from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
 from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import SmootherVoBackend, run_vo
+from fejgraph.backends.vo import SmootherVoBackend
+from sims.vo_run import run_vo
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_fixed_lag_api import FixedLagApiBackend  # noqa: E402

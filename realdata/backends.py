@@ -14,8 +14,8 @@ def sims_backend_kit(batch_backend: str = "smoother"):
     fej / standard / fixed / batch (KEEP), GTSAM's fixed-lag smoothers for lock-*."""
     from fejgraph.variants import Variant
     from realdata.kitti_run import BackendKit
-    from sims.measurements import CameraModel, PosePrior, StereoObs
-    from sims.vo_experiment import make_vo_backend
+    from fejgraph.backends.factory import make_vo_backend
+    from fejgraph.backends.measurements import CameraModel, PosePrior, StereoObs
 
     def make(variant: str, cal, sigma_px: float, window: int):
         cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
@@ -33,7 +33,7 @@ def sims_vio_kit():
 
     from custom_factors.imu import ImuKeys
     from realdata.euroc_vio import VioBackendKit
-    from sims.measurements import MonoObs
+    from fejgraph.backends.measurements import MonoObs
     from sims.vins_experiment import make_vins_backend
     from sims.vins_run import ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
 

@@ -110,7 +110,7 @@ class KittiVariantRun:
 
 def _engine_keep(backend, retire: bool) -> None:
     """A back end on :class:`fejgraph.engine.Smoother`: no observability monitor (KITTI reports none) and,
-    with ``retire``, KEEP by retired poses (:attr:`sims.vo_run.SmootherVoBackend.keep`)."""
+    with ``retire``, KEEP by retired poses (:attr:`fejgraph.backends.vo.SmootherVoBackend.keep`)."""
     backend.smoother.monitor = None
     if retire and hasattr(backend, "keep"):
         backend.keep = "retire"

@@ -1,24 +1,22 @@
-"""Simulators, estimator back ends for them, Monte-Carlo runner and experiment configs.
+"""Simulators, their drivers over the back ends of :mod:`fejgraph.backends`, Monte-Carlo runner and experiment configs.
 
 The public names below are re-exported here (imported from their modules on first use)::
 
-    from sims import VoRoomConfig, build_vo_room, SmootherVoBackend, run_vo, run_vo_study
+    from sims import VoRoomConfig, build_vo_room, run_vo, run_vo_study
 """
 from fejgraph._exports import lazy_exports
 
 _EXPORTS = {
     # simulators
     "SplineTrajectory": "sims.trajectory",
-    "CameraModel": "sims.measurements",
-    "FrameObservations": "sims.measurements",
+    "FrameObservations": "sims.frames",
     "VoRoomConfig": "sims.vo_room",
     "VoDataset": "sims.vo_room",
     "build_vo_room": "sims.vo_room",
     "VinsSimConfig": "sims.vins",
     "VinsDataset": "sims.vins",
     "build_vins_sim": "sims.vins",
-    # back ends and drivers
-    "SmootherVoBackend": "sims.vo_run",
+    # drivers
     "FrontEndParams": "sims.vo_run",
     "run_vo": "sims.vo_run",
     "SmootherVinsBackend": "sims.vins_run",

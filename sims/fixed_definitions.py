@@ -1,4 +1,4 @@
-"""The FIXED (FE-VO) definitions of :mod:`sims.vo_fixed` side by side, mono and stereo, on the same seeds.
+"""The FIXED (FE-VO) definitions of :mod:`fejgraph.backends.vo_fixed` side by side, mono and stereo, on the same seeds.
 
     python -m sims.fixed_definitions --runs 4 --duration 60 --mono-duration 30 --seed 0 --out results/fixed-definitions
 
@@ -14,10 +14,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fejgraph.backends.vo_fixed import FIXED_DEFINITIONS
 from fejgraph.io.results import write_json, write_text
 
 from sims.vo_experiment import run_vo_study
-from sims.vo_fixed import FIXED_DEFINITIONS
 
 PAPER = {"mono": {"fej": 6.09, "fixed": 68.68}, "stereo": {"fej": 6.50, "fixed": 52.48}}
 #: (sweep name, variants, core, FIXED definition)

@@ -14,7 +14,7 @@ distance, 7 m; ``None`` disables the cap) and its true pixel lies in
 re-enters the view is seen again).  With the defaults about 115-130 points are seen per
 frame (Gore, builtin); on Gore a point stays in view for 13 consecutive frames on average
 (median 10, 90th percentile 30; run 0, 60 s, :mod:`sims.vins_drop_bookkeeping`).
-Observations (:class:`sims.measurements.FrameObservations`): pixels ``uv = uv_true + noise_px N(0, I)``,
+Observations (:class:`sims.frames.FrameObservations`): pixels ``uv = uv_true + noise_px N(0, I)``,
 measured as ``z = ((u - cx)/fx, (v - cy)/fy)`` (``z_true`` from ``uv_true``).
 
 Seeds: the map seed alone drives spawning (visibility depends only on the truth), so
@@ -32,7 +32,7 @@ import numpy as np
 from fejgraph.errors import TimestampError
 from fejgraph.validation import check_numbers
 from sims.imu_synth import ImuData, ImuNoise, imu_times, synthesize_imu
-from sims.measurements import FrameObservations
+from sims.frames import FrameObservations
 from sims.trajectory import SplineTrajectory
 
 #: EuRoC MAV cam0 ``T_BS`` (camera to IMU body: ``R_CtoI``, ``p_CinI``), row-major 4x4, as in

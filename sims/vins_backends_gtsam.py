@@ -49,7 +49,7 @@ import numpy as np
 from custom_factors.imu import ImuKeys
 from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, fixed_lag_update, gtsam_errors, isam2_update,
                                       make_isam2_params, make_lm_params, marginal_covariance)
-from sims.measurements import MonoObs
+from fejgraph.backends.measurements import MonoObs
 from sims.vins_run import VinsCamera, WindowSchedule, native_factors
 
 __all__ = ["VinsFactorBuilder", "LockBatchVinsBackend", "LockIncrementalVinsBackend", "Isam2BatchVinsBackend"]

@@ -52,7 +52,7 @@ class BookkeepingBackend(SmootherVinsBackend):
         self.rows: list[tuple[int, int, int, int]] = []   # per step: new, dropped, marginalized, marginalizations
 
     def step(self, k, keys, guess, new_landmarks, measurements):
-        from sims.measurements import MonoObs
+        from fejgraph.backends.measurements import MonoObs
 
         n0 = vision_count(self.smoother)
         n_new = sum(isinstance(m, MonoObs) for m in measurements)

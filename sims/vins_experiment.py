@@ -83,7 +83,7 @@ class VinsStudyConfig:
     window: int = 10                                  #: clones kept after each marginalization
     references: tuple[str, ...] = REFERENCES          #: LOCK and BATCH back ends to run as well
     builtin_duration_s: float = 120.0                 #: length of the built-in trajectory
-    #: Levenberg-Marquardt's initial damping of our smoothers (:func:`sims.cores.study_lm_settings`;
+    #: Levenberg-Marquardt's initial damping of our smoothers (:func:`fejgraph.backends.lm.study_lm_settings`;
     #: None: its default 1e-5, GTSAM's).
     lm_lambda_initial: float | None = None
     #: DROP and CKLAM: a landmark whose track has ended is "marginalize"d with the leaving clone that
@@ -182,7 +182,7 @@ def make_vins_backend(variant, policy, camera, schedule, lm=None, ended_tracks: 
     """The VINS back end of an estimator variant (a :class:`~fejgraph.variants.Variant` or its name).
 
     - FEJ / STANDARD / FIXED: :class:`sims.vins_run.SmootherVinsBackend` (our smoother with ``policy``,
-      ``lm``: its settings, None for :func:`sims.cores.study_lm_settings`; ``ended_tracks``: DROP's and
+      ``lm``: its settings, None for :func:`fejgraph.backends.lm.study_lm_settings`; ``ended_tracks``: DROP's and
       CKLAM's ended tracks, None for :data:`sims.vins_run.DEFAULT_ENDED_TRACKS`);
     - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``
       with ``schedule``'s block stamps (:mod:`sims.vins_backends_gtsam`);
@@ -210,7 +210,7 @@ def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | 
     """The back end of one study variant for dataset ``ds`` (:func:`make_vins_backend`;
     ``lm_lambda_initial``: our smoothers' LM initial damping, None for the default; GTSAM's LOCK and
     BATCH keep their own)."""
-    from sims.cores import study_lm_settings
+    from fejgraph.backends.lm import study_lm_settings
     from sims.vins_run import VinsCamera, WindowSchedule
 
     variant = (Variant.FEJ if spec.fej else Variant.STANDARD) if spec.kind == "smoother" else spec.kind

@@ -59,9 +59,9 @@ from fejgraph.engine import Smoother
 from fejgraph.engine.blas import blas_limit
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
-from sims.cores import optimize as optimize_core, study_lm_settings
+from fejgraph.backends.lm import optimize as optimize_core, study_lm_settings
 from sims.montecarlo import RunAborted
-from sims.measurements import MonoObs
+from fejgraph.backends.measurements import MonoObs
 from sims.vins import VinsDataset
 
 DEFAULT_WINDOW = 10
@@ -167,7 +167,7 @@ class BackendStats:
     lm_iterations: int = 0
     covariance_fallbacks: int = 0
     covariance_landmarks_ignored: int = 0
-    lm_retries: int = 0               #: engine core: optimizations repeated (on QR, then larger lambda: sims.cores.optimize)
+    lm_retries: int = 0               #: engine core: optimizations repeated (on QR, then larger lambda: fejgraph.backends.lm.optimize)
 
     def count(self, res) -> None:
         """Add one policy marginalization (:class:`fejgraph.policies.PolicyMarginalization`)."""
@@ -187,11 +187,11 @@ class SmootherVinsBackend:
 
     ``variant`` (a :class:`~fejgraph.variants.Variant` or its name): FEJ, STANDARD or FIXED (the Markov
     blanket of every marginalization held at its value then, FE-VO). BATCH and GTSAM's smoothers are other back ends.
-    Each step: insert, optimize (:func:`sims.cores.optimize`), marginalize when the schedule says so
+    Each step: insert, optimize (:func:`fejgraph.backends.lm.optimize`), marginalize when the schedule says so
     (:func:`fejgraph.policies.marginalize_clones`), then discard any landmark left under-constrained
     (:func:`fejgraph.policies.prune_weak_landmarks`); all of it is timed. The covariance is
     :func:`fejgraph.covariance.recover_covariance`. ``lm``: the core's settings (default
-    :func:`sims.cores.study_lm_settings`)."""
+    :func:`fejgraph.backends.lm.study_lm_settings`)."""
 
     def __init__(self, variant: Variant | str, policy: Policy | str, camera: VinsCamera,
                  schedule: WindowSchedule = WindowSchedule(), lm=None, ended_tracks: str = DEFAULT_ENDED_TRACKS):

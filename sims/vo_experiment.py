@@ -2,7 +2,7 @@
 
 Pieces, each usable on its own:
 
-- :func:`make_vo_backend`: estimator variant -> VO back end (our smoother or GTSAM's);
+- :func:`fejgraph.backends.make_vo_backend`: estimator variant -> VO back end (our smoother or GTSAM's);
 - :func:`vo_task`: one Monte-Carlo run, every variant on the *same* simulated
   measurements (the picklable task of :func:`sims.montecarlo.run_sweep`);
 - :func:`run_vo_study`: the sweep plus the report;
@@ -29,6 +29,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from fejgraph.backends.factory import check_vo_backends, check_vo_options, make_vo_backend
 from fejgraph.blas_threads import limit_blas_threads
 from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
@@ -38,13 +39,10 @@ from fejgraph.variants import Variant
 from fejgraph.io.results import write_text
 from sims.montecarlo import (RunFailure, SweepError, call_variant, check_sweep_folder, check_sweep_settings, load_partials, load_runs, resumable_config,
                              run_sweep, saved_config, summarize_dir, write_summary)
-from sims.measurements import CameraModel
 
 __all__ = [
-    "BATCH_BACKENDS",
     "DEFAULT_VARIANTS",
     "ExperimentError",
-    "make_vo_backend",
     "parse_variants",
     "vo_task",
     "run_vo_study",
@@ -55,7 +53,6 @@ __all__ = [
     "saved_study_settings",
 ]
 
-BATCH_BACKENDS = ("lm", "isam2", "smoother")
 #: The README's first command: a short stereo comparison (4 runs of 30 s, about 1.5 min on 2 idle cores).
 DEFAULT_VARIANTS = ("fej", "standard", "batch")
 EXPERIMENT = "vo-room"
@@ -74,7 +71,7 @@ class ExperimentError(FejgraphError, ValueError):
     """An experiment cannot start as asked (unknown variant, missing back end, folder in use)."""
 
 
-# ---------------------------------------------------------------------------- back ends
+# ---------------------------------------------------------------------------- variants
 
 def parse_variants(names: str | Iterable[str]) -> list[Variant]:
     """``"fej,standard"`` or ``["fej", "standard"]`` -> Variants, in order, without repeats.
@@ -96,90 +93,6 @@ def parse_variants(names: str | Iterable[str]) -> list[Variant]:
     if not out:
         raise ExperimentError(f"no variant given; choose from {', '.join(v.value for v in Variant)}")
     return out
-
-
-def _gtsam_backends():
-    """``sims.vo_backends_gtsam``, or an :class:`ExperimentError` saying why it is unusable."""
-    try:
-        import sims.vo_backends_gtsam as mod
-    except ImportError as exc:
-        raise ExperimentError(f"the GTSAM back ends (sims.vo_backends_gtsam) cannot be imported: {exc}") from exc
-    missing = [n for n in ("LockBatchBackend", "LockIncrementalBackend", "Isam2BatchBackend") if not hasattr(mod, n)]
-    if missing:
-        raise ExperimentError(f"sims.vo_backends_gtsam lacks {', '.join(missing)} (incomplete installation)")
-    return mod
-
-
-def resolve_batch_backend(batch_backend: str = "lm") -> str:
-    """``batch_backend`` if it names a BATCH back end, else :class:`ExperimentError`. Every one of them
-    (our smoother too: its factors are :class:`sims.vo_backends_gtsam.GtsamFactorBuilder`'s) needs
-    :mod:`sims.vo_backends_gtsam`; :func:`_gtsam_backends` says why when it cannot be imported."""
-    if batch_backend not in BATCH_BACKENDS:
-        raise ExperimentError(f"batch_backend must be one of {BATCH_BACKENDS}, got {batch_backend!r}")
-    _gtsam_backends()
-    return batch_backend
-
-
-def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, window: int = 40,
-                    batch_backend: str = "lm", fixed_definition: str = "blanket",
-                    landmark_exit: str = "last-observer"):
-    """The VO back end (:class:`sims.measurements.VoBackend`) of an estimator variant.
-
-    - FEJ / STANDARD / FIXED: :class:`sims.vo_run.SmootherVoBackend` (our smoother
-      :class:`fejgraph.engine.Smoother`, KEEP policy, ``window`` poses);
-    - BATCH: ``batch_backend="lm"`` (default): :class:`sims.vo_backends_gtsam.LmBatchBackend`,
-      GTSAM's Levenberg-Marquardt over the whole history, warm-started every step (a
-      ``BatchFixedLagSmoother`` with infinite lag: the same LM code as LOCK-batch, so the two
-      differ only by marginalization; converged to LM's tolerance, about 2x cheaper than iSAM2
-      here); ``"isam2"``: :class:`sims.vo_backends_gtsam.Isam2BatchBackend`, iSAM2 relinearizing
-      every variable at every step (up to 5 updates per frame);
-      ``"smoother"``: ``SmootherVoBackend(Variant.BATCH, window=None)``, our LM over all states;
-    - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` /
-      ``IncrementalFixedLagSmoother`` as they are (:mod:`sims.vo_backends_gtsam`).
-
-    ``fixed_definition``: :data:`sims.vo_fixed.FIXED_DEFINITIONS`; ``landmark_exit`` (FEJ and
-    STANDARD): :data:`sims.vo_landmark_exit.LANDMARK_EXITS`.
-
-    Raises :class:`ExperimentError` if a GTSAM back end is asked for and unavailable.
-    """
-    from sims.vo_run import SmootherVoBackend as ours
-
-    _gtsam_backends()   # every back end's factors come from there
-    variant = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
-    check_study_options(fixed_definition, landmark_exit)
-    if variant is Variant.FIXED and fixed_definition != "blanket":
-        from sims.vo_fixed import fixed_backend
-        return fixed_backend(fixed_definition, camera_model, mono, window)
-    if variant in (Variant.FEJ, Variant.STANDARD) and landmark_exit != "last-observer":
-        from sims.vo_landmark_exit import LandmarkExitBackend
-        return LandmarkExitBackend(variant, camera_model, mono, window, landmark_exit)
-    if variant in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
-        return ours(variant, camera_model, mono, window)
-    if variant is Variant.BATCH:
-        resolved = resolve_batch_backend(batch_backend)
-        if resolved == "lm":
-            return _gtsam_backends().LmBatchBackend(camera_model)
-        if resolved == "isam2":
-            return _gtsam_backends().Isam2BatchBackend(camera_model)
-        return ours(Variant.BATCH, camera_model, mono, window=None)
-    mod = _gtsam_backends()
-    if variant is Variant.LOCK_BATCH:
-        return mod.LockBatchBackend(camera_model, window)
-    if variant is Variant.LOCK_INCREMENTAL:
-        return mod.LockIncrementalBackend(camera_model, window)
-    raise ExperimentError(f"no VO back end for variant {variant.value!r}")  # pragma: no cover
-
-
-def check_study_options(fixed_definition: str, landmark_exit: str) -> None:
-    """Raise :class:`ExperimentError` for an unknown FIXED definition or landmark-exit rule."""
-    from sims.vo_fixed import FIXED_DEFINITIONS
-    from sims.vo_landmark_exit import LANDMARK_EXITS
-
-    try:
-        FIXED_DEFINITIONS.check(fixed_definition)
-        LANDMARK_EXITS.check(landmark_exit)
-    except ValueError as exc:
-        raise ExperimentError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------------- one run
@@ -272,14 +185,14 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
         progress: progress bar on stderr (default: only if stderr is a terminal).
         window: sliding-window size in poses (the paper's 40).
         batch_backend: ``"lm"`` (GTSAM LM over all states, default), ``"isam2"`` or ``"smoother"``
-            (our LM over all states), see :func:`make_vo_backend`.
+            (our LM over all states), see :func:`fejgraph.backends.make_vo_backend`.
         room: other :class:`sims.vo_room.VoRoomConfig` fields than the paper's defaults, e.g.
             ``{"camera_direction": "inward", "wall_offset_m": 3.0}`` (recorded in the config).
         per_variant: one work unit per (run, variant) (:func:`sims.montecarlo.run_sweep`): an
             interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
             from its seeds (identical measurements, about 0.1 s).
-        fixed_definition: what FIXED means (:data:`sims.vo_fixed.FIXED_DEFINITIONS`); ``landmark_exit``:
-            when a landmark leaves the window under FEJ and STANDARD (:mod:`sims.vo_landmark_exit`).
+        fixed_definition: what FIXED means (:data:`fejgraph.backends.vo_fixed.FIXED_DEFINITIONS`); ``landmark_exit``:
+            when a landmark leaves the window under FEJ and STANDARD (:mod:`fejgraph.backends.vo_landmark_exit`).
 
     Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
     for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
@@ -288,15 +201,14 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     vs = parse_variants(variants)
     room = dict(room or {})
     check_out_dir(out_dir, resume, overwrite)
-    _gtsam_backends()  # every back end needs it: fail now, not once per run
-    batch = resolve_batch_backend(batch_backend)
+    batch = check_vo_backends(vs, batch_backend)  # fail now, not once per run
     names = [v.value for v in vs]
     params = {"camera": camera, "duration_s": float(duration_s), "variants": names, "window": int(window),
               "batch_backend": batch}
     if room:  # only when set, so that sweeps started without it resume with the same params
         params["room"] = room
     params["core"] = CORE
-    check_study_options(fixed_definition, landmark_exit)
+    check_vo_options(fixed_definition, landmark_exit)
     if fixed_definition != "blanket":  # likewise
         params["fixed_definition"] = fixed_definition
     if landmark_exit != "last-observer":

@@ -31,9 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fejgraph.backends.measurements import CameraModel
 from fejgraph.errors import CheiralityError, ConfigError, InvalidMeasurementError
 from fejgraph.validation import check_numbers
-from sims.measurements import CameraModel, FrameObservations
+from sims.frames import FrameObservations
 
 #: Longest simulated run [s] (the paper's runs are 60 s; an hour is 18000 stereo frames).
 MAX_DURATION_S = 3600.0

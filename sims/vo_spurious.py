@@ -4,7 +4,7 @@
         --exits last-observer,first-observer,track-end --out docs/figures/vo_stereo_spurious
 
 For each run (seeds :func:`sims.montecarlo.run_seeds`, the same as ``fejgraph vo``), variant (FEJ,
-STANDARD) and landmark-exit rule (:mod:`sims.vo_landmark_exit`), on the engine core:
+STANDARD) and landmark-exit rule (:mod:`fejgraph.backends.vo_landmark_exit`), on the engine core:
 
 - **spurious information per nullspace direction.** Alongside the estimator, every marginal
   prior is recomputed without the gauge prior (the Schur complement of the marginalized *vision*
@@ -35,12 +35,12 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
+from fejgraph.backends.vo_landmark_exit import LandmarkExitBackend
 from fejgraph.io.results import atomic_write, save_figure, write_npz, write_text
 from fejgraph.landmarks import VISION_FACTORS
 from fejgraph.metrics import so3_log, summarize_runs
 from fejgraph.observability import DIRECTIONS as _DIRECTIONS, nullspace_columns
 from fejgraph.variants import Variant
-from sims.vo_landmark_exit import LandmarkExitBackend
 
 DIRECTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
 DIRECTIONS_VO = _DIRECTIONS["vo"]  #: the direction groups of fejgraph.observability (translation, rotation)

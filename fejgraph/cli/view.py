@@ -67,7 +67,8 @@ def record_live_vo(settings: dict, variants, save: Path | None = None, run_index
     Returns ``{variant: steps logged}``; a variant that fails is reported on stderr and skipped.
     """
     from sims.montecarlo import run_seeds
-    from sims.vo_experiment import make_vo_backend, parse_variants
+    from fejgraph.backends.factory import make_vo_backend
+    from sims.vo_experiment import parse_variants
     from sims.vo_room import VoRoomConfig, build_vo_room
     from sims.vo_run import run_vo
 

@@ -57,11 +57,11 @@ def register(sub) -> argparse.ArgumentParser:
                    help="BATCH as GTSAM's LM over the whole history (lm), GTSAM iSAM2 relinearizing "
                         f"everything every step (isam2), or our LM over all states (default: {d['batch_backend']})")
     p.add_argument("--fixed-definition", dest="fixed_definition", choices=("blanket", "blanket-prior", "removed"),
-                   help="what fixed means (sims.vo_fixed): x_R "
+                   help="what fixed means (fejgraph.backends.vo_fixed): x_R "
                         "frozen, prior dropped (blanket); x_R frozen, prior kept (blanket-prior); x_M held "
                         f"fixed with its measurements (removed) (default: {d['fixed_definition']})")
     p.add_argument("--landmark-exit", dest="landmark_exit", choices=("last-observer", "first-observer", "track-end"),
-                   help="when a landmark leaves the window under fej/standard (sims.vo_landmark_exit) "
+                   help="when a landmark leaves the window under fej/standard (fejgraph.backends.vo_landmark_exit) "
                         f"(default: {d['landmark_exit']})")
     p.add_argument("--out", type=Path, metavar="DIR", help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--workers", type=positive_int, metavar="N",
@@ -107,14 +107,14 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sims.vo_experiment import (check_out_dir, check_study_options, check_vo_settings, format_table,
-                                    parse_variants, run_vo_study)
+    from fejgraph.backends.factory import check_vo_options
+    from sims.vo_experiment import check_out_dir, check_vo_settings, format_table, parse_variants, run_vo_study
 
     s, out, resume = resolve_settings(args)
     variants = [v.value for v in parse_variants(s["variants"])]
     check_vo_settings(s["camera"], s["runs"], s["seed"], s["duration_s"], s["window"], s["room"], args.workers,
                       args.scheduler)
-    check_study_options(s["fixed_definition"], s["landmark_exit"])
+    check_vo_options(s["fixed_definition"], s["landmark_exit"])
     check_out_dir(out, resume, args.overwrite)
     check_save(args)
     if args.rerun or args.save:

@@ -52,7 +52,8 @@ def test_an_absolute_factor_shows_as_information_along_the_nullspace():
 
 def _vo_run(variant, seconds=7.0, window=8, has_first_estimate=None):
     from sims.vo_room import VoRoomConfig, build_vo_room
-    from sims.vo_run import SmootherVoBackend, run_vo
+    from fejgraph.backends.vo import SmootherVoBackend
+    from sims.vo_run import run_vo
 
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=seconds, window=window), 0, 1)
     b = SmootherVoBackend(variant, ds.camera_model, False, window)
@@ -127,7 +128,8 @@ def test_drop_in_takes_a_monitor_and_lock_variants_refuse_it():
 def test_study_back_end_monitor_records_zero_for_fej_only():
     """The VO study's back end records, per marginalization, 0 for FEJ and > 1e-6 for STANDARD."""
     from sims.vo_room import VoRoomConfig, build_vo_room
-    from sims.vo_run import SmootherVoBackend, run_vo
+    from fejgraph.backends.vo import SmootherVoBackend
+    from sims.vo_run import run_vo
 
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=7.0, window=8), 0, 1)
     out = {}

@@ -17,7 +17,8 @@ from fejgraph.robust import Cauchy, Huber, robust_kernel
 from fejgraph.engine import LMSettings, Smoother
 from fejgraph.variants import Variant
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import FrontEndParams, SmootherVoBackend, run_vo
+from fejgraph.backends.vo import SmootherVoBackend
+from sims.vo_run import FrontEndParams, run_vo
 
 KINDS = [Huber(1.5), Cauchy(2.0)]
 

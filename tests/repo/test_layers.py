@@ -1,19 +1,20 @@
-"""The import graph points down: custom_factors <- fejgraph (core, io, viz) <- sims <- realdata <- fejgraph.cli.
+"""The import graph points down: custom_factors <- fejgraph (core, io, viz) <- fejgraph.backends <- sims <- realdata
+<- fejgraph.cli.
 
-``realdata`` sits beside ``sims`` and runs on its estimator back ends, so it may import ``sims``; nothing
-below imports a layer above it (lazy imports inside functions included)."""
+Nothing below imports a layer above it (lazy imports inside functions included)."""
 import ast
 from pathlib import Path
 
 import pytest
 
 from tests.helpers import REPO_ROOT as ROOT
-RANK = {"custom_factors": 0, "fejgraph": 1, "sims": 2, "realdata": 3, "fejgraph.cli": 4}
+RANK = {"custom_factors": 0, "fejgraph": 1, "fejgraph.backends": 2, "sims": 3, "realdata": 4, "fejgraph.cli": 5}
 
 
 def _layer(module: str) -> str | None:
-    if module == "fejgraph.cli" or module.startswith("fejgraph.cli."):
-        return "fejgraph.cli"
+    for sub in ("fejgraph.cli", "fejgraph.backends"):
+        if module == sub or module.startswith(sub + "."):
+            return sub
     root = module.split(".")[0]
     return root if root in RANK else None
 
@@ -27,19 +28,19 @@ def _imports(path: Path):
 
 
 def test_layer_of():
-    assert [_layer(m) for m in ("fejgraph.cli.kitti", "fejgraph.client", "realdata.report", "numpy")] == \
-        ["fejgraph.cli", "fejgraph", "realdata", None]
+    assert [_layer(m) for m in ("fejgraph.cli.kitti", "fejgraph.client", "fejgraph.backends.vo", "realdata.report",
+                                "numpy")] == ["fejgraph.cli", "fejgraph", "fejgraph.backends", "realdata", None]
 
 
 @pytest.mark.parametrize("package", ["custom_factors", "fejgraph", "sims", "realdata"])
-def test_no_upward_import(package):
+def test_no_upward_or_sideways_import(package):
     files = sorted((ROOT / package).rglob("*.py"))
     assert files
-    upward = []
+    wrong = []
     for f in files:
         here = _layer(".".join(f.relative_to(ROOT).with_suffix("").parts))
         for target in _imports(f):
             there = _layer(target)
-            if there is not None and RANK[there] > RANK[here]:
-                upward.append(f"{f.relative_to(ROOT)} imports {target}")
-    assert not upward, "\n".join(upward)
+            if there is not None and there != here and RANK[there] >= RANK[here]:
+                wrong.append(f"{f.relative_to(ROOT)} imports {target}")
+    assert not wrong, "\n".join(wrong)

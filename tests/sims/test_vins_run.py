@@ -176,7 +176,7 @@ def test_a_failing_vins_back_end_keeps_the_steps_before_it(short_ds, breaking_at
 
 
 def test_lm_lambda_initial_reaches_our_smoothers_and_only_a_set_value_enters_the_sweep_params(short_ds):
-    from sims.cores import study_lm_settings
+    from fejgraph.backends.lm import study_lm_settings
     from sims.vins_experiment import ExperimentError, VinsStudyConfig, make_backend, sweep_params, variant_specs
 
     default = VinsStudyConfig(policies=("drop",), fej=(True,), clones=(1,), references=("lock-batch",))
@@ -223,12 +223,12 @@ def test_ended_tracks_reach_the_back_end_and_only_a_changed_value_enters_the_swe
 @pytest.mark.slow
 def test_marg_fej_at_3px_does_not_diverge_with_the_study_damping():
     """Gore at 3 px, MARG with FEJ and one clone, run 1 of seed 0, 12 s: with the studies' Marquardt damping
-    (sims.cores.study_lm_settings) the estimate stays near the truth; with GTSAM's ``lambda I`` it leaves it
+    (fejgraph.backends.lm.study_lm_settings) the estimate stays near the truth; with GTSAM's ``lambda I`` it leaves it
     from frame 47 (ATE 1.6 m on this run, NEES in the hundreds), the failure the damping was chosen against."""
     from dataclasses import replace
 
     from fejgraph import data
-    from sims.cores import study_lm_settings
+    from fejgraph.backends.lm import study_lm_settings
     from sims.montecarlo import run_seeds
 
     traj = SplineTrajectory.from_tum(data.resolve("gore"))

@@ -183,7 +183,8 @@ def test_stereo_model_matches_gtsam_and_mono_matches_pinhole():
 def test_run_vo_keeps_the_steps_before_a_back_end_failure(breaking_at):
     from fejgraph.variants import Variant
     from sims.montecarlo import RunAborted
-    from sims.vo_run import SmootherVoBackend, run_vo
+    from fejgraph.backends.vo import SmootherVoBackend
+    from sims.vo_run import run_vo
 
     ds = build_vo_room(VoRoomConfig(camera="stereo", duration_s=2.0), map_seed=1, noise_seed=2)
     Breaks = breaking_at(SmootherVoBackend, 6)

@@ -5,7 +5,7 @@ need it (:mod:`.recording`); importing this package does not require it. The log
 (:mod:`.logger`) and its entry points:
 
 - :func:`log_live` (:mod:`.live`) wraps a running VO back end (any object with ``step``, ``pose``, ``point``,
-  ``covariance``, e.g. :class:`sims.vo_run.SmootherVoBackend`) so that every step is logged
+  ``covariance``, e.g. :class:`fejgraph.backends.vo.SmootherVoBackend`) so that every step is logged
   right after it finishes; with a ``smoother`` attribute (our :class:`fejgraph.engine.Smoother`)
   the window, first estimates, marginalized clones and landmarks are logged as well;
 - :func:`log_results_dir` (:mod:`.replay`) replays saved runs ``DIR/runs/<variant>/run_<k>.npz`` (trajectories,

@@ -188,21 +188,14 @@ def test_vo_task_only_one_variant_equals_it_in_the_whole_run():
         assert np.array_equal(getattr(alone["standard"], name), getattr(whole["standard"], name)), name
 
 
-def test_missing_gtsam_backends(monkeypatch, tmp_path):
+def test_a_study_without_gtsams_back_ends_fails_before_it_starts(monkeypatch, tmp_path):
     import sims.vo_experiment as ve
-    from fejgraph.variants import Variant
-    from sims.vo_room import VoRoomConfig
+    from fejgraph.backends import BackendError
 
-    monkeypatch.setitem(sys.modules, "sims.vo_backends_gtsam", None)  # import now fails
-    cam = VoRoomConfig().camera_model
-    for v in (Variant.LOCK_BATCH, Variant.FEJ):
-        with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
-            ve.make_vo_backend(v, cam, False, 40)
-    for batch in ("lm", "smoother"):   # our smoother's factors come from that module too
-        with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
-            ve.make_vo_backend(Variant.BATCH, cam, False, 40, batch)
-    with pytest.raises(ve.ExperimentError, match="vo_backends_gtsam"):
-        ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", out_dir=tmp_path / "unused", workers=1)
+    monkeypatch.setitem(sys.modules, "fejgraph.backends.gtsam_vo", None)  # import now fails
+    with pytest.raises(BackendError, match="gtsam_vo"):
+        ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", batch_backend="smoother",
+                        out_dir=tmp_path / "unused", workers=1)
     assert not (tmp_path / "unused").exists()
 
 

@@ -18,7 +18,8 @@ from fejgraph.viz.viewer import (RerunLogger, StateClass, load_results_run, log_
                                  log_results_dir, open_recording)
 from sims.vo_experiment import vo_task
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import SmootherVoBackend, run_vo
+from fejgraph.backends.vo import SmootherVoBackend
+from sims.vo_run import run_vo
 from tests.helpers.rerun import column, read_rrd
 
 DURATION_S, WINDOW = 3.0, 5  # 16 stereo frames at 5 Hz; the window of 5 marginalizes from frame 5 on

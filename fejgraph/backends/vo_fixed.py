@@ -24,12 +24,12 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fejgraph.backends.vo import SmootherVoBackend
 from fejgraph.engine.blas import blas_limit
 from fejgraph.errors import UnderconstrainedError, key_name
 from fejgraph.landmarks import landmark_observers
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
-from sims.vo_run import SmootherVoBackend
 
 __all__ = ["FIXED_DEFINITIONS", "FixedBlanketPriorBackend", "FixedRemovedBackend", "fixed_backend", "retire"]
 

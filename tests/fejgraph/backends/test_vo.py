@@ -1,14 +1,15 @@
-"""The VO study's back end on our smoother (sims.vo_run.SmootherVoBackend): its covariance around the slide
+"""The VO study's back end on our smoother (fejgraph.backends.vo.SmootherVoBackend): its covariance around the slide
 (FEJ consistent and STANDARD not: tests/sims/test_vo_consistency.py)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from fejgraph.backends.vo import SmootherVoBackend
+from fejgraph.blas_threads import limit_blas_threads
 from fejgraph.variants import Variant
-from sims.vins_experiment import limit_blas_threads
 from sims.vo_room import VoRoomConfig, build_vo_room
-from sims.vo_run import SmootherVoBackend, run_vo
+from sims.vo_run import run_vo
 
 limit_blas_threads(1)
 

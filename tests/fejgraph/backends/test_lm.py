@@ -1,13 +1,13 @@
-"""The study back ends' retried optimization (sims.cores.optimize)."""
+"""The study back ends' retried optimization (fejgraph.backends.lm.optimize)."""
 import pytest
 
 
 def test_optimize_repeats_on_qr_then_with_more_damping():
-    """sims.cores.optimize: a refused linear system is tried again on QR, then with a larger lambda; the
+    """fejgraph.backends.lm.optimize: a refused linear system is tried again on QR, then with a larger lambda; the
     core's own settings are restored; when everything is refused the last error is raised."""
     from fejgraph.engine import LMSettings
     from fejgraph.errors import UnderconstrainedError
-    from sims.cores import optimize
+    from fejgraph.backends.lm import optimize
 
     class Core:
         def __init__(self, accept):

@@ -17,10 +17,10 @@ Later observations of a marginalized landmark are not used (the front end abando
 """
 from __future__ import annotations
 
+from fejgraph.backends.vo import SmootherVoBackend
 from fejgraph.landmarks import all_landmarks, landmark_observers, landmarks_of
 from fejgraph.validation import Choices
 from fejgraph.variants import Variant
-from sims.vo_run import SmootherVoBackend
 
 __all__ = ["LANDMARK_EXITS", "LandmarkExitBackend"]
 

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
+from fejgraph.backends.factors import GtsamFactorBuilder
+from fejgraph.backends.gtsam_vo import Isam2BatchBackend, LmBatchBackend, LockBatchBackend, LockIncrementalBackend
+from fejgraph.backends.measurements import DistanceObs, MonoObs, PosePrior, StereoObs
 from fejgraph.errors import MarginalizedKeyError, UnderconstrainedError, UnknownKeyError
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, gtsam_errors, smoother_graph, translate_gtsam_error
-from sims.measurements import DistanceObs, MonoObs, PosePrior, StereoObs
-from sims.vo_backends_gtsam import (GtsamFactorBuilder, Isam2BatchBackend, LmBatchBackend, LockBatchBackend,
-                                    LockIncrementalBackend)
 from sims.vo_room import VoRoomConfig, backproject_stereo, build_vo_room
 
 PRIOR_SIGMAS = np.full(6, 1e-3)

@@ -1,0 +1,55 @@
+"""Estimator variant -> back end (fejgraph.backends.factory)."""
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from fejgraph.backends import gtsam_vo
+from fejgraph.backends.factory import BackendError, check_vo_backends, make_vo_backend
+from fejgraph.backends.measurements import CameraModel
+from fejgraph.backends.vo import SmootherVoBackend
+from fejgraph.backends.vo_fixed import FixedBlanketPriorBackend, FixedRemovedBackend
+from fejgraph.backends.vo_landmark_exit import LandmarkExitBackend
+from fejgraph.variants import Variant
+
+CAM = CameraModel()
+
+
+@pytest.mark.parametrize("variant, kw, cls", [
+    (Variant.FEJ, {}, SmootherVoBackend), (Variant.STANDARD, {}, SmootherVoBackend),
+    (Variant.FIXED, {}, SmootherVoBackend), (Variant.BATCH, {}, gtsam_vo.LmBatchBackend),
+    (Variant.BATCH, {"batch_backend": "isam2"}, gtsam_vo.Isam2BatchBackend),
+    (Variant.BATCH, {"batch_backend": "smoother"}, SmootherVoBackend),
+    (Variant.LOCK_BATCH, {}, gtsam_vo.LockBatchBackend), (Variant.LOCK_INCREMENTAL, {}, gtsam_vo.LockIncrementalBackend),
+    (Variant.FIXED, {"fixed_definition": "blanket-prior"}, FixedBlanketPriorBackend),
+    (Variant.FIXED, {"fixed_definition": "removed"}, FixedRemovedBackend),
+    (Variant.STANDARD, {"landmark_exit": "track-end"}, LandmarkExitBackend),
+])
+def test_each_variant_gets_its_back_end(variant, kw, cls):
+    be = make_vo_backend(variant, CAM, False, 6, **kw)
+    assert type(be) is cls
+    if isinstance(be, SmootherVoBackend):
+        assert be.variant is variant and be.window == (None if variant is Variant.BATCH else 6)
+
+
+def test_unknown_options_are_refused():
+    with pytest.raises(BackendError, match="unknown landmark exit"):
+        make_vo_backend(Variant.FEJ, CAM, False, 6, landmark_exit="never")
+    with pytest.raises(BackendError, match="unknown FIXED definition .never."):
+        make_vo_backend(Variant.FIXED, CAM, False, 6, fixed_definition="never")
+    with pytest.raises(BackendError, match="batch_backend must be one of"):
+        make_vo_backend(Variant.BATCH, CAM, False, 6, batch_backend="ceres")
+
+
+def test_without_gtsams_back_ends_only_ours_are_built(monkeypatch):
+    monkeypatch.setitem(sys.modules, "fejgraph.backends.gtsam_vo", None)  # import now fails
+    for v, batch in ((Variant.LOCK_BATCH, "lm"), (Variant.LOCK_INCREMENTAL, "lm"), (Variant.BATCH, "lm"),
+                     (Variant.BATCH, "isam2")):
+        with pytest.raises(BackendError, match=r"\(fejgraph.backends.gtsam_vo\) cannot be imported"):
+            make_vo_backend(v, CAM, False, 40, batch)
+    with pytest.raises(BackendError, match="gtsam_vo"):
+        check_vo_backends(["fej", "lock-batch"], "smoother")
+    assert check_vo_backends(["fej", "batch"], "smoother") == "smoother"
+    for v in (Variant.FEJ, Variant.BATCH):
+        assert type(make_vo_backend(v, CAM, False, 40, "smoother")) is SmootherVoBackend

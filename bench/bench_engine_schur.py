@@ -43,7 +43,8 @@ def _vins_backends(args):
     from fejgraph import data
     from sims.trajectory import SplineTrajectory
     from sims.vins import VinsSimConfig, build_vins_sim
-    from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+    from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera, WindowSchedule
+    from sims.vins_run import run_vins
 
     traj = SplineTrajectory.from_tum(data.resolve("gore"))
     ds = build_vins_sim(traj, VinsSimConfig(duration_s=args.duration), map_seed=1, noise_seed=args.seed)

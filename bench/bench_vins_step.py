@@ -4,10 +4,10 @@ On one simulated VINS data set (the UDel Gore trajectory,
 packaged as ``fejgraph.data`` ``gore``, ``sims.vins.build_vins_sim`` with the given
 duration and seeds), runs in one process, one after the other,
 
-- our back end: ``sims.vins_run.SmootherVinsBackend`` (FEJ, KEEP policy by default),
+- our back end: ``fejgraph.backends.vins.SmootherVinsBackend`` (FEJ, KEEP policy by default),
   ``fejgraph.engine.Smoother`` on GTSAM's native factors;
 - LOCK: GTSAM's ``BatchFixedLagSmoother`` (LM, GTSAM's default parameters) with the
-  matching lag (``sims.vins_backends_gtsam.LockBatchVinsBackend``; ``--lock incremental``
+  matching lag (``fejgraph.backends.gtsam_vins.LockBatchVinsBackend``; ``--lock incremental``
   for ``IncrementalFixedLagSmoother``),
 
 both with the same ``WindowSchedule(window, clones)`` and each behind the shared VINS
@@ -33,8 +33,9 @@ import numpy as np
 from fejgraph import data
 from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
-from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
-from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+from fejgraph.backends.gtsam_vins import LockBatchVinsBackend, LockIncrementalVinsBackend
+from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera, WindowSchedule
+from sims.vins_run import run_vins
 
 GORE = "gore"  # a packaged data set name (fejgraph.data) or a TUM file
 

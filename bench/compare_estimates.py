@@ -13,7 +13,7 @@ covariance, LM iterations before -> after. Run ``save`` on the old code (e.g. a
 
 Expected for a pure speed change: poses to ~1e-11 relative and identical iteration counts.
 DROP's covariance is far more sensitive (its normal equations lose the information on global
-position and yaw, see ``sims.vins_run.covariance_by_elimination``): a mere change of summation
+position and yaw, see ``fejgraph.covariance.covariance_by_elimination``): a mere change of summation
 order moves it by up to ~1e-4 relative after 20 s.
 """
 from __future__ import annotations
@@ -33,7 +33,8 @@ from fejgraph.gtsam_smoothers import make_lm_params
 from fejgraph.variants import Variant
 from sims.trajectory import SplineTrajectory
 from sims.vins import VinsSimConfig, build_vins_sim
-from sims.vins_run import SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
+from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera, WindowSchedule
+from sims.vins_run import run_vins
 from sims.vo_room import VoRoomConfig, build_vo_room
 from fejgraph.backends.vo import SmootherVoBackend
 from sims.vo_run import run_vo

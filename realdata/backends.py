@@ -34,8 +34,9 @@ def sims_vio_kit():
     from custom_factors.imu import ImuKeys
     from realdata.euroc_vio import VioBackendKit
     from fejgraph.backends.measurements import MonoObs
-    from sims.vins_experiment import make_vins_backend
-    from sims.vins_run import ImuObs, StatePrior, VelocityPrior, VinsCamera, WindowSchedule
+    from fejgraph.backends.factory import make_vins_backend
+    from fejgraph.backends.measurements import ImuObs, StatePrior, VelocityPrior
+    from fejgraph.backends.vins import VinsCamera, WindowSchedule
 
     def make(variant, policy, T_body_cam, sigma_norm, window, clones):
         return make_vins_backend(variant, policy, VinsCamera(T_body_cam, sigma_norm),

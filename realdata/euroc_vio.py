@@ -193,7 +193,7 @@ class VioBackendKit:
 
     ``make_backend(variant, policy, T_body_cam, sigma_norm, window, clones)`` returns an object with
     ``step(k, keys, (pose, vel, bias), new_landmarks, measurements)``, ``pose``, ``velocity``, ``bias``,
-    ``landmark``, ``is_active``, ``pop_removed`` (the VINS back-end interface of ``sims.vins_run``);
+    ``landmark``, ``is_active``, ``pop_removed`` (:class:`fejgraph.backends.protocol.VinsBackend`);
     ``mono_obs(pose_key, landmark_key, z)``, ``imu_obs(keys_i, keys_j, pim)`` and
     ``state_prior(keys, pose, vel, bias, pose_sigmas, vel_sigma, bias_sigmas)`` build its records;
     ``keys(k)`` the clone's keys (``ImuKeys``: ``.pose, .vel, .bias``); ``zero_velocity(vel_key, sigma)``

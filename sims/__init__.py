@@ -19,9 +19,6 @@ _EXPORTS = {
     # drivers
     "FrontEndParams": "sims.vo_run",
     "run_vo": "sims.vo_run",
-    "SmootherVinsBackend": "sims.vins_run",
-    "VinsCamera": "sims.vins_run",
-    "WindowSchedule": "sims.vins_run",
     "VinsFrontEndParams": "sims.vins_run",
     "run_vins": "sims.vins_run",
     # studies

@@ -2,8 +2,8 @@
 
 ``python -m sims.vins_drop_bookkeeping --duration 60 --runs 1 --out docs/figures/vins_drop_bookkeeping.md``
 
-For each (policy, N, ended-tracks rule) it runs the study's FEJ back end (:mod:`sims.vins_run`, the
-same front end and seeds as ``fejgraph vins --trajectory gore``) and counts, per marginalization,
+For each (policy, N, ended-tracks rule) it runs the study's FEJ back end (:mod:`fejgraph.backends.vins`, with :mod:`sims.vins_run`'s
+front end and seeds as ``fejgraph vins --trajectory gore``) and counts, per marginalization,
 the vision measurements the frame brought, those dropped (removed without marginalization: the
 policy's drops and the landmarks it discards) and those marginalized into the prior (the rest of
 what left the window); per landmark, the frames it stayed in the state and how it left
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sims.vins_run import BackendStats, SmootherVinsBackend
+from fejgraph.backends.vins import BackendStats, SmootherVinsBackend
 
 VARIANTS = (("keep", 1, "remain"), ("marg", 1, "remain"), ("drop", 1, "remain"), ("drop", 1, "marginalize"))
 
@@ -89,7 +89,8 @@ def true_track_lengths(ds) -> np.ndarray:
 def run_one(ds, policy: str, clones: int, ended: str, window: int) -> dict:
     from fejgraph.metrics import summarize_runs
     from fejgraph.trajectory_metrics import Alignment, aligned_pose_errors
-    from sims.vins_run import VinsCamera, WindowSchedule, run_vins
+    from fejgraph.backends.vins import VinsCamera, WindowSchedule
+    from sims.vins_run import run_vins
 
     be = BookkeepingBackend("fej", policy, VinsCamera.from_dataset(ds), WindowSchedule(window, clones),
                             ended_tracks=ended)
@@ -157,7 +158,7 @@ def main(argv=None) -> int:
     limit_blas_threads(1)
     variants = []
     from fejgraph.policies import Policy
-    from sims.vins_run import ENDED_TRACKS
+    from fejgraph.backends.vins import ENDED_TRACKS
 
     for v in a.variants.split(","):
         try:

@@ -42,6 +42,9 @@ from typing import Sequence
 
 import numpy as np
 
+from fejgraph.backends.factory import make_vins_backend
+from fejgraph.backends.lm import study_lm_settings
+from fejgraph.backends.vins import VinsCamera, WindowSchedule
 from fejgraph.blas_threads import limit_blas_threads
 from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
@@ -87,7 +90,7 @@ class VinsStudyConfig:
     #: None: its default 1e-5, GTSAM's).
     lm_lambda_initial: float | None = None
     #: DROP and CKLAM: a landmark whose track has ended is "marginalize"d with the leaving clone that
-    #: sees it, or "remain"s while a clone observes it (sims.vins_run, "ended tracks"; sweeps made
+    #: sees it, or "remain"s while a clone observes it (fejgraph.backends.vins, "ended tracks"; sweeps made
     #: before the setting existed used "remain")
     ended_tracks: str = "marginalize"
 
@@ -110,7 +113,7 @@ class VinsStudyConfig:
         if not self.clones or not all(1 <= n <= MAX_WINDOW for n in self.clones) or not 1 <= self.window <= MAX_WINDOW:
             raise ExperimentError(f"clones and window must be in [1, {MAX_WINDOW}], got clones {self.clones}, "
                                   f"window {self.window}")
-        from sims.vins_run import ENDED_TRACKS
+        from fejgraph.backends.vins import ENDED_TRACKS
 
         if self.ended_tracks not in ENDED_TRACKS:
             raise ExperimentError(f"ended_tracks must be one of {', '.join(ENDED_TRACKS)}, got {self.ended_tracks!r}")
@@ -178,41 +181,11 @@ def check_vins_study(cfg: VinsStudyConfig) -> float:
     return float(room)
 
 
-def make_vins_backend(variant, policy, camera, schedule, lm=None, ended_tracks: str | None = None):
-    """The VINS back end of an estimator variant (a :class:`~fejgraph.variants.Variant` or its name).
-
-    - FEJ / STANDARD / FIXED: :class:`sims.vins_run.SmootherVinsBackend` (our smoother with ``policy``,
-      ``lm``: its settings, None for :func:`fejgraph.backends.lm.study_lm_settings`; ``ended_tracks``: DROP's and
-      CKLAM's ended tracks, None for :data:`sims.vins_run.DEFAULT_ENDED_TRACKS`);
-    - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``
-      with ``schedule``'s block stamps (:mod:`sims.vins_backends_gtsam`);
-    - BATCH: ``gtsam.ISAM2`` over the whole history (``policy`` and ``schedule`` unused).
-
-    ``camera``: :class:`sims.vins_run.VinsCamera`; ``schedule``: :class:`sims.vins_run.WindowSchedule`.
-    """
-    from sims.vins_run import DEFAULT_ENDED_TRACKS, SmootherVinsBackend
-
-    v = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
-    if v in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
-        return SmootherVinsBackend(v, policy, camera, schedule, lm,
-                                   ended_tracks=DEFAULT_ENDED_TRACKS if ended_tracks is None else ended_tracks)
-    from sims import vins_backends_gtsam as g
-
-    if v is Variant.LOCK_BATCH:
-        return g.LockBatchVinsBackend(camera, schedule)
-    if v is Variant.LOCK_INCREMENTAL:
-        return g.LockIncrementalVinsBackend(camera, schedule)
-    return g.Isam2BatchVinsBackend(camera)
-
-
 def make_backend(spec: VariantSpec, ds, window: int, lm_lambda_initial: float | None = None,
                  ended_tracks: str = "remain"):
     """The back end of one study variant for dataset ``ds`` (:func:`make_vins_backend`;
     ``lm_lambda_initial``: our smoothers' LM initial damping, None for the default; GTSAM's LOCK and
     BATCH keep their own)."""
-    from fejgraph.backends.lm import study_lm_settings
-    from sims.vins_run import VinsCamera, WindowSchedule
-
     variant = (Variant.FEJ if spec.fej else Variant.STANDARD) if spec.kind == "smoother" else spec.kind
     return make_vins_backend(variant, spec.policy, VinsCamera.from_dataset(ds),
                              WindowSchedule(window, max(spec.clones, 1)), study_lm_settings(lm_lambda_initial),

@@ -6,7 +6,9 @@ A back end takes the measurement records of :mod:`.measurements` one frame at a 
 - :mod:`.vo`: our smoother (:class:`fejgraph.engine.Smoother`) as a VO back end, FEJ / STANDARD / FIXED /
   BATCH under KEEP; :mod:`.vo_fixed` and :mod:`.vo_landmark_exit`: other definitions of FIXED and other
   rules for when a landmark leaves the window;
-- :mod:`.gtsam_vo`: GTSAM's own smoothers as VO back ends (LOCK and the BATCH references);
+- :mod:`.vins`: our smoother as a VINS back end, FEJ / STANDARD / FIXED under any marginalization policy;
+- :mod:`.gtsam_vo`, :mod:`.gtsam_vins`: GTSAM's own smoothers as VO and VINS back ends (LOCK and the
+  BATCH references);
 - :mod:`.factory`: estimator variant -> back end;
 - :mod:`.lm`: the Levenberg-Marquardt settings of our smoother's back ends;
 - :mod:`.eqvio`: GTSAM's equivariant VIO filter (``gtsam_unstable.eqvio``) replayed on the EuRoC file as
@@ -26,19 +28,31 @@ _EXPORTS = {
     "DistanceObs": "fejgraph.backends.measurements",
     "Measurement": "fejgraph.backends.measurements",
     "CameraModel": "fejgraph.backends.measurements",
+    "ImuObs": "fejgraph.backends.measurements",
+    "StatePrior": "fejgraph.backends.measurements",
+    "VelocityPrior": "fejgraph.backends.measurements",
     "VoBackend": "fejgraph.backends.protocol",
+    "VinsBackend": "fejgraph.backends.protocol",
     "GtsamFactorBuilder": "fejgraph.backends.factors",
+    "VinsFactorBuilder": "fejgraph.backends.factors",
     # our smoother
     "SmootherVoBackend": "fejgraph.backends.vo",
+    "SmootherVinsBackend": "fejgraph.backends.vins",
+    "VinsCamera": "fejgraph.backends.vins",
+    "WindowSchedule": "fejgraph.backends.vins",
     "study_lm_settings": "fejgraph.backends.lm",
     # GTSAM's smoothers
     "LockBatchBackend": "fejgraph.backends.gtsam_vo",
     "LockIncrementalBackend": "fejgraph.backends.gtsam_vo",
     "LmBatchBackend": "fejgraph.backends.gtsam_vo",
     "Isam2BatchBackend": "fejgraph.backends.gtsam_vo",
+    "LockBatchVinsBackend": "fejgraph.backends.gtsam_vins",
+    "LockIncrementalVinsBackend": "fejgraph.backends.gtsam_vins",
+    "Isam2BatchVinsBackend": "fejgraph.backends.gtsam_vins",
     # variant -> back end
     "BackendError": "fejgraph.backends.factory",
     "make_vo_backend": "fejgraph.backends.factory",
+    "make_vins_backend": "fejgraph.backends.factory",
     # the EqVIO peer
     "EqvioRun": "fejgraph.backends.eqvio",
     "eqvio_params": "fejgraph.backends.eqvio",

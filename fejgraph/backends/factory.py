@@ -7,7 +7,7 @@ from fejgraph.errors import FejgraphError
 from fejgraph.variants import Variant
 
 __all__ = ["BackendError", "BATCH_BACKENDS", "make_vo_backend", "resolve_batch_backend", "check_vo_backends",
-           "check_vo_options"]
+           "check_vo_options", "make_vins_backend"]
 
 #: what BATCH runs on in VO (:func:`make_vo_backend`)
 BATCH_BACKENDS = ("lm", "isam2", "smoother")
@@ -109,3 +109,31 @@ def make_vo_backend(variant: Variant, camera_model: CameraModel, mono: bool, win
     if variant is Variant.LOCK_INCREMENTAL:
         return mod.LockIncrementalBackend(camera_model, window)
     raise BackendError(f"no VO back end for variant {variant.value!r}")  # pragma: no cover
+
+
+def make_vins_backend(variant, policy, camera, schedule, lm=None, ended_tracks: str | None = None):
+    """The VINS back end (:class:`fejgraph.backends.protocol.VinsBackend`) of an estimator variant (a
+    :class:`~fejgraph.variants.Variant` or its name).
+
+    - FEJ / STANDARD / FIXED: :class:`fejgraph.backends.vins.SmootherVinsBackend` (our smoother with ``policy``,
+      ``lm``: its settings, None for :func:`fejgraph.backends.lm.study_lm_settings`; ``ended_tracks``: DROP's and
+      CKLAM's ended tracks, None for :data:`fejgraph.backends.vins.DEFAULT_ENDED_TRACKS`);
+    - LOCK_BATCH / LOCK_INCREMENTAL: GTSAM's ``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``
+      with ``schedule``'s block stamps (:mod:`fejgraph.backends.gtsam_vins`);
+    - BATCH: ``gtsam.ISAM2`` over the whole history (``policy`` and ``schedule`` unused).
+
+    ``camera``: :class:`fejgraph.backends.vins.VinsCamera`; ``schedule``: :class:`fejgraph.backends.vins.WindowSchedule`.
+    """
+    from fejgraph.backends.vins import DEFAULT_ENDED_TRACKS, SmootherVinsBackend
+
+    v = variant if isinstance(variant, Variant) else Variant.parse(str(variant))
+    if v in (Variant.FEJ, Variant.STANDARD, Variant.FIXED):
+        return SmootherVinsBackend(v, policy, camera, schedule, lm,
+                                   ended_tracks=DEFAULT_ENDED_TRACKS if ended_tracks is None else ended_tracks)
+    from fejgraph.backends import gtsam_vins as g
+
+    if v is Variant.LOCK_BATCH:
+        return g.LockBatchVinsBackend(camera, schedule)
+    if v is Variant.LOCK_INCREMENTAL:
+        return g.LockIncrementalVinsBackend(camera, schedule)
+    return g.Isam2BatchVinsBackend(camera)

@@ -15,6 +15,13 @@ Measurement models (the same in every back end):
   sigmas ordered ``[rot(3), trans(3)]``.
 - ``DistanceObs``: ``e = ||t_1 - t_2|| - d`` between the positions of two poses
   (the scale constraint of monocular VO).
+
+VINS adds the IMU and the priors of a clone (its keys :class:`custom_factors.imu.ImuKeys`), each record
+with its native GTSAM factors (``factors()``):
+
+- ``ImuObs``: preintegrated readings between two clones, a ``CombinedImuFactor``;
+- ``StatePrior``: the initial priors on one clone's pose, velocity and bias;
+- ``VelocityPrior``: a prior on one clone's velocity (e.g. a zero-velocity update at rest).
 """
 from __future__ import annotations
 
@@ -24,7 +31,10 @@ from typing import Union
 import gtsam
 import numpy as np
 
-__all__ = ["StereoObs", "MonoObs", "PosePrior", "DistanceObs", "Measurement", "CameraModel"]
+from custom_factors.imu import ImuKeys, combined_imu_factor, initial_prior_factors
+
+__all__ = ["StereoObs", "MonoObs", "PosePrior", "DistanceObs", "Measurement", "CameraModel", "ImuObs", "StatePrior",
+           "VelocityPrior"]
 
 
 @dataclass(frozen=True)
@@ -72,3 +82,45 @@ class CameraModel:
 
     def stereo_calibration(self) -> gtsam.Cal3_S2Stereo:
         return gtsam.Cal3_S2Stereo(self.fx, self.fy, 0.0, self.cx, self.cy, self.baseline)
+
+
+@dataclass(frozen=True)
+class ImuObs:
+    """Preintegrated IMU readings between two clones (a ``CombinedImuFactor``)."""
+
+    keys_i: ImuKeys
+    keys_j: ImuKeys
+    pim: gtsam.PreintegratedCombinedMeasurements
+
+    def factors(self) -> list:
+        return [combined_imu_factor(self.pim, self.keys_i, self.keys_j)]
+
+
+@dataclass(frozen=True)
+class StatePrior:
+    """The initial priors on pose, velocity and bias of one clone."""
+
+    keys: ImuKeys
+    pose: gtsam.Pose3
+    vel: np.ndarray
+    bias: gtsam.imuBias.ConstantBias
+    pose_sigmas: np.ndarray   # [rot x3, trans x3]
+    vel_sigma: float
+    bias_sigmas: np.ndarray   # [acc x3, gyro x3]
+
+    def factors(self) -> list:
+        return initial_prior_factors(self.keys, self.pose, self.vel, self.bias, self.pose_sigmas,
+                                     self.vel_sigma, self.bias_sigmas)
+
+
+@dataclass(frozen=True)
+class VelocityPrior:
+    """A prior ``v = vel`` on one clone's velocity (isotropic ``sigma``), e.g. a zero-velocity update at rest."""
+
+    key: int
+    vel: np.ndarray
+    sigma: float
+
+    def factors(self) -> list:
+        return [gtsam.PriorFactorVector(self.key, np.asarray(self.vel, float),
+                                        gtsam.noiseModel.Isotropic.Sigma(3, float(self.sigma)))]

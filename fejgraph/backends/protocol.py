@@ -7,9 +7,10 @@ from typing import Protocol
 import gtsam
 import numpy as np
 
+from custom_factors.imu import ImuKeys
 from fejgraph.backends.measurements import Measurement
 
-__all__ = ["VoBackend"]
+__all__ = ["VoBackend", "VinsBackend"]
 
 
 class VoBackend(Protocol):
@@ -34,3 +35,34 @@ class VoBackend(Protocol):
 
     def covariance(self, key: int) -> np.ndarray:
         """6x6 marginal covariance of a pose in GTSAM's chart at its estimate, order [rot, trans]."""
+
+
+class VinsBackend(Protocol):
+    """A VINS back end (:class:`fejgraph.backends.vins.SmootherVinsBackend`, :mod:`fejgraph.backends.gtsam_vins`).
+
+    ``step`` is called once per frame ``k`` with the new clone's keys, its guess ``(pose, velocity,
+    bias)``, the initial guesses of landmarks first seen now and the new measurements (IMU, priors,
+    :class:`~fejgraph.backends.measurements.MonoObs`); it optimizes and marginalizes as its window says,
+    and returns the wall time of both in milliseconds. Landmarks it removed since the last call are
+    returned once by ``pop_removed`` (the front end forgets their tracks).
+    """
+
+    def step(self, k: int, keys: ImuKeys, guess: tuple, new_landmarks: dict[int, np.ndarray],
+             measurements: list) -> float: ...
+
+    def is_active(self, key: int) -> bool:
+        """Whether ``key`` is in the window."""
+
+    def pose(self, key: int) -> gtsam.Pose3: ...
+
+    def velocity(self, key: int) -> np.ndarray: ...
+
+    def bias(self, key: int) -> gtsam.imuBias.ConstantBias: ...
+
+    def landmark(self, key: int) -> np.ndarray:
+        """Current estimate of an active landmark (world frame)."""
+
+    def covariance(self, key: int) -> np.ndarray:
+        """6x6 marginal covariance of a pose in GTSAM's chart at its estimate, order [rot, trans]."""
+
+    def pop_removed(self) -> set[int]: ...

@@ -59,7 +59,7 @@ def test_fixed_runs_on_a_slice(data8, gt):
 
 def test_backend_variant_keyword():
     from fejgraph.variants import Variant
-    from sims.vins_run import SmootherVinsBackend, VinsCamera
+    from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera
 
     cam = VinsCamera(np.eye(4), np.array([1e-3, 1e-3]))
     assert SmootherVinsBackend("fej", "keep", cam).variant is Variant.FEJ

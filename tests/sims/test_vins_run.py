@@ -1,5 +1,5 @@
-"""The VINS driver (sims.vins_run), the LOCK back ends' window (sims.vins_backends_gtsam), the study
-and its CLI (sims.vins_experiment, fejgraph vins): short seeded runs on the built-in trajectory."""
+"""The VINS driver (sims.vins_run), the study and its CLI (sims.vins_experiment, fejgraph vins): short seeded
+runs on the built-in trajectory."""
 from __future__ import annotations
 
 import json
@@ -7,94 +7,16 @@ import json
 import numpy as np
 import pytest
 
+from fejgraph.backends.gtsam_vins import LockBatchVinsBackend
+from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera, WindowSchedule
 from fejgraph.cli.main import main as cli_main
-from fejgraph.metrics import summarize_runs
-from sims.trajectory import SplineTrajectory
-from sims.vins import VinsSimConfig, build_vins_sim
-from sims.vins_backends_gtsam import LockBatchVinsBackend, LockIncrementalVinsBackend
-from sims.vins_experiment import limit_blas_threads
-from sims.vins_run import ImuKeys, SmootherVinsBackend, VinsCamera, WindowSchedule, run_vins
-
-limit_blas_threads(1)
+from sims.vins_run import run_vins
+from tests.helpers.vins import short_vins_run
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def short_ds():
-    traj = SplineTrajectory.builtin(duration_s=4.0)
-    return build_vins_sim(traj, VinsSimConfig(duration_s=3.0, min_features=30), map_seed=5, noise_seed=6)
-
-
-def resting_trajectory(move_s: float = 2.0, brake_s: float = 1.5, rest_s: float = 2.5) -> SplineTrajectory:
-    """The built-in path, braked linearly to a stop, then at rest (like the end of the Gore file)."""
-    base = SplineTrajectory.builtin(duration_s=move_s + brake_s + 1.0)
-    t = np.arange(0.0, move_s + brake_s + rest_s, 0.02)
-    u = np.clip(t - move_s, 0.0, brake_s)
-    s = np.minimum(t, move_s) + u - u**2 / (2 * brake_s)
-    R, p = base.pose(np.maximum(s, base.start))
-    return SplineTrajectory.from_poses(t, R, p)
-
-
-class Recorder:
-    """Wraps a back end and records, after each step, which of the clones so far are active."""
-
-    def __init__(self, backend):
-        self.b, self.active, self.k = backend, [], -1
-
-    def step(self, k, *a):
-        ms = self.b.step(k, *a)
-        self.active.append(tuple(i for i in range(k + 1) if self.b.is_active(ImuKeys.at(i).pose)))
-        return ms
-
-    def __getattr__(self, name):
-        return getattr(self.b, name)
-
-
-@pytest.mark.parametrize("n", [1, 3])
-def test_lock_window_matches_the_shifting_window(short_ds, n):
-    sched = WindowSchedule(4, n)
-    cam = VinsCamera.from_dataset(short_ds)
-    ours = Recorder(SmootherVinsBackend("fej", "keep", cam, sched))
-    run_vins(short_ds, ours)
-    for lock in (LockBatchVinsBackend(cam, sched), LockIncrementalVinsBackend(cam, sched)):
-        rec = Recorder(lock)
-        run_vins(short_ds, rec)
-        assert rec.active == ours.active
-    sizes = [len(a) for a in ours.active]
-    assert max(sizes) == 4 + n - 1 and sizes[-1] >= 4  # window + N clones optimized, N marginalized at once
-
-
-def test_cklam_with_one_clone_runs_exactly_as_drop(short_ds):
-    cam = VinsCamera.from_dataset(short_ds)
-    recs = [run_vins(short_ds, SmootherVinsBackend("fej", p, cam, WindowSchedule(4, 1))) for p in ("drop", "cklam")]
-    np.testing.assert_array_equal(recs[0].T_est, recs[1].T_est)
-    np.testing.assert_array_equal(recs[0].P, recs[1].P)
-    assert recs[1].extras["backend_duplicates"] == 0
-
-
-@pytest.mark.parametrize("policy", ["keep", "drop", "marg", "cklam"])
-def test_every_policy_completes_a_run_that_comes_to_rest(policy):
-    """The platform brakes and rests: no parallax for new features, degenerate landmarks are dropped."""
-    traj = resting_trajectory()
-    ds = build_vins_sim(traj, VinsSimConfig(min_features=30), map_seed=8, noise_seed=9)
-    speed = np.linalg.norm(ds.v_world, axis=1)
-    assert speed[-15:].max() < 1e-6 and speed[:10].min() > 1.0  # the last 1.5 s: every clone of the window at rest
-    rec = run_vins(ds, SmootherVinsBackend("fej", policy, VinsCamera.from_dataset(ds), WindowSchedule(4, 3)))
-    assert len(rec) == ds.num_frames and np.all(np.isfinite(rec.P)) and np.all(np.isfinite(rec.T_est))
-    s = summarize_runs([rec])
-    assert s["rmse_pos_m"] < 0.5 and s["rmse_rot_deg"] < 3.0
-
-
-@pytest.mark.slow
-def test_keep_without_fej_is_far_less_consistent():
-    """Chen et al. Table 1: KEEP's ANEES explodes without FEJ; with FEJ it stays near 3."""
-    traj = SplineTrajectory.builtin(duration_s=21.0)
-    ds = build_vins_sim(traj, VinsSimConfig(duration_s=20.0), map_seed=1, noise_seed=2)
-    cam = VinsCamera.from_dataset(ds)
-    s = {fej: summarize_runs([run_vins(ds, SmootherVinsBackend("fej" if fej else "standard", "keep", cam, WindowSchedule(10, 1)))])
-         for fej in (True, False)}
-    assert s[True]["anees_rot"] < 6 and s[True]["anees_pos"] < 6
-    assert s[False]["anees_rot"] > 5 * s[True]["anees_rot"]
-    assert s[False]["rmse_rot_deg"] > 1.5 * s[True]["rmse_rot_deg"]
+    return short_vins_run()
 
 
 def test_cli_writes_summary_tables_and_figure(tmp_path):
@@ -218,46 +140,3 @@ def test_ended_tracks_reach_the_back_end_and_only_a_changed_value_enters_the_swe
         VinsStudyConfig(ended_tracks="forget")
     with pytest.raises(ValueError, match="ended_tracks"):
         SmootherVinsBackend("fej", "drop", cam, ended_tracks="forget")
-
-
-@pytest.mark.slow
-def test_marg_fej_at_3px_does_not_diverge_with_the_study_damping():
-    """Gore at 3 px, MARG with FEJ and one clone, run 1 of seed 0, 12 s: with the studies' Marquardt damping
-    (fejgraph.backends.lm.study_lm_settings) the estimate stays near the truth; with GTSAM's ``lambda I`` it leaves it
-    from frame 47 (ATE 1.6 m on this run, NEES in the hundreds), the failure the damping was chosen against."""
-    from dataclasses import replace
-
-    from fejgraph import data
-    from fejgraph.backends.lm import study_lm_settings
-    from sims.montecarlo import run_seeds
-
-    traj = SplineTrajectory.from_tum(data.resolve("gore"))
-    m, n = run_seeds(0, 1)
-    ds = build_vins_sim(traj, VinsSimConfig(noise_px=3.0, duration_s=12.0), map_seed=m, noise_seed=n)
-    cam = VinsCamera.from_dataset(ds)
-    ate = {}
-    for name, lm in (("study", study_lm_settings()), ("lambda I", replace(study_lm_settings(), diagonal_damping=False))):
-        rec = run_vins(ds, SmootherVinsBackend("fej", "marg", cam, WindowSchedule(10, 1), lm))
-        ate[name] = float(np.sqrt(np.mean(np.sum((rec.T_est[:, :3, 3] - rec.T_true[:, :3, 3]) ** 2, axis=1))))
-    assert ate["study"] < 0.3 < 1.0 < ate["lambda I"], ate
-
-
-def test_one_vins_factory_maps_every_variant_to_its_back_end(short_ds):
-    """``make_vins_backend`` (the study's and the EuRoC kit's factory): each variant its class; our
-    smoother's ended-tracks default is the back end's; an unknown name is refused by name."""
-    from fejgraph.variants import Variant
-    from sims.vins_backends_gtsam import Isam2BatchVinsBackend
-    from sims.vins_experiment import make_vins_backend
-    from sims.vins_run import DEFAULT_ENDED_TRACKS
-
-    cam, sched = VinsCamera.from_dataset(short_ds), WindowSchedule(4, 1)
-    for name in ("fej", "standard", "fixed"):
-        be = make_vins_backend(name, "keep", cam, sched)
-        assert isinstance(be, SmootherVinsBackend) and be.variant is Variant.parse(name)
-        assert be.ended_tracks == DEFAULT_ENDED_TRACKS and be.policy.value == "keep"
-    assert make_vins_backend(Variant.FEJ, "drop", cam, sched, ended_tracks="remain").ended_tracks == "remain"
-    assert type(make_vins_backend("lock-batch", "keep", cam, sched)) is LockBatchVinsBackend
-    assert type(make_vins_backend("lock-incremental", "keep", cam, sched)) is LockIncrementalVinsBackend
-    assert type(make_vins_backend("batch", "keep", cam, sched)) is Isam2BatchVinsBackend
-    with pytest.raises(ValueError, match="'cklam-batch'"):
-        make_vins_backend("cklam-batch", "keep", cam, sched)

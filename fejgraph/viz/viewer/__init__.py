@@ -13,7 +13,7 @@ need it (:mod:`.recording`); importing this package does not require it. The log
 - :func:`log_aligned_run` logs a finished run scored against a reference without covariances
   (EuRoC, ``fejgraph euroc --rerun``): positions after alignment, the reference and the error series.
 
-The VINS back ends (``sims.vins_run``, ``fejgraph vins --rerun``) go through :func:`log_live` too:
+The VINS back ends (:mod:`fejgraph.backends.vins`, ``fejgraph vins --rerun``) go through :func:`log_live` too:
 their ``step`` takes the clone's ``ImuKeys`` where the VO back ends take the pose key.
 
 Time lines: ``step`` (sequence, the frame index ``k``) and ``t`` (duration, seconds).

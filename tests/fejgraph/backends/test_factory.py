@@ -10,8 +10,11 @@ from fejgraph.backends.factory import BackendError, check_vo_backends, make_vo_b
 from fejgraph.backends.measurements import CameraModel
 from fejgraph.backends.vo import SmootherVoBackend
 from fejgraph.backends.vo_fixed import FixedBlanketPriorBackend, FixedRemovedBackend
+from fejgraph.backends.gtsam_vins import LockBatchVinsBackend, LockIncrementalVinsBackend
+from fejgraph.backends.vins import SmootherVinsBackend, VinsCamera, WindowSchedule
 from fejgraph.backends.vo_landmark_exit import LandmarkExitBackend
 from fejgraph.variants import Variant
+from tests.helpers.vins import short_vins_run
 
 CAM = CameraModel()
 
@@ -53,3 +56,23 @@ def test_without_gtsams_back_ends_only_ours_are_built(monkeypatch):
     assert check_vo_backends(["fej", "batch"], "smoother") == "smoother"
     for v in (Variant.FEJ, Variant.BATCH):
         assert type(make_vo_backend(v, CAM, False, 40, "smoother")) is SmootherVoBackend
+
+
+def test_one_vins_factory_maps_every_variant_to_its_back_end():
+    """``make_vins_backend`` (the study's and the EuRoC kit's factory): each variant its class; our
+    smoother's ended-tracks default is the back end's; an unknown name is refused by name."""
+    from fejgraph.backends.factory import make_vins_backend
+    from fejgraph.backends.gtsam_vins import Isam2BatchVinsBackend
+    from fejgraph.backends.vins import DEFAULT_ENDED_TRACKS
+
+    cam, sched = VinsCamera.from_dataset(short_vins_run()), WindowSchedule(4, 1)
+    for name in ("fej", "standard", "fixed"):
+        be = make_vins_backend(name, "keep", cam, sched)
+        assert isinstance(be, SmootherVinsBackend) and be.variant is Variant.parse(name)
+        assert be.ended_tracks == DEFAULT_ENDED_TRACKS and be.policy.value == "keep"
+    assert make_vins_backend(Variant.FEJ, "drop", cam, sched, ended_tracks="remain").ended_tracks == "remain"
+    assert type(make_vins_backend("lock-batch", "keep", cam, sched)) is LockBatchVinsBackend
+    assert type(make_vins_backend("lock-incremental", "keep", cam, sched)) is LockIncrementalVinsBackend
+    assert type(make_vins_backend("batch", "keep", cam, sched)) is Isam2BatchVinsBackend
+    with pytest.raises(ValueError, match="'cklam-batch'"):
+        make_vins_backend("cklam-batch", "keep", cam, sched)

@@ -1,7 +1,8 @@
 """VINS back ends on GTSAM's own smoothers with native factors: LOCK and the BATCH reference.
 
-They take exactly the measurement records of :mod:`sims.vins_run` and offer the same
-interface as :class:`sims.vins_run.SmootherVinsBackend`. Records become native factors:
+They take exactly the measurement records of :mod:`fejgraph.backends.measurements` and offer the same
+interface as :class:`fejgraph.backends.vins.SmootherVinsBackend` (:class:`fejgraph.backends.protocol.VinsBackend`).
+Records become native factors (:class:`fejgraph.backends.factors.VinsFactorBuilder`):
 
 - ``ImuObs`` -> ``CombinedImuFactor(X(i), V(i), X(j), V(j), B(i), B(j), pim)``;
 - ``StatePrior`` -> ``PriorFactorPose3``, ``PriorFactorVector``, ``PriorFactorConstantBias``;
@@ -13,7 +14,7 @@ interface as :class:`sims.vins_run.SmootherVinsBackend`. Records become native f
   Jacobian silently); the front end's depth gate keeps such points out.
 
 **LOCK** (``BatchFixedLagSmoother`` / ``IncrementalFixedLagSmoother``, run as they are) with
-the window of :class:`sims.vins_run.WindowSchedule`: ``window`` clones kept, the ``N`` oldest
+the window of :class:`fejgraph.backends.vins.WindowSchedule`: ``window`` clones kept, the ``N`` oldest
 marginalized together every ``N`` frames, landmarks marginalized when no active clone sees
 them (KEEP's rule, which is what a fixed-lag smoother does with re-stamped landmarks).
 GTSAM marginalizes every key whose stamp is below ``current - lag``, ``current`` being the
@@ -47,47 +48,12 @@ import gtsam
 import numpy as np
 
 from custom_factors.imu import ImuKeys
+from fejgraph.backends.factors import VinsFactorBuilder, new_vins_values, observed_landmarks
+from fejgraph.backends.vins import VinsCamera, WindowSchedule
 from fejgraph.gtsam_smoothers import (batch_fixed_lag_covariance, fixed_lag_update, gtsam_errors, isam2_update,
                                       make_isam2_params, make_lm_params, marginal_covariance)
-from fejgraph.backends.measurements import MonoObs
-from sims.vins_run import VinsCamera, WindowSchedule, native_factors
 
-__all__ = ["VinsFactorBuilder", "LockBatchVinsBackend", "LockIncrementalVinsBackend", "Isam2BatchVinsBackend"]
-
-
-class VinsFactorBuilder:
-    """Measurement records -> native GTSAM factors (noise models built once)."""
-
-    def __init__(self, camera: VinsCamera):
-        self.K_unit = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
-        self.body_P_cam = gtsam.Pose3(np.asarray(camera.T_body_cam, float))
-        self.noise_mono = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(camera.sigma_norm, float))
-
-    def graph(self, measurements) -> gtsam.NonlinearFactorGraph:
-        g = gtsam.NonlinearFactorGraph()
-        for m in measurements:
-            if isinstance(m, MonoObs):
-                g.add(gtsam.GenericProjectionFactorCal3_S2(np.asarray(m.z, float), self.noise_mono, m.pose_key,
-                                                           m.landmark_key, self.K_unit, self.body_P_cam))
-            else:
-                for f in native_factors(m):
-                    g.add(f)
-        return g
-
-
-def _new_values(keys: ImuKeys, guess, new_landmarks: dict) -> gtsam.Values:
-    pose, vel, bias = guess
-    v = gtsam.Values()
-    v.insert(keys.pose, pose)
-    v.insert(keys.vel, np.asarray(vel, float))
-    v.insert(keys.bias, bias)
-    for lk, p in new_landmarks.items():
-        v.insert(lk, np.asarray(p, float))
-    return v
-
-
-def _observed(measurements) -> set[int]:
-    return {m.landmark_key for m in measurements if isinstance(m, MonoObs)}
+__all__ = ["LockBatchVinsBackend", "LockIncrementalVinsBackend", "Isam2BatchVinsBackend"]
 
 
 class _GtsamVinsBackend:
@@ -152,7 +118,7 @@ class _LockVinsBackend(_GtsamVinsBackend):
 
     def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
         graph = self.factors.graph(measurements)
-        values = _new_values(keys, guess, new_landmarks)
+        values = new_vins_values(keys, guess, new_landmarks)
         newest, block = self.stamps(k)
         ts = gtsam.FixedLagSmootherKeyTimestampMap()
         for key in keys:
@@ -160,7 +126,7 @@ class _LockVinsBackend(_GtsamVinsBackend):
         if k > 0:
             for key in ImuKeys.at(k - 1):
                 ts[key] = float((k - 1) // self.schedule.clones)
-        seen = set(new_landmarks) | _observed(measurements)
+        seen = set(new_landmarks) | observed_landmarks(measurements)
         for lk in seen:
             ts[lk] = block
         ms = fixed_lag_update(self.smoother, graph, values, ts, self.extra_updates)
@@ -222,7 +188,7 @@ class Isam2BatchVinsBackend(_GtsamVinsBackend):
 
     def step(self, k: int, keys: ImuKeys, guess, new_landmarks: dict, measurements: list) -> float:
         graph = self.factors.graph(measurements)
-        values = _new_values(keys, guess, new_landmarks)
+        values = new_vins_values(keys, guess, new_landmarks)
         ms, _ = isam2_update(self.smoother, graph, values, self.max_updates, self.delta_tol)
         self._ever |= {*keys, *new_landmarks}
         return ms

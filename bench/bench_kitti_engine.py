@@ -23,7 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from realdata.backends import sims_backend_kit  # noqa: E402
+from realdata.backends import vo_backend_kit  # noqa: E402
 from fejgraph.io.kitti_vo import read_kitti_vo  # noqa: E402
 from realdata.kitti_frontend import kitti_front_end  # noqa: E402
 from realdata.kitti_run import BackendKit, run_kitti_variant  # noqa: E402
@@ -39,7 +39,7 @@ def _prior_stats(sm) -> tuple[int, int, int]:
 
 
 def run(fe, data, window: int, sparse: bool) -> dict:
-    kit = sims_backend_kit("smoother")
+    kit = vo_backend_kit("smoother")
     cpu, wall, stats, cov = [], [], [], []
     acc = [0.0]
 

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fejgraph.data import path as data_path  # noqa: E402
-from realdata.backends import sims_vio_kit  # noqa: E402
+from realdata.backends import vio_backend_kit  # noqa: E402
 from fejgraph.io.eqvio_csv import read_eqvio_csv  # noqa: E402
 from fejgraph.io.results import write_json  # noqa: E402
 from fejgraph.io.trajectory import read_tum  # noqa: E402
@@ -33,7 +33,7 @@ GT = data_path("euroc-v1_01-gt")
 
 
 def instrumented_run(data, variant, policy, window):
-    kit = sims_vio_kit()
+    kit = vio_backend_kit()
     p = EurocVioParams(window=window)
     sigma = p.sigma_px / np.array([data.intrinsics.fx, data.intrinsics.fy])
     be = kit.make_backend(variant, policy, np.asarray(data.T_imu_cam, float), sigma, p.window, p.clones)

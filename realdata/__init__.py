@@ -3,10 +3,10 @@ front end :mod:`.kitti_frontend`), EuRoC V1_01 VIO (:mod:`.euroc_run`, front end
 KITTI GNSS/INS (:mod:`.gnss_kitti`), and their shared evaluation and report plumbing (:mod:`.report`).
 
 The runs take their back ends as a kit (:class:`.kitti_run.BackendKit`, :class:`.euroc_vio.VioBackendKit`);
-:mod:`.backends` builds the kits of ``sims``' back ends, which the CLI uses. The public names below are
+:mod:`.backends` builds the kits of :mod:`fejgraph.backends`, which the CLI uses. The public names below are
 re-exported here (imported from their modules on first use)::
 
-    from realdata import kitti_front_end, run_kitti, sims_backend_kit
+    from realdata import kitti_front_end, run_kitti, vo_backend_kit
 """
 from fejgraph._exports import lazy_exports
 
@@ -36,9 +36,9 @@ _EXPORTS = {
     "format_gnss_table": "realdata.gnss_report",
     "write_gnss_report": "realdata.gnss_report",
     # back ends and evaluation
-    "sims_backend_kit": "realdata.backends",
-    "sims_vio_kit": "realdata.backends",
-    "register_sims_vio_variants": "realdata.backends",
+    "vo_backend_kit": "realdata.backends",
+    "vio_backend_kit": "realdata.backends",
+    "register_vio_variants": "realdata.backends",
     "evaluate_trajectory": "realdata.report",
 }
 __all__ = list(_EXPORTS)

@@ -1,16 +1,17 @@
-"""The estimator back ends of the real-data runs: those of the simulation studies (``sims``).
+"""The estimator back ends of the real-data runs: those of :mod:`fejgraph.backends`, which the simulation
+studies drive too.
 
-:func:`sims_backend_kit` is the KITTI VO kit (:class:`realdata.kitti_run.BackendKit`: the VO room's
-back ends), :func:`sims_vio_kit` the EuRoC VIO kit (:class:`realdata.euroc_vio.VioBackendKit`: the VINS
-simulation's back ends), on :class:`fejgraph.engine.Smoother`.
+:func:`vo_backend_kit` is the KITTI VO kit (:class:`realdata.kitti_run.BackendKit`: the VO back ends),
+:func:`vio_backend_kit` the EuRoC VIO kit (:class:`realdata.euroc_vio.VioBackendKit`: the VINS back ends),
+on :class:`fejgraph.engine.Smoother` and GTSAM's smoothers.
 """
 from __future__ import annotations
 
-__all__ = ["sims_backend_kit", "sims_vio_kit", "register_sims_vio_variants"]
+__all__ = ["vo_backend_kit", "vio_backend_kit", "register_vio_variants"]
 
 
-def sims_backend_kit(batch_backend: str = "smoother"):
-    """The :class:`~realdata.kitti_run.BackendKit` of the VO room's back ends: our smoother for
+def vo_backend_kit(batch_backend: str = "smoother"):
+    """The :class:`~realdata.kitti_run.BackendKit` of the VO back ends: our smoother for
     fej / standard / fixed / batch (KEEP), GTSAM's fixed-lag smoothers for lock-*."""
     from fejgraph.variants import Variant
     from realdata.kitti_run import BackendKit
@@ -25,8 +26,8 @@ def sims_backend_kit(batch_backend: str = "smoother"):
     return BackendKit(make, lambda pk, lk, z: StereoObs(pk, lk, z), lambda k, pose, s: PosePrior(k, pose, s))
 
 
-def sims_vio_kit():
-    """The :class:`~realdata.euroc_vio.VioBackendKit` of the VINS simulation's back ends: our smoother
+def vio_backend_kit():
+    """The :class:`~realdata.euroc_vio.VioBackendKit` of the VINS back ends: our smoother
     (fej / standard / fixed, any policy), GTSAM's fixed-lag smoothers
     (lock-batch / lock-incremental) and iSAM2 over the whole history (batch)."""
     import numpy as np
@@ -46,9 +47,9 @@ def sims_vio_kit():
                          lambda key, sigma: VelocityPrior(key, np.zeros(3), sigma))
 
 
-def register_sims_vio_variants() -> None:
+def register_vio_variants() -> None:
     """Register the EuRoC VIO variants (:func:`realdata.euroc_vio.register_euroc_vio_variants`) on
-    :func:`sims_vio_kit`."""
+    :func:`vio_backend_kit`."""
     from realdata.euroc_vio import register_euroc_vio_variants
 
-    register_euroc_vio_variants(sims_vio_kit())
+    register_euroc_vio_variants(vio_backend_kit())

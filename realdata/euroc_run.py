@@ -6,7 +6,7 @@ name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
 :mod:`fejgraph.backends.eqvio`) is registered here; it has no marginalization policy and runs once
 whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
 ``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`realdata.euroc_vio`,
-registered by ``realdata.backends.register_sims_vio_variants`` (the VINS simulation's back ends).
+registered by ``realdata.backends.register_vio_variants`` (the VINS back ends of :mod:`fejgraph.backends`).
 Asking for a variant nobody registered raises :class:`VariantNotAvailable` naming it. A variant is registered like::
 
     from realdata.euroc_run import VariantOutput, register_euroc_variant
@@ -122,7 +122,7 @@ def _check_available(variants: Sequence[str]) -> None:
     if missing:
         raise VariantNotAvailable(
             f"variant(s) {', '.join(missing)} not available on EuRoC: not registered (the smoother variants "
-            f"come from realdata.euroc_vio via realdata.backends.register_sims_vio_variants); "
+            f"come from realdata.euroc_vio via realdata.backends.register_vio_variants); "
             f"available now: {', '.join(available_euroc_variants())}")
 
 

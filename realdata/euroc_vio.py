@@ -51,7 +51,7 @@ Output: the latest clone's pose after each step (the online estimate) and its ma
 (preintegration, front end and back end; loading and the covariance queries excluded).
 
 The back end and its measurement records come from a
-:class:`VioBackendKit` (:func:`realdata.backends.sims_vio_kit` wires the VINS simulation's back ends).
+:class:`VioBackendKit` (:func:`realdata.backends.vio_backend_kit` wires the VINS back ends of :mod:`fejgraph.backends`).
 """
 from __future__ import annotations
 
@@ -189,7 +189,7 @@ def preintegrate(imu, a: float, b: float, params, bias) -> gtsam.PreintegratedCo
 
 @dataclass(frozen=True)
 class VioBackendKit:
-    """The back ends and their measurement records, handed in by the caller (e.g. ``sims``').
+    """The back ends and their measurement records, handed in by the caller (e.g. :func:`realdata.backends.vio_backend_kit`).
 
     ``make_backend(variant, policy, T_body_cam, sigma_norm, window, clones)`` returns an object with
     ``step(k, keys, (pose, vel, bias), new_landmarks, measurements)``, ``pose``, ``velocity``, ``bias``,

@@ -77,7 +77,7 @@ RPE_DELTAS_M = (10.0, 50.0)
 # ---------------------------------------------------------------------------- back ends
 @dataclass(frozen=True)
 class BackendKit:
-    """How to build a back end and the records it consumes (the caller's, e.g. ``sims``').
+    """How to build a back end and the records it consumes (the caller's, e.g. :func:`realdata.backends.vo_backend_kit`).
 
     ``make_backend(variant, calibration, sigma_px, window)`` returns a VO back end;
     ``stereo_obs(pose_key, landmark_key, z)`` and ``pose_prior(key, pose, sigmas)`` build its

@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fejgraph import data
-from realdata.backends import register_sims_vio_variants, sims_vio_kit
+from realdata.backends import register_vio_variants, vio_backend_kit
 from fejgraph.io.eqvio_csv import read_eqvio_csv
 from fejgraph.io.trajectory import read_tum
 from realdata import euroc_run
@@ -28,7 +28,7 @@ def gt():
 
 
 def test_fej_runs_on_a_slice_within_bound(data8, gt):
-    register_sims_vio_variants()
+    register_vio_variants()
     s = euroc_run.run_euroc(data8, gt, ["fej"], ["keep", "cklam"], None, figures=False)
     for pol in ("keep", "cklam"):
         r = s["results"][f"fej/{pol}"]
@@ -47,7 +47,7 @@ def test_fej_runs_on_a_slice_within_bound(data8, gt):
 
 
 def test_fixed_runs_on_a_slice(data8, gt):
-    register_sims_vio_variants()
+    register_vio_variants()
     assert "fixed" in euroc_run.available_euroc_variants()
     s = euroc_run.run_euroc(data8, gt, ["fixed"], ["drop", "marg"], None, figures=False)
     for pol in ("drop", "marg"):
@@ -74,7 +74,7 @@ def test_backend_variant_keyword():
 
 
 def test_online_poses_are_finite_and_deterministic(data8):
-    kit = sims_vio_kit()
+    kit = vio_backend_kit()
     p = EurocVioParams()
     sigma = 1.0 / np.array([data8.intrinsics.fx, data8.intrinsics.fy])
     runs = [run_vio(data8, kit.make_backend("fej", "drop", data8.T_imu_cam, sigma, p.window, p.clones), kit, p)
@@ -113,7 +113,7 @@ def test_init_synthetic_tilt():
 
 def test_too_short_or_moving_input_names_the_cause(data8):
     short = read_eqvio_csv(max_duration=0.5)
-    kit = sims_vio_kit()
+    kit = vio_backend_kit()
     p = EurocVioParams()
     sigma = 1.0 / np.array([short.intrinsics.fx, short.intrinsics.fy])
     with pytest.raises(VioInputError, match="too short to initialize from rest"):

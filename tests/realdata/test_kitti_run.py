@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fejgraph.io import read_kitti_vo, read_tum
-from realdata.backends import sims_backend_kit
+from realdata.backends import vo_backend_kit
 from realdata.kitti_frontend import KittiFrontEndParams, kitti_front_end
 from realdata.kitti_run import FLU_FROM_CAMERA, run_kitti, run_kitti_variant, write_kitti_report
 
@@ -43,7 +43,7 @@ def test_front_end_gates(data, fe):
 
 def test_fej_equals_batch_inside_the_window(data, fe):
     """Shorter than the window nothing is marginalized, so FEJ is BATCH step for step."""
-    kit = sims_backend_kit("smoother")
+    kit = vo_backend_kit("smoother")
     r_fej = run_kitti_variant(fe, data, "fej", kit, window=40)
     r_bat = run_kitti_variant(fe, data, "batch", kit, window=40)
     assert r_fej.error is None and r_bat.error is None and len(r_fej.t) == len(fe.frames)
@@ -61,7 +61,7 @@ def test_retired_keep_matches_the_dense_prior(data, fe):
     from fejgraph.engine.marginalize import retired_keys
     from realdata.kitti_run import BackendKit
 
-    kit = sims_backend_kit("smoother")
+    kit = vo_backend_kit("smoother")
     made = []
     own = BackendKit(lambda *a: made.append(kit.make_backend(*a)) or made[-1], kit.stereo_obs, kit.pose_prior)
     r_re = run_kitti_variant(fe, data, "fej", own, window=3)
@@ -77,7 +77,7 @@ def test_retired_keep_matches_the_dense_prior(data, fe):
 
 
 def test_summary_files(data, tmp_path):
-    s = run_kitti(data, ["fej", "standard", "batch"], sims_backend_kit("smoother"), tmp_path, window=40)
+    s = run_kitti(data, ["fej", "standard", "batch"], vo_backend_kit("smoother"), tmp_path, window=40)
     disk = json.loads((tmp_path / "summary.json").read_text())
     assert set(disk["results"]) == {"fej", "standard", "batch"}
     for v, r in disk["results"].items():

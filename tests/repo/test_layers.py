@@ -1,14 +1,15 @@
-"""The import graph points down: custom_factors <- fejgraph (core, io, viz) <- fejgraph.backends <- sims <- realdata
+"""The import graph points down: custom_factors <- fejgraph (core, io, viz) <- fejgraph.backends <- sims, realdata
 <- fejgraph.cli.
 
-Nothing below imports a layer above it (lazy imports inside functions included)."""
+``sims`` and ``realdata`` sit side by side on the back ends of ``fejgraph.backends``: neither imports the other,
+and nothing below imports a layer above it (lazy imports inside functions included)."""
 import ast
 from pathlib import Path
 
 import pytest
 
 from tests.helpers import REPO_ROOT as ROOT
-RANK = {"custom_factors": 0, "fejgraph": 1, "fejgraph.backends": 2, "sims": 3, "realdata": 4, "fejgraph.cli": 5}
+RANK = {"custom_factors": 0, "fejgraph": 1, "fejgraph.backends": 2, "sims": 3, "realdata": 3, "fejgraph.cli": 4}
 
 
 def _layer(module: str) -> str | None:

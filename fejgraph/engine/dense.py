@@ -75,8 +75,8 @@ _IDENTITY = object()   # the first-estimate factors' columns are the layout's
 
 class DenseLayout:
     """What stays fixed while the window's structure does (one per ``Smoother.version``): the key
-    order and offsets, the system's ordering, and the first-estimate factors in Jacobian form as one
-    graph (``fe``: those with some key at its estimate and those with all keys at first estimates)."""
+    order and offsets, the system's ordering, and the first-estimate factors in Jacobian form (``fe``:
+    the window's graph of them in slot layout, holes included)."""
 
     def __init__(self, core, version: int):
         self.version = version
@@ -86,7 +86,7 @@ class DenseLayout:
         _columns_of(self)
         self.slices = [(k, slice(j, j + d)) for k, j, d in zip(self.keys, self.offsets, self.dims_list)]
         self.frozen = set(core.frozen)
-        self.fe = core._fe_both()
+        self.fe = core._fe_j
         self.has_fe = bool(self.fe.nrFactors())
         self.fe_map = None          # _assemble's caches (first use)
         self.lin_cols = None

@@ -213,15 +213,11 @@ class SchurLayout:
         on_e = [any(map(e_index.__contains__, slot_keys[i])) for i in others]
         self.free_e = self._reader(core, [i for i, t in zip(others, on_e) if t and i not in fe_slots])
         self.fe_e = self._reader(core, [i for i, t in zip(others, on_e) if t and i in fe_slots])
-        parts = {id(g): gtsam.NonlinearFactorGraph() for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h)}
+        parts = {id(g): gtsam.NonlinearFactorGraph() for g in (core._free_g, core._fe_j, core._fe_h)}
         for i, t in zip(others, on_e):
             if not t:
                 parts[id(core._graph_of(i))].push_back(core.factors[i])
-        free_r, fe_j, fe_a, fe_h = (parts[id(g)] for g in (core._free_g, core._fe_j, core._fe_a, core._fe_h))
-        fe_r = gtsam.NonlinearFactorGraph()
-        fe_r.push_back(fe_j)
-        fe_r.push_back(fe_a)
-        self.r_parts = (free_r, fe_r, fe_h)
+        self.r_parts = tuple(parts[id(g)] for g in (core._free_g, core._fe_j, core._fe_h))
         self.rest = None
         if self.batches is not None:                # every factor that is not batched, for the error
             self.rest = gtsam.NonlinearFactorGraph()

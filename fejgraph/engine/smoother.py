@@ -91,12 +91,7 @@ class Smoother(Window):
     # ------------------------------------------------------------------ linearization and optimization
     def linearize(self, values: gtsam.Values | None = None, gradient: bool = True) -> gtsam.GaussianFactorGraph:
         """The FEJ linear system at ``values`` (default: the estimate); see :mod:`fejgraph.engine.linearize`."""
-        fe_j = self._fe_j
-        if self._fe_a.nrFactors():
-            fe_j = gtsam.NonlinearFactorGraph()
-            fe_j.push_back(self._fe_j)
-            fe_j.push_back(self._fe_a)
-        return linearize_window(self._free_g, fe_j, self._fe_h, self.values if values is None else values,
+        return linearize_window(self._free_g, self._fe_j, self._fe_h, self.values if values is None else values,
                                 self.first, self.dims, gradient)
 
     def dense(self) -> bool:
@@ -167,24 +162,12 @@ class Smoother(Window):
         """The FEJ linear system with every factor in Jacobian form ``(A(x_bar), b(x))``, for QR
         (:mod:`fejgraph.engine.exact_jacobian`); ``graphs``: (free, first-estimate) factor graphs."""
         values = self.values if values is None else values
-        free, fe = graphs if graphs is not None else (self._free_g, self._fe_both())
+        free, fe = graphs if graphs is not None else (self._free_g, self._fe_j)
         lin = free.linearize(values)
         if fe.nrFactors():
             lin.push_back(exact_fej_graph(fe.linearize(mixed_point(values, self.first)), fe.linearize(values),
                                           values, self.dims))
         return lin
-
-    def _fe_both(self) -> gtsam.NonlinearFactorGraph:
-        """The first-estimate factors in Jacobian form in slot order, without holes (cached per structure)."""
-        cached = self.__dict__.get("_fe_compact")
-        if cached is not None and cached[0] == self.version:
-            return cached[1]
-        g = gtsam.NonlinearFactorGraph()
-        for i in sorted(self.fe_slots):
-            if self._slot_graph[i] is not self._fe_h:
-                g.push_back(self.factors[i])
-        self._fe_compact = (self.version, g)
-        return g
 
     def optimize(self, initial_error: float | None = None) -> LMResult:
         """Levenberg-Marquardt from the current estimate (:mod:`fejgraph.engine.lm`); the estimate is updated.
@@ -241,7 +224,6 @@ class Smoother(Window):
         lin = None
         if slots:
             subs = {id(g): gtsam.NonlinearFactorGraph() for g in (self._free_g, self._fe_j, self._fe_h)}
-            subs[id(self._fe_a)] = subs[id(self._fe_j)]
             for i in slots:
                 subs[id(self._graph_of(i))].push_back(self.factors[i])
             qr = self.lm.qr and not subs[id(self._fe_h)].nrFactors()

@@ -1,9 +1,9 @@
 """The window of a fixed-lag smoother: GTSAM values and factors in GTSAM's slot layout, with first estimates.
 
 A factor's slot is its index, as in GTSAM's own smoothers: a removed factor leaves a hole, and holes
-are reused first-in first-out. Each slot is kept in one of five ``NonlinearFactorGraph`` s by what its
-linearization needs (free; first-estimate Jacobian form with some key free; with every key at a first
-estimate; Hessian form, e.g. smart factors), and in the graph of all factors. Keys have a value, a
+are reused first-in first-out. Each slot is kept in one of three ``NonlinearFactorGraph`` s by what its
+linearization needs (free; on a first-estimate key in Jacobian form; in Hessian form, e.g. smart
+factors), and in the graph of all factors. Keys have a value, a
 dimension, a GTSAM type (read once), and possibly a first estimate, which never changes while the key is
 in the window; a key that leaves (marginalized or discarded) cannot come back. The estimator on the
 window is :class:`fejgraph.engine.smoother.Smoother`.
@@ -45,16 +45,15 @@ class Window:
 
     # ------------------------------------------------------------------ graphs
     # Graphs in GTSAM's slot layout (a hole is a null factor, as in GTSAM's own smoothers): every
-    # factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor) with some
-    # key without a first estimate (relinearized at the mixed point every iteration) and with all
-    # keys at first estimates (their Jacobian is constant: linearized once per structure); the
-    # first-estimate ones in Hessian form (smart factors).
+    # factor; the free ones; the first-estimate ones in Jacobian form (NoiseModelFactor: Jacobian at
+    # the mixed point, residual at the estimate); the first-estimate ones in Hessian form (smart factors).
+    # GTSAM's linearization and augmentedJacobian/Hessian skip the holes, so the graphs are used as held.
     def _graph_list(self) -> tuple:
-        return (self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h)
+        return (self._all, self._free_g, self._fe_j, self._fe_h)
 
     def _rebuild_graphs(self) -> None:
         n = len(self.factors)
-        self._all, self._free_g, self._fe_j, self._fe_a, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(5))
+        self._all, self._free_g, self._fe_j, self._fe_h = (gtsam.NonlinearFactorGraph() for _ in range(4))
         for g in self._graph_list():
             g.resize(n)
         self._slot_graph = [None] * n
@@ -76,9 +75,7 @@ class Window:
     def _classify(self, i: int) -> gtsam.NonlinearFactorGraph:
         if i not in self.fe_slots:
             return self._free_g
-        if not isinstance(self.factors[i], gtsam.NoiseModelFactor):
-            return self._fe_h
-        return self._fe_a if all(self.first.exists(k) for k in self.slot_keys[i]) else self._fe_j
+        return self._fe_j if isinstance(self.factors[i], gtsam.NoiseModelFactor) else self._fe_h
 
     def _place(self, i: int, f) -> None:
         if i >= self._all.size():

@@ -307,7 +307,7 @@ def test_blas_limited_to_one_thread_inside_update():
 
 def test_dense_system_equals_factor_graph_system():
     """The dense normal equations (small windows) are the factor-graph system's, first-estimate factors
-    with all keys at first estimates (constant Jacobians, cached) and with some not, alike."""
+    with all keys at first estimates and with some not, alike."""
     rng = np.random.default_rng(11)
     values, graph = _graph_for("Pose3", rng)
     core = Smoother(Variant.FEJ)
@@ -315,7 +315,8 @@ def test_dense_system_equals_factor_graph_system():
     core.add_factors(graph)
     core.optimize()
     core.record_first_estimates([X(1), X(2)])        # between(x1, x2): all keys FE; between(x0, x1): partly
-    assert core._fe_a.nrFactors() >= 1 and core._fe_j.nrFactors() >= 1
+    all_first = [all(core.first.exists(k) for k in core.slot_keys[i]) for i in core.fe_slots]
+    assert any(all_first) and not all(all_first)
     core.values = core.values.retract(_random_delta(core, rng))
     dense = core.system_at(core.values)
     order = gtsam.Ordering()
@@ -440,7 +441,7 @@ def test_removed_factors_leave_every_graph():
         sm.update(g, v, ts)
     core = sm.core
     active = {i for i, f in enumerate(core.factors) if f is not None}
-    parts = (core._free_g, core._fe_j, core._fe_a, core._fe_h)
+    parts = (core._free_g, core._fe_j, core._fe_h)
     held = [{i for i in range(g.size()) if g.at(i) is not None} for g in parts]
     assert set().union(*held) == active and sum(map(len, held)) == len(active)   # each in exactly one
     assert {i for i in range(core._all.size()) if core._all.at(i) is not None} == active

@@ -298,10 +298,7 @@ def _dense_reference(core, vals):
     """``(keys, layout, H, g)``: the window's dense FEJ normal equations at ``vals`` over all keys."""
     keys = list(core.dims)
     kl = KeyLayout(keys, core.dims)
-    fe = gtsam.NonlinearFactorGraph()
-    fe.push_back(core._fe_j)
-    fe.push_back(core._fe_a)
-    H, g = fej_normal_equations(core._free_g, fe, core._fe_h, vals, core.first, kl)
+    H, g = fej_normal_equations(core._free_g, core._fe_j, core._fe_h, vals, core.first, kl)
     return keys, kl, H, g
 
 

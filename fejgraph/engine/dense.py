@@ -16,6 +16,8 @@ Frozen keys (FIXED) are left out of the solve: ``dx_k = 0``.
 """
 from __future__ import annotations
 
+from collections import deque
+
 import gtsam
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
@@ -84,7 +86,7 @@ class DenseLayout:
         self.dims = core.dims
         self.dims_list = [core.dims[k] for k in self.keys]
         _columns_of(self)
-        self.slices = [(k, slice(j, j + d)) for k, j, d in zip(self.keys, self.offsets, self.dims_list)]
+        self.splits = self.offsets[1:]          # np.split points of a step into its keys' pieces
         self.frozen = set(core.frozen)
         self.fe = core._fe_j
         self.has_fe = bool(self.fe.nrFactors())
@@ -113,19 +115,20 @@ class DenseSystem:
         self.min_diagonal = min_diagonal     # diagonal damping (LMSettings.diagonal_damping), else lambda I
         n = lay.n
         self.augmented = _assemble(free_graph, lay.fe if lay.has_fe else None, fe_hessian, values, first, lay)
-        self.H, self.g = np.ascontiguousarray(self.augmented[:n, :n]), self.augmented[:n, n].copy()
+        self.H, self.g = self.augmented[:n, :n], self.augmented[:n, n].copy()   # H: a view (solve copies it)
         self.keys, self.offsets, self.dims_list, self.n, self.free = lay.keys, lay.offsets, lay.dims_list, n, lay.free
 
     def solve(self, lam: float) -> gtsam.VectorValues:
         H, g = self.H, self.g
         if self.free is not None:
             H, g = H[np.ix_(self.free, self.free)], g[self.free]
-        A = H.copy()                 # C order; H is exactly symmetric, so A.T (Fortran order) is A for LAPACK
+        A = np.array(H, order="F")   # a copy in LAPACK's order (GTSAM's augmentedHessian is column-major)
+        diag = A.T.reshape(-1)[::len(g) + 1]      # a view of the diagonal (A.T is C-contiguous)
         if self.min_diagonal is None:
-            A.flat[::len(g) + 1] += lam
+            diag += lam
         else:
-            A.flat[::len(g) + 1] += lam * np.maximum(np.diag(H), self.min_diagonal)
-        c, info = dpotrf(A.T, lower=0, clean=0, overwrite_a=1)
+            diag += lam * np.maximum(np.diag(H), self.min_diagonal)
+        c, info = dpotrf(A, lower=0, clean=0, overwrite_a=1)
         if info != 0:
             self._raise(info - 1 if info > 0 else 0)
         x, info = dpotrs(c, g, lower=0)
@@ -134,9 +137,7 @@ class DenseSystem:
             full[self.free] = x
             x = full
         out = gtsam.VectorValues()
-        insert = out.insert
-        for k, sl in self.layout.slices:
-            insert(k, x[sl])
+        deque(map(out.insert, self.keys, np.split(x, self.layout.splits)), maxlen=0)   # one insert per key, in C
         return out
 
     def _raise(self, col: int) -> None:
@@ -194,22 +195,24 @@ def _ordering(layout) -> gtsam.Ordering:
     return o
 
 
-def _fe_map(layout, fe_keys, dims) -> tuple[np.ndarray, np.ndarray] | None:
-    """(columns of ``[A | b]`` in sorted key order, their system columns) for the keys in ``layout``;
-    ``None`` when they are the layout's keys in its order (the identity)."""
+def _fe_map(layout, fe_keys, dims) -> list[tuple[slice, slice]] | None:
+    """Runs ``(columns of [A | b] in sorted key order, their system columns)`` for the keys in ``layout``,
+    adjacent keys merged into one run; ``None`` when they are the layout's keys in its order (the identity)."""
     fe_keys = [int(k) for k in fe_keys]
     if fe_keys == layout.keys:
         return None
-    src, dst, o = [], [], 0
+    runs, o = [], 0
     for k in fe_keys:
         d = dims[k]
         t = layout.pos.get(k)
         if t is not None:
             j = layout.offsets[t]
-            src.extend(range(o, o + d))
-            dst.extend(range(j, j + d))
+            if runs and runs[-1][0].stop == o and runs[-1][1].stop == j:
+                runs[-1] = (slice(runs[-1][0].start, o + d), slice(runs[-1][1].start, j + d))
+            else:
+                runs.append((slice(o, o + d), slice(j, j + d)))
         o += d
-    return np.asarray(src, np.int64), np.asarray(dst, np.int64)
+    return runs
 
 
 def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gtsam.Values, layout) -> np.ndarray:
@@ -259,8 +262,9 @@ def _assemble(free_graph, fe_graph, fe_hessian, values: gtsam.Values, first: gts
         if layout.fe_map is _IDENTITY:
             Hl[:n, n] += gc
         else:
-            src, dst = layout.fe_map
-            Hl[dst, n] += gc[src]
+            col = Hl[:, n]
+            for src, dst in layout.fe_map:
+                col[dst] += gc[src]
     for k, gk in corr.items():
         t = layout.pos.get(k)
         if t is not None:

@@ -296,10 +296,10 @@ class Window:
 
     # ------------------------------------------------------------------ transactions
     def snapshot(self) -> dict:
+        """The window's state (``key_slots`` is not copied: :meth:`restore` derives it from ``slot_keys``)."""
         return {"values": gtsam.Values(self.values), "first": gtsam.Values(self.first), "types": dict(self.types),
                 "dims": dict(self.dims), "frozen": set(self.frozen), "marginalized": set(self.marginalized),
-                "factors": list(self.factors), "slot_keys": list(self.slot_keys),
-                "key_slots": {k: set(v) for k, v in self.key_slots.items()}, "fe_slots": set(self.fe_slots),
+                "factors": list(self.factors), "slot_keys": list(self.slot_keys), "fe_slots": set(self.fe_slots),
                 "prior_slots": set(self.prior_slots), "holes": deque(self._holes),
                 "retired": set(self.__dict__.get("_retired", ()))}
 
@@ -308,7 +308,10 @@ class Window:
         self.types, self.dims = dict(snap["types"]), dict(snap["dims"])
         self.frozen, self.marginalized = set(snap["frozen"]), set(snap["marginalized"])
         self.factors, self.slot_keys = list(snap["factors"]), list(snap["slot_keys"])
-        self.key_slots = {k: set(v) for k, v in snap["key_slots"].items()}
+        self.key_slots = {k: set() for k in self.dims}
+        for i, ks in enumerate(self.slot_keys):
+            for k in ks or ():
+                self.key_slots[k].add(i)
         self.fe_slots, self.prior_slots = set(snap["fe_slots"]), set(snap["prior_slots"])
         self._holes = deque(snap["holes"])
         if "_retired" in self.__dict__ or snap["retired"]:      # KEEP's retired poses (engine.marginalize)

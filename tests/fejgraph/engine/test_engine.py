@@ -281,10 +281,12 @@ def test_underconstrained_marginalization_is_atomic():
                       gtsam.PriorFactorPoint2(L(0), np.array([1.0, 1.0]), gtsam.noiseModel.Isotropic.Sigma(2, 0.1)),
                       gtsam.BearingFactor2D(X(0), L(0), gtsam.Rot2(0.7), gtsam.noiseModel.Isotropic.Sigma(1, 0.1))])
     snap = core.snapshot()
+    key_slots = {k: set(v) for k, v in core.key_slots.items()}
     with pytest.raises(UnderconstrainedError, match="x0"):
         core.marginalize([X(0)])          # x0 is seen by one bearing only: its information is singular
     assert core.values.equals(snap["values"], 0.0) and core.first.size() == 0
     assert core.factors == snap["factors"] and core.exists(X(0))
+    assert core.key_slots == key_slots    # derived again from the slots' keys
 
 
 def test_blas_limited_to_one_thread_inside_update():

@@ -16,8 +16,9 @@ from collections import deque
 import gtsam
 import numpy as np
 
+from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
 from fejgraph.engine.value_types import default_has_first_estimate, typed_value, value_type
-from fejgraph.errors import DuplicateKeyError, InvalidMeasurementError, MarginalizedKeyError, UnknownKeyError, key_name
+from fejgraph.errors import key_name
 
 __all__ = ["Window"]
 
@@ -165,10 +166,7 @@ class Window:
         return typed_value(self.values, key, self.type_of(key))
 
     def _check_key(self, key: int) -> None:
-        if key not in self.dims:
-            if key in self.marginalized:
-                raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window")
-            raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
+        check_known(key, self.dims, self.marginalized)
 
     # ------------------------------------------------------------------ mutations
     def insert(self, values: gtsam.Values) -> None:
@@ -179,16 +177,8 @@ class Window:
         for a finite value); nothing is inserted then."""
         keys = [int(k) for k in values.keys()]
         dims = values.dims()
-        for k in keys:
-            if k in self.dims:
-                raise DuplicateKeyError(f"key {key_name(k)} already has a value in the smoother")
-            if k in self.marginalized:
-                raise MarginalizedKeyError(f"key {key_name(k)} was marginalized out of the window and cannot be "
-                                           "inserted again")
-        d = values.localCoordinates(values)
-        if not np.isfinite(d.vector()).all():
-            bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
-            raise InvalidMeasurementError(f"value of key {key_name(bad)} is not finite (NaN or inf)")
+        check_new_keys(keys, self.dims, self.marginalized)
+        check_values_finite(values, keys)
         self.values.insert(values)
         for k in keys:
             self.dims[k] = int(dims[k])
@@ -196,16 +186,14 @@ class Window:
         self._changed()
 
     def add_factors(self, factors) -> list[int]:
-        """Add factors (any ``gtsam.NonlinearFactor``) on keys in the window; returns their slots."""
+        """Add factors (any ``gtsam.NonlinearFactor``) on keys in the window; returns their slots. A factor
+        on a key not in the window raises (:func:`~fejgraph.engine.admission.check_factor_keys`) before
+        any is added."""
+        factors = list(factors)
+        check_factor_keys(factors, self.dims, self.marginalized)
         slots = []
         for f in factors:
             keys = tuple(int(k) for k in f.keys())
-            for k in keys:
-                if k not in self.dims:
-                    if k in self.marginalized:
-                        raise MarginalizedKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which was "
-                                                   "already marginalized")
-                    raise UnknownKeyError(f"factor {type(f).__name__} on key {key_name(k)}, which has no value")
             if self._holes:
                 i = self._holes.popleft()
                 self.factors[i], self.slot_keys[i] = f, keys

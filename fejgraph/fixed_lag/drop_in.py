@@ -10,12 +10,12 @@ import numpy as np
 from fejgraph.engine.blas import blas_limit
 from fejgraph.engine.smoother import Smoother
 from fejgraph.engine.value_types import typed_value, value_type
-from fejgraph.errors import DuplicateKeyError, MarginalizedKeyError, UnknownKeyError, key_name
+from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
+from fejgraph.errors import MarginalizedKeyError, UnknownKeyError, key_name
 from fejgraph.fixed_lag.convert import as_factors, as_stamps, check_blas_threads, check_lag, parse_variant
 from fejgraph.fixed_lag.core_window import CoreWindow
 from fejgraph.fixed_lag.lock_window import LockWindow
 from fejgraph.fixed_lag.params import lm_settings
-from fejgraph.fixed_lag.validate import check_values_finite
 from fejgraph.variants import Variant
 
 __all__ = ["FixedLagSmoother"]
@@ -118,15 +118,10 @@ class FixedLagSmoother:
         return res
 
     def _validate(self, factors, theta, new_keys, stamps, remove) -> None:
+        """The update's input, checked before anything changes (for GTSAM's own smoothers too)."""
         new = set(new_keys)
         active = self._order
-        for k in new_keys:
-            if k in active:
-                raise DuplicateKeyError(f"key {key_name(k)} is already in the smoother; a key is inserted once "
-                                        "(give it a new timestamp to keep it in the window)")
-            if k in self._ever:
-                raise MarginalizedKeyError(f"key {key_name(k)} was marginalized out of the window and cannot be "
-                                           "inserted again; use a new key")
+        check_new_keys(new_keys, active, self._ever, " (give it a new timestamp to keep it in the window)")
         for k in stamps:
             if k not in new and k not in active:
                 if k in self._ever:
@@ -136,15 +131,7 @@ class FixedLagSmoother:
         for i, f in enumerate(factors):
             if not isinstance(f, gtsam.NonlinearFactor):
                 raise TypeError(f"new factor {i} is a {type(f).__name__}, not a gtsam.NonlinearFactor")
-            for k in f.keys():
-                if k in new or k in active:
-                    continue
-                k = int(k)
-                if k in self._ever:
-                    raise MarginalizedKeyError(f"new factor {i} ({type(f).__name__}) is on key {key_name(k)}, "
-                                               "which was already marginalized")
-                raise UnknownKeyError(f"new factor {i} ({type(f).__name__}) is on key {key_name(k)}, which has "
-                                      "no value (insert it in newTheta in the same update)")
+        check_factor_keys(factors, active, self._ever, new, " (insert it in newTheta in the same update)")
         n_slots = self._window.n_slots()
         for i in remove:
             if not 0 <= i < n_slots:
@@ -156,10 +143,7 @@ class FixedLagSmoother:
 
     # ------------------------------------------------------------------ queries
     def _check_key(self, key: int) -> None:
-        if key not in self._order:
-            if key in self._ever:
-                raise MarginalizedKeyError(f"key {key_name(key)} was marginalized out of the window")
-            raise UnknownKeyError(f"key {key_name(key)} has no value in the smoother")
+        check_known(key, self._order, self._ever)
 
     def calculateEstimate(self, keys=None):
         """All active values (``gtsam.Values``); ``keys`` a sequence: those; an int: that key's value, typed."""

@@ -1,4 +1,5 @@
-"""Checks on an update's new values and factors: finite values, valid noise models, finite errors.
+"""Checks on an update's new factors: valid noise models, finite errors (keys and values:
+:mod:`fejgraph.engine.admission`).
 
 Each failure raises an error naming the key or the factor (its index in the update, type and keys).
 """
@@ -11,20 +12,11 @@ import numpy as np
 
 from fejgraph.errors import ConfigError, InvalidMeasurementError, key_name
 
-__all__ = ["check_not_constrained", "check_values_finite", "name_invalid", "noise_sigmas_valid"]
+__all__ = ["check_not_constrained", "name_invalid", "noise_sigmas_valid"]
 
 
 def _keys_of(f) -> str:
     return ", ".join(key_name(int(k)) for k in f.keys())
-
-
-def check_values_finite(theta: gtsam.Values, keys) -> None:
-    """Every new value is finite (``x (-) x`` in its own chart is finite only then)."""
-    d = theta.localCoordinates(theta)
-    if np.isfinite(d.vector()).all():
-        return
-    bad = next(k for k in keys if not np.all(np.isfinite(d.at(k))))
-    raise InvalidMeasurementError(f"value of new key {key_name(bad)} is not finite (NaN or inf)")
 
 
 _VALID_MODELS: dict = {}      # id(model) -> (model, valid): models are shared by many factors

@@ -105,8 +105,13 @@ def test_stereo_non_positive_disparity(d):
 # ---------------------------------------------------------------------------- keys
 def test_unknown_duplicate_and_marginalized_keys():
     sm = small_smoother()
-    with pytest.raises(UnknownKeyError, match="factor GenericStereoFactor3D on key l42, which has no value"):
+    with pytest.raises(UnknownKeyError, match=r"factor 0 \(GenericStereoFactor3D\) is on key l42, which has no value"):
         sm.add_factors([gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(210.0, 200.0, 200.0), UNIT, X(0), L(42), CAL)])
+    n = sm.num_factors()
+    with pytest.raises(UnknownKeyError, match=r"factor 1 .* on key l42"):      # checked before any is added
+        sm.add_factors([stereo(sm, X(0), L(0)),
+                        gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(210.0, 200.0, 200.0), UNIT, X(0), L(42), CAL)])
+    assert sm.num_factors() == n
     with pytest.raises(UnknownKeyError, match="x9"):
         sm.estimate(X(9))
     with pytest.raises(UnknownKeyError, match="key x9 has no value"):
@@ -116,7 +121,7 @@ def test_unknown_duplicate_and_marginalized_keys():
     sm.add_factors([stereo(sm, p, lm) for p, lm in ((X(0), L(0)), (X(1), L(0)), (X(0), L(1)), (X(1), L(1)))])
     sm.optimize()
     keep_marginalize(sm, [X(0)])
-    with pytest.raises(MarginalizedKeyError, match="factor GenericStereoFactor3D on key x0, which was already marginalized"):
+    with pytest.raises(MarginalizedKeyError, match=r"factor 0 \(GenericStereoFactor3D\) is on key x0, which was already marginalized"):
         sm.add_factors([gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(210.0, 200.0, 200.0), UNIT, X(0), L(1), CAL)])
     with pytest.raises(MarginalizedKeyError, match="key x0 was marginalized out of the window and cannot be inserted again"):
         insert(sm, X(0), gtsam.Pose3())

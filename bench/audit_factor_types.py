@@ -48,7 +48,7 @@ import numpy as np  # noqa: E402
 from gtsam.symbol_shorthand import B, C, E, K, L, P, V, X  # noqa: E402
 
 import fejgraph  # noqa: E402
-from fejgraph.engine.value_types import value_type  # noqa: E402
+from custom_factors.values import value_type  # noqa: E402
 from fejgraph.gtsam_smoothers import batch_fixed_lag_covariance, smoother_graph  # noqa: E402
 
 N_STATES = 10

@@ -1,10 +1,12 @@
 """Typed access to ``gtsam.Values`` without knowing a value's type, and the FEJ mixed point.
 
-``gtsam.Values`` from Python has one getter per type (``atPose3``, ``atVector``, ...);
-:func:`value_at` tries them in turn (``fejgraph`` uses it too; :func:`key_name` names a key in
-messages). Trying a wrong
-getter raises and costs a few microseconds, so callers that read the same key again and
-again pass a ``cache`` dict that remembers which getter worked for each key.
+``gtsam.Values`` holds any type GTSAM knows (Pose2/3, Rot2/3, Point2/3, Unit3, NavState,
+``imuBias.ConstantBias``, vectors of any size, calibrations, cameras, ...), but Python has no typed
+``Values.at``: :func:`value_type` reads the stored type once per key from GTSAM's own type-mismatch
+message (one failed ``atDouble``: about 7 us) or a likely accessor, and :func:`value_at` then reads
+the value with ``Values.at<Type>`` (``fejgraph`` uses them too; :func:`key_name` names a key in
+messages). Callers that read the same key again and again pass a ``cache`` dict that remembers
+each key's accessor.
 
 The *mixed point* of a factor (DESIGN.md, "FEJ semantics") holds, for each of its keys,
 the key's first estimate where one exists and its current value otherwise:
@@ -15,31 +17,80 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+import re
+
 import gtsam
 import numpy as np
 
-#: Getter names tried in order. ``atVector`` before ``atDouble``: a Point3/Vector3 is a Vector.
-GETTERS = ("atPose3", "atVector", "atConstantBias", "atNavState", "atPose2", "atRot3", "atDouble")
+__all__ = ["value_type", "typed_value", "getter_for", "value_at", "insert_value", "MixedPoint", "mixed_values",
+           "key_dims", "pose_matrix", "point_array", "key_name"]
+
+_STORED = re.compile(r"type stored in Values is gtsam::GenericValue<(.+?)\s*> but requested")
+_EIGEN = re.compile(r"Eigen::Matrix<double, (-?\d+), (-?\d+)")
+_TEMPLATE = re.compile(r"^(\w+)<(\w+)>$")
+#: GTSAM's templated C++ names whose ``Values`` accessor is named otherwise
+_TEMPLATE_NAMES = {"SO<3>": "SO3", "SO<4>": "SO4", "SO<-1>": "SOn", "ExtendedPose3<-1, void>": "ExtendedPose3d",
+                   "ExtendedPose3<2, void>": "Se23"}
+
+def _name_of(cpp: str) -> str:
+    m = _EIGEN.match(cpp)
+    if m:
+        rows, cols = int(m.group(1)), int(m.group(2))
+        if cols == 1:
+            return {2: "Point2", 3: "Point3"}.get(rows, "Vector")
+        return "Matrix"
+    name = cpp.replace("gtsam::", "").replace("imuBias::", "")
+    name = _TEMPLATE_NAMES.get(name, name)
+    m = _TEMPLATE.match(name)
+    if m:      # PinholeCamera<Cal3_S2> -> PinholeCameraCal3_S2, PinholePose<Cal3DS2> -> PinholePoseCal3DS2
+        name = m.group(1) + m.group(2)
+    return name
+
+
+#: likely types per tangent dimension, tried first by their accessor (a success costs ~1 us, a
+#: type-mismatch exception far more)
+_LIKELY = {1: ("Double",), 2: ("Point2", "Unit3"), 3: ("Pose2", "Point3", "Rot3"), 6: ("Pose3", "ConstantBias"),
+           9: ("NavState",)}
+
+
+def value_type(values: gtsam.Values, key: int, dim: int | None = None) -> str:
+    """The accessor name of the type stored at ``key`` (``"Pose3"``, ``"Vector"``, ``"NavState"``, ...)."""
+    for name in _LIKELY.get(dim, ()):
+        try:
+            getattr(values, f"at{name}")(key)
+        except RuntimeError:
+            continue
+        if name in ("Point2", "Point3"):      # a dynamic Vector also reads as a fixed-size point
+            break
+        return name
+    try:
+        values.atDouble(key)
+        return "Double"
+    except RuntimeError as e:
+        m = _STORED.search(str(e))
+        if m is None:
+            raise
+        return _name_of(m.group(1))
+
+
+def typed_value(values: gtsam.Values, key: int, type_name: str):
+    """``values.at<type_name>(key)`` (dynamic vectors as ``atVector``)."""
+    return getattr(values, f"at{type_name}")(key)
 
 
 def getter_for(values: gtsam.Values, key: int, cache: dict | None = None) -> str:
-    """Name of the ``gtsam.Values`` getter that reads ``key`` (remembered in ``cache``)."""
+    """Name of the ``gtsam.Values`` accessor that reads ``key`` (``"at" +`` :func:`value_type`;
+    remembered in ``cache``)."""
     if cache is not None:
         name = cache.get(key)
         if name is not None:
             return name
     if not values.exists(key):
         raise KeyError(f"key {key_name(key)} has no value in the Values")
-    for name in GETTERS:
-        try:
-            getattr(values, name)(key)
-        except RuntimeError:
-            continue
-        if cache is not None:
-            cache[key] = name
-        return name
-    raise TypeError(f"key {key_name(key)} holds a value type custom_factors does not handle "
-                    f"(tried {', '.join(GETTERS)})")
+    name = "at" + value_type(values, key)
+    if cache is not None:
+        cache[key] = name
+    return name
 
 
 def value_at(values: gtsam.Values, key: int, cache: dict | None = None):
@@ -50,8 +101,10 @@ def value_at(values: gtsam.Values, key: int, cache: dict | None = None):
 # pybind11 resolves ``Values.insert(key, value)`` by trying its ~46 overloads in order; the
 # late ones (ConstantBias, NavState, double) cost about 25 us that way, 8 us when named by
 # keyword, and inserting a one-entry ``Values`` (overload 1) costs 0.4 us.
+# A numpy array is inserted as a dynamic Vector unless named: Point2/Point3 and Matrix by keyword.
 _INSERT_KW = {"atPose3": "pose3", "atVector": "vector", "atConstantBias": "constant_bias",
-              "atNavState": "nav_state", "atPose2": "pose2", "atRot3": "rot3", "atDouble": "c"}
+              "atNavState": "nav_state", "atPose2": "pose2", "atRot3": "rot3", "atDouble": "c",
+              "atPoint2": "point2", "atPoint3": "point3", "atMatrix": "matrix"}
 
 
 def insert_value(values: gtsam.Values, key: int, value, getter: str | None = None) -> None:

@@ -32,7 +32,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
 
-from fejgraph.engine.value_types import value_type  # noqa: E402
+from custom_factors.values import value_type  # noqa: E402
 from fejgraph.fixed_lag import FixedLagSmoother  # noqa: E402
 from fejgraph.incremental import IncrementalFEJSmoother  # noqa: E402
 from fejgraph.nullspace import POINT, POSE, analytic_nullspace  # noqa: E402

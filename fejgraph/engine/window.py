@@ -17,7 +17,8 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
-from fejgraph.engine.value_types import default_has_first_estimate, typed_value, value_type
+from custom_factors.values import typed_value, value_type
+from fejgraph.engine.value_types import default_has_first_estimate
 from fejgraph.errors import key_name
 
 __all__ = ["Window"]

@@ -9,7 +9,8 @@ import numpy as np
 
 from fejgraph.covariance import recover_covariance
 from fejgraph.engine.smoother import Smoother
-from fejgraph.engine.value_types import default_has_first_estimate, typed_value
+from custom_factors.values import typed_value
+from fejgraph.engine.value_types import default_has_first_estimate
 from fejgraph.fixed_lag.result import FixedLagSmootherResult
 from fejgraph.fixed_lag.validate import check_not_constrained, name_invalid, noise_sigmas_valid
 from fejgraph.fixed_lag.window import Window

@@ -9,7 +9,7 @@ import numpy as np
 
 from fejgraph.engine.blas import blas_limit
 from fejgraph.engine.smoother import Smoother
-from fejgraph.engine.value_types import typed_value, value_type
+from custom_factors.values import typed_value, value_type
 from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
 from fejgraph.errors import MarginalizedKeyError, UnknownKeyError, key_name
 from fejgraph.fixed_lag.convert import as_factors, as_stamps, check_blas_threads, check_lag, parse_variant

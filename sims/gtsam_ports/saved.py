@@ -14,7 +14,7 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
-from fejgraph.engine.value_types import typed_value, value_type
+from custom_factors.values import typed_value, value_type
 from fejgraph.io.results import write_json
 from sims.gtsam_ports.common import values_difference
 

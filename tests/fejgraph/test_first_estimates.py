@@ -64,13 +64,12 @@ def test_mixed_values_take_first_estimates_where_they_exist():
         fe.mixed_values(cur, [X(0), X(7)])
 
 
-def test_value_at_reads_any_supported_type_and_names_a_missing_key():
+def test_value_at_reads_any_type_and_names_a_missing_key():
     v = gtsam.Values()
     v.insert(X(0), gtsam.Pose2(1.0, 2.0, 0.3))
     v.insert(X(1), 2.5)
     assert value_at(v, X(0)).equals(gtsam.Pose2(1.0, 2.0, 0.3), 0.0) and value_at(v, X(1)) == 2.5
     with pytest.raises(KeyError, match="x5"):
         value_at(v, X(5))
-    v.insert(X(2), gtsam.Cal3_S2())
-    with pytest.raises(TypeError, match="x2 holds a value type"):
-        value_at(v, X(2))
+    v.insert(X(2), gtsam.Cal3_S2(500.0, 500.0, 0.0, 320.0, 240.0))
+    assert value_at(v, X(2)).equals(gtsam.Cal3_S2(500.0, 500.0, 0.0, 320.0, 240.0), 1e-12)

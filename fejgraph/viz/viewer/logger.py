@@ -270,7 +270,7 @@ class RerunLogger:
 def _window_states(smoother) -> dict:
     """``key -> (kind, value, first estimate or None)`` of the poses (4x4) and 3-vectors of a
     :class:`fejgraph.engine.Smoother`'s window: its values and first estimates."""
-    from fejgraph.engine.value_types import value_type
+    from custom_factors.values import value_type
 
     out = {}
     vals, first = smoother.values, smoother.first

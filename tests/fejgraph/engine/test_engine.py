@@ -455,7 +455,7 @@ def test_removed_factors_leave_every_graph():
                                         (lambda: gtsam.NavState(), "NavState"), (lambda: 1.5, "Double"),
                                         (lambda: gtsam.Cal3_S2(), "Cal3_S2"), (lambda: np.zeros(6), "Vector")])
 def test_value_type_names_the_stored_type(make, name):
-    from fejgraph.engine.value_types import value_type
+    from custom_factors.values import value_type
     v = gtsam.Values()
     v.insert(1, make())
     assert value_type(v, 1, v.dims()[1]) == name == value_type(v, 1)

@@ -11,7 +11,7 @@ import pytest
 
 from bench import audit_factor_types as audit
 from fejgraph import FixedLagSmoother
-from fejgraph.engine.value_types import value_type
+from custom_factors.values import value_type
 from fejgraph.errors import ConfigError
 
 #: cases a dedicated test covers at this size already (test_engine_schur), slow here (the Schur path)

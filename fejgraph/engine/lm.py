@@ -172,9 +172,10 @@ def hessian_diagonal(lin: gtsam.GaussianFactorGraph, dims: dict, floor: float) -
 
 
 def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, has_work: bool = True,
-                        err0: float | None = None) -> LMResult:
+                        err0: float | None = None, retract=None) -> LMResult:
     """Minimize ``error`` from ``values``; ``system_at(values)`` gives a system with ``solve(lambda) -> dx``;
-    ``err0``: ``error(values)`` if already evaluated."""
+    ``err0``: ``error(values)`` if already evaluated; ``retract(values, dx)``: the step's retraction
+    (default GTSAM's ``values.retract(dx)``)."""
     err0 = err = float(error(values)) if err0 is None else float(err0)
     it = trials = 0
     if err0 <= s.error_tol or not has_work:
@@ -186,7 +187,7 @@ def levenberg_marquardt(system_at, error, values: gtsam.Values, s: LMSettings, h
         while True:
             delta = system.solve(lam)
             trials += 1
-            cand = values.retract(delta)
+            cand = values.retract(delta) if retract is None else retract(values, delta)
             e = float(error(cand))
             if e < err:
                 values, err = cand, e

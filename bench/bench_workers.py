@@ -17,14 +17,13 @@ import platform
 import tempfile
 import time
 
-from sims.vo_experiment import run_vo_study
+from sims.vo_experiment import VoStudyConfig, run_vo_study
 
 
 def _sweep(out: str, args, workers: int) -> tuple[float, dict]:
     t0 = time.perf_counter()
-    summary = run_vo_study("stereo", runs=args.runs, seed=args.seed, duration_s=args.duration,
-                           variants=args.variants, out_dir=out, workers=workers, progress=False,
-                           window=args.window)
+    cfg = VoStudyConfig("stereo", duration_s=args.duration, variants=args.variants, window=args.window)
+    summary = run_vo_study(cfg, runs=args.runs, seed=args.seed, out_dir=out, workers=workers, progress=False)
     return time.perf_counter() - t0, summary
 
 

@@ -22,6 +22,7 @@ _EXPORTS = {
     "VinsFrontEndParams": "sims.vins_run",
     "run_vins": "sims.vins_run",
     # studies
+    "VoStudyConfig": "sims.vo_experiment",
     "run_vo_study": "sims.vo_experiment",
     "write_vo_report": "sims.vo_experiment",
     "format_table": "sims.vo_experiment",

@@ -2,10 +2,9 @@
 
     python -m sims.fixed_definitions --runs 4 --duration 60 --mono-duration 30 --seed 0 --out results/fixed-definitions
 
-Runs, per camera, ``fejgraph vo`` sweeps into ``OUT/<camera>-<name>``: FEJ and FIXED ``"blanket"`` on
-the kernel core (the study's), FIXED ``"blanket-prior"`` and ``"removed"`` on the engine core (the
-two cores agree to about 1e-3 relative on the same seeds); a finished sweep is resumed (skipped),
-so a second call only rewrites the table. Writes ``docs/figures/vo_fixed_definitions.md``
+Runs, per camera, ``fejgraph vo`` sweeps into ``OUT/<camera>-<name>``: FEJ and FIXED ``"blanket"``,
+FIXED ``"blanket-prior"`` and ``"removed"``; a finished sweep is resumed (skipped), so a second call only
+rewrites the table. Writes ``docs/figures/vo_fixed_definitions.md``
 (``--table``): ANEES (6, rot, pos) and RMSE per definition over runs ``0 .. runs-1`` of every
 sweep (the same seeds), with the paper's FE-VO values.
 """
@@ -17,13 +16,13 @@ from pathlib import Path
 from fejgraph.backends.vo_fixed import FIXED_DEFINITIONS
 from fejgraph.io.results import write_json, write_text
 
-from sims.vo_experiment import run_vo_study
+from sims.vo_experiment import VoStudyConfig, run_vo_study
 
 PAPER = {"mono": {"fej": 6.09, "fixed": 68.68}, "stereo": {"fej": 6.50, "fixed": 52.48}}
-#: (sweep name, variants, core, FIXED definition)
-SWEEPS = (("kernels", "fej,fixed", "kernels", "blanket"),
-          ("removed", "fixed", "engine", "removed"),
-          ("blanket-prior", "fixed", "engine", "blanket-prior"))
+#: (sweep name, variants, FIXED definition)
+SWEEPS = (("blanket", "fej,fixed", "blanket"),
+          ("removed", "fixed", "removed"),
+          ("blanket-prior", "fixed", "blanket-prior"))
 
 
 def run_all(runs: int, durations: dict, seed: int, out: Path, workers: int | None) -> dict:
@@ -35,11 +34,11 @@ def run_all(runs: int, durations: dict, seed: int, out: Path, workers: int | Non
     rows: dict = {}
     for camera, duration_s in durations.items():
         rows[camera] = {}
-        for name, variants, core, definition in SWEEPS:
+        for name, variants, definition in SWEEPS:
             d = out / f"{camera}-{name}"
             resume = (d / "sweep.json").exists()
-            run_vo_study(camera, runs, seed, duration_s, variants, d, workers=workers, resume=resume,
-                                   progress=False, core=core, fixed_definition=definition)
+            cfg = VoStudyConfig(camera, duration_s, variants, fixed_definition=definition)
+            run_vo_study(cfg, runs, seed, d, workers=workers, resume=resume, progress=False)
             recs = load_runs(d, runs=range(runs))
             for v in variants.split(","):
                 label = "FEJ" if v == "fej" else f"FIXED {definition}"
@@ -59,7 +58,7 @@ def table(rows: dict, runs: int, durations: dict, seed: int) -> str:
     out = [f"# FIXED (FE-VO) definitions, VO room, runs 0-{runs - 1}, base seed {seed}", "",
            "`python -m sims.fixed_definitions --runs %d --duration %g --mono-duration %g --seed %d`"
            % (runs, durations["stereo"], durations["mono"], seed), "",
-           "Definitions (`sims/vo_fixed.py`):", ""]
+           "Definitions (`fejgraph/backends/vo_fixed.py`):", ""]
     out += [f"- `{k}`: {v}" for k, v in FIXED_DEFINITIONS.items()]
     for camera, entries in rows.items():
         out += ["", f"## {camera}, {durations.get(camera, 0):g} s", "",

@@ -3,9 +3,10 @@
 Pieces, each usable on its own:
 
 - :func:`fejgraph.backends.make_vo_backend`: estimator variant -> VO back end (our smoother or GTSAM's);
+- :class:`VoStudyConfig`: which estimators on which simulation (checked when made);
 - :func:`vo_task`: one Monte-Carlo run, every variant on the *same* simulated
   measurements (the picklable task of :func:`sims.montecarlo.run_sweep`);
-- :func:`run_vo_study`: the sweep plus the report;
+- :func:`run_vo_study`: the sweep of a :class:`VoStudyConfig` plus the report;
 - :func:`write_vo_report`: summary, tables and figures from the saved runs only
   (what ``fejgraph report DIR`` calls; nothing is rerun).
 
@@ -25,11 +26,11 @@ import csv
 import io
 import os
 import platform
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from fejgraph.backends.factory import check_vo_backends, check_vo_options, make_vo_backend
+from fejgraph.backends.factory import BATCH_BACKENDS, check_vo_backends, make_vo_backend
 from fejgraph.blas_threads import limit_blas_threads
 from sims.cores import CORE, check_saved_core
 from fejgraph.errors import DataFormatError, FejgraphError
@@ -41,6 +42,7 @@ from sims.montecarlo import (RunFailure, SweepError, call_variant, check_sweep_f
                              run_sweep, saved_config, summarize_dir, write_summary)
 
 __all__ = [
+    "VoStudyConfig",
     "DEFAULT_VARIANTS",
     "ExperimentError",
     "parse_variants",
@@ -48,7 +50,7 @@ __all__ = [
     "run_vo_study",
     "write_vo_report",
     "check_out_dir",
-    "check_vo_settings",
+    "check_run_settings",
     "format_table",
     "saved_study_settings",
 ]
@@ -93,6 +95,65 @@ def parse_variants(names: str | Iterable[str]) -> list[Variant]:
     if not out:
         raise ExperimentError(f"no variant given; choose from {', '.join(v.value for v in Variant)}")
     return out
+
+
+@dataclass(frozen=True)
+class VoStudyConfig:
+    """One VO room study: which estimators on which simulation (the defaults: the README's short stereo
+    comparison). Checked when made: :class:`ExperimentError` names the first setting out of range."""
+
+    camera: str = "stereo"                       #: "stereo" (5 Hz, baseline 0.12 m) or "mono" (10 Hz, scale prior)
+    duration_s: float = 30.0                     #: simulated time per run, the same for every variant
+    #: names of :class:`fejgraph.variants.Variant` (a string ``"fej,standard"`` is split), in order, without repeats
+    variants: tuple[str, ...] = DEFAULT_VARIANTS
+    window: int = 40                             #: sliding-window size in poses (the paper's 40)
+    #: what BATCH runs on (:data:`fejgraph.backends.factory.BATCH_BACKENDS`, :func:`fejgraph.backends.make_vo_backend`)
+    batch_backend: str = "lm"
+    #: other :class:`sims.vo_room.VoRoomConfig` fields than the paper's defaults, e.g.
+    #: ``{"camera_direction": "inward", "wall_offset_m": 3.0}`` (recorded in the config)
+    room: dict = field(default_factory=dict)
+    #: what FIXED means (:data:`fejgraph.backends.vo_fixed.FIXED_DEFINITIONS`)
+    fixed_definition: str = "blanket"
+    #: when a landmark leaves the window under FEJ and STANDARD (:mod:`fejgraph.backends.vo_landmark_exit`)
+    landmark_exit: str = "last-observer"
+
+    def __post_init__(self):
+        from fejgraph.backends.vo_fixed import FIXED_DEFINITIONS
+        from fejgraph.backends.vo_landmark_exit import LANDMARK_EXITS
+        from sims.vo_room import VoRoomConfig
+
+        object.__setattr__(self, "variants", tuple(v.value for v in parse_variants(self.variants)))
+        object.__setattr__(self, "room", dict(self.room or {}))
+        if self.camera not in ("mono", "stereo"):
+            raise ExperimentError(f"camera must be 'mono' or 'stereo', got {self.camera!r}")
+        if self.window < 2:
+            raise ExperimentError(f"window must be >= 2 poses, got {self.window}")
+        try:
+            VoRoomConfig(camera=self.camera, duration_s=self.duration_s, window=self.window, **self.room)
+        except (TypeError, ValueError) as exc:
+            raise ExperimentError(f"invalid VO room setting: {exc}") from None
+        if self.batch_backend not in BATCH_BACKENDS:
+            raise ExperimentError(f"batch_backend must be one of {BATCH_BACKENDS}, got {self.batch_backend!r}")
+        try:
+            FIXED_DEFINITIONS.check(self.fixed_definition)
+            LANDMARK_EXITS.check(self.landmark_exit)
+        except ValueError as exc:
+            raise ExperimentError(str(exc)) from None
+
+    def sweep_params(self) -> dict:
+        """What ``--resume`` compares (and :func:`vo_task` receives): the fields and the core
+        (:data:`sims.cores.CORE`); ``room``, ``fixed_definition`` and ``landmark_exit`` only when not the
+        default, so that sweeps started before they existed resume with the same parameters."""
+        params = {"camera": self.camera, "duration_s": float(self.duration_s), "variants": list(self.variants),
+                  "window": int(self.window), "batch_backend": self.batch_backend}
+        if self.room:
+            params["room"] = self.room
+        params["core"] = CORE
+        if self.fixed_definition != "blanket":
+            params["fixed_definition"] = self.fixed_definition
+        if self.landmark_exit != "last-observer":
+            params["landmark_exit"] = self.landmark_exit
+        return params
 
 
 # ---------------------------------------------------------------------------- one run
@@ -145,16 +206,17 @@ def _machine() -> dict:
             "gtsam": ver("gtsam"), "numpy": ver("numpy")}
 
 
-def study_config(camera: str, duration_s: float, variants: Sequence[Variant], window: int,
-                 batch_backend: str, room: Mapping | None = None) -> dict:
+def study_config(cfg: VoStudyConfig) -> dict:
     """What ``sweep.json`` / ``summary.json`` record as ``config`` (besides the Monte-Carlo seeds)."""
     from sims.vo_room import VoRoomConfig
     from sims.vo_run import FrontEndParams
 
-    return {"experiment": EXPERIMENT, "camera": camera, "duration_s": float(duration_s), "window": int(window),
-            "variants": [v.value for v in variants], "batch_backend": batch_backend,
-            "vo_room": asdict(VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **(room or {}))),
-            "front_end": asdict(FrontEndParams()), "machine": _machine()}
+    return {"experiment": EXPERIMENT, "camera": cfg.camera, "duration_s": float(cfg.duration_s),
+            "window": int(cfg.window), "variants": list(cfg.variants), "batch_backend": cfg.batch_backend,
+            "vo_room": asdict(VoRoomConfig(camera=cfg.camera, duration_s=cfg.duration_s, window=cfg.window,
+                                           **cfg.room)),
+            "front_end": asdict(FrontEndParams()), "machine": _machine(), "core": CORE,
+            "fixed_definition": cfg.fixed_definition, "landmark_exit": cfg.landmark_exit}
 
 
 def check_out_dir(out_dir: str | Path, resume: bool = False, overwrite: bool = False) -> None:
@@ -165,59 +227,33 @@ def check_out_dir(out_dir: str | Path, resume: bool = False, overwrite: bool = F
     check_sweep_folder(out_dir, EXPERIMENT, resume, overwrite)
 
 
-def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_s: float = 30.0,
-                 variants: str | Sequence[str] = DEFAULT_VARIANTS, out_dir: str | Path = "results/vo",
+def run_vo_study(cfg: VoStudyConfig, runs: int = 4, seed: int = 0, out_dir: str | Path = "results/vo", *,
                  workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-                 progress: bool | None = None, *, window: int = 40, batch_backend: str = "lm",
-                 overwrite: bool = False, room: Mapping | None = None, per_variant: bool = True,
-                 fixed_definition: str = "blanket", landmark_exit: str = "last-observer") -> dict:
-    """Run the VO room Monte-Carlo study and write its results folder (module docstring).
+                 overwrite: bool = False, progress: bool | None = None, per_variant: bool = True) -> dict:
+    """Run the VO room Monte-Carlo study ``cfg`` and write its results folder (module docstring).
 
     Args:
-        camera: ``"stereo"`` (5 Hz, baseline 0.12 m) or ``"mono"`` (10 Hz, scale prior).
+        cfg: the study (:class:`VoStudyConfig`).
         runs: Monte-Carlo runs.
         seed: base seed (:func:`sims.montecarlo.run_seeds`).
-        duration_s: simulated time per run (the same for every variant).
-        variants: names of :class:`fejgraph.variants.Variant` (``"fej,standard,batch"``).
         workers: local processes (default ``os.cpu_count()``; 1 runs inline).
         scheduler: ``tcp://HOST:PORT`` of a Dask scheduler (extra ``dist``) instead of local processes.
         resume: skip runs already in ``out_dir``; ``overwrite``: delete ``out_dir/runs`` first.
         progress: progress bar on stderr (default: only if stderr is a terminal).
-        window: sliding-window size in poses (the paper's 40).
-        batch_backend: ``"lm"`` (GTSAM LM over all states, default), ``"isam2"`` or ``"smoother"``
-            (our LM over all states), see :func:`fejgraph.backends.make_vo_backend`.
-        room: other :class:`sims.vo_room.VoRoomConfig` fields than the paper's defaults, e.g.
-            ``{"camera_direction": "inward", "wall_offset_m": 3.0}`` (recorded in the config).
         per_variant: one work unit per (run, variant) (:func:`sims.montecarlo.run_sweep`): an
             interrupted sweep keeps the variants that finished; each rebuilds the run's dataset
             from its seeds (identical measurements, about 0.1 s).
-        fixed_definition: what FIXED means (:data:`fejgraph.backends.vo_fixed.FIXED_DEFINITIONS`); ``landmark_exit``:
-            when a landmark leaves the window under FEJ and STANDARD (:mod:`fejgraph.backends.vo_landmark_exit`).
 
-    Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError`
-    for an unknown variant or camera, a missing back end, or a folder that holds another sweep.
+    Returns the summary written to ``out_dir/summary.json``. Raises :class:`ExperimentError` for a
+    setting out of range or a folder that holds another sweep, and
+    :class:`fejgraph.backends.BackendError` for a missing back end.
     """
-    check_vo_settings(camera, runs, seed, duration_s, window, room, workers, scheduler)
-    vs = parse_variants(variants)
-    room = dict(room or {})
+    check_run_settings(runs, seed, workers, scheduler)
     check_out_dir(out_dir, resume, overwrite)
-    batch = check_vo_backends(vs, batch_backend)  # fail now, not once per run
-    names = [v.value for v in vs]
-    params = {"camera": camera, "duration_s": float(duration_s), "variants": names, "window": int(window),
-              "batch_backend": batch}
-    if room:  # only when set, so that sweeps started without it resume with the same params
-        params["room"] = room
-    params["core"] = CORE
-    check_vo_options(fixed_definition, landmark_exit)
-    if fixed_definition != "blanket":  # likewise
-        params["fixed_definition"] = fixed_definition
-    if landmark_exit != "last-observer":
-        params["landmark_exit"] = landmark_exit
+    check_vo_backends(cfg.variants, cfg.batch_backend)  # fail now, not once per run
     try:
-        run_sweep(vo_task, out_dir, variants=names, n_runs=int(runs), seed=int(seed), params=params,
-                  config={**study_config(camera, duration_s, vs, window, batch, room), "core": CORE,
-                          "fixed_definition": fixed_definition, "landmark_exit": landmark_exit},
-                  workers=workers,
+        run_sweep(vo_task, out_dir, variants=list(cfg.variants), n_runs=int(runs), seed=int(seed),
+                  params=cfg.sweep_params(), config=study_config(cfg), workers=workers,
                   scheduler_address=scheduler, resume=resume, overwrite=overwrite, progress=progress,
                   per_variant=per_variant)
     except ValueError as exc:
@@ -227,32 +263,20 @@ def run_vo_study(camera: str = "stereo", runs: int = 4, seed: int = 0, duration_
     return write_vo_report(out_dir)
 
 
-def check_vo_settings(camera: str, runs: int, seed: int, duration_s: float, window: int, room: Mapping | None = None,
-                      workers: int | None = None, scheduler: str | None = None) -> None:
-    """Raise :class:`ExperimentError` naming the first setting out of range: camera, runs, seed,
-    workers and scheduler (:func:`sims.montecarlo.check_sweep_settings`), window (>= 2) and the
-    room with the duration (:class:`sims.vo_room.VoRoomConfig`: every number finite and in range,
-    the duration up to :data:`sims.vo_room.MAX_DURATION_S`)."""
-    from sims.vo_room import VoRoomConfig
-
-    if camera not in ("mono", "stereo"):
-        raise ExperimentError(f"camera must be 'mono' or 'stereo', got {camera!r}")
+def check_run_settings(runs: int, seed: int, workers: int | None = None, scheduler: str | None = None) -> None:
+    """Raise :class:`ExperimentError` naming the first of runs, seed, workers and scheduler out of range
+    (:func:`sims.montecarlo.check_sweep_settings`)."""
     try:
         check_sweep_settings(runs, seed, workers, scheduler)
     except SweepError as exc:
         raise ExperimentError(str(exc)) from None
-    if window < 2:
-        raise ExperimentError(f"window must be >= 2 poses, got {window}")
-    try:
-        VoRoomConfig(camera=camera, duration_s=duration_s, window=window, **dict(room or {}))
-    except (TypeError, ValueError) as exc:
-        raise ExperimentError(f"invalid VO room setting: {exc}") from None
 
 
 def saved_study_settings(out_dir: str | Path) -> dict:
     """Settings of the VO room sweep saved in ``out_dir/sweep.json`` (for resuming with the same
-    ones): ``camera, runs, seed, duration_s, variants, window, batch_backend``, ``room`` (the
-    room settings other than the defaults, if any), ``fixed_definition`` and ``landmark_exit``. Raises
+    ones): ``runs``, ``seed`` and the :class:`VoStudyConfig` fields ``camera, duration_s, variants,
+    window, batch_backend``, ``room`` (the room settings other than the defaults, if any),
+    ``fixed_definition`` and ``landmark_exit``. Raises
     :class:`sims.montecarlo.ResumeError` if ``out_dir`` holds no VO room sweep, and :class:`ExperimentError`
     if it ran on a core this version does not have (:func:`sims.cores.check_saved_core`)."""
     cfg = resumable_config(out_dir, EXPERIMENT)

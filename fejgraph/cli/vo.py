@@ -1,6 +1,6 @@
 """'fejgraph vo': the VO room Monte-Carlo consistency study (Dong-Si & Mourikis 2012, Fig. 2/3).
 
-Wraps sims.vo_experiment.run_vo_study. Prints the per-variant table (ANEES, RMSE, step
+Wraps sims.vo_experiment.run_vo_study (a VoStudyConfig). Prints the per-variant table (ANEES, RMSE, step
 time, runs ok/failed) and writes DIR/summary.json, summary.md, summary.csv, consistency.png,
 nees_components.png, trajectories.png and DIR/runs/<variant>/run_<k>.npz. The defaults are a
 short stereo comparison (4 runs of 30 s, FEJ / STANDARD / BATCH; 3.2 minutes measured on two shared cores);
@@ -107,14 +107,12 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fejgraph.backends.factory import check_vo_options
-    from sims.vo_experiment import check_out_dir, check_vo_settings, format_table, parse_variants, run_vo_study
+    from sims.vo_experiment import VoStudyConfig, check_out_dir, check_run_settings, format_table, run_vo_study
 
     s, out, resume = resolve_settings(args)
-    variants = [v.value for v in parse_variants(s["variants"])]
-    check_vo_settings(s["camera"], s["runs"], s["seed"], s["duration_s"], s["window"], s["room"], args.workers,
-                      args.scheduler)
-    check_vo_options(s["fixed_definition"], s["landmark_exit"])
+    cfg = VoStudyConfig(**{k: s[k] for k in VoStudyConfig.__dataclass_fields__})
+    variants = list(cfg.variants)
+    check_run_settings(s["runs"], s["seed"], args.workers, args.scheduler)
     check_out_dir(out, resume, args.overwrite)
     check_save(args)
     if args.rerun or args.save:
@@ -128,11 +126,8 @@ def run(args: argparse.Namespace) -> int:
           f"{','.join(variants)}, window {s['window']}{room}, seed {s['seed']}, on {where} -> {out}"
           f"{' (resume)' if resume else ''}", file=sys.stderr)
     t0 = time.perf_counter()
-    summary = run_vo_study(s["camera"], s["runs"], s["seed"], s["duration_s"], variants, out,
-                           workers=workers, scheduler=args.scheduler, resume=resume, progress=args.progress,
-                           window=s["window"], batch_backend=s["batch_backend"], overwrite=args.overwrite,
-                           room=s["room"], fixed_definition=s["fixed_definition"],
-                           landmark_exit=s["landmark_exit"])
+    summary = run_vo_study(cfg, s["runs"], s["seed"], out, workers=workers, scheduler=args.scheduler, resume=resume,
+                           progress=args.progress, overwrite=args.overwrite)
     wall = time.perf_counter() - t0
     print(format_table(summary), end="")
     figures = [p.name for p in sorted(out.glob("*.png"))]

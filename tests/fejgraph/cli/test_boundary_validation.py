@@ -61,10 +61,12 @@ def test_euroc_refuses_absurd_durations(value, tmp_path, capsys):
                                         ({"duration_s": 1e9}, "duration_s .*1000000000"),
                                         ({"runs": 10**6}, "runs .*1000000"), ({"workers": 10**5}, "workers .*100000")])
 def test_the_vo_study_function_refuses_them_too(kw, needle, tmp_path):
-    from sims.vo_experiment import ExperimentError, run_vo_study
+    from sims.vo_experiment import ExperimentError, VoStudyConfig, run_vo_study
 
+    study = {k: kw.pop(k) for k in list(kw) if k in VoStudyConfig.__dataclass_fields__}
     with pytest.raises(ExperimentError, match=needle):
-        run_vo_study(**{"runs": 1, "duration_s": 1.0, "variants": "fej", "out_dir": tmp_path / "x", "workers": 1, **kw})
+        run_vo_study(VoStudyConfig(**{"duration_s": 1.0, "variants": "fej", **study}),
+                     **{"runs": 1, "out_dir": tmp_path / "x", "workers": 1, **kw})
     assert not (tmp_path / "x").exists()
 
 

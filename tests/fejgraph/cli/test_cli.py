@@ -194,8 +194,8 @@ def test_a_study_without_gtsams_back_ends_fails_before_it_starts(monkeypatch, tm
 
     monkeypatch.setitem(sys.modules, "fejgraph.backends.gtsam_vo", None)  # import now fails
     with pytest.raises(BackendError, match="gtsam_vo"):
-        ve.run_vo_study(runs=1, duration_s=1.0, variants="lock-incremental", batch_backend="smoother",
-                        out_dir=tmp_path / "unused", workers=1)
+        ve.run_vo_study(ve.VoStudyConfig(duration_s=1.0, variants="lock-incremental", batch_backend="smoother"),
+                        runs=1, out_dir=tmp_path / "unused", workers=1)
     assert not (tmp_path / "unused").exists()
 
 
@@ -216,10 +216,11 @@ def test_sweeps_refuse_to_resume_on_a_removed_core(tmp_path):
     from sims.vins_experiment import VinsStudyConfig, run_vins_study
     from sims.vins_experiment import saved_study_settings as vins_saved
     from fejgraph.errors import FejgraphError
-    from sims.vo_experiment import run_vo_study
+    from sims.vo_experiment import VoStudyConfig, run_vo_study
     from sims.vo_experiment import saved_study_settings as vo_saved
 
-    run_vo_study(runs=1, duration_s=0.6, variants="fej", out_dir=tmp_path / "vo", workers=1, progress=False)
+    run_vo_study(VoStudyConfig(duration_s=0.6, variants="fej"), runs=1, out_dir=tmp_path / "vo", workers=1,
+                 progress=False)
     cfg = VinsStudyConfig(policies=("keep",), fej=(True,), clones=(1,), duration_s=0.6, references=())
     run_vins_study(cfg, 1, 0, tmp_path / "vins", workers=1, progress=False)
     assert vo_saved(tmp_path / "vo")["camera"] == "stereo" and vins_saved(tmp_path / "vins")["policies"] == ("keep",)

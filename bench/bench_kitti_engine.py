@@ -23,10 +23,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from realdata.backends import vo_backend_kit  # noqa: E402
 from fejgraph.io.kitti_vo import read_kitti_vo  # noqa: E402
 from realdata.kitti_frontend import kitti_front_end  # noqa: E402
-from realdata.kitti_run import BackendKit, run_kitti_variant  # noqa: E402
+from realdata.kitti_run import kitti_backend, run_kitti_variant  # noqa: E402
 
 
 def _prior_stats(sm) -> tuple[int, int, int]:
@@ -39,12 +38,11 @@ def _prior_stats(sm) -> tuple[int, int, int]:
 
 
 def run(fe, data, window: int, sparse: bool) -> dict:
-    kit = vo_backend_kit("smoother")
     cpu, wall, stats, cov = [], [], [], []
     acc = [0.0]
 
     def make(*a):
-        b = kit.make_backend(*a)
+        b = kitti_backend(*a)
         step = b.step
         sm = b.smoother
         covariance = getattr(sm, "covariance", None)
@@ -71,8 +69,7 @@ def run(fe, data, window: int, sparse: bool) -> dict:
         b.step = timed
         return b
 
-    r = run_kitti_variant(fe, data, "fej", BackendKit(make, kit.stereo_obs, kit.pose_prior), window,
-                          sparse_keep=sparse)
+    r = run_kitti_variant(fe, data, "fej", window, sparse_keep=sparse, make_backend=make)
     s = np.array(stats).reshape(-1, 3)
     return {"T": r.T_est, "cpu": np.asarray(cpu), "cov": np.asarray(cov), "wall": np.asarray(wall), "seq": float(r.t[-1] - r.t[0]) + 0.1,
             "cov_cpu": (r.wall_total_s, r.cpu_s), "stats": s.max(axis=0) if len(s) else (0, 0, 0), "error": r.error,

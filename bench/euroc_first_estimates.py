@@ -22,21 +22,19 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fejgraph.data import path as data_path  # noqa: E402
-from realdata.backends import vio_backend_kit  # noqa: E402
 from fejgraph.io.eqvio_csv import read_eqvio_csv  # noqa: E402
 from fejgraph.io.results import write_json  # noqa: E402
 from fejgraph.io.trajectory import read_tum  # noqa: E402
-from realdata.euroc_vio import EurocVioParams, run_vio  # noqa: E402
+from realdata.euroc_vio import EurocVioParams, run_vio, vio_backend  # noqa: E402
 from fejgraph.trajectory_metrics import align_pos_yaw, associate  # noqa: E402
 
 GT = data_path("euroc-v1_01-gt")
 
 
 def instrumented_run(data, variant, policy, window):
-    kit = vio_backend_kit()
     p = EurocVioParams(window=window)
     sigma = p.sigma_px / np.array([data.intrinsics.fx, data.intrinsics.fy])
-    be = kit.make_backend(variant, policy, np.asarray(data.T_imu_cam, float), sigma, p.window, p.clones)
+    be = vio_backend(variant, policy, np.asarray(data.T_imu_cam, float), sigma, p.window, p.clones)
     sm = be.smoother
     clone_of: dict[int, int] = {}      # pose / vel key -> frame index
     first: dict[int, tuple[int, np.ndarray]] = {}
@@ -64,7 +62,7 @@ def instrumented_run(data, variant, policy, window):
         return res
 
     be.step, sm._marginalize = step, marg
-    r = run_vio(data, be, kit, p)
+    r = run_vio(data, be, p)
     return r, clone_of, first, final, fe_check
 
 

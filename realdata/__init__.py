@@ -2,18 +2,18 @@
 front end :mod:`.kitti_frontend`), EuRoC V1_01 VIO (:mod:`.euroc_run`, front end :mod:`.euroc_vio`),
 KITTI GNSS/INS (:mod:`.gnss_kitti`), and their shared evaluation and report plumbing (:mod:`.report`).
 
-The runs take their back ends as a kit (:class:`.kitti_run.BackendKit`, :class:`.euroc_vio.VioBackendKit`);
-:mod:`.backends` builds the kits of :mod:`fejgraph.backends`, which the CLI uses. The public names below are
-re-exported here (imported from their modules on first use)::
+The runs drive the back ends of :mod:`fejgraph.backends` (:func:`.kitti_run.kitti_backend`,
+:func:`.euroc_vio.vio_backend`), as the simulations do. The public names below are re-exported here
+(imported from their modules on first use)::
 
-    from realdata import kitti_front_end, run_kitti, vo_backend_kit
+    from realdata import kitti_front_end, run_kitti
 """
 from fejgraph._exports import lazy_exports
 
 _EXPORTS = {
     # KITTI 00 stereo VO
     "KittiFrontEndParams": "realdata.kitti_frontend",
-    "BackendKit": "realdata.kitti_run",
+    "kitti_backend": "realdata.kitti_run",
     "kitti_front_end": "realdata.kitti_frontend",
     "run_kitti_variant": "realdata.kitti_run",
     "run_kitti": "realdata.kitti_run",
@@ -25,7 +25,7 @@ _EXPORTS = {
     "run_euroc": "realdata.euroc_run",
     "format_euroc_table": "realdata.euroc_run",
     "EurocVioParams": "realdata.euroc_vio",
-    "VioBackendKit": "realdata.euroc_vio",
+    "vio_backend": "realdata.euroc_vio",
     "run_vio": "realdata.euroc_vio",
     # KITTI GNSS/INS
     "GnssConfig": "realdata.gnss_kitti",
@@ -35,10 +35,7 @@ _EXPORTS = {
     "build_summary": "realdata.gnss_report",
     "format_gnss_table": "realdata.gnss_report",
     "write_gnss_report": "realdata.gnss_report",
-    # back ends and evaluation
-    "vo_backend_kit": "realdata.backends",
-    "vio_backend_kit": "realdata.backends",
-    "register_vio_variants": "realdata.backends",
+    # evaluation
     "evaluate_trajectory": "realdata.report",
 }
 __all__ = list(_EXPORTS)

@@ -5,8 +5,8 @@ A variant is a function ``run(dataset, policy, options) -> VariantOutput`` regis
 name with :func:`register_euroc_variant`. ``eqvio`` (GTSAM's equivariant filter,
 :mod:`fejgraph.backends.eqvio`) is registered here; it has no marginalization policy and runs once
 whatever ``policies`` asks. The smoother variants (``fej``, ``standard``, ``fixed``, ``batch``,
-``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`realdata.euroc_vio`,
-registered by ``realdata.backends.register_vio_variants`` (the VINS back ends of :mod:`fejgraph.backends`).
+``lock-batch``, ``lock-incremental``) come from the VIO front end :mod:`realdata.euroc_vio` on the VINS
+back ends of :mod:`fejgraph.backends`, registered when this module is imported.
 Asking for a variant nobody registered raises :class:`VariantNotAvailable` naming it. A variant is registered like::
 
     from realdata.euroc_run import VariantOutput, register_euroc_variant
@@ -122,7 +122,7 @@ def _check_available(variants: Sequence[str]) -> None:
     if missing:
         raise VariantNotAvailable(
             f"variant(s) {', '.join(missing)} not available on EuRoC: not registered (the smoother variants "
-            f"come from realdata.euroc_vio via realdata.backends.register_vio_variants); "
+            f"come from realdata.euroc_vio.register_euroc_vio_variants); "
             f"available now: {', '.join(available_euroc_variants())}")
 
 
@@ -300,3 +300,9 @@ EUROC_COLUMNS = (("ATE pos+yaw [m]", "ate_pos_m", ".4f"), ("ATE SE3 [m]", "ate.s
 
 def format_euroc_table(summary: Mapping) -> str:
     return format_results_table(summary["results"], EUROC_COLUMNS)
+
+
+# the smoother variants of the VIO front end (last: it registers them with this module)
+from realdata.euroc_vio import register_euroc_vio_variants  # noqa: E402
+
+register_euroc_vio_variants()

@@ -50,8 +50,8 @@ Output: the latest clone's pose after each step (the online estimate) and its ma
 (GTSAM's Pose3 chart), at the frame stamps. ``wall_s`` / ``cpu_s`` time the whole loop
 (preintegration, front end and back end; loading and the covariance queries excluded).
 
-The back end and its measurement records come from a
-:class:`VioBackendKit` (:func:`realdata.backends.vio_backend_kit` wires the VINS back ends of :mod:`fejgraph.backends`).
+The back end is one of :mod:`fejgraph.backends` (:func:`vio_backend`), fed its measurement records
+(:mod:`fejgraph.backends.measurements`).
 """
 from __future__ import annotations
 
@@ -63,13 +63,17 @@ import gtsam
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from custom_factors.imu import ImuKeys
+from fejgraph.backends.factory import make_vins_backend
+from fejgraph.backends.measurements import ImuObs, MonoObs, StatePrior, VelocityPrior
+from fejgraph.backends.vins import VinsCamera, WindowSchedule
 from fejgraph.errors import FejgraphError
 from fejgraph.frontend.gating import chi2_threshold
 from fejgraph.io.trajectory import Trajectory
 from fejgraph.frontend.mono_tracker import MonoFeatureTracker, TrackerCounts
 from fejgraph.progress import frames as progress_frames
 
-__all__ = ["EurocVioParams", "VioInputError", "RestInit", "VioBackendKit", "VioRun", "init_from_rest", "imu_noise",
+__all__ = ["EurocVioParams", "VioInputError", "RestInit", "vio_backend", "VioRun", "init_from_rest", "imu_noise",
            "preintegration_params", "preintegrate", "run_vio", "register_euroc_vio_variants", "DATASHEET_NOISE"]
 
 #: EuRoC's ADIS16448 densities: gyro [rad/s/sqrt(Hz)], accel [m/s^2/sqrt(Hz)], gyro / accel bias walks.
@@ -187,25 +191,11 @@ def preintegrate(imu, a: float, b: float, params, bias) -> gtsam.PreintegratedCo
     return pim
 
 
-@dataclass(frozen=True)
-class VioBackendKit:
-    """The back ends and their measurement records, handed in by the caller (e.g. :func:`realdata.backends.vio_backend_kit`).
-
-    ``make_backend(variant, policy, T_body_cam, sigma_norm, window, clones)`` returns an object with
-    ``step(k, keys, (pose, vel, bias), new_landmarks, measurements)``, ``pose``, ``velocity``, ``bias``,
-    ``landmark``, ``is_active``, ``pop_removed`` (:class:`fejgraph.backends.protocol.VinsBackend`);
-    ``mono_obs(pose_key, landmark_key, z)``, ``imu_obs(keys_i, keys_j, pim)`` and
-    ``state_prior(keys, pose, vel, bias, pose_sigmas, vel_sigma, bias_sigmas)`` build its records;
-    ``keys(k)`` the clone's keys (``ImuKeys``: ``.pose, .vel, .bias``); ``zero_velocity(vel_key, sigma)``
-    a prior ``v = 0`` (``None``: no standstill updates).
-    """
-
-    make_backend: Callable
-    mono_obs: Callable
-    imu_obs: Callable
-    state_prior: Callable
-    keys: Callable
-    zero_velocity: Callable | None = None
+def vio_backend(variant: str, policy, T_body_cam: np.ndarray, sigma_norm: np.ndarray, window: int, clones: int):
+    """The VINS back end of ``variant`` (:func:`fejgraph.backends.make_vins_backend`): our smoother with
+    ``policy`` for fej / standard / fixed, GTSAM's fixed-lag smoothers for lock-batch / lock-incremental,
+    iSAM2 over the whole history for batch; ``window`` clones kept, ``clones`` marginalized together."""
+    return make_vins_backend(variant, policy, VinsCamera(T_body_cam, sigma_norm), WindowSchedule(int(window), int(clones)))
 
 
 @dataclass
@@ -250,7 +240,7 @@ def _disparity_px(a, b, f: np.ndarray) -> float:
     return float(np.median(np.linalg.norm((a.uv[ia] - b.uv[ib]) * f, axis=1)))
 
 
-def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = EurocVioParams()) -> VioRun:
+def run_vio(dataset, backend, params: EurocVioParams = EurocVioParams()) -> VioRun:
     """Run one back end over the dataset (module docstring); returns the latest clone's pose per frame."""
     fe = params
     imu = dataset.imu
@@ -268,7 +258,7 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
     T_out, step_ms = np.zeros((n, 4, 4)), np.zeros(n)
     st = VioStats(frames=n)
     cam_est: dict[int, np.ndarray] = {}
-    still = bool(fe.zupt and kit.zero_velocity is not None)
+    still = bool(fe.zupt)
 
     tracker = MonoFeatureTracker(min_obs=fe.min_obs, min_parallax_deg=fe.min_parallax_deg,
                                  min_depth_m=fe.min_depth_m, max_depth_m=fe.max_depth_m,
@@ -277,30 +267,29 @@ def run_vio(dataset, backend, kit: VioBackendKit, params: EurocVioParams = Euroc
     cov_wall = cov_cpu = 0.0
     w0, c0 = time.perf_counter(), time.process_time()
     for k, fr in enumerate(progress_frames(frames)):
-        keys = kit.keys(k)
+        keys = ImuKeys.at(k)
         if k == 0:
             pose = gtsam.Pose3(gtsam.Rot3(init.R_world_body), np.zeros(3))
             vel, bias = np.zeros(3), gtsam.imuBias.ConstantBias(init.bias_acc, init.bias_gyro)
-            meas = [kit.state_prior(keys, pose, vel, bias,
-                                    np.r_[np.full(3, fe.sigma_rot), np.full(3, fe.sigma_pos)], fe.sigma_vel,
-                                    np.r_[np.full(3, fe.sigma_bias_acc), np.full(3, fe.sigma_bias_gyro)])]
+            meas = [StatePrior(keys, pose, vel, bias, np.r_[np.full(3, fe.sigma_rot), np.full(3, fe.sigma_pos)],
+                               fe.sigma_vel, np.r_[np.full(3, fe.sigma_bias_acc), np.full(3, fe.sigma_bias_gyro)])]
         else:
-            prev = kit.keys(k - 1)
+            prev = ImuKeys.at(k - 1)
             bias = backend.bias(prev.bias)
             pim = preintegrate(imu, frames[k - 1].t, fr.t, pparams, bias)
             nav = pim.predict(gtsam.NavState(backend.pose(prev.pose), backend.velocity(prev.vel)), bias)
             pose, vel = nav.pose(), np.asarray(nav.velocity(), float)
-            meas = [kit.imu_obs(prev, keys, pim)]
+            meas = [ImuObs(prev, keys, pim)]
             if still and _disparity_px(frames[k - 1], fr, f) > fe.zupt_motion_px:
                 still = False
         if still:
-            meas.append(kit.zero_velocity(keys.vel, fe.sigma_vel))
+            meas.append(VelocityPrior(keys.vel, np.zeros(3), fe.sigma_vel))
             st.standstill_frames += 1
-        cam_est = {i: backend.pose(kit.keys(i).pose).matrix() @ T_bc for i in cam_est
-                   if backend.is_active(kit.keys(i).pose)}
+        cam_est = {i: backend.pose(ImuKeys.at(i).pose).matrix() @ T_bc for i in cam_est
+                   if backend.is_active(ImuKeys.at(i).pose)}
         cam_est[k] = pose.matrix() @ T_bc
         obs, new_lms = tracker.observe(k, cam_est, fr.ids.tolist(), fr.uv, backend.landmark)
-        meas.extend(kit.mono_obs(kit.keys(i).pose, lk, z) for i, lk, z in obs)
+        meas.extend(MonoObs(ImuKeys.at(i).pose, lk, z) for i, lk, z in obs)
         st.measurements += sum(1 for m in meas if hasattr(m, "landmark_key"))
         step_ms[k] = backend.step(k, keys, (pose, vel, bias), new_lms, meas)
         tracker.forget(backend.pop_removed())
@@ -323,14 +312,14 @@ VIO_VARIANTS: dict[str, bool] = {"fej": True, "standard": True, "fixed": True, "
                                  "batch": False}
 
 
-def _variant_fn(kit: VioBackendKit, variant: str):
+def _variant_fn(variant: str, make_backend: Callable = vio_backend):
     from realdata.euroc_run import VariantOutput
 
     def run(dataset, policy, options) -> VariantOutput:
         p = EurocVioParams.from_options(options)
         sigma = p.sigma_px / np.array([dataset.intrinsics.fx, dataset.intrinsics.fy])
-        backend = kit.make_backend(variant, policy, np.asarray(dataset.T_imu_cam, float), sigma, p.window, p.clones)
-        r = run_vio(dataset, backend, kit, p)
+        backend = make_backend(variant, policy, np.asarray(dataset.T_imu_cam, float), sigma, p.window, p.clones)
+        r = run_vio(dataset, backend, p)
         s = r.stats
         diag = dict(r.backend)
         sp = diag.pop("spurious_information", None)
@@ -353,9 +342,11 @@ def _variant_fn(kit: VioBackendKit, variant: str):
     return run
 
 
-def register_euroc_vio_variants(kit: VioBackendKit, variants=tuple(VIO_VARIANTS)) -> None:
-    """Register ``variants`` (of :data:`VIO_VARIANTS`) in :mod:`.euroc_run` on this front end (idempotent)."""
+def register_euroc_vio_variants(variants=tuple(VIO_VARIANTS), make_backend: Callable = vio_backend) -> None:
+    """Register ``variants`` (of :data:`VIO_VARIANTS`) in :mod:`.euroc_run` on this front end, their back ends
+    from ``make_backend`` (arguments of :func:`vio_backend`); idempotent. :mod:`.euroc_run` registers them
+    all with :func:`vio_backend` when it is imported."""
     from realdata.euroc_run import register_euroc_variant
 
     for v in variants:
-        register_euroc_variant(v, _variant_fn(kit, v), uses_policy=VIO_VARIANTS[v], replace=True)
+        register_euroc_variant(v, _variant_fn(v, make_backend), uses_policy=VIO_VARIANTS[v], replace=True)

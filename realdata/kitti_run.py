@@ -41,6 +41,7 @@ pose is nearly the same for every variant).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +51,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
+from fejgraph.backends.factory import make_vo_backend
+from fejgraph.backends.measurements import CameraModel, PosePrior, StereoObs
 from fejgraph.engine import Smoother as EngineSmoother
 from fejgraph.errors import FejgraphError
 from fejgraph.io.results import read_json, read_npz, write_npz
@@ -58,13 +61,14 @@ from fejgraph.metrics import nees, nees_pos_world, nees_rot, pose_errors
 from fejgraph.nullspace import GAUGE_SIGMAS
 from fejgraph.progress import frames as progress_frames
 from fejgraph.progress import run_label
+from fejgraph.variants import Variant
 from realdata.kitti_frontend import (KITTI_RATE_HZ, KittiFrontEnd, KittiFrontEndParams, cv_prediction, gap_ratio,
                                      kitti_front_end)
 from realdata.report import (evaluate_trajectory, figure_errors_over_time, figure_nees_over_time,
                                       figure_trajectories_vs_reference, format_results_table, write_json)
 from fejgraph.trajectory_metrics import Alignment
 
-__all__ = ["VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "BackendKit", "KittiVariantRun", "run_kitti_variant",
+__all__ = ["VARIANTS", "GAUGE_SIGMAS", "FLU_FROM_CAMERA", "kitti_backend", "KittiVariantRun", "run_kitti_variant",
            "reference_bundle_adjustment", "evaluate_against_reference", "run_kitti", "write_kitti_report",
            "format_kitti_table"]
 
@@ -75,18 +79,12 @@ RPE_DELTAS_M = (10.0, 50.0)
 
 
 # ---------------------------------------------------------------------------- back ends
-@dataclass(frozen=True)
-class BackendKit:
-    """How to build a back end and the records it consumes (the caller's, e.g. :func:`realdata.backends.vo_backend_kit`).
-
-    ``make_backend(variant, calibration, sigma_px, window)`` returns a VO back end;
-    ``stereo_obs(pose_key, landmark_key, z)`` and ``pose_prior(key, pose, sigmas)`` build its
-    measurement records.
-    """
-
-    make_backend: Callable
-    stereo_obs: Callable
-    pose_prior: Callable
+def kitti_backend(variant: str, cal, sigma_px: float, window: int, batch_backend: str = "smoother"):
+    """The VO back end of ``variant`` for the stereo calibration ``cal`` (``fx, fy, cx, cy, baseline``) with
+    ``sigma_px`` pixel noise (:func:`fejgraph.backends.make_vo_backend`): our smoother for fej / standard /
+    fixed / batch (KEEP; BATCH on ``batch_backend``), GTSAM's fixed-lag smoothers for lock-*."""
+    cam = CameraModel(cal.fx, cal.fy, cal.cx, cal.cy, cal.baseline, sigma_px)
+    return make_vo_backend(Variant.parse(variant), cam, False, window, batch_backend=batch_backend)
 
 
 @dataclass
@@ -116,15 +114,17 @@ def _engine_keep(backend, retire: bool) -> None:
         backend.keep = "retire"
 
 
-def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, window: int = 40,
-                      progress: Callable[[int, int], None] | None = None, sparse_keep: bool = True) -> KittiVariantRun:
+def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, window: int = 40,
+                      progress: Callable[[int, int], None] | None = None, sparse_keep: bool = True,
+                      make_backend: Callable = kitti_backend) -> KittiVariantRun:
     """Run one variant over the front end's frames (module docstring). A failure stops the run and is
     recorded in ``error``; what ran so far is kept. ``sparse_keep``: a back end on our smoother
     retires its leaving poses (:func:`fejgraph.engine.marginalize.keep_retire`: KEEP's information
-    without a prior dense over ~550 landmarks); ``False``: KEEP's dense prior."""
+    without a prior dense over ~550 landmarks); ``False``: KEEP's dense prior. ``make_backend(variant,
+    calibration, sigma_px, window)``: the back end (default :func:`kitti_backend`)."""
     cal, fac = data.calibration, data.factors
     sigma = fe.params.sigma_px
-    backend = kit.make_backend(variant, cal, sigma, window)
+    backend = make_backend(variant, cal, sigma, window)
     if isinstance(getattr(backend, "smoother", None), EngineSmoother):
         _engine_keep(backend, sparse_keep)
     lag = None if variant == "batch" else window
@@ -142,7 +142,7 @@ def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, wi
         meas = []
         if k == 0:
             guess = gtsam.Pose3(np.asarray(data.poses.get(fr.pose_id, np.eye(4)), float))
-            meas.append(kit.pose_prior(X(0), guess, GAUGE_SIGMAS))
+            meas.append(PosePrior(X(0), guess, GAUGE_SIGMAS))
         elif k == 1:
             guess = gtsam.Pose3(T_est[0])
         else:
@@ -152,7 +152,7 @@ def run_kitti_variant(fe: KittiFrontEnd, data, variant: str, kit: BackendKit, wi
         lids = fac.landmark_id[rows]
         new_rows = rows[fr.new]
         new_lms = {L(int(l)): G[:3, :3] @ p + G[:3, 3] for l, p in zip(fac.landmark_id[new_rows], fac.p_cam[new_rows])}
-        meas.extend(kit.stereo_obs(X(k), L(int(l)), z) for l, z in zip(lids, z_all[rows]))
+        meas.extend(StereoObs(X(k), L(int(l)), z) for l, z in zip(lids, z_all[rows]))
         try:
             step_ms[k] = backend.step(k, X(k), guess, new_lms, meas)
             T_est[k] = backend.pose(X(k)).matrix()
@@ -277,10 +277,12 @@ def evaluate_against_reference(run: KittiVariantRun, T_ref: np.ndarray, t_ref: n
 
 
 # ---------------------------------------------------------------------------- the whole run
-def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Path | None = None, window: int = 40,
+def run_kitti(data, variants: Sequence[str], out_dir: str | Path | None = None, window: int = 40,
               fe_params: KittiFrontEndParams = KittiFrontEndParams(), figures: bool = True,
-              log: Callable[[str], None] | None = None, sparse_keep: bool = True) -> dict:
-    """Front end once, every variant, the reference BA, metrics; writes ``summary.json``,
+              log: Callable[[str], None] | None = None, sparse_keep: bool = True,
+              batch_backend: str = "smoother") -> dict:
+    """Front end once, every variant (:func:`kitti_backend`, BATCH on ``batch_backend``), the reference BA,
+    metrics; writes ``summary.json``,
     ``trajectories/<variant>.tum`` (+ ``reference.tum``, ``front_end.tum``), ``runs/<variant>.npz``
     (``t, T_est, P, T_lagged, step_ms``; ``reference.npz``: ``t, T_ref, T_front_end``), ``trajectories.png``
     (top / side views in forward-left-up), ``errors.png`` (distance, rotation, elevation error
@@ -299,7 +301,8 @@ def run_kitti(data, variants: Sequence[str], kit: BackendKit, out_dir: str | Pat
     for v in variants:
         say(f"running {v} ...")
         with run_label(v):
-            r = run_kitti_variant(fe, data, v, kit, window, sparse_keep=sparse_keep)
+            r = run_kitti_variant(fe, data, v, window, sparse_keep=sparse_keep,
+                                  make_backend=functools.partial(kitti_backend, batch_backend=batch_backend))
         runs[v] = r
         say(f"  {v}: {len(r.t)}/{len(t)} steps, {r.wall_s:.1f} s in steps ({r.wall_total_s:.1f} s with covariances)"
             + (f"; FAILED {r.error}" if r.error else ""))

@@ -60,9 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.io.results import check_study_folder
     from fejgraph.io.trajectory import read_euroc_csv, read_tum
     from realdata import euroc_run as er
-    from realdata.backends import register_vio_variants
 
-    register_vio_variants()
     try:
         variants = er.parse_names(args.variants, er.euroc_variant_names(), "variant")
         policies = er.parse_names(args.policies, er.POLICIES, "policy")
@@ -70,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     missing = [v for v in variants if v not in er.available_euroc_variants()]
     if missing:
-        raise CliError(f"variant(s) {', '.join(missing)} not available on EuRoC (not registered: the VIO back ends "
-                       f"of realdata.backends.register_vio_variants did not load); "
+        raise CliError(f"variant(s) {', '.join(missing)} not available on EuRoC (not registered: "
+                       f"realdata.euroc_vio.register_euroc_vio_variants did not run); "
                        f"available now: {', '.join(er.available_euroc_variants())}")
     if args.gt is None:
         from fejgraph.data import path as data_path

@@ -49,7 +49,6 @@ def run(args: argparse.Namespace) -> int:
     from fejgraph.io.kitti_vo import read_kitti_vo
     from fejgraph.io.results import check_study_folder
     from fejgraph.validation import parse_names
-    from realdata.backends import vo_backend_kit
     from realdata.kitti_frontend import KittiFrontEndParams
     from realdata.kitti_run import VARIANTS, format_kitti_table, run_kitti
 
@@ -60,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
     data = read_kitti_vo(max_pose=args.max_pose)
     print(f"fejgraph kitti: {len(data.poses)} poses, {len(data.factors)} stereo rows, variants {','.join(variants)}, "
           f"window {args.window} -> {args.out}", file=sys.stderr)
-    summary = run_kitti(data, variants, vo_backend_kit(args.batch_backend), args.out, args.window, fe,
-                        figures=args.figures, log=lambda s: print(s, file=sys.stderr, flush=True),
-                        sparse_keep=args.sparse_keep)
+    summary = run_kitti(data, variants, args.out, args.window, fe, figures=args.figures,
+                        log=lambda s: print(s, file=sys.stderr, flush=True), sparse_keep=args.sparse_keep,
+                        batch_backend=args.batch_backend)
     summary["config"]["batch_backend"] = args.batch_backend
     from realdata.report import write_json
 

@@ -6,12 +6,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fejgraph import data
-from realdata.backends import register_vio_variants, vio_backend_kit
 from fejgraph.io.eqvio_csv import read_eqvio_csv
 from fejgraph.io.trajectory import read_tum
 from realdata import euroc_run
-from realdata.euroc_vio import (DATASHEET_NOISE, EurocVioParams, VioInputError, imu_noise, init_from_rest,
-                                         run_vio)
+from realdata.euroc_vio import (DATASHEET_NOISE, EurocVioParams, VioInputError, imu_noise, init_from_rest, run_vio,
+                                vio_backend)
 
 EUROC_GT = data.path("euroc-v1_01-gt")
 
@@ -28,7 +27,6 @@ def gt():
 
 
 def test_fej_runs_on_a_slice_within_bound(data8, gt):
-    register_vio_variants()
     s = euroc_run.run_euroc(data8, gt, ["fej"], ["keep", "cklam"], None, figures=False)
     for pol in ("keep", "cklam"):
         r = s["results"][f"fej/{pol}"]
@@ -47,8 +45,7 @@ def test_fej_runs_on_a_slice_within_bound(data8, gt):
 
 
 def test_fixed_runs_on_a_slice(data8, gt):
-    register_vio_variants()
-    assert "fixed" in euroc_run.available_euroc_variants()
+    assert set(euroc_run.VIO_VARIANT_NAMES) <= set(euroc_run.available_euroc_variants())  # registered on import
     s = euroc_run.run_euroc(data8, gt, ["fixed"], ["drop", "marg"], None, figures=False)
     for pol in ("drop", "marg"):
         r = s["results"][f"fixed/{pol}"]
@@ -74,10 +71,9 @@ def test_backend_variant_keyword():
 
 
 def test_online_poses_are_finite_and_deterministic(data8):
-    kit = vio_backend_kit()
     p = EurocVioParams()
     sigma = 1.0 / np.array([data8.intrinsics.fx, data8.intrinsics.fy])
-    runs = [run_vio(data8, kit.make_backend("fej", "drop", data8.T_imu_cam, sigma, p.window, p.clones), kit, p)
+    runs = [run_vio(data8, vio_backend("fej", "drop", data8.T_imu_cam, sigma, p.window, p.clones), p)
             for _ in range(2)]
     assert np.all(np.isfinite(runs[0].T))
     np.testing.assert_array_equal(runs[0].T, runs[1].T)
@@ -113,17 +109,16 @@ def test_init_synthetic_tilt():
 
 def test_too_short_or_moving_input_names_the_cause(data8):
     short = read_eqvio_csv(max_duration=0.5)
-    kit = vio_backend_kit()
     p = EurocVioParams()
     sigma = 1.0 / np.array([short.intrinsics.fx, short.intrinsics.fy])
     with pytest.raises(VioInputError, match="too short to initialize from rest"):
-        run_vio(short, kit.make_backend("fej", "keep", short.T_imu_cam, sigma, 10, 1), kit, p)
+        run_vio(short, vio_backend("fej", "keep", short.T_imu_cam, sigma, 10, 1), p)
     moving = replace(data8, imu=replace(data8.imu, acc=data8.imu.acc * 1.5))
     with pytest.raises(VioInputError, match="not at rest"):
-        run_vio(moving, kit.make_backend("fej", "keep", moving.T_imu_cam, sigma, 10, 1), kit, p)
+        run_vio(moving, vio_backend("fej", "keep", moving.T_imu_cam, sigma, 10, 1), p)
     no_frames = replace(data8, frames=data8.frames[:1])
     with pytest.raises(VioInputError, match="camera frame"):
-        run_vio(no_frames, kit.make_backend("fej", "keep", no_frames.T_imu_cam, sigma, 10, 1), kit, p)
+        run_vio(no_frames, vio_backend("fej", "keep", no_frames.T_imu_cam, sigma, 10, 1), p)
 
 
 def test_imu_noise_source(data8):

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from fejgraph.io import read_kitti_vo, read_tum
-from realdata.backends import vo_backend_kit
 from realdata.kitti_frontend import KittiFrontEndParams, kitti_front_end
 from realdata.kitti_run import FLU_FROM_CAMERA, run_kitti, run_kitti_variant, write_kitti_report
 
@@ -43,9 +42,8 @@ def test_front_end_gates(data, fe):
 
 def test_fej_equals_batch_inside_the_window(data, fe):
     """Shorter than the window nothing is marginalized, so FEJ is BATCH step for step."""
-    kit = vo_backend_kit("smoother")
-    r_fej = run_kitti_variant(fe, data, "fej", kit, window=40)
-    r_bat = run_kitti_variant(fe, data, "batch", kit, window=40)
+    r_fej = run_kitti_variant(fe, data, "fej", window=40)
+    r_bat = run_kitti_variant(fe, data, "batch", window=40)
     assert r_fej.error is None and r_bat.error is None and len(r_fej.t) == len(fe.frames)
     np.testing.assert_allclose(r_fej.T_est, r_bat.T_est, atol=1e-9)
     np.testing.assert_allclose(r_fej.P, r_bat.P, rtol=1e-6, atol=1e-15)
@@ -59,13 +57,12 @@ def test_retired_keep_matches_the_dense_prior(data, fe):
     information without a prior on the landmarks; the estimates and covariances of KEEP's elimination
     to round-off."""
     from fejgraph.engine.marginalize import retired_keys
-    from realdata.kitti_run import BackendKit
+    from realdata.kitti_run import kitti_backend
 
-    kit = vo_backend_kit("smoother")
     made = []
-    own = BackendKit(lambda *a: made.append(kit.make_backend(*a)) or made[-1], kit.stereo_obs, kit.pose_prior)
-    r_re = run_kitti_variant(fe, data, "fej", own, window=3)
-    r_de = run_kitti_variant(fe, data, "fej", own, window=3, sparse_keep=False)
+    own = lambda *a: made.append(kitti_backend(*a)) or made[-1]  # noqa: E731
+    r_re = run_kitti_variant(fe, data, "fej", window=3, make_backend=own)
+    r_de = run_kitti_variant(fe, data, "fej", window=3, sparse_keep=False, make_backend=own)
     assert r_re.error is None and r_de.error is None
     re_, de = made[0].smoother, made[1].smoother
     assert retired_keys(re_) and not retired_keys(de)
@@ -77,7 +74,7 @@ def test_retired_keep_matches_the_dense_prior(data, fe):
 
 
 def test_summary_files(data, tmp_path):
-    s = run_kitti(data, ["fej", "standard", "batch"], vo_backend_kit("smoother"), tmp_path, window=40)
+    s = run_kitti(data, ["fej", "standard", "batch"], tmp_path, window=40)
     disk = json.loads((tmp_path / "summary.json").read_text())
     assert set(disk["results"]) == {"fej", "standard", "batch"}
     for v, r in disk["results"].items():

@@ -36,11 +36,11 @@ def check_new_keys(keys, active, left, hint: str = "") -> None:
                                        "inserted again; use a new key")
 
 
-def check_factor_keys(factors, active, left, new=(), hint: str = "") -> None:
+def check_factor_keys(factors, active, left, new=(), hint: str = "", keys_of=None) -> None:
     """Every key of every factor is in ``active`` or ``new``; the error names the factor (its index
-    among ``factors`` and type) and the key."""
+    among ``factors`` and type) and the key. ``keys_of``: the factors' keys, if the caller has read them."""
     for i, f in enumerate(factors):
-        for k in f.keys():
+        for k in (f.keys() if keys_of is None else keys_of[i]):
             if k in active or k in new:
                 continue
             k = int(k)

@@ -16,8 +16,6 @@ Frozen keys (FIXED) are left out of the solve: ``dx_k = 0``.
 """
 from __future__ import annotations
 
-from collections import deque
-
 import gtsam
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
@@ -86,7 +84,7 @@ class DenseLayout:
         self.dims = core.dims
         self.dims_list = [core.dims[k] for k in self.keys]
         _columns_of(self)
-        self.splits = self.offsets[1:]          # np.split points of a step into its keys' pieces
+        self.slices = [(k, slice(j, j + d)) for k, j, d in zip(self.keys, self.offsets, self.dims_list)]
         self.frozen = set(core.frozen)
         self.fe = core._fe_j
         self.has_fe = bool(self.fe.nrFactors())
@@ -137,7 +135,9 @@ class DenseSystem:
             full[self.free] = x
             x = full
         out = gtsam.VectorValues()
-        deque(map(out.insert, self.keys, np.split(x, self.layout.splits)), maxlen=0)   # one insert per key, in C
+        insert = out.insert
+        for k, sl in self.layout.slices:
+            insert(k, x[sl])
         return out
 
     def _raise(self, col: int) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 from fejgraph.engine.linearize import linearize_window, mixed_point
 from fejgraph.engine.dense import DENSE_MAX_DIM, DENSE_NO_SCHUR_MAX_DIM, DenseLayout, DenseSystem, KeyLayout, fej_augmented_hessian
 from fejgraph.engine.exact_jacobian import exact_fej_graph
-from fejgraph.engine.first_chart import POINT_BASIS_TYPES, anchor_at_first, retract_in_first_chart
+from fejgraph.engine.first_chart import anchor_at_first, retract_in_first_chart
 from fejgraph.engine.lm import Damping, GraphSystem, LMResult, LMSettings, levenberg_marquardt
 from fejgraph.engine.schur import SchurSystem, schur_layout
 from fejgraph.solve import NotPositiveDefinite
@@ -182,23 +182,13 @@ class Smoother(Window):
             initial_error = self._lm_error(self.values)
         if not np.isfinite(initial_error):
             self._name_non_finite()
-        chart_keys = self._first_chart_keys()
+        chart_keys = list(self.first_chart)
         retract = None if not chart_keys else (lambda v, dx: retract_in_first_chart(v, dx, self.first, chart_keys))
         res = levenberg_marquardt(self.system_at, self._lm_error, self.values, self.lm, bool(self.dims),
                                   initial_error, retract)
         self.values = res.values
         self._marginals = self._schur_factor = None
         return res
-
-    def _first_chart_keys(self) -> list[int]:
-        """Keys with a first estimate whose type's tangent basis depends on the point
-        (:mod:`fejgraph.engine.first_chart`), cached per structure."""
-        cached = self.__dict__.get("_chart_keys")
-        if cached is None or cached[0] != self.version:
-            keys = [int(k) for k in self.first.keys() if self.type_of(int(k)) in POINT_BASIS_TYPES] \
-                if self.first.size() else []
-            cached = self._chart_keys = (self.version, keys)
-        return cached[1]
 
     def _name_non_finite(self) -> None:
         for i, f in enumerate(self.factors):
@@ -271,7 +261,7 @@ class Smoother(Window):
         if priors and lin is None and self._folding():
             priors, folded = self._fold(priors)
             slots = sorted(set(slots) | set(folded))
-        chart_keys = set(self._first_chart_keys()) - set(keys_M)
+        chart_keys = self.first_chart - mset
         if chart_keys:
             priors = [anchor_at_first(p, self.values, self.first, chart_keys) for p in priors]
         removed = self.remove_factors(slots)

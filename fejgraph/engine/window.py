@@ -17,6 +17,7 @@ import gtsam
 import numpy as np
 
 from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
+from fejgraph.engine.first_chart import POINT_BASIS_TYPES
 from custom_factors.values import typed_value, value_type
 from fejgraph.engine.value_types import default_has_first_estimate
 from fejgraph.errors import key_name
@@ -37,6 +38,8 @@ class Window:
         self.dims: dict[int, int] = {}
         self.frozen: set[int] = set()
         self.marginalized: set[int] = set()
+        #: keys with a first estimate whose type's tangent basis depends on the point (engine.first_chart)
+        self.first_chart: set[int] = set()
         self.factors: list = []                   # slot -> gtsam.NonlinearFactor | None
         self.slot_keys: list = []                 # slot -> tuple of keys | None
         self.key_slots: dict[int, set[int]] = {}
@@ -191,10 +194,10 @@ class Window:
         on a key not in the window raises (:func:`~fejgraph.engine.admission.check_factor_keys`) before
         any is added."""
         factors = list(factors)
-        check_factor_keys(factors, self.dims, self.marginalized)
+        keys_of = [tuple(int(k) for k in f.keys()) for f in factors]
+        check_factor_keys(factors, self.dims, self.marginalized, keys_of=keys_of)
         slots = []
-        for f in factors:
-            keys = tuple(int(k) for k in f.keys())
+        for f, keys in zip(factors, keys_of):
             if self._holes:
                 i = self._holes.popleft()
                 self.factors[i], self.slot_keys[i] = f, keys
@@ -250,6 +253,7 @@ class Window:
             return []
         moves = {i: self._graph_of(i) for k in new for i in self.key_slots[k]}
         self.first.insert(self.values.extract(new))
+        self.first_chart.update(k for k in new if self.types[k] in POINT_BASIS_TYPES)
         for i, old in moves.items():
             if not isinstance(self.factors[i], gtsam.LinearContainerFactor):   # it now touches a first estimate
                 self.fe_slots.add(i)
@@ -277,6 +281,7 @@ class Window:
             self.values.erase(k)
             if self.first.exists(k):
                 self.first.erase(k)
+                self.first_chart.discard(k)
             self.frozen.discard(k)
             self.types.pop(k, None)
             del self.dims[k], self.key_slots[k]
@@ -288,7 +293,8 @@ class Window:
         """The window's state (``key_slots`` is not copied: :meth:`restore` derives it from ``slot_keys``)."""
         return {"values": gtsam.Values(self.values), "first": gtsam.Values(self.first), "types": dict(self.types),
                 "dims": dict(self.dims), "frozen": set(self.frozen), "marginalized": set(self.marginalized),
-                "factors": list(self.factors), "slot_keys": list(self.slot_keys), "fe_slots": set(self.fe_slots),
+                "first_chart": set(self.first_chart), "factors": list(self.factors),
+                "slot_keys": list(self.slot_keys), "fe_slots": set(self.fe_slots),
                 "prior_slots": set(self.prior_slots), "holes": deque(self._holes),
                 "retired": set(self.__dict__.get("_retired", ()))}
 
@@ -296,6 +302,7 @@ class Window:
         self.values, self.first = gtsam.Values(snap["values"]), gtsam.Values(snap["first"])
         self.types, self.dims = dict(snap["types"]), dict(snap["dims"])
         self.frozen, self.marginalized = set(snap["frozen"]), set(snap["marginalized"])
+        self.first_chart = set(snap["first_chart"])
         self.factors, self.slot_keys = list(snap["factors"]), list(snap["slot_keys"])
         self.key_slots = {k: set() for k in self.dims}
         for i, ks in enumerate(self.slot_keys):

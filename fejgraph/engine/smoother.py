@@ -303,7 +303,9 @@ class Smoother(Window):
 
     # ------------------------------------------------------------------ covariance
     def covariance(self, key: int) -> np.ndarray:
-        """Marginal covariance of ``key`` in its chart at the estimate, from the FEJ information matrix."""
+        """Marginal covariance of ``key`` in its chart at the estimate, from the FEJ information matrix (a
+        key of :data:`~fejgraph.engine.first_chart.POINT_BASIS_TYPES` with a first estimate: in the first
+        estimate's chart, where its steps are taken, as GTSAM's smoothers give a linearized key's)."""
         key = int(key)
         self._check_key(key)
         if key in self.frozen:

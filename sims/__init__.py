@@ -24,8 +24,8 @@ _EXPORTS = {
     # studies
     "VoStudyConfig": "sims.vo_experiment",
     "run_vo_study": "sims.vo_experiment",
-    "write_vo_report": "sims.vo_experiment",
-    "format_table": "sims.vo_experiment",
+    "write_vo_report": "sims.vo_report",
+    "format_table": "sims.vo_report",
     "VinsStudyConfig": "sims.vins_experiment",
     "run_vins_study": "sims.vins_experiment",
     "write_vins_report": "sims.vins_experiment",

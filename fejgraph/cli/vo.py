@@ -107,7 +107,8 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, Path, bool]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sims.vo_experiment import VoStudyConfig, check_out_dir, check_run_settings, format_table, run_vo_study
+    from sims.vo_experiment import VoStudyConfig, check_out_dir, check_run_settings, run_vo_study
+    from sims.vo_report import format_table
 
     s, out, resume = resolve_settings(args)
     cfg = VoStudyConfig(**{k: s[k] for k in VoStudyConfig.__dataclass_fields__})

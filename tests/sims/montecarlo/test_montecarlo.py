@@ -291,7 +291,7 @@ def _always_aborts(run_index: int, map_seed: int, noise_seed: int) -> dict:
 
 def test_report_draws_a_variant_that_failed_everywhere_until_its_failure(tmp_path, monkeypatch):
     import fejgraph.viz as viz
-    from sims.vo_experiment import write_vo_report
+    from sims.vo_report import write_vo_report
 
     drawn = {}
     real = viz.figure_consistency

@@ -1,7 +1,7 @@
 """Two VINS study folders on the same seeds (e.g. ``--core kernels`` and ``--core engine``), one row a variant.
 
 For the runs both folders hold: the study's Table-1 figures of each (ATE, pos+yaw aligned ATE, ANEES
-orientation / position, step time: :func:`sims.vins_experiment._row` of those runs), the per-run
+orientation / position, step time: :func:`sims.vins_report._row` of those runs), the per-run
 difference of the 6-dof ANEES (:func:`fejgraph.metrics.summarize_runs` of each run, as
 ``bench/compare_runs.py``) and the largest distance between the two estimates' positions.
 
@@ -14,7 +14,8 @@ import numpy as np
 
 from fejgraph.io.results import load_runs
 from fejgraph.metrics import summarize_runs
-from sims.vins_experiment import _row, VariantSpec
+from sims.vins_experiment import VariantSpec
+from sims.vins_report import _row
 
 
 def _spec(name: str) -> VariantSpec:

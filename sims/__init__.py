@@ -28,8 +28,8 @@ _EXPORTS = {
     "format_table": "sims.vo_report",
     "VinsStudyConfig": "sims.vins_experiment",
     "run_vins_study": "sims.vins_experiment",
-    "write_vins_report": "sims.vins_experiment",
-    "format_table1": "sims.vins_experiment",
+    "write_vins_report": "sims.vins_report",
+    "format_table1": "sims.vins_report",
     "run_seeds": "sims.montecarlo",
 }
 __all__ = list(_EXPORTS)

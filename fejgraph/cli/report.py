@@ -9,12 +9,12 @@ from pathlib import Path
 #: experiment name ('config["experiment"]' in 'sweep.json') -> "module:function(out_dir) -> summary".
 REPORTERS = {
     "vo-room": "sims.vo_report:write_vo_report",
-    "vins-marginalization": "sims.vins_experiment:write_vins_report",
+    "vins-marginalization": "sims.vins_report:write_vins_report",
     "gnss-kitti": "realdata.gnss_report:write_gnss_report",
 }
 _TABLES = {
     "vo-room": "sims.vo_report:format_table",
-    "vins-marginalization": "sims.vins_experiment:format_table",
+    "vins-marginalization": "sims.vins_report:format_table",
     "gnss-kitti": "realdata.gnss_report:format_gnss_table",
 }
 

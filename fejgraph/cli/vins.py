@@ -122,7 +122,8 @@ def resolve_settings(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     from fejgraph.cli.main import CliError
     from sims.montecarlo import check_sweep_folder, check_sweep_settings
-    from sims.vins_experiment import EXPERIMENT, VinsStudyConfig, check_vins_study, format_table1, run_vins_study
+    from sims.vins_experiment import EXPERIMENT, VinsStudyConfig, check_vins_study, run_vins_study
+    from sims.vins_report import format_table1
 
     if args.retry_failed and not args.resume:
         raise CliError("--retry-failed retries the failed runs of a sweep being resumed: pass --resume as well")

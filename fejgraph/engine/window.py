@@ -16,9 +16,9 @@ from collections import deque
 import gtsam
 import numpy as np
 
+from custom_factors.values import typed_value, value_type
 from fejgraph.engine.admission import check_factor_keys, check_known, check_new_keys, check_values_finite
 from fejgraph.engine.first_chart import POINT_BASIS_TYPES
-from custom_factors.values import typed_value, value_type
 from fejgraph.engine.value_types import default_has_first_estimate
 from fejgraph.errors import key_name
 

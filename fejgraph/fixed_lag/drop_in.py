@@ -136,7 +136,7 @@ class FixedLagSmoother:
         for i in remove:
             if not 0 <= i < n_slots:
                 raise IndexError(f"factorsToRemove: index {i} is not a factor slot (0..{n_slots - 1})")
-        if new_keys:
+        if new_keys and self.is_lock:      # the core's insert checks the same, in the update's transaction
             check_values_finite(theta, new_keys)
         if factors:
             self._window.check_factors(factors, theta)
